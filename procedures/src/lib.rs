@@ -1,0 +1,31 @@
+//! The calibration core of the IMU array station.
+//!
+//! - [`earth`]: local gravity and Earth rate at the [`earth::Site`];
+//! - [`kinematics`]: exact rate-table kinematics ([`kinematics::TableGeometry`]);
+//! - [`board`]: chip positions and axis maps ([`board::BoardGeometry`]);
+//! - [`device`]: the [`device::Turntable`] and [`device::ArraySource`] traits
+//!   the drivers implement, and the data they deliver;
+//! - [`plan`]: calibration plans ([`plan::Plan`]) and their resolution into steps;
+//! - [`exec`]: the step executor;
+//! - [`timeline`]: what the executor records;
+//! - [`dataset`]: a board's data cut into still and rotation windows;
+//! - [`solve`]: the per-chip least-squares solvers;
+//! - [`fusion`]: compensation, size effect and averaging of the array;
+//! - [`import`]: offline data (the public i2Nav IMU-Array format);
+//! - [`signal`]: the chips' measurement model and ground truth, for simulation.
+//!
+//! Nothing here touches a serial port or a terminal, and nothing prints.
+
+pub mod board;
+pub mod dataset;
+pub mod device;
+pub mod earth;
+pub mod exec;
+pub mod fusion;
+pub mod import;
+pub mod kinematics;
+pub mod plan;
+pub mod rng;
+pub mod signal;
+pub mod solve;
+pub mod timeline;

@@ -1,0 +1,169 @@
+//! What the executor records while it runs a plan: per step, the MARK pulses
+//! that place its boundaries on every board's clock, and the table's status
+//! samples. Together with each board's captured frames this is everything the
+//! solvers need; it is written to the run directory step by step.
+
+use crate::board::SignedAxis;
+use crate::device::{Mark, SampleFrame};
+use serde::{Deserialize, Serialize};
+
+/// What a step's data is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Purpose {
+    /// Six-position accelerometer calibration (its still data also feeds the gyro bias).
+    Accel,
+    /// Rate (gyro) calibration.
+    Gyro,
+    /// Verification drive (never used by the solvers).
+    Verify,
+}
+
+/// The kind of step, with what the table was told to do.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StepKind {
+    /// Hold still at a pose. Window: `StepStart`..`StepEnd` marks.
+    Still {
+        pose: String,
+        /// Commanded axis angles, deg, indexed by axis number - 1.
+        angles_deg: [f64; 3],
+    },
+    /// Turn about a board axis. Still before `MotionStart`, still after
+    /// `MotionEnd`; the rotation happens between them.
+    Rotation {
+        /// The board axis turned about (right-handed, positive angle).
+        board_axis: SignedAxis,
+        /// The table axis that did it.
+        table_axis: u8,
+        /// Angle commanded on the table axis, deg (unwrapped).
+        table_angle_deg: f64,
+        /// Resulting rotation about `board_axis`, deg.
+        board_angle_deg: f64,
+        rate_dps: f64,
+        acc_dps2: f64,
+        /// Axis angles before the rotation, deg.
+        start_angles_deg: [f64; 3],
+    },
+    /// An operator action (remount on a one-axis table), no data.
+    Operator { instruction: String },
+}
+
+/// Which boundary a mark sits on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MarkLabel {
+    StepStart,
+    MotionStart,
+    MotionEnd,
+    StepEnd,
+}
+
+/// A table status sample (`STATUS? ALL`), controller time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TableSample {
+    pub t_ms: u64,
+    pub pos_deg: [f64; 3],
+    pub rate_dps: [f64; 3],
+}
+
+/// One executed step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepRecord {
+    /// Position in the plan (0-based), stable across repeats and resumes.
+    pub index: usize,
+    /// Human name, e.g. `accel 3/6: +Y up`.
+    pub name: String,
+    pub purpose: Purpose,
+    pub kind: StepKind,
+    /// Which connection session of the run (a resume starts a new one; board
+    /// clocks and mark numbers restart with it).
+    pub session: u32,
+    /// 1 for the first try, 2.. for repeats after a failed quality check.
+    pub attempt: u32,
+    pub marks: Vec<(MarkLabel, Mark)>,
+    pub samples: Vec<TableSample>,
+}
+
+impl StepRecord {
+    pub fn mark(&self, label: MarkLabel) -> Option<Mark> {
+        self.marks
+            .iter()
+            .find(|(l, _)| *l == label)
+            .map(|(_, m)| *m)
+    }
+}
+
+/// A linear map from controller time (ms) to a board's clock (us), fitted to
+/// MARK pulses seen by the board.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SyncMap {
+    pub offset_us: f64,
+    /// Board us per controller ms (1000 for clocks that agree).
+    pub scale: f64,
+    /// Worst residual of the fit, us.
+    pub worst_residual_us: f64,
+    pub pairs: usize,
+}
+
+/// SYNC IN pulses as the board saw them: (pulse count, board time us).
+pub fn sync_pulses(frames: &[SampleFrame]) -> Vec<(u32, u64)> {
+    let mut out = Vec::new();
+    let mut last: Option<u32> = None;
+    for f in frames {
+        if let Some(prev) = last
+            && f.sync_count != prev
+            && f.sync_age_us != u32::MAX
+        {
+            out.push((f.sync_count, f.t_us.saturating_sub(f.sync_age_us as u64)));
+        }
+        last = Some(f.sync_count);
+    }
+    out
+}
+
+impl SyncMap {
+    /// Fit from marks (in issue order) and the board's pulses. `count_before`
+    /// is the board's `sync_count` before the first mark of the session: mark
+    /// k (1-based within the session) is pulse `count_before + k`.
+    pub fn fit(marks: &[Mark], pulses: &[(u32, u64)], count_before: u32) -> Option<SyncMap> {
+        let first_no = marks.iter().map(|m| m.no).min()?;
+        let mut pairs = Vec::new();
+        for m in marks {
+            let want = count_before.wrapping_add(m.no - first_no + 1);
+            if let Some((_, t)) = pulses.iter().find(|(c, _)| *c == want) {
+                pairs.push((m.t_ms as f64, *t as f64));
+            }
+        }
+        if pairs.is_empty() {
+            return None;
+        }
+        let n = pairs.len() as f64;
+        let (mx, my) = pairs
+            .iter()
+            .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / n, b + y / n));
+        let sxx: f64 = pairs.iter().map(|(x, _)| (x - mx).powi(2)).sum();
+        let sxy: f64 = pairs.iter().map(|(x, y)| (x - mx) * (y - my)).sum();
+        let scale = if pairs.len() >= 2 && sxx > 1e6 {
+            sxy / sxx
+        } else {
+            1000.0
+        };
+        let offset_us = my - scale * mx;
+        let worst_residual_us = pairs
+            .iter()
+            .map(|(x, y)| (y - (offset_us + scale * x)).abs())
+            .fold(0.0, f64::max);
+        Some(SyncMap {
+            offset_us,
+            scale,
+            worst_residual_us,
+            pairs: pairs.len(),
+        })
+    }
+
+    /// Board time (us) of a controller time (ms).
+    pub fn board_us(&self, t_ms: f64) -> f64 {
+        self.offset_us + self.scale * t_ms
+    }
+}
