@@ -1,1 +1,16 @@
-//! Drivers (in progress).
+//! Device adapters for the calibration station.
+//!
+//! - [`turntable`]: the RTC-3 rate-table client ([`turntable::Rtc3Client`],
+//!   implementing [`procedures::device::Turntable`]) and its simulator;
+//! - [`array`]: the IMU array link: the streaming frame decoder, the board
+//!   client (implementing [`procedures::device::ArraySource`]) and the board
+//!   simulator;
+//! - [`transport`]: opening serial ports (with meaningful errors) and bridging
+//!   them to async byte streams; pseudo-terminal pairs for tests and `station sim`;
+//! - [`sim`]: what the two simulators share (the table's true motion, the
+//!   SYNC line between them).
+
+pub mod array;
+pub mod sim;
+pub mod transport;
+pub mod turntable;

@@ -1,0 +1,1 @@
+//! IMU array link (in progress).

@@ -1,0 +1,1 @@
+//! Serial transport (in progress).

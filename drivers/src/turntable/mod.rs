@@ -1,0 +1,1 @@
+//! RTC-3 turntable (in progress).
