@@ -42,3 +42,618 @@ pub enum ExecEvent {
     Warning(String),
     Log(String),
 }
+
+use crate::device::{AxisMode, DeviceError, Mark, TableEvent, TableStatus, Turntable, stat};
+use crate::kinematics::wrap180;
+use crate::plan::{MoveProfile, Step, StepAction, profile_duration_s};
+use crate::timeline::{MarkLabel, TableSample};
+use async_trait::async_trait;
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc};
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+
+/// How the executor paces itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExecOptions {
+    /// Status poll period (also feeds the watchdog), at most WDOG/4.
+    pub poll: Duration,
+    /// Profile for moves between poses.
+    pub move_profile: MoveProfile,
+    /// How often a step may be repeated after failing its quality check.
+    pub max_repeats: u32,
+    /// Extra time allowed beyond a move's nominal duration before it is an error.
+    pub move_slack: Duration,
+}
+
+impl Default for ExecOptions {
+    fn default() -> Self {
+        ExecOptions {
+            poll: Duration::from_millis(200),
+            move_profile: MoveProfile::default(),
+            max_repeats: 2,
+            move_slack: Duration::from_secs(15),
+        }
+    }
+}
+
+/// The quality verdict on a finished step's data.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Quality {
+    Accept,
+    /// Repeat the step, for this reason.
+    Repeat(String),
+}
+
+/// Where finished steps go: the station persists them and checks their data.
+#[async_trait]
+pub trait StepSink: Send {
+    /// Called once a step's last mark is out. Persist the record, check the
+    /// captured data, say whether to keep it.
+    async fn step_done(&mut self, record: &StepRecord) -> Result<Quality, ExecError>;
+}
+
+/// Why a run of steps stopped early. The table has been made safe before any
+/// of these is returned.
+#[derive(Debug, thiserror::Error)]
+pub enum ExecError {
+    #[error("step '{step}': {source}")]
+    Device {
+        step: String,
+        #[source]
+        source: DeviceError,
+    },
+    #[error("step '{step}': operator abort")]
+    Aborted { step: String },
+    #[error("step '{step}': axis {axis} did not finish its move within {limit_s:.0} s")]
+    MoveTimeout {
+        step: String,
+        axis: u8,
+        limit_s: f64,
+    },
+    #[error("step '{step}' failed its quality check {attempts} times: {reason}")]
+    Quality {
+        step: String,
+        attempts: u32,
+        reason: String,
+    },
+    #[error("step '{step}': {detail}")]
+    Sink { step: String, detail: String },
+}
+
+impl ExecError {
+    pub fn hint(&self) -> &'static str {
+        match self {
+            ExecError::Device { source, .. } => source.hint(),
+            ExecError::Aborted { .. } => "resume with `station resume <run-dir>` when ready",
+            ExecError::MoveTimeout { .. } => {
+                "check the table for an obstruction or a drive problem, then resume the run"
+            }
+            ExecError::Quality { .. } => {
+                "check the board's cable and mounting (vibration, loose fixture), then resume the run"
+            }
+            ExecError::Sink { .. } => "check the output directory (disk space, permissions)",
+        }
+    }
+}
+
+/// Runs steps on the table. Owns nothing but the table borrow: boards stream
+/// on their own tasks, the [`StepSink`] sees each step as it finishes.
+pub struct Executor<'a> {
+    table: &'a mut dyn Turntable,
+    events: mpsc::Sender<ExecEvent>,
+    cancel: CancellationToken,
+    opts: ExecOptions,
+    table_events: broadcast::Receiver<TableEvent>,
+    axes: usize,
+    last: Option<TableStatus>,
+}
+
+enum Wait {
+    /// Wait for `! DONE` of this axis.
+    Done(u8),
+    /// Just hold still.
+    Still,
+}
+
+fn event_error(port: &str, ev: &TableEvent) -> Option<DeviceError> {
+    match ev {
+        TableEvent::Fault {
+            axis,
+            word,
+            mnemonic: _,
+        } => Some(DeviceError::Fault {
+            port: port.to_string(),
+            axis: *axis,
+            word: *word,
+            bits: crate::device::fault_bit_names(*word),
+        }),
+        TableEvent::EStop => Some(DeviceError::EStop {
+            port: port.to_string(),
+        }),
+        TableEvent::Watchdog => Some(DeviceError::WatchdogTrip {
+            port: port.to_string(),
+        }),
+        TableEvent::Aborted => Some(DeviceError::Aborted {
+            port: port.to_string(),
+        }),
+        _ => None,
+    }
+}
+
+fn status_error(port: &str, s: &TableStatus) -> Option<DeviceError> {
+    for (k, a) in s.axes.iter().enumerate() {
+        if a.stat & stat::ESTOP != 0 {
+            return Some(DeviceError::EStop { port: port.into() });
+        }
+        if a.stat & stat::WDOG_TRIPPED != 0 {
+            return Some(DeviceError::WatchdogTrip { port: port.into() });
+        }
+        if a.stat & stat::FAULT != 0 || a.fault != 0 {
+            return Some(DeviceError::Fault {
+                port: port.into(),
+                axis: k as u8 + 1,
+                word: a.fault,
+                bits: crate::device::fault_bit_names(a.fault),
+            });
+        }
+        if a.stat & stat::ABORTED != 0 {
+            return Some(DeviceError::Aborted { port: port.into() });
+        }
+    }
+    None
+}
+
+impl<'a> Executor<'a> {
+    pub fn new(
+        table: &'a mut dyn Turntable,
+        axes: usize,
+        events: mpsc::Sender<ExecEvent>,
+        cancel: CancellationToken,
+        opts: ExecOptions,
+    ) -> Self {
+        let table_events = table.subscribe();
+        Executor {
+            table,
+            events,
+            cancel,
+            opts,
+            table_events,
+            axes,
+            last: None,
+        }
+    }
+
+    async fn emit(&self, ev: ExecEvent) {
+        // A UI that cannot keep up must not stall the table: drop on full.
+        let _ = self.events.try_send(ev);
+    }
+
+    fn dev(step: &str) -> impl Fn(DeviceError) -> ExecError + '_ {
+        move |source| match source {
+            DeviceError::OperatorAbort => ExecError::Aborted { step: step.into() },
+            source => ExecError::Device {
+                step: step.into(),
+                source,
+            },
+        }
+    }
+
+    /// Run `steps[start..]` of session `session`. Leaves the table stopped and
+    /// disarmed at the end, on error and on cancellation.
+    pub async fn run(
+        &mut self,
+        steps: &[Step],
+        start: usize,
+        session: u32,
+        sink: &mut dyn StepSink,
+    ) -> Result<(), ExecError> {
+        let result = self.run_inner(steps, start, session, sink).await;
+        let operator = matches!(result, Err(ExecError::Aborted { .. }));
+        let safe = self.table.make_safe(operator).await;
+        match (result, safe) {
+            (Ok(()), Err(e)) => Err(ExecError::Device {
+                step: "shutdown".into(),
+                source: e,
+            }),
+            (r, Err(e)) => {
+                self.emit(ExecEvent::Warning(format!(
+                    "while making the table safe: {e}"
+                )))
+                .await;
+                r
+            }
+            (r, Ok(())) => r,
+        }
+    }
+
+    async fn run_inner(
+        &mut self,
+        steps: &[Step],
+        start: usize,
+        session: u32,
+        sink: &mut dyn StepSink,
+    ) -> Result<(), ExecError> {
+        self.emit(ExecEvent::PlanStarted {
+            steps: steps
+                .iter()
+                .map(|s| (s.name.clone(), s.nominal_s()))
+                .collect(),
+        })
+        .await;
+        let first = steps.get(start).map(|s| s.name.clone()).unwrap_or_default();
+        {
+            let e = Self::dev(&first);
+            let st = self.table.status().await.map_err(&e)?;
+            if let Some(err) = status_error(self.table.port(), &st) {
+                return Err(e(err));
+            }
+            self.last = Some(st);
+            self.table.arm_all().await.map_err(&e)?;
+            for axis in 1..=self.axes as u8 {
+                self.table.set_mode(axis, AxisMode::Pos).await.map_err(&e)?;
+            }
+        }
+        for step in &steps[start..] {
+            let mut attempt = 1;
+            loop {
+                let record = self.run_step(step, session, attempt).await?;
+                self.emit(ExecEvent::StepFinished {
+                    index: step.index,
+                    record: Box::new(record.clone()),
+                })
+                .await;
+                match sink.step_done(&record).await? {
+                    Quality::Accept => break,
+                    Quality::Repeat(reason) => {
+                        if attempt > self.opts.max_repeats {
+                            return Err(ExecError::Quality {
+                                step: step.name.clone(),
+                                attempts: attempt,
+                                reason,
+                            });
+                        }
+                        self.emit(ExecEvent::StepRepeated {
+                            index: step.index,
+                            reason,
+                        })
+                        .await;
+                        attempt += 1;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    async fn mark(
+        &mut self,
+        step: &str,
+        label: MarkLabel,
+        marks: &mut Vec<(MarkLabel, Mark)>,
+    ) -> Result<(), ExecError> {
+        let m = self.table.mark().await.map_err(Self::dev(step))?;
+        marks.push((label, m));
+        Ok(())
+    }
+
+    /// Poll status and events for `dur` (Wait::Still) or until DONE.
+    async fn hold(
+        &mut self,
+        step: &Step,
+        wait: Wait,
+        dur: Duration,
+        samples: &mut Vec<TableSample>,
+        progress: (f64, f64),
+        step_t0: Instant,
+    ) -> Result<(), ExecError> {
+        let name = step.name.as_str();
+        let t0 = Instant::now();
+        let deadline = t0 + dur;
+        let mut next_poll = t0;
+        loop {
+            // Events first: a fault must stop the step at once.
+            loop {
+                match self.table_events.try_recv() {
+                    Ok(ev) => {
+                        if let Some(err) = event_error(self.table.port(), &ev) {
+                            return Err(Self::dev(name)(err));
+                        }
+                        if let (Wait::Done(axis), TableEvent::Done { axis: a }) = (&wait, &ev)
+                            && a == axis
+                        {
+                            return Ok(());
+                        }
+                    }
+                    Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
+                    Err(_) => break,
+                }
+            }
+            let now = Instant::now();
+            if matches!(wait, Wait::Still) && now >= deadline {
+                return Ok(());
+            }
+            if let Wait::Done(axis) = wait
+                && now >= deadline
+            {
+                return Err(ExecError::MoveTimeout {
+                    step: name.into(),
+                    axis,
+                    limit_s: dur.as_secs_f64(),
+                });
+            }
+            if now >= next_poll {
+                let st = self.table.status().await.map_err(Self::dev(name))?;
+                if let Some(err) = status_error(self.table.port(), &st) {
+                    return Err(Self::dev(name)(err));
+                }
+                samples.push(TableSample {
+                    t_ms: st.t_ms,
+                    pos_deg: st.pos_deg(),
+                    rate_dps: st.rate_dps(),
+                });
+                let moving = st.any(stat::MOVING);
+                self.emit(ExecEvent::Table {
+                    pos_deg: st.pos_deg(),
+                    rate_dps: st.rate_dps(),
+                    moving,
+                })
+                .await;
+                let elapsed = (Instant::now() - step_t0).as_secs_f64();
+                let (p0, span) = progress;
+                let frac = match wait {
+                    Wait::Still => {
+                        p0 + span
+                            * ((now - t0).as_secs_f64() / dur.as_secs_f64().max(1e-9)).min(1.0)
+                    }
+                    Wait::Done(_) => p0,
+                };
+                self.emit(ExecEvent::StepProgress {
+                    index: step.index,
+                    fraction: frac.clamp(0.0, 1.0),
+                    elapsed_s: elapsed,
+                })
+                .await;
+                // A DONE can race with a poll that already shows the axis in position.
+                if let Wait::Done(axis) = wait
+                    && let Some(a) = st.axes.get(axis as usize - 1)
+                    && a.stat & stat::IN_POSITION != 0
+                    && a.stat & stat::MOVING == 0
+                    && (now - t0) > Duration::from_millis(100)
+                {
+                    self.last = Some(st);
+                    return Ok(());
+                }
+                self.last = Some(st);
+                next_poll = now + self.opts.poll;
+            }
+            let until = if matches!(wait, Wait::Still) {
+                next_poll.min(deadline)
+            } else {
+                next_poll
+            };
+            tokio::select! {
+                _ = self.cancel.cancelled() => {
+                    return Err(ExecError::Aborted { step: name.into() });
+                }
+                ev = self.table_events.recv() => {
+                    match ev {
+                        Ok(ev) => {
+                            if let Some(err) = event_error(self.table.port(), &ev) {
+                                return Err(Self::dev(name)(err));
+                            }
+                            if let (Wait::Done(axis), TableEvent::Done { axis: a }) = (&wait, &ev)
+                                && *a == *axis
+                            {
+                                return Ok(());
+                            }
+                        }
+                        Err(broadcast::error::RecvError::Lagged(_)) => {}
+                        Err(broadcast::error::RecvError::Closed) => {
+                            return Err(Self::dev(name)(DeviceError::LinkLost {
+                                port: self.table.port().into(),
+                                reason: "event stream closed".into(),
+                            }));
+                        }
+                    }
+                }
+                _ = tokio::time::sleep_until(until) => {}
+            }
+        }
+    }
+
+    /// Move every axis to `target` (shortest way on continuous axes).
+    async fn move_to(
+        &mut self,
+        step: &Step,
+        target: &[f64; 3],
+        samples: &mut Vec<TableSample>,
+        step_t0: Instant,
+    ) -> Result<(), ExecError> {
+        let name = step.name.clone();
+        let current = match &self.last {
+            Some(s) => s.pos_deg(),
+            None => self
+                .table
+                .status()
+                .await
+                .map_err(Self::dev(&name))?
+                .pos_deg(),
+        };
+        let prof = self.opts.move_profile;
+        for axis in 1..=self.axes as u8 {
+            let k = axis as usize - 1;
+            let delta = wrap180(target[k] - current[k]);
+            if delta.abs() < 1e-4 {
+                continue;
+            }
+            let e = Self::dev(&name);
+            self.table
+                .set_profile(axis, prof.vel_dps, prof.acc_dps2)
+                .await
+                .map_err(&e)?;
+            self.drain_events(&name)?;
+            self.table
+                .move_abs(axis, current[k] + delta)
+                .await
+                .map_err(&e)?;
+            let limit =
+                Duration::from_secs_f64(profile_duration_s(delta, prof.vel_dps, prof.acc_dps2))
+                    + self.opts.move_slack;
+            self.hold(step, Wait::Done(axis), limit, samples, (0.0, 0.0), step_t0)
+                .await?;
+        }
+        Ok(())
+    }
+
+    fn drain_events(&mut self, step: &str) -> Result<(), ExecError> {
+        loop {
+            match self.table_events.try_recv() {
+                Ok(ev) => {
+                    if let Some(err) = event_error(self.table.port(), &ev) {
+                        return Err(Self::dev(step)(err));
+                    }
+                }
+                Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
+                Err(_) => return Ok(()),
+            }
+        }
+    }
+
+    async fn run_step(
+        &mut self,
+        step: &Step,
+        session: u32,
+        attempt: u32,
+    ) -> Result<StepRecord, ExecError> {
+        if self.cancel.is_cancelled() {
+            return Err(ExecError::Aborted {
+                step: step.name.clone(),
+            });
+        }
+        self.emit(ExecEvent::StepStarted {
+            index: step.index,
+            name: step.name.clone(),
+            attempt,
+        })
+        .await;
+        let t0 = Instant::now();
+        let mut marks = Vec::new();
+        let mut samples = Vec::new();
+        let secs = Duration::from_secs_f64;
+        match &step.action {
+            StepAction::Still {
+                angles_deg,
+                settle_s,
+                dwell_s,
+                ..
+            } => {
+                self.move_to(step, angles_deg, &mut samples, t0).await?;
+                let total = (settle_s + dwell_s).max(1e-9);
+                self.hold(
+                    step,
+                    Wait::Still,
+                    secs(*settle_s),
+                    &mut samples,
+                    (0.0, settle_s / total),
+                    t0,
+                )
+                .await?;
+                self.mark(&step.name, MarkLabel::StepStart, &mut marks)
+                    .await?;
+                self.hold(
+                    step,
+                    Wait::Still,
+                    secs(*dwell_s),
+                    &mut samples,
+                    (settle_s / total, dwell_s / total),
+                    t0,
+                )
+                .await?;
+                self.mark(&step.name, MarkLabel::StepEnd, &mut marks)
+                    .await?;
+            }
+            StepAction::Rotation {
+                table_axis,
+                table_angle_deg,
+                rate_dps,
+                acc_dps2,
+                start_angles_deg,
+                still_before_s,
+                still_after_s,
+                ..
+            } => {
+                self.move_to(step, start_angles_deg, &mut samples, t0)
+                    .await?;
+                let motion_s = profile_duration_s(*table_angle_deg, *rate_dps, *acc_dps2);
+                let total = still_before_s + still_after_s + motion_s;
+                self.mark(&step.name, MarkLabel::StepStart, &mut marks)
+                    .await?;
+                self.hold(
+                    step,
+                    Wait::Still,
+                    secs(*still_before_s),
+                    &mut samples,
+                    (0.0, still_before_s / total),
+                    t0,
+                )
+                .await?;
+                let e = Self::dev(&step.name);
+                self.table
+                    .set_profile(*table_axis, *rate_dps, *acc_dps2)
+                    .await
+                    .map_err(&e)?;
+                self.drain_events(&step.name)?;
+                self.mark(&step.name, MarkLabel::MotionStart, &mut marks)
+                    .await?;
+                self.table
+                    .move_rel(*table_axis, *table_angle_deg)
+                    .await
+                    .map_err(Self::dev(&step.name))?;
+                self.hold(
+                    step,
+                    Wait::Done(*table_axis),
+                    secs(motion_s) + self.opts.move_slack,
+                    &mut samples,
+                    (still_before_s / total, 0.0),
+                    t0,
+                )
+                .await?;
+                self.mark(&step.name, MarkLabel::MotionEnd, &mut marks)
+                    .await?;
+                self.hold(
+                    step,
+                    Wait::Still,
+                    secs(*still_after_s),
+                    &mut samples,
+                    ((still_before_s + motion_s) / total, still_after_s / total),
+                    t0,
+                )
+                .await?;
+                self.mark(&step.name, MarkLabel::StepEnd, &mut marks)
+                    .await?;
+                // Restore the move profile for the next pose change.
+            }
+            StepAction::Operator { instruction } => {
+                self.emit(ExecEvent::Warning(format!("operator step: {instruction}")))
+                    .await;
+            }
+        }
+        self.emit(ExecEvent::StepProgress {
+            index: step.index,
+            fraction: 1.0,
+            elapsed_s: (Instant::now() - t0).as_secs_f64(),
+        })
+        .await;
+        Ok(StepRecord {
+            index: step.index,
+            name: step.name.clone(),
+            purpose: step.purpose,
+            kind: step.record_kind(),
+            session,
+            attempt,
+            marks,
+            samples,
+        })
+    }
+}
