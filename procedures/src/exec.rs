@@ -147,6 +147,7 @@ pub struct Executor<'a> {
     table_events: broadcast::Receiver<TableEvent>,
     axes: usize,
     last: Option<TableStatus>,
+    safe: Option<bool>,
 }
 
 enum Wait {
@@ -221,7 +222,14 @@ impl<'a> Executor<'a> {
             table_events,
             axes,
             last: None,
+            safe: None,
         }
+    }
+
+    /// After [`Executor::run`]: whether the table was confirmed stopped and
+    /// disarmed on the way out.
+    pub fn table_made_safe(&self) -> Option<bool> {
+        self.safe
     }
 
     async fn emit(&self, ev: ExecEvent) {
@@ -251,6 +259,7 @@ impl<'a> Executor<'a> {
         let result = self.run_inner(steps, start, session, sink).await;
         let operator = matches!(result, Err(ExecError::Aborted { .. }));
         let safe = self.table.make_safe(operator).await;
+        self.safe = Some(safe.is_ok());
         match (result, safe) {
             (Ok(()), Err(e)) => Err(ExecError::Device {
                 step: "shutdown".into(),

@@ -1,1 +1,29 @@
-//! Station (in progress).
+//! The calibration station: command line, configuration, run engine,
+//! terminal UI and the wiring of real or simulated devices.
+//!
+//! The binary (`station`) is thin; everything here is a library so that the
+//! end-to-end tests drive exactly what the technician runs.
+
+pub mod app;
+pub mod capture;
+pub mod cli;
+pub mod config;
+pub mod engine;
+pub mod finish;
+pub mod headless;
+pub mod quality;
+pub mod rig;
+pub mod run;
+pub mod rundir;
+pub mod tui;
+pub mod tui_drive;
+
+/// UTC now, RFC 3339 with seconds.
+pub fn utc_now() -> String {
+    chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string()
+}
+
+/// UTC now as a file-name-safe stamp.
+pub fn utc_stamp() -> String {
+    chrono::Utc::now().format("%Y%m%dT%H%M%SZ").to_string()
+}

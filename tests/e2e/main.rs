@@ -1,1 +1,11 @@
+//! End-to-end tests of the whole station against simulated devices: the
+//! in-process rig on tokio's paused clock (a 30-minute plan in seconds), real
+//! pseudo-terminals with `station sim` in another process, and the terminal
+//! UI inside tmux.
 
+mod bad_input;
+mod calibration;
+mod faults;
+mod pty;
+mod support;
+mod tui;

@@ -1,0 +1,184 @@
+//! Command-line interface.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+/// Production calibration station for MEMS IMU array boards.
+///
+/// Drives an RTC-3 rate table and up to four 16-chip IMU array boards through
+/// the six-position and rate calibration, solves every chip, writes the
+/// calibration files and proves them on a verification drive.
+#[derive(Debug, Parser)]
+#[command(name = "station", version, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a full calibration: connect, check the set-up, calibrate, verify, report.
+    Run(RunArgs),
+    /// Continue an interrupted run from its last complete step.
+    Resume(ResumeArgs),
+    /// Serve the simulated table and boards on pseudo-terminals until stopped.
+    Sim(SimArgs),
+    /// Solve recorded data offline.
+    Solve(SolveArgs),
+    /// Run only the verification plan with an existing calibration.
+    Verify(VerifyArgs),
+    /// Rebuild a run's reports from its run directory alone.
+    Report(ReportArgs),
+    /// Write a commented default station.toml.
+    Init(InitArgs),
+    /// Export a calibration file for other tools or firmware.
+    Export(ExportArgs),
+}
+
+#[derive(Debug, Args, Clone)]
+pub struct SimRigArgs {
+    /// Seed of the simulated rig (every board's ground truth and noise follow from it).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Number of simulated boards on the table (1..4).
+    #[arg(long, default_value_t = 1)]
+    pub boards: usize,
+    /// Inject a fault, e.g. `ber=1e-4`, `drop=1@300:200` (board 1 at 300 s, 200
+    /// frames), `dead-chip=1:5`, `saturate=1:3`, `unplug=1@400`, `refuse=MOVR`,
+    /// `table-fault@600`, `estop@500`, `no-reply=MARK`, `late-reply=STATUS?:400`,
+    /// `watchdog@300`. May be repeated. See the README.
+    #[arg(long = "fault", value_name = "SPEC")]
+    pub faults: Vec<String>,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Use the built-in simulated rig instead of real devices.
+    #[arg(long)]
+    pub sim: bool,
+    /// Simulation speed relative to real time (default: as fast as possible).
+    #[arg(long, requires = "sim")]
+    pub speed: Option<f64>,
+    /// Use the short demonstration plan (seconds instead of the 30-minute reference plan).
+    #[arg(long)]
+    pub quick: bool,
+    #[command(flatten)]
+    pub rig: SimRigArgs,
+    /// Print one JSON object per line instead of the terminal UI; exit 0 on
+    /// pass, 1 on a failed board, 2 on an error.
+    #[arg(long)]
+    pub headless: bool,
+    /// Station configuration (default: the built-in one with --sim, else ./station.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output directory (runs, calibrations).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Operator name recorded in the calibration files.
+    #[arg(long)]
+    pub operator: Option<String>,
+    /// Start motion without the set-up confirmation (terminal UI only).
+    #[arg(long)]
+    pub yes: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ResumeArgs {
+    /// The run directory `station run` printed.
+    pub run_dir: PathBuf,
+    #[arg(long)]
+    pub headless: bool,
+    /// Simulation speed for a simulated run (default: as fast as possible).
+    #[arg(long)]
+    pub speed: Option<f64>,
+    #[arg(long)]
+    pub yes: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub rig: SimRigArgs,
+    /// Table build: 1, 2 (standard) or 3 axes.
+    #[arg(long, default_value_t = 2)]
+    pub axes: usize,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ImportFormat {
+    /// The public i2Nav IMU-Array raw files (ImuArray_<row>_<col>_IMU.bin).
+    I2nav,
+}
+
+#[derive(Debug, Args)]
+pub struct SolveArgs {
+    /// Format of the recorded data.
+    #[arg(long, value_enum)]
+    pub import: ImportFormat,
+    /// Directory holding the recording.
+    pub dir: PathBuf,
+    /// Plan the recording followed (default: the reference procedure).
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Latitude of the site, deg north.
+    #[arg(long, allow_hyphen_values = true)]
+    pub site_lat: f64,
+    /// Azimuth of the table's reference direction, deg from north.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub heading: f64,
+    /// Local gravity, m/s^2 (default: WGS-84 normal gravity at the latitude).
+    #[arg(long)]
+    pub gravity: Option<f64>,
+    /// Calibration file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct VerifyArgs {
+    /// The calibration file to verify.
+    pub calibration: PathBuf,
+    #[arg(long)]
+    pub sim: bool,
+    #[command(flatten)]
+    pub rig: SimRigArgs,
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long)]
+    pub quick: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    pub run_dir: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct InitArgs {
+    /// Where to write it.
+    #[arg(default_value = "station.toml")]
+    pub path: PathBuf,
+    /// Replace an existing file.
+    #[arg(long)]
+    pub force: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ExportFormat {
+    /// The i2Nav 16-line text layout.
+    I2nav,
+    /// A C header with the matrices and a CRC for firmware.
+    CHeader,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    #[arg(long, value_enum)]
+    pub format: ExportFormat,
+    pub calibration: PathBuf,
+    /// Output file (default: standard output).
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+}

@@ -1,0 +1,307 @@
+//! After the steps: cut every board's capture into windows, solve every
+//! chip, verify on the verification drive, write the calibration files and
+//! the reports. Everything here works from the run directory alone, so
+//! `station report` and `station resume` reach the same results.
+
+use crate::engine::UiEvent;
+use crate::rundir::{BoardEntry, Manifest, RunDir, accepted_records};
+use anyhow::{Context, Result, anyhow};
+use drivers::array::codec::{Decoded, FrameDecoder};
+use procedures::dataset::{self, BoardDataset, DatasetInput, SessionFrames};
+use procedures::device::{BoardIdentity, LinkCounters, SampleFrame};
+use procedures::solve::{self, ChipCalibration, SolveError};
+use procedures::timeline::{Purpose, StepRecord};
+use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
+use std::path::{Path, PathBuf};
+use tokio::sync::mpsc;
+
+/// One chip's outcome, as the UIs show it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChipResult {
+    pub index: usize,
+    pub pass: bool,
+    pub reason: Option<String>,
+    pub accel_scale_ppm: [f64; 3],
+    pub accel_misalign_mrad: [f64; 3],
+    pub gyro_scale_ppm: [f64; 3],
+    pub gyro_misalign_mrad: [f64; 3],
+    /// Post-fit residual RMS (largest axis), mg.
+    pub accel_resid_mg: f64,
+    /// Post-fit residual RMS (largest axis), deg/s.
+    pub gyro_resid_dps: f64,
+}
+
+/// One board's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BoardResult {
+    pub serial: String,
+    pub pass: bool,
+    pub failures: Vec<String>,
+    pub calibration_file: Option<String>,
+    pub report_files: Vec<String>,
+    pub chips: Vec<ChipResult>,
+    pub counters: LinkCounters,
+}
+
+/// The outcome of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunResults {
+    pub run_dir: String,
+    pub boards: Vec<BoardResult>,
+}
+
+impl RunResults {
+    pub fn all_pass(&self) -> bool {
+        !self.boards.is_empty() && self.boards.iter().all(|b| b.pass)
+    }
+}
+
+/// Decode a capture file back into frames (exactly what the live decoder saw).
+pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), LinkCounters::default())),
+        Err(e) => return Err(e).with_context(|| format!("cannot read capture '{}'", path.display())),
+    };
+    let mut dec = FrameDecoder::new();
+    dec.expect_restart();
+    let mut frames = Vec::new();
+    dec.push(&bytes, &mut |d| {
+        if let Decoded::Sample(f) = d {
+            frames.push(f);
+        }
+    });
+    Ok((frames, dec.counters()))
+}
+
+fn add(a: &mut LinkCounters, b: &LinkCounters) {
+    a.frames += b.frames;
+    a.sample_frames += b.sample_frames;
+    a.reply_frames += b.reply_frames;
+    a.crc_failures += b.crc_failures;
+    a.resyncs += b.resyncs;
+    a.lost_frames += b.lost_frames;
+    a.overflow_flags += b.overflow_flags;
+    a.link_drop_flags += b.link_drop_flags;
+    a.bytes += b.bytes;
+}
+
+/// A board's data from the run directory.
+pub struct BoardData {
+    pub entry: BoardEntry,
+    pub dataset: BoardDataset,
+    pub capture_sha256: String,
+    pub capture_files: Vec<String>,
+}
+
+/// Cut one board's captures into windows.
+pub fn board_dataset(
+    run_dir: &RunDir,
+    manifest: &Manifest,
+    records: &[StepRecord],
+    b: usize,
+) -> Result<BoardData> {
+    let entry = manifest.boards[b].clone();
+    let mut frames_by_session = Vec::new();
+    let mut counters = LinkCounters::default();
+    let mut hasher_input = Vec::new();
+    let mut files = Vec::new();
+    for s in &manifest.sessions {
+        let path = run_dir.capture_path(&entry.serial, s.session);
+        let (frames, c) = decode_capture(&path)?;
+        add(&mut counters, &c);
+        if path.exists() {
+            hasher_input.extend(std::fs::read(&path)?);
+            files.push(path.file_name().unwrap().to_string_lossy().into_owned());
+        }
+        frames_by_session.push((s.session, frames, s.sync_count_before.get(b).copied().unwrap_or(0)));
+    }
+    let sessions: Vec<SessionFrames> = frames_by_session
+        .iter()
+        .filter(|(_, f, _)| !f.is_empty())
+        .map(|(session, frames, before)| SessionFrames {
+            session: *session,
+            frames,
+            sync_count_before: *before,
+        })
+        .collect();
+    let geometry = entry.geometry()?;
+    let cfg = &manifest.config;
+    let input = DatasetInput {
+        serial: entry.serial.clone(),
+        steps: records,
+        sessions: &sessions,
+        geometry: &geometry,
+        config: entry.config.to_config(),
+        table: &cfg.turntable.geometry(),
+        site: cfg.site,
+        counters,
+    };
+    let dataset = dataset::build(&input).map_err(|e| anyhow!("board {}: {e}", entry.serial))?;
+    Ok(BoardData {
+        entry,
+        dataset,
+        capture_sha256: reports::calfile::sha256_hex(&hasher_input),
+        capture_files: files,
+    })
+}
+
+fn chip_result(c: &Result<ChipCalibration, SolveError>, v: Option<&reports::verify::ChipVerification>, index: usize) -> ChipResult {
+    let (pass, reason) = match (c, v) {
+        (Err(e), _) => (false, Some(e.to_string())),
+        (Ok(_), Some(v)) => (v.verdict.pass, v.verdict.failures.first().cloned()),
+        (Ok(_), None) => (false, Some("not verified".into())),
+    };
+    let mut r = ChipResult {
+        index,
+        pass,
+        reason,
+        accel_scale_ppm: [0.0; 3],
+        accel_misalign_mrad: [0.0; 3],
+        gyro_scale_ppm: [0.0; 3],
+        gyro_misalign_mrad: [0.0; 3],
+        accel_resid_mg: 0.0,
+        gyro_resid_dps: 0.0,
+    };
+    if let Ok(c) = c {
+        r.accel_scale_ppm = c.accel.decomposition.scale_ppm.into();
+        r.accel_misalign_mrad = c.accel.decomposition.misalignment_mrad.into();
+        r.gyro_scale_ppm = c.gyro.decomposition.scale_ppm.into();
+        r.gyro_misalign_mrad = c.gyro.decomposition.misalignment_mrad.into();
+        r.accel_resid_mg = c.accel.residual_rms.max() / 9.80665e-3;
+        r.gyro_resid_dps = c.gyro.residual_rms.max();
+    }
+    r
+}
+
+/// Solve, verify and write everything for every board of a finished run.
+/// `write_calibrations = false` only rebuilds the reports.
+pub fn finish_run(
+    run_dir: &RunDir,
+    out_dir: &Path,
+    ui: &mpsc::Sender<UiEvent>,
+    write_calibrations: bool,
+) -> Result<RunResults> {
+    let manifest = run_dir.read_manifest()?;
+    let lines = run_dir.read_timeline()?;
+    let records = accepted_records(&lines);
+    let notes: Vec<String> = lines
+        .iter()
+        .filter(|l| !l.accepted)
+        .map(|l| format!("step '{}' attempt {} repeated: {}", l.record.name, l.record.attempt, l.reason.clone().unwrap_or_default()))
+        .collect();
+    let finished_utc = crate::utc_now();
+    let mut boards = Vec::new();
+    for b in 0..manifest.boards.len() {
+        let data = board_dataset(run_dir, &manifest, &records, b)?;
+        let serial = data.entry.serial.clone();
+        let _ = ui.try_send(UiEvent::Log(format!("board {serial}: solving {} chips", data.dataset.geometry.len())));
+        let cals = solve::solve_board(&data.dataset);
+        let verification = reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);
+        let identity = BoardIdentity {
+            model: data.entry.model.clone(),
+            serial: serial.clone(),
+            firmware: data.entry.firmware.clone(),
+            chips: data.dataset.geometry.len(),
+            part: data.entry.part.clone(),
+        };
+        let meta = CalibrationMeta {
+            board: (&identity).into(),
+            station: StationSection {
+                id: manifest.station_id.clone(),
+                software_version: manifest.software_version.clone(),
+                operator: manifest.operator.clone(),
+                time_utc: finished_utc.clone(),
+            },
+            site: manifest.config.site,
+            plan: manifest.config.plan.clone(),
+            capture: CaptureSection {
+                file: data.capture_files.join(", "),
+                sha256: data.capture_sha256.clone(),
+            },
+        };
+        let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &verification)
+            .map_err(|e| anyhow!("board {serial}: {e}"))?;
+        let written = if write_calibrations {
+            Some(reports::calfile::write(out_dir, &file).map_err(|e| anyhow!("{e}"))?)
+        } else {
+            None
+        };
+        let allan = allan_for(&data.dataset, &cals);
+        let report = reports::report::RunReport {
+            calibration: file.clone(),
+            calibration_path: written.as_ref().map(|w| w.path.display().to_string()),
+            started_utc: manifest.created_utc.clone(),
+            finished_utc: finished_utc.clone(),
+            counters: data.dataset.counters,
+            verification: Some(verification.clone()),
+            allan,
+            notes: notes.clone(),
+        };
+        let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report).map_err(|e| anyhow!("{e}"))?;
+        let chips = (0..data.dataset.geometry.len())
+            .map(|i| {
+                let v = verification.chips.iter().find(|v| v.index == Some(i));
+                chip_result(&cals[i], v, i)
+            })
+            .collect();
+        boards.push(BoardResult {
+            serial,
+            pass: verification.verdict.pass,
+            failures: verification.verdict.failures.clone(),
+            calibration_file: written.map(|w| w.latest.display().to_string()),
+            report_files: vec![paths.html.display().to_string(), paths.markdown.display().to_string()],
+            chips,
+            counters: data.dataset.counters,
+        });
+    }
+    Ok(RunResults {
+        run_dir: run_dir.path.display().to_string(),
+        boards,
+    })
+}
+
+/// Allan analysis of the longest still calibration window, when long enough.
+fn allan_for(ds: &BoardDataset, cals: &[Result<ChipCalibration, SolveError>]) -> Option<reports::allan::BoardAllan> {
+    let w = ds
+        .still
+        .iter()
+        .filter(|w| w.purpose == Purpose::Accel)
+        .max_by_key(|w| w.t1_us - w.t0_us)?;
+    if ((w.t1_us - w.t0_us) as f64) * 1e-6 < reports::allan::ALLAN_MIN_RECORD_S {
+        return None;
+    }
+    let comps: Vec<_> = cals
+        .iter()
+        .map(|c| c.as_ref().ok().and_then(|c| procedures::fusion::Compensator::new(c).ok()))
+        .collect();
+    reports::allan::board_allan(w, &ds.geometry, &comps, ds.config.period_s()).ok()
+}
+
+/// `station report <run-dir>`: rebuild every board's reports.
+pub fn cmd_report(dir: &Path) -> Result<()> {
+    let run_dir = RunDir::open(dir)?;
+    let (tx, _rx) = mpsc::channel(1024);
+    let out = dir.parent().and_then(Path::parent).map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    let res = finish_run(&run_dir, &out, &tx, false)?;
+    for b in &res.boards {
+        println!("board {}: {}", b.serial, if b.pass { "PASS" } else { "FAIL" });
+        for r in &b.report_files {
+            println!("  {r}");
+        }
+    }
+    Ok(())
+}
+
+/// `station solve --import i2nav`.
+pub fn cmd_solve(args: &crate::cli::SolveArgs) -> Result<()> {
+    let _ = args;
+    anyhow::bail!("offline solving is wired in the next step")
+}
+
+/// `station verify <calibration>`.
+pub fn cmd_verify(args: &crate::cli::VerifyArgs) -> i32 {
+    let _ = args;
+    eprintln!("error: station verify is wired in the next step");
+    crate::app::EXIT_ERROR
+}

@@ -1,0 +1,82 @@
+//! `--headless`: one JSON object per line on standard output, for automation.
+
+use crate::engine::UiEvent;
+use procedures::exec::ExecEvent;
+use serde_json::{Value, json};
+use std::io::Write;
+use tokio::sync::mpsc;
+
+/// The JSON line for an event, or None for events automation does not need
+/// (live table state, health ticks).
+pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Value> {
+    Some(match ev {
+        UiEvent::Setup(s) => json!({
+            "event": "setup",
+            "run_dir": s.run_dir,
+            "table": s.table_identity,
+            "boards": s.boards.iter().map(|(port, id)| json!({
+                "port": port, "serial": id.serial, "model": id.model, "firmware": id.firmware, "chips": id.chips
+            })).collect::<Vec<_>>(),
+            "steps": s.steps.len(),
+            "nominal_s": s.steps.iter().map(|(_, d)| d).sum::<f64>(),
+        }),
+        UiEvent::Exec(ExecEvent::StepStarted { index, name, attempt }) => {
+            json!({"event": "step_started", "index": index, "name": name, "attempt": attempt})
+        }
+        UiEvent::Exec(ExecEvent::StepProgress { index, fraction, elapsed_s }) => {
+            // Every 10 % of a step is enough for a log.
+            let decile = (fraction * 10.0).floor() as i64;
+            if (*index, decile) == *last_progress {
+                return None;
+            }
+            *last_progress = (*index, decile);
+            json!({"event": "progress", "index": index, "fraction": (fraction * 1000.0).round() / 1000.0, "elapsed_s": (elapsed_s * 10.0).round() / 10.0})
+        }
+        UiEvent::Exec(ExecEvent::StepFinished { index, record }) => json!({
+            "event": "step_finished", "index": index, "name": record.name, "attempt": record.attempt,
+            "marks": record.marks.len(), "table_samples": record.samples.len()
+        }),
+        UiEvent::Exec(ExecEvent::StepRepeated { index, reason }) => {
+            json!({"event": "step_repeated", "index": index, "reason": reason})
+        }
+        UiEvent::Exec(ExecEvent::Warning(w)) | UiEvent::Warning(w) => {
+            json!({"event": "warning", "message": w})
+        }
+        UiEvent::Exec(ExecEvent::Log(l)) | UiEvent::Log(l) => json!({"event": "log", "message": l}),
+        UiEvent::Exec(ExecEvent::PlanStarted { steps }) => {
+            json!({"event": "plan_started", "steps": steps.iter().map(|(n, d)| json!({"name": n, "nominal_s": d})).collect::<Vec<_>>()})
+        }
+        UiEvent::Results(r) => json!({
+            "event": "verdict",
+            "pass": r.all_pass(),
+            "run_dir": r.run_dir,
+            "boards": r.boards.iter().map(|b| json!({
+                "serial": b.serial,
+                "pass": b.pass,
+                "failures": b.failures,
+                "calibration": b.calibration_file,
+                "report": b.report_files,
+            })).collect::<Vec<_>>(),
+        }),
+        UiEvent::Exec(ExecEvent::Table { .. }) | UiEvent::Health(_) => return None,
+    })
+}
+
+/// Print events until the channel closes.
+pub async fn print_events(mut rx: mpsc::Receiver<UiEvent>) {
+    let mut last = (usize::MAX, -1);
+    let stdout = std::io::stdout();
+    while let Some(ev) = rx.recv().await {
+        if let Some(v) = event_json(&ev, &mut last) {
+            let mut out = stdout.lock();
+            let _ = writeln!(out, "{v}");
+            let _ = out.flush();
+        }
+    }
+}
+
+/// The final error line.
+pub fn error_json(e: &anyhow::Error) -> Value {
+    let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+    json!({"event": "error", "message": chain.first().cloned().unwrap_or_default(), "causes": chain[1..].to_vec()})
+}

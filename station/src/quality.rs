@@ -1,0 +1,191 @@
+//! Per-step data checks: lost frames, motion while still, saturation and
+//! temperature drift. A step that fails one is repeated.
+
+use crate::config::QualityLimits;
+use nalgebra::{Matrix3, Vector3};
+use procedures::board::BoardGeometry;
+use procedures::device::{ArrayConfig, SampleFrame};
+use procedures::timeline::{MarkLabel, StepKind, StepRecord, SyncMap, sync_pulses};
+
+/// Frames whose board time lies in [t0, t1] (frames are in time order).
+pub fn frames_between(frames: &[SampleFrame], t0_us: f64, t1_us: f64) -> &[SampleFrame] {
+    let a = frames.partition_point(|f| (f.t_us as f64) < t0_us);
+    let b = frames.partition_point(|f| (f.t_us as f64) <= t1_us);
+    &frames[a..b.max(a)]
+}
+
+/// Frames lost (seq gaps) between consecutive frames of a slice.
+pub fn lost_in(frames: &[SampleFrame]) -> u64 {
+    frames
+        .windows(2)
+        .map(|w| w[1].seq.wrapping_sub(w[0].seq).saturating_sub(1) as u64)
+        .sum()
+}
+
+/// Fit the session's mark-to-board-clock map.
+pub fn session_sync(
+    session_records: &[StepRecord],
+    frames: &[SampleFrame],
+    sync_count_before: u32,
+) -> Option<SyncMap> {
+    let mut marks: Vec<_> = session_records
+        .iter()
+        .flat_map(|r| r.marks.iter().map(|(_, m)| *m))
+        .collect();
+    marks.sort_by_key(|m| m.no);
+    marks.dedup();
+    SyncMap::fit(&marks, &sync_pulses(frames), sync_count_before)
+}
+
+struct Checker<'a> {
+    cfg: &'a ArrayConfig,
+    c_b_c: Vec<Matrix3<f64>>,
+}
+
+impl Checker<'_> {
+    /// Mean gyro over the valid chips of a frame, board axes, deg/s.
+    fn mean_gyro(&self, f: &SampleFrame) -> Option<Vector3<f64>> {
+        let mut sum = Vector3::zeros();
+        let mut n = 0;
+        for i in 0..(f.n_chips as usize).min(self.c_b_c.len()) {
+            if f.chip_valid(i) {
+                let g = &f.chips[i].gyro;
+                let v = Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64) / self.cfg.gyro_lsb_per_dps;
+                sum += self.c_b_c[i] * v;
+                n += 1;
+            }
+        }
+        (n > 0).then(|| sum / n as f64)
+    }
+
+    fn mean_temp(&self, f: &SampleFrame) -> Option<f64> {
+        let v: Vec<f64> = (0..f.n_chips as usize)
+            .filter(|i| f.chip_valid(*i))
+            .map(|i| f.chips[i].temp as f64 / self.cfg.temp_lsb_per_c + self.cfg.temp_offset_c)
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// Largest 1 s-block deviation of the gyro from its interval mean.
+    fn motion_dps(&self, frames: &[SampleFrame]) -> f64 {
+        let per_block = self.cfg.rate_hz.max(1) as usize;
+        let means: Vec<Vector3<f64>> = frames
+            .chunks(per_block)
+            .filter(|c| c.len() * 2 >= per_block)
+            .filter_map(|c| {
+                let v: Vec<_> = c.iter().filter_map(|f| self.mean_gyro(f)).collect();
+                (!v.is_empty()).then(|| v.iter().sum::<Vector3<f64>>() / v.len() as f64)
+            })
+            .collect();
+        if means.is_empty() {
+            return 0.0;
+        }
+        let m = means.iter().sum::<Vector3<f64>>() / means.len() as f64;
+        means.iter().map(|b| (b - m).norm()).fold(0.0, f64::max)
+    }
+}
+
+/// Check one board's data for one step. `Err` carries the reason to repeat.
+pub fn check_step(
+    record: &StepRecord,
+    sync: Option<&SyncMap>,
+    frames: &[SampleFrame],
+    cfg: &ArrayConfig,
+    geometry: &BoardGeometry,
+    q: &QualityLimits,
+    serial: &str,
+) -> Result<(), String> {
+    let Some(sync) = sync else {
+        return Err(format!(
+            "board {serial} saw none of the table's MARK pulses: check the SYNC cable between the table's SYNC OUT and the board's SYNC IN"
+        ));
+    };
+    if sync.worst_residual_us > 2000.0 {
+        return Err(format!(
+            "board {serial}: MARK pulses do not line up with the board clock (worst {:.0} us)",
+            sync.worst_residual_us
+        ));
+    }
+    let at = |l: MarkLabel| record.mark(l).map(|m| sync.board_us(m.t_ms as f64));
+    let (Some(t0), Some(t1)) = (at(MarkLabel::StepStart), at(MarkLabel::StepEnd)) else {
+        return Ok(());
+    };
+    let checker = Checker {
+        cfg,
+        c_b_c: geometry.chips.iter().map(|c| c.axes.chip_to_board()).collect(),
+    };
+    let window = frames_between(frames, t0, t1);
+    let expected = ((t1 - t0) * 1e-6 * cfg.rate_hz as f64).round() as u64;
+    let got = window.len() as u64;
+    let name = &record.name;
+    // Saturation of any valid chip.
+    let n_chips = geometry.chips.len().min(16);
+    for i in 0..n_chips {
+        let sat = window
+            .iter()
+            .filter(|f| f.chip_valid(i) && f.chips[i].saturated())
+            .count();
+        if sat > 0 {
+            return Err(format!(
+                "board {serial} chip {i} saturated during '{name}' ({sat} samples at the int16 rails)"
+            ));
+        }
+    }
+    // Temperature drift.
+    let per = cfg.rate_hz as usize;
+    if window.len() > 2 * per {
+        let first = window[..per].iter().filter_map(|f| checker.mean_temp(f)).sum::<f64>() / per as f64;
+        let last = window[window.len() - per..]
+            .iter()
+            .filter_map(|f| checker.mean_temp(f))
+            .sum::<f64>()
+            / per as f64;
+        if (last - first).abs() > q.max_temp_drift_c {
+            return Err(format!(
+                "board {serial}: temperature drifted {:.1} degC during '{name}' (limit {:.1})",
+                last - first,
+                q.max_temp_drift_c
+            ));
+        }
+    }
+    match &record.kind {
+        StepKind::Still { .. } => {
+            let lost = expected.saturating_sub(got).max(lost_in(window));
+            if expected > 0 && lost as f64 > q.max_lost_fraction_still * expected as f64 {
+                return Err(format!(
+                    "board {serial}: {lost} of {expected} frames lost during '{name}'"
+                ));
+            }
+            let m = checker.motion_dps(window);
+            if m > q.still_motion_dps {
+                return Err(format!(
+                    "board {serial}: motion during the still period of '{name}' (gyro excursion {m:.3} deg/s, limit {})",
+                    q.still_motion_dps
+                ));
+            }
+        }
+        StepKind::Rotation { .. } => {
+            let lost = expected.saturating_sub(got).max(lost_in(window));
+            if lost > q.max_lost_rotation {
+                return Err(format!(
+                    "board {serial}: {lost} frames lost during '{name}' (a rotation needs every frame for its angle)"
+                ));
+            }
+            for (a, b, part) in [
+                (Some(t0), at(MarkLabel::MotionStart), "before"),
+                (at(MarkLabel::MotionEnd), Some(t1), "after"),
+            ] {
+                if let (Some(a), Some(b)) = (a, b) {
+                    let m = checker.motion_dps(frames_between(frames, a + 0.5e6, b));
+                    if m > q.still_motion_dps {
+                        return Err(format!(
+                            "board {serial}: the table was not at rest {part} the rotation of '{name}' (gyro excursion {m:.3} deg/s)"
+                        ));
+                    }
+                }
+            }
+        }
+        StepKind::Operator { .. } => {}
+    }
+    Ok(())
+}

@@ -1,0 +1,421 @@
+//! Devices: real serial ports from the configuration, or the simulated rig
+//! (the drivers' RTC-3 and board simulators) in-process or on
+//! pseudo-terminals.
+//!
+//! Fault specs (`--fault`, repeatable; boards numbered from 1, times in
+//! seconds since the rig powered up):
+//!
+//! | spec | effect |
+//! |---|---|
+//! | `ber=R` | every board link: byte error rate R (half garbage bytes, half bit flips) |
+//! | `drop=B@T:N` | board B drops N consecutive frames at T |
+//! | `dead-chip=B:C` | chip C of board B stops answering |
+//! | `saturate=B:C` | chip C of board B has a 20x gyro gain (saturates above ~100 deg/s) |
+//! | `unplug=B@T` | board B's link hangs up at T |
+//! | `array-refuse=B:KEYWORD` | board B refuses a command |
+//! | `serial=B:TEXT` | board B reports serial TEXT |
+//! | `mount=upside-down` / `mount=on-side` | board 1 sits on the fixture upside down / on its side |
+//! | `refuse=KEYWORD[xN]` | the table refuses a command (ERR 7 FAULT_LATCHED style refusal, N times) |
+//! | `no-reply=KEYWORD[xN]` | the table never answers a command |
+//! | `late-reply=KEYWORD:MS[xN]` | the table answers a command MS ms late |
+//! | `table-fault@T` | a DRIVE_FAULT latches on axis 1 at T |
+//! | `table-fault-after=DEG` | a DRIVE_FAULT latches on axis 1 once it has turned DEG degrees |
+//! | `estop@T` | the e-stop chain opens at T |
+//! | `table-unplug@T` | the table's link hangs up at T |
+
+use crate::cli::SimRigArgs;
+use crate::config::{BoardPort, StationConfig};
+use crate::engine::Devices;
+use crate::rundir::SimSpec;
+use anyhow::{Context, Result, anyhow, bail};
+use drivers::array::client::ArrayClient;
+use drivers::array::sim::{DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle};
+use drivers::sim::SyncLine;
+use drivers::turntable::client::{ClientOptions, Rtc3Client};
+use drivers::turntable::controller::{CommandKnob, FaultPlan, FaultWhen, SimConfig, fault_bit};
+use drivers::turntable::sim::{SimHandle, SimTable};
+use nalgebra::Rotation3;
+use std::time::Duration;
+
+/// Board seed of board `i` (0-based) of a rig seeded `seed`.
+pub fn board_seed(seed: u64, i: usize) -> u64 {
+    seed.wrapping_mul(1000).wrapping_add(i as u64 + 1)
+}
+
+/// Point the configuration at the simulated rig's ports.
+pub fn sim_config_spec(cfg: &mut StationConfig, spec: &SimSpec) -> Result<()> {
+    if !(1..=4).contains(&spec.boards) {
+        bail!("--boards {}: the table carries 1 to 4 boards", spec.boards);
+    }
+    cfg.turntable.port = "sim:turntable".into();
+    cfg.boards = (0..spec.boards)
+        .map(|i| BoardPort {
+            port: format!("sim:array{}", i + 1),
+            serial: None,
+        })
+        .collect();
+    for f in &spec.faults {
+        parse_fault(f)?;
+    }
+    Ok(())
+}
+
+pub fn sim_config(cfg: &mut StationConfig, args: &SimRigArgs) -> Result<()> {
+    sim_config_spec(
+        cfg,
+        &SimSpec {
+            seed: args.seed,
+            boards: args.boards,
+            faults: args.faults.clone(),
+        },
+    )
+}
+
+/// A parsed fault spec.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Fault {
+    Ber(f64),
+    Drop { board: usize, at_s: f64, frames: u32 },
+    DeadChip { board: usize, chip: usize },
+    Saturate { board: usize, chip: usize },
+    Unplug { board: usize, at_s: f64 },
+    ArrayRefuse { board: usize, keyword: String },
+    Serial { board: usize, serial: String },
+    Mount(Rotation3<f64>),
+    Refuse { keyword: String, times: Option<u32> },
+    NoReply { keyword: String, times: Option<u32> },
+    LateReply { keyword: String, ms: u64, times: Option<u32> },
+    TableFaultAt(f64),
+    TableFaultAfter(f64),
+    EStop(f64),
+    TableUnplug(f64),
+}
+
+fn num<T: std::str::FromStr>(s: &str, spec: &str, what: &str) -> Result<T> {
+    s.trim()
+        .parse()
+        .map_err(|_| anyhow!("fault '{spec}': '{s}' is not a valid {what}"))
+}
+
+fn board_of(s: &str, spec: &str) -> Result<usize> {
+    let b: usize = num(s, spec, "board number")?;
+    if !(1..=4).contains(&b) {
+        bail!("fault '{spec}': board {b} is outside 1..4");
+    }
+    Ok(b - 1)
+}
+
+fn keyword_times(s: &str, spec: &str) -> Result<(String, Option<u32>)> {
+    match s.rsplit_once('x') {
+        Some((k, n)) if !k.is_empty() && n.chars().all(|c| c.is_ascii_digit()) && !n.is_empty() => {
+            Ok((k.to_ascii_uppercase(), Some(num(n, spec, "count")?)))
+        }
+        _ => Ok((s.to_ascii_uppercase(), None)),
+    }
+}
+
+/// Parse one `--fault` spec.
+pub fn parse_fault(spec: &str) -> Result<Fault> {
+    let bad = || anyhow!("fault '{spec}' is not understood (see `station run --help` and the README's fault table)");
+    if let Some(t) = spec.strip_prefix("table-fault@") {
+        return Ok(Fault::TableFaultAt(num(t, spec, "time in s")?));
+    }
+    if let Some(t) = spec.strip_prefix("estop@") {
+        return Ok(Fault::EStop(num(t, spec, "time in s")?));
+    }
+    if let Some(t) = spec.strip_prefix("table-unplug@") {
+        return Ok(Fault::TableUnplug(num(t, spec, "time in s")?));
+    }
+    let (key, val) = spec.split_once('=').ok_or_else(bad)?;
+    Ok(match key {
+        "ber" => {
+            let r: f64 = num(val, spec, "rate")?;
+            if !(0.0..0.1).contains(&r) {
+                bail!("fault '{spec}': a byte error rate must be in 0..0.1");
+            }
+            Fault::Ber(r)
+        }
+        "drop" => {
+            let (b, rest) = val.split_once('@').ok_or_else(bad)?;
+            let (t, n) = rest.split_once(':').ok_or_else(bad)?;
+            Fault::Drop {
+                board: board_of(b, spec)?,
+                at_s: num(t, spec, "time in s")?,
+                frames: num(n, spec, "frame count")?,
+            }
+        }
+        "dead-chip" | "saturate" => {
+            let (b, c) = val.split_once(':').ok_or_else(bad)?;
+            let board = board_of(b, spec)?;
+            let chip: usize = num(c, spec, "chip index")?;
+            if chip >= 16 {
+                bail!("fault '{spec}': chip {chip} is outside 0..15");
+            }
+            if key == "dead-chip" {
+                Fault::DeadChip { board, chip }
+            } else {
+                Fault::Saturate { board, chip }
+            }
+        }
+        "unplug" => {
+            let (b, t) = val.split_once('@').ok_or_else(bad)?;
+            Fault::Unplug {
+                board: board_of(b, spec)?,
+                at_s: num(t, spec, "time in s")?,
+            }
+        }
+        "array-refuse" => {
+            let (b, k) = val.split_once(':').ok_or_else(bad)?;
+            Fault::ArrayRefuse {
+                board: board_of(b, spec)?,
+                keyword: k.to_ascii_uppercase(),
+            }
+        }
+        "serial" => match val.split_once(':') {
+            Some((b, s)) if b.chars().all(|c| c.is_ascii_digit()) => Fault::Serial {
+                board: board_of(b, spec)?,
+                serial: s.to_string(),
+            },
+            _ => Fault::Serial {
+                board: 0,
+                serial: val.to_string(),
+            },
+        },
+        "mount" => Fault::Mount(match val {
+            "upside-down" => Rotation3::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            "on-side" => Rotation3::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 0.0),
+            _ => return Err(bad()),
+        }),
+        "refuse" => {
+            let (keyword, times) = keyword_times(val, spec)?;
+            Fault::Refuse { keyword, times }
+        }
+        "no-reply" => {
+            let (keyword, times) = keyword_times(val, spec)?;
+            Fault::NoReply { keyword, times }
+        }
+        "late-reply" => {
+            let (k, rest) = val.split_once(':').ok_or_else(bad)?;
+            let (ms, times) = keyword_times(rest, spec)?;
+            Fault::LateReply {
+                keyword: k.to_ascii_uppercase(),
+                ms: num(&ms, spec, "delay in ms")?,
+                times,
+            }
+        }
+        "table-fault-after" => Fault::TableFaultAfter(num(val, spec, "angle in deg")?),
+        _ => return Err(bad()),
+    })
+}
+
+fn knob(keyword: &str, times: Option<u32>) -> CommandKnob {
+    match times {
+        Some(n) => CommandKnob::times(keyword, n),
+        None => CommandKnob::always(keyword),
+    }
+}
+
+/// The simulated rig: a table and its boards, wired in-process.
+pub struct SimRig {
+    pub table: SimHandle,
+    pub boards: Vec<SimBoardHandle>,
+    pub board_serials: Vec<String>,
+    devices: Devices,
+}
+
+/// The simulators of a rig, before they are connected to anything.
+pub struct SimParts {
+    pub table: SimTable,
+    pub boards: Vec<SimBoard>,
+    pub sync: SyncLine,
+}
+
+/// Build the simulators for a spec and configuration.
+pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
+    let faults = spec.faults.iter().map(|f| parse_fault(f)).collect::<Result<Vec<_>>>()?;
+    let mut tcfg = SimConfig::rtc3(cfg.turntable.axes.len());
+    for f in &faults {
+        match f {
+            Fault::Refuse { keyword, times } => tcfg.faults.refuse.push((knob(keyword, *times), 5)),
+            Fault::NoReply { keyword, times } => tcfg.faults.drop_reply.push(knob(keyword, *times)),
+            Fault::LateReply { keyword, ms, times } => {
+                tcfg.faults.delay_reply.push((knob(keyword, *times), *ms))
+            }
+            Fault::TableFaultAt(t) => tcfg.faults.faults.push(FaultPlan {
+                axis: 1,
+                bit: fault_bit::DRIVE_FAULT,
+                when: FaultWhen::AtMs((t * 1000.0) as u64),
+            }),
+            Fault::TableFaultAfter(deg) => tcfg.faults.faults.push(FaultPlan {
+                axis: 1,
+                bit: fault_bit::DRIVE_FAULT,
+                when: FaultWhen::AfterDeg(*deg),
+            }),
+            Fault::EStop(t) => tcfg.faults.estop_at_ms.push(((t * 1000.0) as u64, true)),
+            Fault::TableUnplug(t) => tcfg.faults.hang_up_at_ms = Some((t * 1000.0) as u64),
+            _ => {}
+        }
+    }
+    let sync = SyncLine::new();
+    let table = SimTable::with_sync(tcfg, sync.clone());
+    let mut boards = Vec::new();
+    for i in 0..spec.boards {
+        let mut bc = SimBoardConfig::new(board_seed(spec.seed, i));
+        bc.table = cfg.turntable.geometry();
+        bc.site = cfg.site;
+        for f in &faults {
+            match f {
+                Fault::Ber(r) => {
+                    bc.faults.garbage_byte_rate = r / 2.0;
+                    bc.faults.bit_flip_rate = r / 2.0;
+                }
+                Fault::Drop { board, at_s, frames } if *board == i => bc.faults.drop_bursts.push(DropBurst {
+                    at: Duration::from_secs_f64(*at_s),
+                    frames: *frames,
+                }),
+                Fault::DeadChip { board, chip } if *board == i => bc.faults.dead_chip = Some(*chip),
+                Fault::Saturate { board, chip } if *board == i => {
+                    bc.faults.saturating_chip = Some(SaturatingChip {
+                        chip: *chip,
+                        gyro_gain: 20.0,
+                    })
+                }
+                Fault::Unplug { board, at_s } if *board == i => {
+                    bc.faults.hang_up_at = Some(Duration::from_secs_f64(*at_s))
+                }
+                Fault::ArrayRefuse { board, keyword } if *board == i => {
+                    bc.faults.refuse = Some(RefuseCommand {
+                        keyword: keyword.clone(),
+                        code: 1,
+                        mnemonic: "UNKNOWN_CMD".into(),
+                    })
+                }
+                Fault::Serial { board, serial } if *board == i => bc.serial = serial.clone(),
+                Fault::Mount(r) if i == 0 => bc.table.fixture = bc.table.fixture * r,
+                _ => {}
+            }
+        }
+        boards.push(SimBoard::new(bc));
+    }
+    Ok(SimParts { table, boards, sync })
+}
+
+impl SimRig {
+    /// Build and start the rig in the current tokio runtime.
+    pub fn new(spec: &SimSpec, cfg: &StationConfig) -> Result<SimRig> {
+        let parts = sim_parts(spec, cfg)?;
+        let table_handle = parts.table.handle();
+        let motion = parts.table.motion();
+        let (host, dev) = tokio::io::duplex(1 << 16);
+        parts.table.spawn(dev);
+        let table = Rtc3Client::new(
+            "sim:turntable".into(),
+            host,
+            ClientOptions {
+                watchdog_ms: cfg.turntable.watchdog_ms,
+                ..ClientOptions::default()
+            },
+        );
+        let mut clients: Vec<Box<dyn procedures::device::ArraySource>> = Vec::new();
+        let mut handles = Vec::new();
+        let mut serials = Vec::new();
+        for (i, board) in parts.boards.into_iter().enumerate() {
+            let h = board.handle();
+            serials.push(board.config().serial.clone());
+            let (host, dev) = tokio::io::duplex(1 << 20);
+            let motion = motion.clone();
+            let sync = parts.sync.clone();
+            tokio::spawn(async move {
+                let _ = board.serve(dev, motion, sync).await;
+            });
+            clients.push(Box::new(ArrayClient::new(format!("sim:array{}", i + 1), host)));
+            handles.push(h);
+        }
+        Ok(SimRig {
+            table: table_handle,
+            boards: handles,
+            board_serials: serials,
+            devices: Devices {
+                table: Box::new(table),
+                boards: clients,
+            },
+        })
+    }
+
+    pub fn into_devices(self) -> Devices {
+        self.devices
+    }
+}
+
+/// The simulated rig's devices (in-process).
+pub fn build(spec: &SimSpec, cfg: &StationConfig) -> Result<Devices> {
+    Ok(SimRig::new(spec, cfg)?.into_devices())
+}
+
+/// Real devices on the configured serial ports.
+pub fn open_real(cfg: &StationConfig) -> Result<Devices> {
+    let t = &cfg.turntable;
+    let link = drivers::transport::open_serial(&t.port, t.baud)
+        .map_err(|e| anyhow!("{e}").context(format!("hint: {}", e.hint())))
+        .with_context(|| format!("opening the turntable port '{}' (turntable.port)", t.port))?;
+    let table = Rtc3Client::new(
+        t.port.clone(),
+        link,
+        ClientOptions {
+            watchdog_ms: t.watchdog_ms,
+            ..ClientOptions::default()
+        },
+    );
+    let mut boards: Vec<Box<dyn procedures::device::ArraySource>> = Vec::new();
+    for (i, b) in cfg.boards.iter().enumerate() {
+        let link = drivers::transport::open_serial(&b.port, 921_600)
+            .map_err(|e| anyhow!("{e}").context(format!("hint: {}", e.hint())))
+            .with_context(|| format!("opening board[{i}].port '{}'", b.port))?;
+        boards.push(Box::new(ArrayClient::new(b.port.clone(), link)));
+    }
+    Ok(Devices {
+        table: Box::new(table),
+        boards,
+    })
+}
+
+/// `station sim`: serve the rig on pseudo-terminals in real time until stopped.
+pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
+    let mut cfg = StationConfig::builtin();
+    cfg.turntable.axes = procedures::kinematics::TableGeometry::rtc3(args.axes.clamp(1, 3)).chain;
+    let spec = SimSpec {
+        seed: args.rig.seed,
+        boards: args.rig.boards,
+        faults: args.rig.faults.clone(),
+    };
+    sim_config_spec(&mut cfg, &spec)?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let parts = sim_parts(&spec, &cfg)?;
+        let motion = parts.table.motion();
+        let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
+        println!("turntable {path}");
+        let table = parts.table;
+        let mut tasks = Vec::new();
+        tasks.push(tokio::spawn(async move {
+            let _ = table.serve(stream).await;
+        }));
+        for (i, board) in parts.boards.into_iter().enumerate() {
+            let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
+            println!("array {} {path}", i + 1);
+            let motion = motion.clone();
+            let sync = parts.sync.clone();
+            tasks.push(tokio::spawn(async move {
+                let _ = board.serve(stream, motion, sync).await;
+            }));
+        }
+        use std::io::Write;
+        let _ = std::io::stdout().flush();
+        eprintln!("station sim: serving until Ctrl-C");
+        tokio::signal::ctrl_c().await.ok();
+        Ok(())
+    })
+}

@@ -1,0 +1,168 @@
+//! `station run` and `station resume`: the whole calibration of the boards on
+//! the table, from handshake to verdict.
+
+use crate::config::StationConfig;
+use crate::engine::{self, Devices, SetupInfo, StopControl, UiEvent};
+use crate::finish::{self, RunResults};
+use crate::rundir::{RunDir, SimSpec};
+use anyhow::{Context, Result, bail};
+use std::path::PathBuf;
+use tokio::sync::{mpsc, oneshot};
+
+/// How the operator's go-ahead arrives.
+pub enum Confirm {
+    /// Headless or `--yes`: go at once.
+    Auto,
+    /// The terminal UI sends `true` on confirm, `false` on quit.
+    Ask(oneshot::Receiver<bool>),
+}
+
+impl Confirm {
+    async fn wait(self) -> bool {
+        match self {
+            Confirm::Auto => true,
+            Confirm::Ask(rx) => rx.await.unwrap_or(false),
+        }
+    }
+}
+
+/// What a run needs besides the devices.
+pub struct RunRequest {
+    pub cfg: StationConfig,
+    pub out_dir: PathBuf,
+    pub sim: Option<SimSpec>,
+    /// Resume this run directory instead of starting a new one.
+    pub resume: Option<RunDir>,
+}
+
+/// Run (or resume) a calibration. The table is stopped and disarmed on every
+/// way out; the run directory stays consistent.
+pub async fn run(
+    req: RunRequest,
+    devices: Devices,
+    ui: mpsc::Sender<UiEvent>,
+    stop: StopControl,
+    confirm: Confirm,
+) -> Result<RunResults> {
+    let cfg = &req.cfg;
+    let (mut table, info, mut links) = engine::connect(devices, cfg).await?;
+    *stop.abort_switch.lock().expect("abort switch") = Some(table.abort_switch());
+    let geometry = cfg.turntable.geometry();
+    let steps = engine::resolve_plan(cfg, &info, &links)?;
+    let (run_dir, mut manifest, lines) = match &req.resume {
+        Some(dir) => {
+            let manifest = dir.read_manifest()?;
+            if manifest.boards.len() != links.len()
+                || manifest
+                    .boards
+                    .iter()
+                    .zip(&links)
+                    .any(|(m, l)| m.serial != l.identity.serial)
+            {
+                let want: Vec<_> = manifest.boards.iter().map(|b| b.serial.as_str()).collect();
+                let have: Vec<_> = links.iter().map(|l| l.identity.serial.as_str()).collect();
+                bail!(
+                    "resume needs the same boards: the run has {want:?}, the table carries {have:?}"
+                );
+            }
+            let lines = dir.read_timeline()?;
+            (dir.clone(), manifest, lines)
+        }
+        None => {
+            let dir = RunDir::create(&req.out_dir, &crate::utc_stamp())?;
+            let manifest = engine::new_manifest(cfg, &info, &links, req.sim.clone());
+            dir.write_manifest(&manifest)?;
+            (dir, manifest, Vec::new())
+        }
+    };
+    let start = engine::resume_point(&steps, &lines);
+    let warnings = engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
+    for w in &warnings {
+        let _ = ui.send(UiEvent::Warning(w.clone())).await;
+    }
+    let _ = ui
+        .send(UiEvent::Setup(SetupInfo {
+            run_dir: run_dir.path.display().to_string(),
+            table_identity: info.identity.clone(),
+            boards: links
+                .iter()
+                .map(|l| (l.source.port().to_string(), l.identity.clone()))
+                .collect(),
+            steps: steps.iter().map(|s| (s.name.clone(), s.nominal_s())).collect(),
+            warnings: warnings.clone(),
+        }))
+        .await;
+    if start > 0 {
+        let _ = ui
+            .send(UiEvent::Log(format!(
+                "resuming at step {} of {}: {}",
+                start + 1,
+                steps.len(),
+                steps.get(start).map(|s| s.name.as_str()).unwrap_or("(verdict only)")
+            )))
+            .await;
+    }
+    if !confirm.wait().await {
+        bail!("the operator declined the set-up; nothing moved");
+    }
+    let session = manifest.sessions.iter().map(|s| s.session).max().unwrap_or(0) + 1;
+    let boards = engine::start_captures(links, &run_dir, session, &stop).await?;
+    manifest.sessions.push(engine::session_entry(session, &boards));
+    run_dir.write_manifest(&manifest)?;
+    let axes = geometry.axis_count();
+    let split = engine::first_verify_step(&steps);
+    let mut outcome: Result<()> = Ok(());
+    if start < split {
+        outcome = engine::execute(
+            table.as_mut(),
+            axes,
+            &steps[..split],
+            start,
+            session,
+            &boards,
+            &run_dir,
+            cfg,
+            &ui,
+            &stop,
+            Vec::new(),
+        )
+        .await;
+    }
+    if outcome.is_ok() && start.max(split) < steps.len() {
+        let session_records: Vec<_> = crate::rundir::accepted_records(&run_dir.read_timeline()?)
+            .into_iter()
+            .filter(|r| r.session == session)
+            .collect();
+        outcome = engine::execute(
+            table.as_mut(),
+            axes,
+            &steps,
+            start.max(split),
+            session,
+            &boards,
+            &run_dir,
+            cfg,
+            &ui,
+            &stop,
+            session_records,
+        )
+        .await;
+    }
+    // Boards stop streaming whatever happened; their files are complete.
+    for b in boards {
+        let _ = b.capture.stop().await;
+    }
+    outcome.with_context(|| {
+        format!(
+            "run directory {} is consistent; continue with `station resume {}`",
+            run_dir.path.display(),
+            run_dir.path.display()
+        )
+    })?;
+    let results = finish::finish_run(&run_dir, &req.out_dir, &ui, true)
+        .with_context(|| format!("finishing the run in {}", run_dir.path.display()))?;
+    let mut manifest = run_dir.read_manifest()?;
+    manifest.finished = true;
+    run_dir.write_manifest(&manifest)?;
+    Ok(results)
+}

@@ -1,0 +1,286 @@
+//! Wiring of the terminal UI to the run engine: engine events become UI
+//! actions, UI commands (confirm, abort, quit) reach the engine at once.
+
+use crate::engine::{Devices, SetupInfo, StopControl, UiEvent};
+use crate::finish::RunResults;
+use crate::run::{self, Confirm, RunRequest};
+use crate::tui::app::{Action, App, Command};
+use crate::tui::model::{BoardHealth, BoardResultView, ChipHealth, ChipResultView, FailureView, ResultsView, SetupView};
+use procedures::exec::ExecEvent;
+use std::io::IsTerminal;
+use tokio::sync::{mpsc, oneshot};
+
+/// The set-up screen's content.
+pub fn setup_view(s: &SetupInfo, req: &RunRequest) -> SetupView {
+    let cfg = &req.cfg;
+    let site = &cfg.site;
+    let mut plan = Vec::new();
+    for (prefix, label) in [("accel", "six-position"), ("rate", "rate"), ("verify", "verification")] {
+        let steps: Vec<_> = s.steps.iter().filter(|(n, _)| n.starts_with(prefix)).collect();
+        if !steps.is_empty() {
+            let total: f64 = steps.iter().map(|(_, d)| d).sum();
+            plan.push(format!("{label}: {} steps, {:.1} min", steps.len(), total / 60.0));
+        }
+    }
+    let r = &cfg.plan.rate;
+    plan.push(format!(
+        "rotations {:?} deg about {} at {} deg/s, {} deg/s^2",
+        r.angles_deg,
+        r.axes.iter().map(|a| a.to_string()).collect::<Vec<_>>().join(" "),
+        r.rate_dps,
+        r.acc_dps2
+    ));
+    SetupView {
+        operator: if cfg.operator.is_empty() { "(not set: --operator)".into() } else { cfg.operator.clone() },
+        station_id: cfg.station_id.clone(),
+        boards: s
+            .boards
+            .iter()
+            .map(|(port, id)| (port.clone(), id.serial.clone(), format!("{} / fw {}", id.model, id.firmware), id.chips))
+            .collect(),
+        site: format!(
+            "{:.4} deg N, {:.0} m, g = {:.6} m/s^2",
+            site.latitude_deg,
+            site.height_m,
+            site.gravity_mps2()
+        ),
+        table: format!("{} ({} axes)", s.table_identity, cfg.turntable.axes.len()),
+        plan_summary: plan,
+        total_duration_s: s.steps.iter().map(|(_, d)| d).sum(),
+        out_dir: s.run_dir.clone(),
+        warnings: s.warnings.clone(),
+    }
+}
+
+pub fn results_view(r: &RunResults) -> ResultsView {
+    ResultsView {
+        boards: r
+            .boards
+            .iter()
+            .map(|b| BoardResultView {
+                serial: b.serial.clone(),
+                pass: b.pass,
+                failures: b.failures.clone(),
+                files: b.calibration_file.iter().cloned().chain(b.report_files.iter().cloned()).collect(),
+                chips: b
+                    .chips
+                    .iter()
+                    .map(|c| ChipResultView {
+                        index: c.index,
+                        pass: c.pass,
+                        reason: c.reason.clone(),
+                        accel_scale_ppm: c.accel_scale_ppm,
+                        accel_misalign_mrad: c.accel_misalign_mrad,
+                        gyro_scale_ppm: c.gyro_scale_ppm,
+                        gyro_misalign_mrad: c.gyro_misalign_mrad,
+                        accel_resid_mg: c.accel_resid_mg,
+                        gyro_resid_dps: c.gyro_resid_dps,
+                    })
+                    .collect(),
+            })
+            .collect(),
+        report_paths: vec![r.run_dir.clone()],
+    }
+}
+
+fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
+    Some(match ev {
+        UiEvent::Exec(e) => Action::Exec(e),
+        UiEvent::Warning(w) => Action::Exec(ExecEvent::Warning(w)),
+        UiEvent::Log(l) => Action::Exec(ExecEvent::Log(l)),
+        UiEvent::Health(hs) => {
+            // The UI takes one board per action; send the first, the others
+            // follow through `health_actions`.
+            let h = hs.into_iter().next()?;
+            Action::Health(health_view(&h, rate_hz))
+        }
+        UiEvent::Results(r) => Action::Results(results_view(&r)),
+        UiEvent::Setup(_) => return None,
+    })
+}
+
+fn health_view(h: &crate::engine::BoardHealth, rate_hz: f64) -> BoardHealth {
+    BoardHealth {
+        board: h.board,
+        serial: h.serial.clone(),
+        chips: h
+            .chips
+            .iter()
+            .map(|(valid, invalid, sat, temp)| {
+                let total = (valid + invalid).max(1) as f64;
+                ChipHealth {
+                    frame_rate_hz: rate_hz * *valid as f64 / total,
+                    lost: *invalid + h.counters.lost_frames,
+                    saturated: *sat,
+                    temp_c: *temp,
+                    ok: *valid > 0 && (*invalid as f64) < 0.01 * total && *sat == 0,
+                }
+            })
+            .collect(),
+        counters: h.counters,
+    }
+}
+
+/// Run with the terminal UI. Without a terminal, runs headless instead.
+pub async fn run_with_tui(
+    req: RunRequest,
+    devices: Devices,
+    ui_tx: mpsc::Sender<UiEvent>,
+    mut ui_rx: mpsc::Receiver<UiEvent>,
+    stop: StopControl,
+    yes: bool,
+) -> i32 {
+    use crate::app::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS};
+    if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
+        eprintln!("station: no terminal: running headless (JSON lines on standard output)");
+        let printer = tokio::spawn(crate::headless::print_events(ui_rx));
+        let r = run::run(req, devices, ui_tx.clone(), stop, Confirm::Auto).await;
+        let code = match &r {
+            Ok(res) => {
+                let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
+                if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
+            }
+            Err(_) => EXIT_ERROR,
+        };
+        drop(ui_tx);
+        let _ = printer.await;
+        if let Err(e) = r {
+            crate::app::print_error(&e);
+        }
+        return code;
+    }
+    let rate_hz = req.cfg.array.rate_hz as f64;
+    let (confirm_tx, confirm_rx) = oneshot::channel();
+    let confirm = if yes { Confirm::Auto } else { Confirm::Ask(confirm_rx) };
+    let setup_req = RunRequest {
+        cfg: req.cfg.clone(),
+        out_dir: req.out_dir.clone(),
+        sim: None,
+        resume: None,
+    };
+    let engine_ui = ui_tx.clone();
+    let engine_stop = stop.clone();
+    let mut engine = tokio::spawn(async move { run::run(req, devices, engine_ui, engine_stop, confirm).await });
+    drop(ui_tx);
+    // Connect and check before showing anything: errors here print plainly.
+    let mut early = Vec::new();
+    let setup = loop {
+        tokio::select! {
+            ev = ui_rx.recv() => match ev {
+                Some(UiEvent::Setup(s)) => break s,
+                Some(other) => early.push(other),
+                None => {}
+            },
+            r = &mut engine => {
+                let code = match r {
+                    Ok(Ok(res)) => if res.all_pass() { EXIT_PASS } else { EXIT_FAIL },
+                    Ok(Err(e)) => { crate::app::print_error(&e); EXIT_ERROR }
+                    Err(e) => { eprintln!("error: the run engine crashed: {e}"); EXIT_ERROR }
+                };
+                return code;
+            }
+        }
+    };
+    let mut app = App::new(setup_view(&setup, &setup_req));
+    let run_dir = setup.run_dir.clone();
+    let (act_tx, act_rx) = mpsc::channel::<Action>(1024);
+    for ev in early {
+        if let Some(a) = to_action(ev, rate_hz) {
+            let _ = act_tx.send(a).await;
+        }
+    }
+    // Engine events and, at the end, the engine's outcome.
+    let fwd_tx = act_tx.clone();
+    let outcome = tokio::spawn(async move {
+        let mut result = None;
+        loop {
+            tokio::select! {
+                ev = ui_rx.recv() => match ev {
+                    Some(UiEvent::Health(hs)) => {
+                        for h in hs {
+                            let _ = fwd_tx.send(Action::Health(health_view(&h, rate_hz))).await;
+                        }
+                    }
+                    Some(ev) => if let Some(a) = to_action(ev, rate_hz) { let _ = fwd_tx.send(a).await; },
+                    None => if result.is_some() { break },
+                },
+                r = &mut engine, if result.is_none() => {
+                    let r = r.unwrap_or_else(|e| Err(anyhow::anyhow!("the run engine crashed: {e}")));
+                    let action = match &r {
+                        Ok(res) => Action::Results(results_view(res)),
+                        Err(e) => {
+                            let causes: Vec<String> = e.chain().map(|c| c.to_string()).collect();
+                            Action::Failed(FailureView::new(causes, true).with_run_dir(run_dir.clone()))
+                        }
+                    };
+                    let _ = fwd_tx.send(action).await;
+                    result = Some(r);
+                }
+            }
+        }
+        result.expect("engine finished")
+    });
+    drop(act_tx);
+    // UI commands reach the engine at once.
+    let (cmd_tx, mut cmd_rx) = mpsc::channel::<Command>(16);
+    let cmd_stop = stop.clone();
+    let commands = tokio::spawn(async move {
+        let mut confirm_tx = Some(confirm_tx);
+        while let Some(c) = cmd_rx.recv().await {
+            match c {
+                Command::Confirm => {
+                    if let Some(tx) = confirm_tx.take() {
+                        let _ = tx.send(true);
+                    }
+                }
+                Command::Abort => cmd_stop.abort(),
+                Command::Quit => {
+                    if let Some(tx) = confirm_tx.take() {
+                        let _ = tx.send(false);
+                    } else {
+                        cmd_stop.abort();
+                    }
+                }
+            }
+        }
+    });
+    crate::tui::install_panic_hook();
+    let ui_result = match crate::tui::TerminalGuard::enter() {
+        Ok(mut guard) => {
+            let engine_actions = futures::stream::unfold(act_rx, |mut rx| async move { rx.recv().await.map(|a| (a, rx)) });
+            let r = crate::tui::run_tui(guard.terminal(), &mut app, crate::tui::terminal_actions(), engine_actions, cmd_tx).await;
+            drop(guard);
+            r.map_err(|e| anyhow::anyhow!("{e}"))
+        }
+        Err(e) => Err(anyhow::anyhow!("{e}")),
+    };
+    let _ = commands.await;
+    let result = outcome.await.unwrap_or_else(|e| Err(anyhow::anyhow!("{e}")));
+    if let Err(e) = ui_result {
+        eprintln!("error: terminal UI: {e}");
+    }
+    match result {
+        Ok(res) => {
+            println!("run directory: {}", res.run_dir);
+            for b in &res.boards {
+                println!(
+                    "board {}: {}{}",
+                    b.serial,
+                    if b.pass { "PASS" } else { "FAIL" },
+                    b.calibration_file.as_ref().map(|f| format!(", calibration {f}")).unwrap_or_default()
+                );
+                for f in &b.failures {
+                    println!("  failed: {f}");
+                }
+                for r in &b.report_files {
+                    println!("  report {r}");
+                }
+            }
+            if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
+        }
+        Err(e) => {
+            crate::app::print_error(&e);
+            EXIT_ERROR
+        }
+    }
+}

@@ -1,0 +1,38 @@
+//! Full calibrations on the in-process simulated rig with the default plans.
+
+use crate::support::*;
+
+fn check_run(run: &SimRun) {
+    let res = run.results();
+    assert!(res.all_pass(), "verdict: {:#?}", res.boards.iter().map(|b| (&b.serial, &b.failures)).collect::<Vec<_>>());
+    assert!(run.table_safe, "table left moving or armed");
+    for (b, serial) in run.serials.iter().enumerate() {
+        let file = load_latest(run.out.path(), serial);
+        let (z, what) = worst_sigma(&file, &run.truths[b]);
+        assert!(z < 4.0, "board {serial}: {what} is {z:.2} sigma from truth");
+        let board = res.boards.iter().find(|x| &x.serial == serial).expect("board result");
+        for r in &board.report_files {
+            assert!(std::path::Path::new(r).is_file(), "report {r} missing");
+        }
+        let html = board.report_files.iter().find(|r| r.ends_with(".html")).expect("html report");
+        let text = std::fs::read_to_string(html).unwrap();
+        assert!(text.contains("<svg") && !text.contains("http://") && !text.contains("https://"));
+    }
+}
+
+#[test]
+fn one_board_default_plan_matches_truth() {
+    let run = run_sim(base_config(false), spec(1, &[]), |_, _| None);
+    check_run(&run);
+    // Nothing was lost on a clean link.
+    let res = run.results();
+    assert_eq!(res.boards[0].counters.crc_failures, 0);
+    assert_eq!(res.boards[0].counters.lost_frames, 0);
+}
+
+#[test]
+fn four_boards_default_plan_match_truth() {
+    let run = run_sim(base_config(false), spec(4, &[]), |_, _| None);
+    assert_eq!(run.serials.len(), 4);
+    check_run(&run);
+}

@@ -1,0 +1,188 @@
+//! Running the station against the in-process simulated rig.
+
+use anyhow::Result;
+use nalgebra::{Matrix3, Vector3};
+use procedures::signal::ChipTruth;
+use reports::calfile::CalibrationFile;
+use station::config::StationConfig;
+use station::engine::{StopControl, UiEvent};
+use station::finish::RunResults;
+use station::rig::SimRig;
+use station::rundir::SimSpec;
+use station::run::{self, Confirm, RunRequest};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use tokio::sync::mpsc;
+
+/// A finished (or failed) simulated run.
+pub struct SimRun {
+    pub result: Result<RunResults>,
+    pub events: Vec<UiEvent>,
+    pub truths: Vec<Vec<ChipTruth>>,
+    pub serials: Vec<String>,
+    pub out: tempfile::TempDir,
+    pub table_safe: bool,
+}
+
+impl SimRun {
+    pub fn results(&self) -> &RunResults {
+        match &self.result {
+            Ok(r) => r,
+            Err(e) => panic!("run failed: {e:#}"),
+        }
+    }
+    pub fn error_text(&self) -> String {
+        match &self.result {
+            Ok(_) => panic!("run passed but an error was expected"),
+            Err(e) => format!("{e:#}"),
+        }
+    }
+    pub fn warnings(&self) -> Vec<String> {
+        self.events
+            .iter()
+            .filter_map(|e| match e {
+                UiEvent::Warning(w) | UiEvent::Exec(procedures::exec::ExecEvent::Warning(w)) => Some(w.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+    pub fn repeated(&self) -> Vec<String> {
+        self.events
+            .iter()
+            .filter_map(|e| match e {
+                UiEvent::Exec(procedures::exec::ExecEvent::StepRepeated { reason, .. }) => Some(reason.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+    pub fn run_dir(&self) -> PathBuf {
+        let runs = self.out.path().join("runs");
+        std::fs::read_dir(&runs)
+            .expect("runs dir")
+            .next()
+            .expect("one run")
+            .expect("entry")
+            .path()
+    }
+}
+
+/// The paused-clock runtime the simulated rig runs on.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .expect("runtime")
+}
+
+pub fn base_config(quick: bool) -> StationConfig {
+    let mut cfg = StationConfig::builtin();
+    if quick {
+        cfg.plan = procedures::plan::Plan::quick();
+    }
+    cfg
+}
+
+/// Run a calibration on the simulated rig. `during` may act on the rig while
+/// the run goes on (fault knobs, operator abort) with the stop control.
+pub fn run_sim(
+    mut cfg: StationConfig,
+    spec: SimSpec,
+    during: impl FnOnce(&SimRig, StopControl) -> Option<tokio::task::JoinHandle<()>>,
+) -> SimRun {
+    let out = tempfile::tempdir().expect("tempdir");
+    cfg.output.dir = out.path().to_path_buf();
+    station::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
+    let rt = runtime();
+    rt.block_on(async move {
+        let rig = SimRig::new(&spec, &cfg).expect("rig");
+        let truths: Vec<Vec<ChipTruth>> = rig.boards.iter().map(|b| b.truths().to_vec()).collect();
+        let serials: Vec<String> = rig.board_serials.clone();
+        let stop = StopControl::default();
+        let helper = during(&rig, stop.clone());
+        let table = rig.table.clone();
+        let (tx, mut rx) = mpsc::channel::<UiEvent>(4096);
+        let events = Arc::new(Mutex::new(Vec::new()));
+        let ev2 = events.clone();
+        let collector = tokio::spawn(async move {
+            while let Some(e) = rx.recv().await {
+                ev2.lock().unwrap().push(e);
+            }
+        });
+        let req = RunRequest {
+            out_dir: cfg.output.dir.clone(),
+            cfg,
+            sim: Some(spec),
+            resume: None,
+        };
+        let result = run::run(req, rig.into_devices(), tx, stop, Confirm::Auto).await;
+        if let Some(h) = helper {
+            h.abort();
+        }
+        let _ = collector.await;
+        let st = table.status();
+        let table_safe = st.axes.iter().all(|a| a.stat & 0b11 == 0);
+        let events = std::mem::take(&mut *events.lock().unwrap());
+        SimRun {
+            result,
+            events,
+            truths,
+            serials,
+            out,
+            table_safe,
+        }
+    })
+}
+
+pub fn spec(boards: usize, faults: &[&str]) -> SimSpec {
+    SimSpec {
+        seed: 7,
+        boards,
+        faults: faults.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+pub fn load_latest(out: &Path, serial: &str) -> CalibrationFile {
+    let p = out.join("calibrations").join(serial).join("latest.toml");
+    reports::calfile::load(&p).unwrap_or_else(|e| panic!("loading {}: {e}", p.display()))
+}
+
+/// Largest |estimate - truth| / sigma over K and b of every calibrated chip.
+pub fn worst_sigma(file: &CalibrationFile, truths: &[ChipTruth]) -> (f64, String) {
+    let mut worst = (0.0, String::new());
+    for (i, t) in truths.iter().enumerate() {
+        let Some(c) = file.chip(i) else { continue };
+        for (name, k, b, ks, bs, tk, tb) in [
+            ("accel", c.accel_k(), c.accel_b(), c.accel_k_sigma(), c.accel_b_sigma(), t.accel.k, t.accel.b),
+            ("gyro", c.gyro_k(), c.gyro_b(), c.gyro_k_sigma(), c.gyro_b_sigma(), t.gyro.k, t.gyro.b),
+        ] {
+            let (Some(k), Some(b), Some(ks), Some(bs)) = (k, b, ks, bs) else { continue };
+            let check = |est: f64, truth: f64, s: f64, what: String, worst: &mut (f64, String)| {
+                let z = (est - truth).abs() / s.max(1e-12);
+                if z > worst.0 {
+                    *worst = (z, what);
+                }
+            };
+            for r in 0..3 {
+                for cc in 0..3 {
+                    check(k[(r, cc)], tk[(r, cc)], ks[(r, cc)], format!("chip {i} {name} K[{r}][{cc}]"), &mut worst);
+                }
+                check(b[r], tb[r], bs[r], format!("chip {i} {name} b[{r}]"), &mut worst);
+            }
+        }
+    }
+    worst
+}
+
+pub type M3 = Matrix3<f64>;
+pub type V3 = Vector3<f64>;
+
+/// The `station` binary next to this test binary (cargo builds it for the
+/// station package's own integration tests).
+pub fn station_bin() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    let dir = exe.parent().and_then(Path::parent).expect("target dir");
+    let p = dir.join("station");
+    assert!(p.is_file(), "{} not built: run `cargo build --release -p station` first", p.display());
+    p
+}
