@@ -1,1 +1,2 @@
 //! Station (in progress).
+pub mod tui;

@@ -1,0 +1,973 @@
+//! Rendering: pure functions of `&App` onto a frame. Every screen works at
+//! 80x24 and uses extra room when there is some. Every state is shown with a
+//! letter or word as well as a colour, so the screens read on a monochrome
+//! terminal (and in the text snapshots).
+
+use super::app::{App, LogLevel, Prompt, Screen, StepState};
+use super::model::{BoardHealth, BoardResultView, ChipHealth, ChipResultView};
+use ratatui::Frame;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Color, Modifier, Style};
+use ratatui::text::{Line, Span, Text};
+use ratatui::widgets::{Block, Clear, Paragraph, Wrap};
+
+const OK: Style = Style::new().fg(Color::Green);
+const WARN: Style = Style::new().fg(Color::Yellow);
+const BAD: Style = Style::new().fg(Color::Red);
+const DIM: Style = Style::new().fg(Color::DarkGray);
+const KEY: Style = Style::new().fg(Color::Cyan).add_modifier(Modifier::BOLD);
+const TITLE: Style = Style::new().add_modifier(Modifier::BOLD);
+
+/// Draw the current screen.
+pub fn render(app: &App, frame: &mut Frame) {
+    let area = frame.area();
+    let [header, body, footer] = Layout::vertical([
+        Constraint::Length(1),
+        Constraint::Min(0),
+        Constraint::Length(1),
+    ])
+    .areas(area);
+    match app.screen {
+        Screen::Setup => render_setup(app, frame, header, body, footer),
+        Screen::Run => render_run(app, frame, header, body, footer),
+        Screen::Results => render_results(app, frame, header, body, footer),
+        Screen::Failed => render_failed(app, frame, header, body, footer),
+    }
+}
+
+// ---------------------------------------------------------------- helpers
+
+/// `m:ss` or `h:mm:ss` of a duration in seconds.
+pub fn fmt_duration(s: f64) -> String {
+    if !s.is_finite() || s < 0.0 {
+        return "--:--".to_string();
+    }
+    let total = s.round() as u64;
+    let (h, m, sec) = (total / 3600, (total / 60) % 60, total % 60);
+    if h > 0 {
+        format!("{h}:{m:02}:{sec:02}")
+    } else {
+        format!("{m}:{sec:02}")
+    }
+}
+
+/// A text progress bar (`█` done, `░` to go) that reads without colour.
+fn bar(width: usize, fraction: f64) -> String {
+    let f = if fraction.is_finite() {
+        fraction.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let full = ((width as f64) * f).round() as usize;
+    let mut s = "█".repeat(full.min(width));
+    s.push_str(&"░".repeat(width - full.min(width)));
+    s
+}
+
+/// Cut `s` to `width` characters, marking the cut with `…`.
+fn fit(s: &str, width: usize) -> String {
+    let n = s.chars().count();
+    if n <= width {
+        s.to_string()
+    } else if width == 0 {
+        String::new()
+    } else {
+        let mut out: String = s.chars().take(width - 1).collect();
+        out.push('…');
+        out
+    }
+}
+
+fn header_line<'a>(left: Vec<Span<'a>>, right: String, width: u16) -> Line<'a> {
+    let used: usize = left.iter().map(|s| s.width()).sum();
+    let right = fit(&right, (width as usize).saturating_sub(used + 1));
+    let pad = (width as usize).saturating_sub(used + right.chars().count());
+    let mut spans = left;
+    spans.push(Span::raw(" ".repeat(pad)));
+    spans.push(Span::styled(right, DIM));
+    Line::from(spans)
+}
+
+fn who(app: &App) -> String {
+    format!(
+        "station {} · operator {} ",
+        app.setup.station_id, app.setup.operator
+    )
+}
+
+/// Footer of key hints: pairs of (key, what it does).
+fn keys_line(keys: &[(&str, &str)]) -> Line<'static> {
+    let mut spans = vec![Span::raw(" ")];
+    for (i, (k, what)) in keys.iter().enumerate() {
+        if i > 0 {
+            spans.push(Span::styled(" · ", DIM));
+        }
+        spans.push(Span::styled(k.to_string(), KEY));
+        spans.push(Span::raw(format!(": {what}")));
+    }
+    Line::from(spans)
+}
+
+fn block(title: &str) -> Block<'static> {
+    Block::bordered().title(Span::styled(format!(" {title} "), TITLE))
+}
+
+fn log_lines(app: &App, rows: usize, width: usize) -> Vec<Line<'static>> {
+    let skip = app.log.len().saturating_sub(rows);
+    app.log
+        .iter()
+        .skip(skip)
+        .map(|l| {
+            let (tag, style) = match l.level {
+                LogLevel::Info => ("     ", Style::new()),
+                LogLevel::Warn => ("WARN ", WARN),
+                LogLevel::Error => ("ERR  ", BAD),
+            };
+            Line::from(vec![
+                Span::styled(tag, style.add_modifier(Modifier::BOLD)),
+                Span::styled(fit(&l.text, width.saturating_sub(5)), style),
+            ])
+        })
+        .collect()
+}
+
+fn render_log(app: &App, frame: &mut Frame, area: Rect) {
+    let b = block("log");
+    let inner = b.inner(area);
+    frame.render_widget(b, area);
+    let lines = log_lines(app, inner.height as usize, inner.width as usize);
+    frame.render_widget(Paragraph::new(lines), inner);
+}
+
+/// A box in the middle of `area`, cleared, for prompts.
+fn popup(frame: &mut Frame, area: Rect, title: &str, lines: Vec<Line<'static>>, style: Style) {
+    let width = (lines.iter().map(|l| l.width()).max().unwrap_or(0) as u16 + 4)
+        .max(title.len() as u16 + 6)
+        .min(area.width);
+    let height = (lines.len() as u16 + 2).min(area.height);
+    let r = Rect {
+        x: area.x + (area.width - width) / 2,
+        y: area.y + (area.height - height) / 2,
+        width,
+        height,
+    };
+    frame.render_widget(Clear, r);
+    let b = block(title).border_style(style);
+    frame.render_widget(
+        Paragraph::new(lines)
+            .block(b.padding(ratatui::widgets::Padding::horizontal(1)))
+            .wrap(Wrap { trim: false }),
+        r,
+    );
+}
+
+// ---------------------------------------------------------------- set-up
+
+fn render_setup(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Rect) {
+    let s = &app.setup;
+    frame.render_widget(
+        header_line(
+            vec![
+                Span::styled(" SET-UP ", TITLE.add_modifier(Modifier::REVERSED)),
+                Span::raw(" check before the table moves"),
+            ],
+            who(app),
+            header.width,
+        ),
+        header,
+    );
+
+    // Warnings raised by the engine before the confirm count as set-up warnings.
+    let mut warnings: Vec<&str> = s.warnings.iter().map(String::as_str).collect();
+    warnings.extend(
+        app.log
+            .iter()
+            .filter(|l| l.level != LogLevel::Info)
+            .map(|l| l.text.as_str()),
+    );
+
+    let boards_h = s.boards.len().max(1) as u16 + 2;
+    let warn_h = if warnings.is_empty() {
+        0
+    } else {
+        (warnings.len() as u16 + 2).min(6)
+    };
+    let [boards_area, rig_area, plan_area, warn_area, banner] = Layout::vertical([
+        Constraint::Length(boards_h),
+        Constraint::Length(6),
+        Constraint::Min(3),
+        Constraint::Length(warn_h),
+        Constraint::Length(1),
+    ])
+    .areas(body);
+
+    let w = boards_area.width.saturating_sub(2) as usize;
+    let mut lines: Vec<Line> = s
+        .boards
+        .iter()
+        .enumerate()
+        .map(|(i, (port, serial, model, chips))| {
+            let text = format!(
+                "{}  {serial:<10} {chips:>2} chips  {model}  on {port}",
+                i + 1
+            );
+            Line::raw(fit(&text, w))
+        })
+        .collect();
+    if lines.is_empty() {
+        lines.push(Line::styled("no boards", BAD));
+    }
+    frame.render_widget(
+        Paragraph::new(lines).block(block(&format!("boards ({})", s.boards.len()))),
+        boards_area,
+    );
+
+    let field = |name: &str, value: String| {
+        Line::from(vec![
+            Span::styled(format!("{name:<9}"), DIM),
+            Span::raw(fit(&value, w.saturating_sub(9))),
+        ])
+    };
+    frame.render_widget(
+        Paragraph::new(vec![
+            field("site", s.site.clone()),
+            field("table", s.table.clone()),
+            field(
+                "duration",
+                format!("{} (nominal)", fmt_duration(s.total_duration_s)),
+            ),
+            field("output", s.out_dir.clone()),
+        ])
+        .block(block("rig")),
+        rig_area,
+    );
+
+    frame.render_widget(
+        Paragraph::new(
+            s.plan_summary
+                .iter()
+                .map(|l| Line::raw(l.clone()))
+                .collect::<Vec<_>>(),
+        )
+        .wrap(Wrap { trim: false })
+        .block(block("plan")),
+        plan_area,
+    );
+
+    if !warnings.is_empty() {
+        let lines: Vec<Line> = warnings
+            .iter()
+            .map(|t| {
+                Line::from(vec![
+                    Span::styled("! ", WARN.add_modifier(Modifier::BOLD)),
+                    Span::styled(fit(t, w.saturating_sub(2)), WARN),
+                ])
+            })
+            .collect();
+        frame.render_widget(
+            Paragraph::new(lines).block(block("warnings").border_style(WARN)),
+            warn_area,
+        );
+    }
+
+    frame.render_widget(
+        Line::styled(
+            " Nothing moves until you confirm. Keep clear of the table.",
+            WARN,
+        ),
+        banner,
+    );
+    frame.render_widget(
+        keys_line(&[("Enter/y", "confirm and start motion"), ("q", "quit")]),
+        footer,
+    );
+}
+
+// ---------------------------------------------------------------- run
+
+fn render_run(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Rect) {
+    let n = app.steps.len();
+    let mut left = vec![Span::styled(
+        " RUN ",
+        TITLE.add_modifier(Modifier::REVERSED),
+    )];
+    if app.abort_sent {
+        left = vec![
+            Span::styled(
+                " ABORTING ",
+                BAD.add_modifier(Modifier::REVERSED | Modifier::BOLD),
+            ),
+            Span::styled(" stopping the table…", BAD),
+        ];
+    } else if let Some(status) = &app.status {
+        left.push(Span::raw(format!(" {status}")));
+    } else if let Some(i) = app.current {
+        left.push(Span::raw(format!(" step {}/{n}", i + 1)));
+    } else {
+        left.push(Span::raw(" waiting for the engine…"));
+    }
+    let right = format!(
+        "elapsed {} · left {} ",
+        fmt_duration(app.run_elapsed_s()),
+        fmt_duration(app.run_remaining_s())
+    );
+    frame.render_widget(header_line(left, right, header.width), header);
+
+    let log_h = (body.height / 4).max(5);
+    let [top, log_area] =
+        Layout::vertical([Constraint::Min(0), Constraint::Length(log_h)]).areas(body);
+    let left_w = ((top.width as u32 * 2 / 5) as u16).clamp(40.min(top.width), 56);
+    let [left_area, right_area] =
+        Layout::horizontal([Constraint::Length(left_w), Constraint::Min(0)]).areas(top);
+    let [steps_area, progress_area] =
+        Layout::vertical([Constraint::Min(3), Constraint::Length(4)]).areas(left_area);
+    let [table_area, boards_area] =
+        Layout::vertical([Constraint::Length(5), Constraint::Min(0)]).areas(right_area);
+
+    render_steps(app, frame, steps_area);
+    render_progress(app, frame, progress_area);
+    render_table(app, frame, table_area);
+    render_boards(app, frame, boards_area);
+    render_log(app, frame, log_area);
+
+    let keys: &[(&str, &str)] = if app.prompt.is_some() {
+        &[("y", "yes"), ("n/Esc", "no"), ("a", "abort")]
+    } else if app.operator_prompt.is_some() {
+        &[
+            ("Enter", "done"),
+            ("a", "abort (stops the table)"),
+            ("Tab", "next board"),
+        ]
+    } else {
+        &[
+            ("a", "abort (stops the table)"),
+            ("Tab", "next board"),
+            ("q", "quit"),
+        ]
+    };
+    frame.render_widget(keys_line(keys), footer);
+
+    if let Some(text) = &app.operator_prompt {
+        popup(
+            frame,
+            top,
+            "operator action",
+            vec![
+                Line::raw(text.clone()),
+                Line::raw(""),
+                Line::from(vec![
+                    Span::styled("Enter", KEY),
+                    Span::raw(": done · "),
+                    Span::styled("a", KEY),
+                    Span::raw(": abort"),
+                ]),
+            ],
+            WARN,
+        );
+    }
+    match app.prompt {
+        Some(Prompt::AbortBeforeQuit) => popup(
+            frame,
+            top,
+            "quit?",
+            vec![
+                Line::raw("The run is in progress and the table may be moving."),
+                Line::raw("Abort the run first?"),
+                Line::raw(""),
+                Line::from(vec![
+                    Span::styled("y", KEY),
+                    Span::raw(": abort (stops the table) · "),
+                    Span::styled("n/Esc", KEY),
+                    Span::raw(": keep running"),
+                ]),
+            ],
+            BAD,
+        ),
+        Some(Prompt::QuitWhileStopping) => popup(
+            frame,
+            top,
+            "quit?",
+            vec![
+                Line::raw("The engine has not yet confirmed the table stopped."),
+                Line::raw(""),
+                Line::from(vec![
+                    Span::styled("y", KEY),
+                    Span::raw(": quit anyway · "),
+                    Span::styled("n/Esc", KEY),
+                    Span::raw(": wait"),
+                ]),
+            ],
+            BAD,
+        ),
+        None => {}
+    }
+}
+
+fn render_steps(app: &App, frame: &mut Frame, area: Rect) {
+    let done = app
+        .steps
+        .iter()
+        .filter(|s| s.state == StepState::Done)
+        .count();
+    let b = block(&format!("steps {done}/{}", app.steps.len()));
+    let inner = b.inner(area);
+    frame.render_widget(b, area);
+    let rows = inner.height as usize;
+    let w = inner.width as usize;
+    if rows == 0 {
+        return;
+    }
+    // Keep the current step in view, a third of the way down, so the
+    // operator sees what just finished and what comes next.
+    let cur = app.current.unwrap_or(0);
+    let max_first = app.steps.len().saturating_sub(rows);
+    let first = cur.saturating_sub(rows / 3).min(max_first);
+    let num_w = app.steps.len().to_string().len();
+    let lines: Vec<Line> = app
+        .steps
+        .iter()
+        .enumerate()
+        .skip(first)
+        .take(rows)
+        .map(|(i, s)| {
+            let is_cur = app.current == Some(i);
+            let (mark, style) = match s.state {
+                StepState::Done => ("✓", OK),
+                StepState::Running if is_cur => ("▶", TITLE),
+                StepState::Running => ("▶", Style::new()),
+                StepState::Repeating => ("↻", WARN),
+                StepState::Pending => (" ", DIM),
+            };
+            let dur = if s.state == StepState::Done {
+                fmt_duration(s.elapsed_s + s.repeated_s)
+            } else {
+                fmt_duration(s.nominal_s)
+            };
+            let attempt = if s.attempt > 1 {
+                format!(" (try {})", s.attempt)
+            } else {
+                String::new()
+            };
+            let name_w = w.saturating_sub(num_w + 3 + dur.len() + 1);
+            let name = fit(&format!("{}{attempt}", s.name), name_w);
+            let text = format!("{mark} {:>num_w$} {name:<name_w$} {dur}", i + 1);
+            let style = if is_cur {
+                style.add_modifier(Modifier::REVERSED)
+            } else {
+                style
+            };
+            Line::styled(text, style)
+        })
+        .collect();
+    frame.render_widget(Paragraph::new(lines), inner);
+}
+
+fn render_progress(app: &App, frame: &mut Frame, area: Rect) {
+    let b = block("progress");
+    let inner = b.inner(area);
+    frame.render_widget(b, area);
+    let w = inner.width as usize;
+    let row = |label: &str, fraction: f64, left_s: Option<f64>| {
+        let pct = format!("{:>3.0}%", (fraction * 100.0).clamp(0.0, 100.0).floor());
+        let left = format!(
+            "{:>7} left",
+            left_s.map_or("--:--".to_string(), fmt_duration)
+        );
+        let bar_w = w.saturating_sub(label.len() + pct.len() + left.len() + 3);
+        Line::from(vec![
+            Span::styled(label.to_string(), TITLE),
+            Span::raw(" "),
+            Span::styled(bar(bar_w, fraction), OK),
+            Span::raw(format!(" {pct} {left}")),
+        ])
+    };
+    let step_f = if app.current.is_some() {
+        app.step_fraction
+    } else {
+        0.0
+    };
+    let lines = vec![
+        row("step", step_f, app.step_remaining_s()),
+        row("run ", app.run_fraction(), Some(app.run_remaining_s())),
+    ];
+    frame.render_widget(Paragraph::new(lines), inner);
+}
+
+fn render_table(app: &App, frame: &mut Frame, area: Rect) {
+    let title = match &app.table {
+        Some(t) if t.moving => "table · MOVING",
+        Some(_) => "table · still",
+        None => "table",
+    };
+    let style = match &app.table {
+        Some(t) if t.moving => WARN,
+        _ => Style::new(),
+    };
+    let b = block(title).border_style(style);
+    let inner = b.inner(area);
+    frame.render_widget(b, area);
+    let lines: Vec<Line> = match &app.table {
+        None => vec![Line::styled("no status yet", DIM)],
+        Some(t) => (0..3)
+            .map(|k| {
+                Line::from(vec![
+                    Span::styled(format!("axis {} ", k + 1), DIM),
+                    Span::raw(format!("{:>9.3}°", t.pos_deg[k])),
+                    Span::raw(format!("  {:>+9.3}°/s", t.rate_dps[k])),
+                ])
+            })
+            .collect(),
+    };
+    frame.render_widget(Paragraph::new(lines), inner);
+}
+
+/// The letter and colour of a chip's health, worst condition first.
+pub fn chip_letter(c: &ChipHealth) -> (char, Style) {
+    if !c.ok {
+        ('X', BAD)
+    } else if c.saturated > 0 {
+        ('S', BAD)
+    } else if c.lost > 0 {
+        ('L', WARN)
+    } else {
+        ('O', OK)
+    }
+}
+
+/// Smallest board panel (border included) that shows a 4x4 grid.
+const PANEL_MIN_W: u16 = 37;
+const PANEL_H: u16 = 9;
+
+fn render_boards(app: &App, frame: &mut Frame, area: Rect) {
+    let n = app.board_count();
+    if n == 0 || area.height < 3 {
+        frame.render_widget(Paragraph::new("no boards").block(block("boards")), area);
+        return;
+    }
+    let cols = (area.width / PANEL_MIN_W).max(1) as usize;
+    let rows = (area.height / PANEL_H).max(1) as usize;
+    if cols * rows >= n && n > 1 {
+        // Room for every board: a grid of panels, the selected one marked.
+        let rows_used = n.div_ceil(cols);
+        let row_areas = Layout::vertical(vec![Constraint::Length(PANEL_H); rows_used]).split(area);
+        for (r, row_area) in row_areas.iter().enumerate() {
+            let col_areas =
+                Layout::horizontal(vec![Constraint::Ratio(1, cols as u32); cols]).split(*row_area);
+            for (c, cell) in col_areas.iter().enumerate() {
+                let i = r * cols + c;
+                if i < n {
+                    render_board_panel(app, frame, *cell, i, false);
+                }
+            }
+        }
+    } else {
+        render_board_panel(app, frame, area, app.selected_board.min(n - 1), n > 1);
+    }
+}
+
+fn board_serial(app: &App, i: usize) -> String {
+    app.health
+        .get(i)
+        .and_then(|h| h.as_ref())
+        .map(|h| h.serial.clone())
+        .or_else(|| app.setup.boards.get(i).map(|b| b.1.clone()))
+        .unwrap_or_else(|| format!("#{}", i + 1))
+}
+
+fn render_board_panel(app: &App, frame: &mut Frame, area: Rect, i: usize, selector: bool) {
+    let n = app.board_count();
+    let health: Option<&BoardHealth> = app.health.get(i).and_then(|h| h.as_ref());
+    let bad = health.is_some_and(|h| h.chips.iter().any(|c| !c.ok || c.saturated > 0));
+    let title = if selector {
+        format!("board {}/{n} {} · Tab", i + 1, board_serial(app, i))
+    } else {
+        format!("board {} {}", i + 1, board_serial(app, i))
+    };
+    let selected = i == app.selected_board && !selector && n > 1;
+    let b = block(&title).border_style(if bad {
+        BAD
+    } else if selected {
+        KEY
+    } else {
+        Style::new()
+    });
+    let inner = b.inner(area);
+    frame.render_widget(b, area);
+    let Some(h) = health else {
+        frame.render_widget(Paragraph::new(Line::styled("no data yet", DIM)), inner);
+        return;
+    };
+    let w = inner.width as usize;
+    // Cell width: the grid's four cells plus three one-space gaps.
+    let cell_w = (w.saturating_sub(3) / 4).max(8);
+    let mut lines: Vec<Line> = Vec::new();
+    for row in 0..4 {
+        let mut spans = Vec::new();
+        for col in 0..4 {
+            let k = row * 4 + col;
+            if col > 0 {
+                spans.push(Span::raw(" "));
+            }
+            let Some(c) = h.chips.get(k) else {
+                spans.push(Span::styled(
+                    format!("{:<cell_w$}", format!("{k:02} -")),
+                    DIM,
+                ));
+                continue;
+            };
+            let (letter, style) = chip_letter(c);
+            let text = if cell_w >= 24 {
+                format!(
+                    "{k:02} {letter} {:>5.1}Hz L{} S{} {:>4.1}°",
+                    c.frame_rate_hz, c.lost, c.saturated, c.temp_c
+                )
+            } else if cell_w >= 16 {
+                format!(
+                    "{k:02} {letter} {:>3.0}Hz {:>4.1}°",
+                    c.frame_rate_hz, c.temp_c
+                )
+            } else {
+                format!("{k:02} {letter} {:>3.0}", c.temp_c)
+            };
+            spans.push(Span::styled(
+                format!("{:<cell_w$}", fit(&text, cell_w)),
+                style,
+            ));
+        }
+        lines.push(Line::from(spans));
+    }
+    let ct = &h.counters;
+    let counters_style = if ct.crc_failures > 0 || ct.lost_frames > 0 {
+        WARN
+    } else {
+        Style::new()
+    };
+    let rates: Vec<f64> = h.chips.iter().map(|c| c.frame_rate_hz).collect();
+    let min_rate = rates.iter().copied().fold(f64::INFINITY, f64::min);
+    let lost: u64 = h.chips.iter().map(|c| c.lost).sum();
+    let sat: u64 = h.chips.iter().map(|c| c.saturated).sum();
+    let t_max = h
+        .chips
+        .iter()
+        .map(|c| c.temp_c)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let chip_summary = if h.chips.is_empty() {
+        "no chips".to_string()
+    } else {
+        format!(
+            "min {:.1} Hz · lost {lost} · sat {sat} · max {t_max:.1}°C",
+            min_rate
+        )
+    };
+    lines.push(Line::styled(fit(&chip_summary, w), Style::new()));
+    lines.push(Line::styled(
+        fit(
+            &format!(
+                "frames {} crc {} resync {} lost {}",
+                ct.frames, ct.crc_failures, ct.resyncs, ct.lost_frames
+            ),
+            w,
+        ),
+        counters_style,
+    ));
+    let legend = if cell_w >= 16 {
+        "O ok · L lost · S saturated · X no data; rate, temp °C"
+    } else {
+        "O ok L lost S sat X dead · temp °C"
+    };
+    lines.push(Line::styled(fit(legend, w), DIM));
+    frame.render_widget(Paragraph::new(lines), inner);
+}
+
+// ---------------------------------------------------------------- results
+
+fn render_results(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Rect) {
+    let Some(r) = &app.results else {
+        return;
+    };
+    let passed = r.boards.iter().filter(|b| b.pass).count();
+    let all = passed == r.boards.len() && !r.boards.is_empty();
+    frame.render_widget(
+        header_line(
+            vec![
+                Span::styled(" RESULTS ", TITLE.add_modifier(Modifier::REVERSED)),
+                Span::styled(
+                    format!(" {passed} of {} boards PASS", r.boards.len()),
+                    if all { OK } else { BAD },
+                ),
+            ],
+            who(app),
+            header.width,
+        ),
+        header,
+    );
+
+    let reports_h = if r.report_paths.is_empty() {
+        0
+    } else {
+        (r.report_paths.len() as u16).min(3) + 2
+    };
+    let [summary_area, detail_area, reports_area] = Layout::vertical([
+        Constraint::Length(r.boards.len() as u16 + 2),
+        Constraint::Min(5),
+        Constraint::Length(reports_h),
+    ])
+    .areas(body);
+
+    let w = summary_area.width.saturating_sub(2) as usize;
+    let lines: Vec<Line> = r
+        .boards
+        .iter()
+        .enumerate()
+        .map(|(i, b)| {
+            let good = b.chips.iter().filter(|c| c.pass).count();
+            let sel = if i == app.selected_board { "▶" } else { " " };
+            let verdict = if b.pass { "PASS" } else { "FAIL" };
+            let first_fail = b
+                .failures
+                .first()
+                .map(|f| format!(" · {f}"))
+                .unwrap_or_default();
+            let text = format!(
+                "{sel} {} {:<10} {verdict}  {good:>2}/{} chips{first_fail}",
+                i + 1,
+                b.serial,
+                b.chips.len()
+            );
+            let style = if b.pass { OK } else { BAD };
+            let style = if i == app.selected_board {
+                style.add_modifier(Modifier::BOLD)
+            } else {
+                style
+            };
+            Line::styled(fit(&text, w), style)
+        })
+        .collect();
+    frame.render_widget(Paragraph::new(lines).block(block("boards")), summary_area);
+
+    if let Some(b) = r.boards.get(app.selected_board) {
+        render_board_result(app, frame, detail_area, b);
+    }
+
+    if !r.report_paths.is_empty() {
+        let lines: Vec<Line> = r
+            .report_paths
+            .iter()
+            .take(3)
+            .map(|p| Line::raw(p.clone()))
+            .collect();
+        frame.render_widget(Paragraph::new(lines).block(block("reports")), reports_area);
+    }
+
+    let mut keys = vec![];
+    if r.boards.len() > 1 {
+        keys.push(("Tab", "next board"));
+    }
+    keys.push(("↑/↓", "scroll chips"));
+    keys.push(("q", "quit"));
+    frame.render_widget(keys_line(&keys), footer);
+}
+
+fn render_board_result(app: &App, frame: &mut Frame, area: Rect, b: &BoardResultView) {
+    let verdict = if b.pass { "PASS" } else { "FAIL" };
+    let b_style = if b.pass { OK } else { BAD };
+    let block = Block::bordered()
+        .title(Span::styled(
+            format!(
+                " board {} {} · {verdict} ",
+                app.selected_board + 1,
+                b.serial
+            ),
+            b_style.add_modifier(Modifier::BOLD),
+        ))
+        .border_style(b_style);
+    let inner = block.inner(area);
+    frame.render_widget(block, area);
+    let w = inner.width as usize;
+    let wide = w >= 110;
+
+    let mut top: Vec<Line> = b
+        .failures
+        .iter()
+        .map(|f| {
+            Line::from(vec![
+                Span::styled("✗ ", BAD.add_modifier(Modifier::BOLD)),
+                Span::styled(fit(f, w.saturating_sub(2)), BAD),
+            ])
+        })
+        .collect();
+    if b.pass && b.failures.is_empty() {
+        top.push(Line::styled("✓ every chip within limits", OK));
+    }
+    let files: Vec<Line> = if b.files.is_empty() {
+        vec![Line::styled("no files written", DIM)]
+    } else {
+        b.files
+            .iter()
+            .map(|f| {
+                Line::from(vec![
+                    Span::styled("→ ", DIM),
+                    Span::raw(fit(f, w.saturating_sub(2))),
+                ])
+            })
+            .collect()
+    };
+    let top_h = (top.len() as u16).min(3);
+    let files_h = (files.len() as u16).min(3);
+    let [top_area, table_area, files_area] = Layout::vertical([
+        Constraint::Length(top_h),
+        Constraint::Min(2),
+        Constraint::Length(files_h),
+    ])
+    .areas(inner);
+    frame.render_widget(Paragraph::new(top), top_area);
+    frame.render_widget(Paragraph::new(files), files_area);
+
+    let mis = |m: &[f64; 3]| {
+        if wide {
+            format!("{:>5.2} {:>5.2} {:>5.2}", m[0], m[1], m[2])
+        } else {
+            format!("{:>5.2}", m.iter().fold(0.0_f64, |a, x| a.max(x.abs())))
+        }
+    };
+    let mis_head = if wide { "  misalign mrad   " } else { "  mis" };
+    let header = format!(
+        "chip      {:<17} {mis_head} {:<17} {mis_head} {:>6} {:>7}",
+        "acc scale ppm", "gyro scale ppm", "acc mg", "gyr dps"
+    );
+    let sub = format!(
+        "          {:<17} {:<w$} {:<17} {:<w$}",
+        "    x     y     z",
+        if wide { "   yz    zx    xy" } else { "  max" },
+        "    x     y     z",
+        if wide { "   yz    zx    xy" } else { "  max" },
+        w = mis_head.len()
+    );
+    let rows = table_area.height as usize;
+    let mut lines = vec![
+        Line::styled(fit(&header, w), DIM),
+        Line::styled(fit(&sub, w), DIM),
+    ];
+    let scale = |s: &[f64; 3]| format!("{:>+5.0} {:>+5.0} {:>+5.0}", s[0], s[1], s[2]);
+    let chip_line = |c: &ChipResultView| {
+        let verdict = if c.pass { "PASS" } else { "FAIL" };
+        format!(
+            "{:>4} {verdict} {:<17} {} {:<17} {} {:>6.2} {:>7.4}",
+            format!("{:02}", c.index),
+            scale(&c.accel_scale_ppm),
+            mis(&c.accel_misalign_mrad),
+            scale(&c.gyro_scale_ppm),
+            mis(&c.gyro_misalign_mrad),
+            c.accel_resid_mg,
+            c.gyro_resid_dps
+        )
+    };
+    let mut body: Vec<Line> = Vec::new();
+    for c in b.chips.iter().skip(app.results_scroll) {
+        let style = if c.pass { Style::new() } else { BAD };
+        body.push(Line::styled(fit(&chip_line(c), w), style));
+        if let Some(reason) = &c.reason {
+            body.push(Line::styled(fit(&format!("          ↳ {reason}"), w), BAD));
+        }
+    }
+    let room = rows.saturating_sub(2);
+    let more = body.len().saturating_sub(room);
+    if more > 0 && room > 0 {
+        body.truncate(room - 1);
+        body.push(Line::styled("  … more below (↓)", DIM));
+    }
+    lines.extend(body);
+    frame.render_widget(Paragraph::new(Text::from(lines)), table_area);
+}
+
+// ---------------------------------------------------------------- failed
+
+fn render_failed(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Rect) {
+    let Some(f) = &app.failure else {
+        return;
+    };
+    let what = if app.abort_sent { "aborted" } else { "failed" };
+    frame.render_widget(
+        header_line(
+            vec![Span::styled(
+                format!(" RUN {} ", what.to_uppercase()),
+                BAD.add_modifier(Modifier::REVERSED | Modifier::BOLD),
+            )],
+            who(app),
+            header.width,
+        ),
+        header,
+    );
+    let log_h = (body.height / 3).max(5);
+    let [main_area, log_area] =
+        Layout::vertical([Constraint::Min(6), Constraint::Length(log_h)]).areas(body);
+
+    let mut lines = Vec::new();
+    if f.table_safe {
+        lines.push(Line::styled(
+            format!("run {what}: table stopped and disarmed"),
+            WARN.add_modifier(Modifier::BOLD),
+        ));
+    } else {
+        lines.push(Line::styled(
+            format!("run {what}: the table could NOT be confirmed stopped"),
+            BAD.add_modifier(Modifier::BOLD),
+        ));
+        lines.push(Line::styled(
+            "check the table (e-stop) before approaching it",
+            BAD,
+        ));
+    }
+    lines.push(Line::raw(""));
+    for (k, c) in f.causes.iter().enumerate() {
+        let lead = if k == 0 {
+            "error: ".to_string()
+        } else {
+            format!("{}caused by: ", "  ".repeat(k))
+        };
+        lines.push(Line::from(vec![
+            Span::styled(lead, DIM),
+            Span::styled(c.clone(), if k == 0 { BAD } else { Style::new() }),
+        ]));
+    }
+    lines.push(Line::raw(""));
+    let done = app
+        .steps
+        .iter()
+        .filter(|s| s.state == StepState::Done)
+        .count();
+    if !app.steps.is_empty() {
+        lines.push(Line::raw(format!(
+            "{done} of {} steps done; their data is kept.",
+            app.steps.len()
+        )));
+    }
+    if let Some(h) = &f.hint {
+        lines.push(Line::from(vec![
+            Span::styled("hint: ", DIM),
+            Span::raw(h.clone()),
+        ]));
+    }
+    let resume = match &f.run_dir {
+        Some(d) => format!("station resume {d}"),
+        None => "station resume <run-dir>".to_string(),
+    };
+    lines.push(Line::from(vec![
+        Span::raw("to continue: "),
+        Span::styled(resume, KEY),
+    ]));
+    if f.run_dir.is_none() && !app.setup.out_dir.is_empty() {
+        lines.push(Line::styled(
+            format!("(the run directory is under {})", app.setup.out_dir),
+            DIM,
+        ));
+    }
+    frame.render_widget(
+        Paragraph::new(lines)
+            .wrap(Wrap { trim: false })
+            .block(block(&format!("run {what}")).border_style(BAD)),
+        main_area,
+    );
+    render_log(app, frame, log_area);
+    frame.render_widget(keys_line(&[("q", "quit")]), footer);
+}
