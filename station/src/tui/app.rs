@@ -567,6 +567,10 @@ impl App {
 
     /// Remaining time of the whole run, s.
     pub fn run_remaining_s(&self) -> f64 {
+        if self.steps.is_empty() {
+            // Before the executor announces the steps: the set-up's estimate.
+            return self.setup.total_duration_s.max(0.0);
+        }
         let pace = self.pace();
         let pending: f64 = self
             .steps

@@ -223,6 +223,22 @@ impl Drop for TerminalGuard {
     }
 }
 
+/// The whole UI on the real terminal: set it up (restored on return, error
+/// or panic), feed it crossterm's key events and `engine`'s actions, and run
+/// [`run_tui`] until the operator quits.
+pub async fn run_on_terminal<E>(
+    app: &mut App,
+    engine: E,
+    commands: mpsc::Sender<Command>,
+) -> Result<(), TuiError>
+where
+    E: Stream<Item = Action>,
+{
+    install_panic_hook();
+    let mut guard = TerminalGuard::enter()?;
+    run_tui(guard.terminal(), app, terminal_actions(), engine, commands).await
+}
+
 /// Terminal input as actions: key presses and resizes. Ends when the
 /// terminal input fails (e.g. the terminal went away).
 pub fn terminal_actions() -> impl Stream<Item = Action> + Send + Unpin {

@@ -78,6 +78,20 @@ fn fit(s: &str, width: usize) -> String {
     }
 }
 
+/// Cut `s` to its last `width` characters, marking the cut with `…`.
+fn fit_left(s: &str, width: usize) -> String {
+    let n = s.chars().count();
+    if n <= width {
+        s.to_string()
+    } else if width == 0 {
+        String::new()
+    } else {
+        let mut out = String::from("…");
+        out.extend(s.chars().skip(n - (width - 1)));
+        out
+    }
+}
+
 fn header_line<'a>(left: Vec<Span<'a>>, right: String, width: u16) -> Line<'a> {
     let used: usize = left.iter().map(|s| s.width()).sum();
     let right = fit(&right, (width as usize).saturating_sub(used + 1));
@@ -207,11 +221,10 @@ fn render_setup(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: 
         .iter()
         .enumerate()
         .map(|(i, (port, serial, model, chips))| {
-            let text = format!(
-                "{}  {serial:<10} {chips:>2} chips  {model}  on {port}",
-                i + 1
-            );
-            Line::raw(fit(&text, w))
+            let text = format!("{}  {serial:<10} {chips:>2} chips  {model}  on ", i + 1);
+            // The end of a by-id port path is the part that tells boards apart.
+            let port = fit_left(port, w.saturating_sub(text.chars().count()));
+            Line::raw(fit(&format!("{text}{port}"), w))
         })
         .collect();
     if lines.is_empty() {
@@ -535,7 +548,7 @@ pub fn chip_letter(c: &ChipHealth) -> (char, Style) {
 }
 
 /// Smallest board panel (border included) that shows a 4x4 grid.
-const PANEL_MIN_W: u16 = 37;
+const PANEL_MIN_W: u16 = 36;
 const PANEL_H: u16 = 9;
 
 fn render_boards(app: &App, frame: &mut Frame, area: Rect) {
@@ -549,7 +562,8 @@ fn render_boards(app: &App, frame: &mut Frame, area: Rect) {
     if cols * rows >= n && n > 1 {
         // Room for every board: a grid of panels, the selected one marked.
         let rows_used = n.div_ceil(cols);
-        let row_areas = Layout::vertical(vec![Constraint::Length(PANEL_H); rows_used]).split(area);
+        let row_areas =
+            Layout::vertical(vec![Constraint::Ratio(1, rows_used as u32); rows_used]).split(area);
         for (r, row_area) in row_areas.iter().enumerate() {
             let col_areas =
                 Layout::horizontal(vec![Constraint::Ratio(1, cols as u32); cols]).split(*row_area);
@@ -597,69 +611,83 @@ fn render_board_panel(app: &App, frame: &mut Frame, area: Rect, i: usize, select
         frame.render_widget(Paragraph::new(Line::styled("no data yet", DIM)), inner);
         return;
     };
-    let w = inner.width as usize;
-    // Cell width: the grid's four cells plus three one-space gaps.
-    let cell_w = (w.saturating_sub(3) / 4).max(8);
+    frame.render_widget(Paragraph::new(board_lines(h, inner)), inner);
+}
+
+/// A board's health in `area`: the 4x4 chip grid (one or two lines per chip
+/// row, as room allows), link counters, the chips that need attention, and
+/// the legend.
+fn board_lines(h: &BoardHealth, area: Rect) -> Vec<Line<'static>> {
+    let w = area.width as usize;
+    let rows = area.height as usize;
+    // Four cells and three one-space gaps.
+    let cell_w = (w.saturating_sub(3) / 4).max(7);
+    // Grid, summary, counters, legend.
+    let two_line = cell_w >= 14 && rows >= 8 + 3;
     let mut lines: Vec<Line> = Vec::new();
     for row in 0..4 {
-        let mut spans = Vec::new();
+        let mut first = Vec::new();
+        let mut second = Vec::new();
         for col in 0..4 {
             let k = row * 4 + col;
             if col > 0 {
-                spans.push(Span::raw(" "));
+                first.push(Span::raw(" "));
+                second.push(Span::raw(" "));
             }
             let Some(c) = h.chips.get(k) else {
-                spans.push(Span::styled(
+                first.push(Span::styled(
                     format!("{:<cell_w$}", format!("{k:02} -")),
                     DIM,
                 ));
+                second.push(Span::raw(" ".repeat(cell_w)));
                 continue;
             };
             let (letter, style) = chip_letter(c);
-            let text = if cell_w >= 24 {
-                format!(
-                    "{k:02} {letter} {:>5.1}Hz L{} S{} {:>4.1}°",
-                    c.frame_rate_hz, c.lost, c.saturated, c.temp_c
+            let (a, b) = if two_line {
+                (
+                    format!("{k:02} {letter} {:>5.1} Hz", c.frame_rate_hz),
+                    format!("   {:>4.1}° L{} S{}", c.temp_c, c.lost, c.saturated),
                 )
             } else if cell_w >= 16 {
-                format!(
-                    "{k:02} {letter} {:>3.0}Hz {:>4.1}°",
-                    c.frame_rate_hz, c.temp_c
+                (
+                    format!(
+                        "{k:02} {letter} {:>3.0}Hz {:>4.1}°",
+                        c.frame_rate_hz, c.temp_c
+                    ),
+                    String::new(),
                 )
             } else {
-                format!("{k:02} {letter} {:>3.0}", c.temp_c)
+                (format!("{k:02} {letter} {:>2.0}", c.temp_c), String::new())
             };
-            spans.push(Span::styled(
-                format!("{:<cell_w$}", fit(&text, cell_w)),
-                style,
-            ));
+            first.push(Span::styled(format!("{:<cell_w$}", fit(&a, cell_w)), style));
+            second.push(Span::styled(format!("{:<cell_w$}", fit(&b, cell_w)), style));
         }
-        lines.push(Line::from(spans));
+        lines.push(Line::from(first));
+        if two_line {
+            lines.push(Line::from(second));
+        }
     }
+
     let ct = &h.counters;
-    let counters_style = if ct.crc_failures > 0 || ct.lost_frames > 0 {
-        WARN
-    } else {
-        Style::new()
-    };
-    let rates: Vec<f64> = h.chips.iter().map(|c| c.frame_rate_hz).collect();
-    let min_rate = rates.iter().copied().fold(f64::INFINITY, f64::min);
-    let lost: u64 = h.chips.iter().map(|c| c.lost).sum();
-    let sat: u64 = h.chips.iter().map(|c| c.saturated).sum();
+    let min_rate = h
+        .chips
+        .iter()
+        .map(|c| c.frame_rate_hz)
+        .fold(f64::INFINITY, f64::min);
     let t_max = h
         .chips
         .iter()
         .map(|c| c.temp_c)
         .fold(f64::NEG_INFINITY, f64::max);
-    let chip_summary = if h.chips.is_empty() {
-        "no chips".to_string()
+    if h.chips.is_empty() {
+        lines.push(Line::styled("no chips", BAD));
     } else {
-        format!(
-            "min {:.1} Hz · lost {lost} · sat {sat} · max {t_max:.1}°C",
-            min_rate
-        )
-    };
-    lines.push(Line::styled(fit(&chip_summary, w), Style::new()));
+        lines.push(Line::raw(fit(
+            &format!("rate ≥ {min_rate:.1} Hz · temp ≤ {t_max:.1} °C"),
+            w,
+        )));
+    }
+    let link_bad = ct.crc_failures > 0 || ct.lost_frames > 0;
     lines.push(Line::styled(
         fit(
             &format!(
@@ -668,15 +696,59 @@ fn render_board_panel(app: &App, frame: &mut Frame, area: Rect, i: usize, select
             ),
             w,
         ),
-        counters_style,
+        if link_bad { WARN } else { Style::new() },
     ));
-    let legend = if cell_w >= 16 {
-        "O ok · L lost · S saturated · X no data; rate, temp °C"
+
+    // Chips needing attention, worst first, in the rows left above the legend.
+    let mut problems: Vec<(usize, &ChipHealth)> = h
+        .chips
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| chip_letter(c).0 != 'O')
+        .collect();
+    problems.sort_by_key(|(k, c)| (c.ok, c.saturated == 0, c.lost == 0, *k));
+    let room = rows.saturating_sub(lines.len() + 1);
+    if problems.is_empty() {
+        if room > 0 {
+            lines.push(Line::styled(
+                fit(&format!("all {} chips ok", h.chips.len()), w),
+                OK,
+            ));
+        }
     } else {
-        "O ok L lost S sat X dead · temp °C"
-    };
-    lines.push(Line::styled(fit(legend, w), DIM));
-    frame.render_widget(Paragraph::new(lines), inner);
+        let shown = if problems.len() > room {
+            room.saturating_sub(1)
+        } else {
+            problems.len()
+        };
+        for (k, c) in problems.iter().take(shown) {
+            let (letter, style) = chip_letter(c);
+            let what = match letter {
+                'X' => format!("no data ({:.1} Hz)", c.frame_rate_hz),
+                'S' => format!("saturated {} · lost {}", c.saturated, c.lost),
+                _ => format!("lost {} · {:.1} Hz", c.lost, c.frame_rate_hz),
+            };
+            lines.push(Line::styled(
+                fit(&format!("{k:02} {letter} {what}"), w),
+                style,
+            ));
+        }
+        if shown < problems.len() && room > 0 {
+            lines.push(Line::styled(
+                format!("+{} more chips need attention", problems.len() - shown),
+                WARN,
+            ));
+        }
+    }
+    if lines.len() < rows {
+        let legend = if cell_w >= 16 {
+            "O ok · L lost · S saturated · X no data · L/S: counts"
+        } else {
+            "O ok L lost S sat X dead · temp °C"
+        };
+        lines.push(Line::styled(fit(legend, w), DIM));
+    }
+    lines
 }
 
 // ---------------------------------------------------------------- results
@@ -830,18 +902,15 @@ fn render_board_result(app: &App, frame: &mut Frame, area: Rect, b: &BoardResult
             format!("{:>5.2}", m.iter().fold(0.0_f64, |a, x| a.max(x.abs())))
         }
     };
-    let mis_head = if wide { "  misalign mrad   " } else { "  mis" };
+    let mis_head = if wide { "  misalign mrad   " } else { "misal" };
+    let mis_sub = if wide { "   yz    zx    xy" } else { " mrad" };
     let header = format!(
         "chip      {:<17} {mis_head} {:<17} {mis_head} {:>6} {:>7}",
-        "acc scale ppm", "gyro scale ppm", "acc mg", "gyr dps"
+        "accel scale ppm", "gyro scale ppm", "resid", "resid"
     );
     let sub = format!(
-        "          {:<17} {:<w$} {:<17} {:<w$}",
-        "    x     y     z",
-        if wide { "   yz    zx    xy" } else { "  max" },
-        "    x     y     z",
-        if wide { "   yz    zx    xy" } else { "  max" },
-        w = mis_head.len()
+        "          {:<17} {mis_sub} {:<17} {mis_sub} {:>6} {:>7}",
+        "    x     y     z", "    x     y     z", "mg", "deg/s"
     );
     let rows = table_area.height as usize;
     let mut lines = vec![
@@ -862,8 +931,12 @@ fn render_board_result(app: &App, frame: &mut Frame, area: Rect, b: &BoardResult
             c.gyro_resid_dps
         )
     };
+    // Failed chips first: on a small screen they are what the operator
+    // must see without scrolling.
+    let mut order: Vec<&ChipResultView> = b.chips.iter().filter(|c| !c.pass).collect();
+    order.extend(b.chips.iter().filter(|c| c.pass));
     let mut body: Vec<Line> = Vec::new();
-    for c in b.chips.iter().skip(app.results_scroll) {
+    for c in order.into_iter().skip(app.results_scroll) {
         let style = if c.pass { Style::new() } else { BAD };
         body.push(Line::styled(fit(&chip_line(c), w), style));
         if let Some(reason) = &c.reason {
@@ -936,7 +1009,7 @@ fn render_failed(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer:
         .iter()
         .filter(|s| s.state == StepState::Done)
         .count();
-    if !app.steps.is_empty() {
+    if done > 0 {
         lines.push(Line::raw(format!(
             "{done} of {} steps done; their data is kept.",
             app.steps.len()

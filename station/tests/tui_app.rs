@@ -1,0 +1,712 @@
+//! The terminal UI driven through `App::update` and `run_tui` on ratatui's
+//! `TestBackend`: key handling, progress arithmetic, and snapshots of every
+//! screen at 80x24 (and some at 120x40).
+
+use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use futures::StreamExt;
+use procedures::device::LinkCounters;
+use procedures::exec::ExecEvent;
+use procedures::timeline::{Purpose, StepKind, StepRecord};
+use ratatui::Terminal;
+use ratatui::backend::TestBackend;
+use station::tui::{
+    Action, App, BoardHealth, BoardResultView, ChipHealth, ChipResultView, Command, FailureView,
+    Prompt, ResultsView, Screen, SetupView, StepState, run_tui, ui,
+};
+use std::time::Duration;
+
+// ---------------------------------------------------------------- fixtures
+
+const SERIALS: [&str; 4] = ["IA16-0412", "IA16-0413", "IA16-0419", "IA16-0420"];
+
+fn setup(boards: usize) -> SetupView {
+    SetupView {
+        operator: "m.keller".into(),
+        station_id: "CAL-02".into(),
+        boards: (0..boards)
+            .map(|i| {
+                (
+                    format!("/dev/serial/by-id/usb-IMU_Array_{}-if00", SERIALS[i]),
+                    SERIALS[i].to_string(),
+                    "IMUARRAY-16 / fw 2.3.1".to_string(),
+                    16,
+                )
+            })
+            .collect(),
+        site: "30.5300 deg N, 114.3500 deg E, 23 m, g = 9.793590 m/s^2".into(),
+        table: "RTC-3 three-axis, SN 7731, fw 4.02 (axis 1 continuous)".into(),
+        plan_summary: vec![
+            "accel: 6 poses x 2, settle 5 s, dwell 60 s".into(),
+            "gyro: ±X ±Y ±Z, 4 x 360° at 100 deg/s, still 10 s".into(),
+            "verify: 4 poses, 2 rotations".into(),
+        ],
+        total_duration_s: 2710.0,
+        out_dir: "/data/cal-runs".into(),
+        warnings: vec![],
+    }
+}
+
+/// The plan as the executor announces it: (name, nominal s).
+fn plan_steps() -> Vec<(String, f64)> {
+    let mut steps = Vec::new();
+    for (i, pose) in ["+Z up", "-Z up", "+X up", "-X up", "+Y up", "-Y up"]
+        .iter()
+        .enumerate()
+    {
+        steps.push((format!("accel {}/6: {pose}", i + 1), 65.0));
+    }
+    for (i, axis) in ["+X", "-X", "+Y", "-Y", "+Z", "-Z"].iter().enumerate() {
+        steps.push((
+            format!("gyro {}/6: {axis} 1440° @100", i + 1),
+            39.0 + 10.0 * i as f64,
+        ));
+    }
+    for i in 0..4 {
+        steps.push((format!("verify {}/4", i + 1), 40.0));
+    }
+    steps
+}
+
+fn record(index: usize, name: &str) -> Box<StepRecord> {
+    Box::new(StepRecord {
+        index,
+        name: name.to_string(),
+        purpose: Purpose::Accel,
+        kind: StepKind::Still {
+            pose: name.to_string(),
+            angles_deg: [0.0; 3],
+        },
+        session: 1,
+        attempt: 1,
+        marks: vec![],
+        samples: vec![],
+    })
+}
+
+fn chips(board: usize) -> Vec<ChipHealth> {
+    (0..16)
+        .map(|k| {
+            let mut c = ChipHealth {
+                frame_rate_hz: 200.0,
+                lost: 0,
+                saturated: 0,
+                temp_c: 31.0 + 0.25 * k as f64 + board as f64,
+                ok: true,
+            };
+            if board == 0 && k == 5 {
+                c.lost = 12;
+                c.frame_rate_hz = 199.4;
+            }
+            if board == 0 && k == 10 {
+                c.saturated = 3;
+            }
+            if board == 1 && k == 7 {
+                c.ok = false;
+                c.frame_rate_hz = 0.0;
+            }
+            c
+        })
+        .collect()
+}
+
+fn health(board: usize) -> BoardHealth {
+    BoardHealth {
+        board,
+        serial: SERIALS[board].to_string(),
+        chips: chips(board),
+        counters: LinkCounters {
+            frames: 52_310 + board as u64,
+            sample_frames: 52_300,
+            reply_frames: 10,
+            crc_failures: if board == 0 { 2 } else { 0 },
+            resyncs: if board == 0 { 37 } else { 0 },
+            lost_frames: if board == 0 { 12 } else { 0 },
+            overflow_flags: 0,
+            link_drop_flags: 0,
+            bytes: 27_000_000,
+        },
+    }
+}
+
+fn key(code: KeyCode) -> Action {
+    Action::Key(KeyEvent::new(code, KeyModifiers::NONE))
+}
+
+fn ch(c: char) -> Action {
+    key(KeyCode::Char(c))
+}
+
+/// An app in the middle of a run: set-up confirmed, 8 of 16 steps done,
+/// step 9 (gyro 3/6) 40 % through, a repeated step and a warning in the log.
+fn running(boards: usize) -> App {
+    let mut app = App::new(setup(boards));
+    assert_eq!(app.update(key(KeyCode::Enter)), Some(Command::Confirm));
+    let steps = plan_steps();
+    app.update(Action::Exec(ExecEvent::PlanStarted {
+        steps: steps.clone(),
+    }));
+    app.update(Action::Exec(ExecEvent::Log(
+        "table homed, all axes armed".into(),
+    )));
+    for (i, (name, nominal)) in steps.iter().enumerate().take(8) {
+        app.update(Action::Exec(ExecEvent::StepStarted {
+            index: i,
+            name: name.clone(),
+            attempt: 1,
+        }));
+        if i == 2 {
+            app.update(Action::Exec(ExecEvent::StepProgress {
+                index: i,
+                fraction: 0.5,
+                elapsed_s: 30.0,
+            }));
+            app.update(Action::Exec(ExecEvent::StepRepeated {
+                index: i,
+                reason: "board IA16-0412 lost 14 frames in the dwell".into(),
+            }));
+            app.update(Action::Exec(ExecEvent::StepStarted {
+                index: i,
+                name: name.clone(),
+                attempt: 2,
+            }));
+        }
+        app.update(Action::Exec(ExecEvent::StepProgress {
+            index: i,
+            fraction: 1.0,
+            elapsed_s: nominal + 5.0,
+        }));
+        app.update(Action::Exec(ExecEvent::StepFinished {
+            index: i,
+            record: record(i, name),
+        }));
+    }
+    app.update(Action::Exec(ExecEvent::Warning(
+        "board IA16-0412 chip 10 saturated 3 samples (gyro z)".into(),
+    )));
+    app.update(Action::Exec(ExecEvent::StepStarted {
+        index: 8,
+        name: steps[8].0.clone(),
+        attempt: 1,
+    }));
+    app.update(Action::Exec(ExecEvent::StepProgress {
+        index: 8,
+        fraction: 0.4,
+        elapsed_s: 20.0,
+    }));
+    app.update(Action::Exec(ExecEvent::Table {
+        pos_deg: [212.456, 90.0, 0.0],
+        rate_dps: [100.0, 0.0, 0.0],
+        moving: true,
+    }));
+    for b in 0..boards {
+        app.update(Action::Health(health(b)));
+    }
+    app
+}
+
+fn chip_result(index: usize, fail: bool) -> ChipResultView {
+    let k = index as f64;
+    ChipResultView {
+        index,
+        pass: !fail,
+        reason: fail.then(|| "gyro z scale 6120 ppm > limit 5000 ppm".to_string()),
+        accel_scale_ppm: [412.0 - 9.0 * k, -230.0 + 15.0 * k, 88.0],
+        accel_misalign_mrad: [0.42, -0.13, 0.08 * k],
+        gyro_scale_ppm: [
+            -1520.0 + 40.0 * k,
+            930.0,
+            if fail { 6120.0 } else { 2210.0 },
+        ],
+        gyro_misalign_mrad: [1.21, -0.56, 0.7],
+        accel_resid_mg: 0.31 + 0.01 * k,
+        gyro_resid_dps: 0.0123,
+    }
+}
+
+fn results(boards: usize) -> ResultsView {
+    ResultsView {
+        boards: (0..boards)
+            .map(|b| {
+                let fail_chip = (b == 1).then_some(7);
+                BoardResultView {
+                    serial: SERIALS[b].to_string(),
+                    pass: fail_chip.is_none(),
+                    failures: match fail_chip {
+                        Some(k) => vec![format!(
+                            "chip {k:02}: gyro z scale 6120 ppm > limit 5000 ppm"
+                        )],
+                        None => vec![],
+                    },
+                    files: vec![
+                        format!("/data/cal-runs/run-0042/{}/calibration.toml", SERIALS[b]),
+                        format!("/data/cal-runs/run-0042/{}/report.md", SERIALS[b]),
+                    ],
+                    chips: (0..16)
+                        .map(|k| chip_result(k, Some(k) == fail_chip))
+                        .collect(),
+                }
+            })
+            .collect(),
+        report_paths: vec!["/data/cal-runs/run-0042/summary.md".into()],
+    }
+}
+
+fn screen(app: &App, w: u16, h: u16) -> String {
+    let mut t = Terminal::new(TestBackend::new(w, h)).expect("test terminal");
+    t.draw(|f| ui::render(app, f)).expect("draw");
+    t.backend().to_string()
+}
+
+// ---------------------------------------------------------------- keys
+
+#[test]
+fn setup_confirms_with_enter_or_y_and_nothing_else() {
+    for k in [key(KeyCode::Enter), ch('y')] {
+        let mut app = App::new(setup(1));
+        assert_eq!(app.update(k), Some(Command::Confirm));
+        assert_eq!(app.screen, Screen::Run);
+    }
+    let mut app = App::new(setup(1));
+    for k in [ch('a'), key(KeyCode::Tab), ch('x'), key(KeyCode::Down)] {
+        assert_eq!(app.update(k), None);
+        assert_eq!(app.screen, Screen::Setup);
+    }
+    // A key release must not confirm (terminals that report releases).
+    let release =
+        KeyEvent::new_with_kind(KeyCode::Enter, KeyModifiers::NONE, KeyEventKind::Release);
+    assert_eq!(app.update(Action::Key(release)), None);
+    assert_eq!(app.screen, Screen::Setup);
+    assert_eq!(app.update(ch('q')), Some(Command::Quit));
+    assert!(app.should_quit);
+}
+
+#[test]
+fn abort_key_aborts_at_once_even_from_a_prompt() {
+    let mut app = running(1);
+    assert_eq!(app.update(ch('a')), Some(Command::Abort));
+    assert!(app.abort_sent);
+    // Pressing again re-sends (harmless, in case the first was lost).
+    assert_eq!(app.update(ch('a')), Some(Command::Abort));
+
+    let mut app = running(1);
+    assert_eq!(app.update(ch('q')), None);
+    assert_eq!(app.prompt, Some(Prompt::AbortBeforeQuit));
+    assert_eq!(app.update(ch('a')), Some(Command::Abort));
+    assert_eq!(app.prompt, None);
+
+    let mut app = running(1);
+    app.update(Action::OperatorPrompt(
+        "remount the board with +X up".into(),
+    ));
+    assert_eq!(app.update(ch('a')), Some(Command::Abort));
+    assert_eq!(app.operator_prompt, None);
+
+    // Raw mode turns Ctrl-C into a key: it aborts too.
+    let mut app = running(1);
+    let ctrl_c = Action::Key(KeyEvent::new(KeyCode::Char('c'), KeyModifiers::CONTROL));
+    assert_eq!(app.update(ctrl_c), Some(Command::Abort));
+}
+
+#[test]
+fn q_while_running_asks_to_abort_first() {
+    let mut app = running(1);
+    assert_eq!(app.update(ch('q')), None);
+    assert_eq!(app.prompt, Some(Prompt::AbortBeforeQuit));
+    assert!(!app.should_quit);
+    assert_eq!(app.update(ch('n')), None);
+    assert_eq!(app.prompt, None);
+    assert_eq!(app.update(ch('q')), None);
+    assert_eq!(app.update(key(KeyCode::Esc)), None);
+    assert_eq!(app.prompt, None);
+
+    assert_eq!(app.update(ch('q')), None);
+    assert_eq!(app.update(ch('y')), Some(Command::Abort));
+    assert!(!app.should_quit, "quitting waits for the engine's report");
+    // Before the engine reports the table safe, q asks again.
+    assert_eq!(app.update(ch('q')), None);
+    assert_eq!(app.prompt, Some(Prompt::QuitWhileStopping));
+    assert_eq!(app.update(ch('n')), None);
+    app.update(Action::Failed(FailureView::new(
+        vec!["operator abort".into()],
+        true,
+    )));
+    assert_eq!(app.screen, Screen::Failed);
+    assert_eq!(app.update(ch('q')), Some(Command::Quit));
+    assert!(app.should_quit);
+}
+
+#[test]
+fn tab_cycles_boards_both_ways() {
+    let mut app = running(4);
+    let mut seen = vec![app.selected_board];
+    for _ in 0..4 {
+        app.update(key(KeyCode::Tab));
+        seen.push(app.selected_board);
+    }
+    assert_eq!(seen, [0, 1, 2, 3, 0]);
+    app.update(key(KeyCode::BackTab));
+    assert_eq!(app.selected_board, 3);
+
+    let mut one = running(1);
+    one.update(key(KeyCode::Tab));
+    assert_eq!(one.selected_board, 0);
+}
+
+#[test]
+fn operator_prompt_is_answered_with_enter() {
+    let mut app = running(1);
+    assert_eq!(
+        app.update(key(KeyCode::Enter)),
+        None,
+        "no prompt, no confirm"
+    );
+    app.update(Action::OperatorPrompt(
+        "remount the board with +X up".into(),
+    ));
+    assert_eq!(app.update(key(KeyCode::Enter)), Some(Command::Confirm));
+    assert_eq!(app.operator_prompt, None);
+}
+
+#[test]
+fn input_closing_mid_run_aborts_then_quits() {
+    let mut app = running(1);
+    assert_eq!(app.update(Action::Quit), Some(Command::Abort));
+    assert!(app.should_quit);
+    let mut app = App::new(setup(1));
+    assert_eq!(app.update(Action::Quit), Some(Command::Quit));
+}
+
+#[test]
+fn results_scroll_and_board_selection() {
+    let mut app = running(2);
+    app.update(Action::Results(results(2)));
+    assert_eq!(app.screen, Screen::Results);
+    for _ in 0..40 {
+        app.update(key(KeyCode::Down));
+    }
+    assert_eq!(app.results_scroll, 15, "scroll stops at the last chip");
+    app.update(key(KeyCode::Up));
+    assert_eq!(app.results_scroll, 14);
+    app.update(key(KeyCode::Tab));
+    assert_eq!((app.selected_board, app.results_scroll), (1, 0));
+}
+
+// ---------------------------------------------------------------- progress
+
+#[test]
+fn progress_and_eta_follow_nominal_then_actual_time() {
+    let mut app = App::new(setup(1));
+    app.update(key(KeyCode::Enter));
+    app.update(Action::Exec(ExecEvent::PlanStarted {
+        steps: vec![
+            ("a".into(), 100.0),
+            ("b".into(), 100.0),
+            ("c".into(), 200.0),
+        ],
+    }));
+    assert_eq!(app.run_fraction(), 0.0);
+    assert!((app.run_remaining_s() - 400.0).abs() < 1e-9);
+
+    app.update(Action::Exec(ExecEvent::StepStarted {
+        index: 0,
+        name: "a".into(),
+        attempt: 1,
+    }));
+    // Nothing done yet: the nominal duration is the estimate.
+    assert_eq!(app.step_remaining_s(), Some(100.0));
+    // Half done in 50 s: on schedule, 50 s to go.
+    app.update(Action::Exec(ExecEvent::StepProgress {
+        index: 0,
+        fraction: 0.5,
+        elapsed_s: 50.0,
+    }));
+    assert!((app.step_remaining_s().unwrap() - 50.0).abs() < 1e-9);
+    assert!((app.run_fraction() - 50.0 / 400.0).abs() < 1e-12);
+    // Half done in 100 s (running slow): the estimate grows past nominal.
+    app.update(Action::Exec(ExecEvent::StepProgress {
+        index: 0,
+        fraction: 0.5,
+        elapsed_s: 100.0,
+    }));
+    assert!((app.step_remaining_s().unwrap() - 75.0).abs() < 1e-9);
+
+    app.update(Action::Exec(ExecEvent::StepProgress {
+        index: 0,
+        fraction: 1.0,
+        elapsed_s: 150.0,
+    }));
+    app.update(Action::Exec(ExecEvent::StepFinished {
+        index: 0,
+        record: record(0, "a"),
+    }));
+    // Step a took 1.5x nominal: the 300 s to come are scaled by 1.5.
+    assert!((app.pace() - 1.5).abs() < 1e-12);
+    assert!((app.run_remaining_s() - 450.0).abs() < 1e-9);
+    assert!((app.run_fraction() - 0.25).abs() < 1e-12);
+    assert!((app.run_elapsed_s() - 150.0).abs() < 1e-12);
+    assert_eq!(app.steps[0].state, StepState::Done);
+}
+
+#[test]
+fn a_repeated_step_keeps_its_time_and_is_not_counted_done() {
+    let mut app = App::new(setup(1));
+    app.update(key(KeyCode::Enter));
+    app.update(Action::Exec(ExecEvent::PlanStarted {
+        steps: vec![("a".into(), 100.0), ("b".into(), 100.0)],
+    }));
+    app.update(Action::Exec(ExecEvent::StepStarted {
+        index: 0,
+        name: "a".into(),
+        attempt: 1,
+    }));
+    app.update(Action::Exec(ExecEvent::StepProgress {
+        index: 0,
+        fraction: 0.8,
+        elapsed_s: 80.0,
+    }));
+    app.update(Action::Exec(ExecEvent::StepRepeated {
+        index: 0,
+        reason: "lost frames".into(),
+    }));
+    assert_eq!(app.steps[0].state, StepState::Repeating);
+    assert_eq!(app.run_fraction(), 0.0);
+    assert!((app.run_elapsed_s() - 80.0).abs() < 1e-12);
+    let last = app.log.back().expect("a log line");
+    assert!(
+        last.text.contains("step 1 'a' repeated: lost frames"),
+        "{}",
+        last.text
+    );
+}
+
+// ---------------------------------------------------------------- screens
+
+#[test]
+fn snapshot_setup_80x24() {
+    let mut s = setup(1);
+    s.warnings = vec!["board IA16-0412 firmware 2.3.1 is older than the tested 2.4.0".into()];
+    insta::assert_snapshot!(screen(&App::new(s), 80, 24));
+}
+
+#[test]
+fn snapshot_setup_4_boards_80x24() {
+    insta::assert_snapshot!(screen(&App::new(setup(4)), 80, 24));
+}
+
+#[test]
+fn snapshot_run_1_board_80x24() {
+    insta::assert_snapshot!(screen(&running(1), 80, 24));
+}
+
+#[test]
+fn snapshot_run_4_boards_80x24_second_board_selected() {
+    let mut app = running(4);
+    app.update(key(KeyCode::Tab));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn snapshot_run_4_boards_120x40() {
+    insta::assert_snapshot!(screen(&running(4), 120, 40));
+}
+
+#[test]
+fn snapshot_run_1_board_120x40() {
+    insta::assert_snapshot!(screen(&running(1), 120, 40));
+}
+
+#[test]
+fn snapshot_run_quit_prompt_80x24() {
+    let mut app = running(1);
+    app.update(ch('q'));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn snapshot_run_operator_prompt_80x24() {
+    let mut app = running(1);
+    app.update(Action::OperatorPrompt(
+        "remount the board on the fixture with its +X axis up, then press Enter".into(),
+    ));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn snapshot_results_failed_board_80x24() {
+    let mut app = running(4);
+    app.update(Action::Results(results(4)));
+    app.update(key(KeyCode::Tab));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn snapshot_results_1_board_120x40() {
+    let mut app = running(1);
+    app.update(Action::Results(results(1)));
+    insta::assert_snapshot!(screen(&app, 120, 40));
+}
+
+#[test]
+fn snapshot_failed_link_lost_80x24() {
+    let mut app = running(1);
+    app.update(Action::Failed(
+        FailureView::new(
+            vec![
+                "step 9 'gyro 3/6: +Y 1440° @100' failed".into(),
+                "/dev/ttyUSB0: link lost (read returned 0 bytes: device unplugged)".into(),
+            ],
+            false,
+        )
+        .with_run_dir("/data/cal-runs/run-0042")
+        .with_hint("check the cable and power; then resume the run"),
+    ));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+// ---------------------------------------------------------------- the loop
+
+fn channel() -> (
+    futures::channel::mpsc::UnboundedSender<Action>,
+    futures::channel::mpsc::UnboundedReceiver<Action>,
+) {
+    futures::channel::mpsc::unbounded()
+}
+
+/// The whole loop as the engine sees it: confirm, events, an operator
+/// abort answered by the engine's report, quit; the abort command arrives
+/// before the engine sends anything else.
+#[tokio::test(start_paused = true)]
+async fn run_tui_confirm_abort_quit_round_trip() {
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    let mut app = App::new(setup(1));
+    let (keys_tx, keys_rx) = channel();
+    let (engine_tx, engine_rx) = channel();
+    let (cmd_tx, mut cmd_rx) = tokio::sync::mpsc::channel(8);
+
+    let operator_and_engine = async {
+        keys_tx.unbounded_send(key(KeyCode::Enter)).unwrap();
+        assert_eq!(cmd_rx.recv().await, Some(Command::Confirm));
+        let steps = plan_steps();
+        engine_tx
+            .unbounded_send(Action::Exec(ExecEvent::PlanStarted {
+                steps: steps.clone(),
+            }))
+            .unwrap();
+        engine_tx
+            .unbounded_send(Action::Exec(ExecEvent::StepStarted {
+                index: 0,
+                name: steps[0].0.clone(),
+                attempt: 1,
+            }))
+            .unwrap();
+        engine_tx.unbounded_send(Action::Health(health(0))).unwrap();
+        // Let the UI take everything in (paused clock: this returns once
+        // every task is idle).
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        keys_tx.unbounded_send(ch('a')).unwrap();
+        assert_eq!(cmd_rx.recv().await, Some(Command::Abort));
+        engine_tx
+            .unbounded_send(Action::Failed(
+                FailureView::new(vec!["operator abort".into()], true)
+                    .with_run_dir("/data/cal-runs/run-0042"),
+            ))
+            .unwrap();
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        keys_tx.unbounded_send(ch('q')).unwrap();
+        assert_eq!(cmd_rx.recv().await, Some(Command::Quit));
+    };
+    let (res, ()) = tokio::join!(
+        run_tui(&mut terminal, &mut app, keys_rx, engine_rx, cmd_tx),
+        operator_and_engine
+    );
+    res.expect("tui ran");
+    assert!(cmd_rx.recv().await.is_none(), "nothing after quit");
+    assert_eq!(app.screen, Screen::Failed);
+    insta::assert_snapshot!(terminal.backend().to_string());
+}
+
+/// Engine events and keys arriving as fast as the CPU allows (a simulated
+/// run on tokio's paused clock) are all taken in; the final screen is drawn
+/// even though redraws are throttled.
+#[tokio::test(start_paused = true)]
+async fn run_tui_takes_a_fast_engine_and_draws_the_last_state() {
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    let mut app = App::new(setup(1));
+    let steps = plan_steps();
+    let mut events = vec![Action::Exec(ExecEvent::PlanStarted {
+        steps: steps.clone(),
+    })];
+    for (i, (name, nominal)) in steps.iter().enumerate() {
+        events.push(Action::Exec(ExecEvent::StepStarted {
+            index: i,
+            name: name.clone(),
+            attempt: 1,
+        }));
+        for k in 1..=100 {
+            events.push(Action::Exec(ExecEvent::StepProgress {
+                index: i,
+                fraction: k as f64 / 100.0,
+                elapsed_s: nominal * k as f64 / 100.0,
+            }));
+        }
+        events.push(Action::Exec(ExecEvent::StepFinished {
+            index: i,
+            record: record(i, name),
+        }));
+    }
+    events.push(Action::Results(results(1)));
+    let engine = futures::stream::iter(events);
+    // The operator confirms at once and quits only after the engine is done
+    // (the sleep completes when the runtime is idle).
+    let input = futures::stream::iter([key(KeyCode::Enter)]).chain(
+        futures::stream::once(tokio::time::sleep(Duration::from_secs(3600))).map(|()| ch('q')),
+    );
+    let (cmd_tx, mut cmd_rx) = tokio::sync::mpsc::channel(8);
+    run_tui(&mut terminal, &mut app, input, engine, cmd_tx)
+        .await
+        .expect("tui ran");
+    assert_eq!(cmd_rx.recv().await, Some(Command::Confirm));
+    assert_eq!(cmd_rx.recv().await, Some(Command::Quit));
+    assert_eq!(cmd_rx.recv().await, None);
+    assert!(app.steps_done());
+    assert_eq!(app.screen, Screen::Results);
+    let text = terminal.backend().to_string();
+    assert!(text.contains("RESULTS"), "{text}");
+    assert!(text.contains("1 of 1 boards PASS"), "{text}");
+}
+
+/// When the terminal input ends mid-run the table is aborted, then the UI quits.
+#[tokio::test(start_paused = true)]
+async fn run_tui_aborts_when_input_ends_mid_run() {
+    let mut terminal = Terminal::new(TestBackend::new(80, 24)).unwrap();
+    let mut app = App::new(setup(1));
+    let input = futures::stream::iter([key(KeyCode::Enter)]);
+    let (cmd_tx, mut cmd_rx) = tokio::sync::mpsc::channel(8);
+    run_tui(
+        &mut terminal,
+        &mut app,
+        input,
+        futures::stream::pending(),
+        cmd_tx,
+    )
+    .await
+    .expect("tui ran");
+    assert_eq!(cmd_rx.recv().await, Some(Command::Confirm));
+    assert_eq!(cmd_rx.recv().await, Some(Command::Abort));
+    assert_eq!(cmd_rx.recv().await, Some(Command::Quit));
+    assert_eq!(cmd_rx.recv().await, None);
+}
+
+#[test]
+fn snapshot_run_aborting_80x24() {
+    let mut app = running(1);
+    assert_eq!(app.update(ch('a')), Some(Command::Abort));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn snapshot_run_waiting_for_plan_80x24() {
+    let mut app = App::new(setup(1));
+    app.update(key(KeyCode::Enter));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}
