@@ -2,7 +2,7 @@
 //! `TestBackend`: key handling, progress arithmetic, and snapshots of every
 //! screen at 80x24 (and some at 120x40).
 
-use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
+use crossterm::event::{Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use futures::StreamExt;
 use procedures::device::LinkCounters;
 use procedures::exec::ExecEvent;
@@ -11,7 +11,8 @@ use ratatui::Terminal;
 use ratatui::backend::TestBackend;
 use station::tui::{
     Action, App, BoardHealth, BoardResultView, ChipHealth, ChipResultView, Command, FailureView,
-    Prompt, ResultsView, Screen, SetupView, StepState, run_tui, ui,
+    Prompt, ResultsView, Screen, SetupView, StepState, action_from_event, install_panic_hook,
+    run_tui, ui,
 };
 use std::time::Duration;
 
@@ -709,4 +710,38 @@ fn snapshot_run_waiting_for_plan_80x24() {
     let mut app = App::new(setup(1));
     app.update(key(KeyCode::Enter));
     insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn terminal_events_map_to_actions() {
+    let k = KeyEvent::new(KeyCode::Char('a'), KeyModifiers::NONE);
+    assert_eq!(action_from_event(Event::Key(k)), Some(Action::Key(k)));
+    assert_eq!(
+        action_from_event(Event::Resize(120, 40)),
+        Some(Action::Resize)
+    );
+    assert_eq!(action_from_event(Event::FocusGained), None);
+    assert_eq!(action_from_event(Event::Paste("y".into())), None);
+}
+
+/// The hook restores the terminal and then still runs the hook installed
+/// before it (so the panic message is printed as usual).
+#[test]
+fn panic_hook_chains_to_the_previous_hook() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let ran = Arc::new(AtomicBool::new(false));
+    let seen = ran.clone();
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if info.payload().downcast_ref::<&str>() == Some(&"tui hook test") {
+            seen.store(true, Ordering::SeqCst);
+        } else {
+            default(info);
+        }
+    }));
+    install_panic_hook();
+    let r = std::panic::catch_unwind(|| panic!("tui hook test"));
+    assert!(r.is_err());
+    assert!(ran.load(Ordering::SeqCst), "the previous hook ran");
 }

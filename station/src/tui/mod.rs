@@ -244,11 +244,15 @@ where
 pub fn terminal_actions() -> impl Stream<Item = Action> + Send + Unpin {
     EventStream::new()
         .take_while(|ev| std::future::ready(ev.is_ok()))
-        .filter_map(|ev| {
-            std::future::ready(match ev {
-                Ok(Event::Key(key)) => Some(Action::Key(key)),
-                Ok(Event::Resize(_, _)) => Some(Action::Resize),
-                _ => None,
-            })
-        })
+        .filter_map(|ev| std::future::ready(ev.ok().and_then(action_from_event)))
+}
+
+/// The action of one terminal event, if it has one (mouse, focus and paste
+/// events are ignored).
+pub fn action_from_event(event: Event) -> Option<Action> {
+    match event {
+        Event::Key(key) => Some(Action::Key(key)),
+        Event::Resize(_, _) => Some(Action::Resize),
+        _ => None,
+    }
 }
