@@ -168,7 +168,7 @@ impl TableGeometry {
                 )));
             }
             if let Some([lo, hi]) = a.limits_deg
-                && !(lo < hi)
+                && lo.partial_cmp(&hi) != Some(std::cmp::Ordering::Less)
             {
                 return Err(PoseError::Geometry(format!(
                     "axis {} limits {lo}..{hi} are empty",
@@ -280,8 +280,8 @@ impl TableGeometry {
         for idx in 0..total {
             let mut a = [0.0; 3];
             let mut rem = idx;
-            for k in 0..n {
-                a[k] = grid[rem % grid.len()];
+            for v in a.iter_mut().take(n) {
+                *v = grid[rem % grid.len()];
                 rem /= grid.len();
             }
             let c = norm(&residual(&a));
@@ -340,11 +340,7 @@ impl TableGeometry {
                     *v = r;
                 }
             }
-            let mut remapped = [0.0; 3];
-            for (k, axis) in self.chain.iter().enumerate() {
-                let _ = k;
-                remapped[axis.number as usize - 1] = a[axis.number as usize - 1];
-            }
+            let remapped = a;
             let c = norm(&residual(&remapped));
             if c < tol && self.within_limits(&remapped) {
                 let size: f64 = remapped.iter().map(|x| x.abs()).sum();

@@ -581,7 +581,7 @@ impl Plan {
                 return Err(invalid(field, "a pose needs `up` or `angles_deg`"));
             };
             let up_v = up.vector();
-            if !(up_v.norm() > 1e-6) {
+            if up_v.norm().is_nan() || up_v.norm() <= 1e-6 {
                 return Err(invalid(field, "`up` is not a direction"));
             }
             let ref_v = p.reference.as_ref().map(|d| d.vector());

@@ -3,8 +3,8 @@
 use crate::cli::{Cli, Command, ExportFormat, RunArgs, SimRigArgs};
 use crate::config::{DEFAULT_TOML, StationConfig};
 use crate::engine::{StopControl, UiEvent};
-use crate::rundir::{RunDir, SimSpec};
 use crate::run::{self, Confirm, RunRequest};
+use crate::rundir::{RunDir, SimSpec};
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -108,7 +108,8 @@ pub fn run_config(args: &RunArgs) -> Result<StationConfig> {
     if args.sim {
         crate::rig::sim_config(&mut cfg, &args.rig)?;
     }
-    cfg.validate().map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
     Ok(cfg)
 }
 
@@ -152,7 +153,8 @@ fn spawn_pacer(speed: f64) {
 /// Ctrl-C and SIGTERM are an operator abort.
 fn spawn_signals(stop: StopControl) {
     tokio::spawn(async move {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+        let mut term =
+            tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
         tokio::select! {
             _ = tokio::signal::ctrl_c() => {}
             _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending::<()>().await } } => {}

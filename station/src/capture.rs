@@ -145,7 +145,9 @@ impl Capture {
 
 fn flush(out: &mut BufWriter<File>) -> Result<()> {
     out.flush().context("cannot write the capture file")?;
-    out.get_ref().sync_data().context("cannot sync the capture file")?;
+    out.get_ref()
+        .sync_data()
+        .context("cannot sync the capture file")?;
     Ok(())
 }
 

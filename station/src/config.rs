@@ -212,7 +212,10 @@ fn suggestion(message: &str) -> Option<String> {
 }
 
 /// Parse TOML text strictly, with errors naming the file, line and field.
-pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
+pub fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    file: &str,
+) -> Result<T, ConfigError> {
     toml::from_str(text).map_err(|e: toml::de::Error| {
         let line = e
             .span()
@@ -236,7 +239,8 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(text: &str, file: &str) -> Res
 impl StationConfig {
     /// The built-in configuration (the simulated rig uses it as is).
     pub fn builtin() -> Self {
-        parse_toml(DEFAULT_TOML, "<built-in station.toml>").expect("the built-in configuration parses")
+        parse_toml(DEFAULT_TOML, "<built-in station.toml>")
+            .expect("the built-in configuration parses")
     }
 
     /// Load and check a configuration file.
@@ -272,8 +276,12 @@ impl StationConfig {
             } else {
                 pf.clone()
             };
-            let ptext = std::fs::read_to_string(&p)
-                .with_context(|| format!("cannot read plan file '{}' (plan_file in '{name}')", p.display()))?;
+            let ptext = std::fs::read_to_string(&p).with_context(|| {
+                format!(
+                    "cannot read plan file '{}' (plan_file in '{name}')",
+                    p.display()
+                )
+            })?;
             cfg.plan = parse_toml(&ptext, &p.display().to_string())?;
         }
         cfg.validate().map_err(|e| ConfigError {
@@ -287,24 +295,44 @@ impl StationConfig {
         self.site.validate()?;
         let t = &self.turntable;
         if ![9600, 115_200].contains(&t.baud) {
-            return Err(format!("turntable.baud = {} (the RTC-3 takes 115200 or 9600)", t.baud));
+            return Err(format!(
+                "turntable.baud = {} (the RTC-3 takes 115200 or 9600)",
+                t.baud
+            ));
         }
         if !(100..=10_000).contains(&t.watchdog_ms) {
-            return Err(format!("turntable.watchdog_ms = {} is outside 100..10000", t.watchdog_ms));
+            return Err(format!(
+                "turntable.watchdog_ms = {} is outside 100..10000",
+                t.watchdog_ms
+            ));
         }
         if !t.heading_deg.is_finite() || t.heading_deg.abs() > 360.0 {
-            return Err(format!("turntable.heading_deg = {} is outside -360..360", t.heading_deg));
+            return Err(format!(
+                "turntable.heading_deg = {} is outside -360..360",
+                t.heading_deg
+            ));
         }
-        t.geometry().validate().map_err(|e| format!("turntable.axis: {e}"))?;
+        t.geometry()
+            .validate()
+            .map_err(|e| format!("turntable.axis: {e}"))?;
         let a = &self.array;
         if ![200, 1000].contains(&a.rate_hz) {
-            return Err(format!("array.rate_hz = {} (the board offers 200 or 1000)", a.rate_hz));
+            return Err(format!(
+                "array.rate_hz = {} (the board offers 200 or 1000)",
+                a.rate_hz
+            ));
         }
         if ![250, 500, 1000, 2000].contains(&a.gyro_range_dps) {
-            return Err(format!("array.gyro_range_dps = {} (250, 500, 1000 or 2000)", a.gyro_range_dps));
+            return Err(format!(
+                "array.gyro_range_dps = {} (250, 500, 1000 or 2000)",
+                a.gyro_range_dps
+            ));
         }
         if ![2, 4, 8, 16].contains(&a.accel_range_g) {
-            return Err(format!("array.accel_range_g = {} (2, 4, 8 or 16)", a.accel_range_g));
+            return Err(format!(
+                "array.accel_range_g = {} (2, 4, 8 or 16)",
+                a.accel_range_g
+            ));
         }
         if !(1..=16).contains(&a.chips) {
             return Err(format!("array.chips = {} is outside 1..16", a.chips));
@@ -320,7 +348,10 @@ impl StationConfig {
                 return Err(format!("board[{i}].port = '{}' is used twice", b.port));
             }
             if b.port == t.port {
-                return Err(format!("board[{i}].port = '{}' is the turntable's port", b.port));
+                return Err(format!(
+                    "board[{i}].port = '{}' is the turntable's port",
+                    b.port
+                ));
             }
         }
         let q = &self.quality;
@@ -334,7 +365,10 @@ impl StationConfig {
             return Err("quality.still_motion_dps must be positive".into());
         }
         if q.max_repeats > 10 {
-            return Err(format!("quality.max_repeats = {} is over 10", q.max_repeats));
+            return Err(format!(
+                "quality.max_repeats = {} is over 10",
+                q.max_repeats
+            ));
         }
         Ok(())
     }

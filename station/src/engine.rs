@@ -73,7 +73,10 @@ pub struct BoardLink {
 }
 
 /// Handshake with every device and configure the boards.
-pub async fn connect(devices: Devices, cfg: &StationConfig) -> Result<(Box<dyn Turntable>, TableInfo, Vec<BoardLink>)> {
+pub async fn connect(
+    devices: Devices,
+    cfg: &StationConfig,
+) -> Result<(Box<dyn Turntable>, TableInfo, Vec<BoardLink>)> {
     let Devices { mut table, boards } = devices;
     let info = table.connect().await.map_err(device_err)?;
     let mut links = Vec::new();
@@ -81,7 +84,10 @@ pub async fn connect(devices: Devices, cfg: &StationConfig) -> Result<(Box<dyn T
         let port = b.port().to_string();
         let id = b.identify().await.map_err(device_err)?;
         reports::calfile::validate_serial(&id.serial).map_err(|e| {
-            anyhow!("board on {port} reports serial {:?}, which cannot name its calibration files: {e}", id.serial)
+            anyhow!(
+                "board on {port} reports serial {:?}, which cannot name its calibration files: {e}",
+                id.serial
+            )
         })?;
         if let Some(want) = cfg.boards.get(i).and_then(|b| b.serial.as_ref())
             && *want != id.serial
@@ -91,8 +97,14 @@ pub async fn connect(devices: Devices, cfg: &StationConfig) -> Result<(Box<dyn T
                 id.serial
             );
         }
-        if links.iter().any(|l: &BoardLink| l.identity.serial == id.serial) {
-            bail!("two boards report the same serial {}: check the ports in station.toml", id.serial);
+        if links
+            .iter()
+            .any(|l: &BoardLink| l.identity.serial == id.serial)
+        {
+            bail!(
+                "two boards report the same serial {}: check the ports in station.toml",
+                id.serial
+            );
         }
         if id.chips != cfg.array.chips {
             bail!(
@@ -130,14 +142,23 @@ fn device_err(e: DeviceError) -> anyhow::Error {
 pub fn check_geometry(g: &BoardGeometry, serial: &str) -> Result<()> {
     for (i, c) in g.chips.iter().enumerate() {
         if c.index != i {
-            bail!("board {serial}: GEOM? reply for chip {i} names chip {}", c.index);
+            bail!(
+                "board {serial}: GEOM? reply for chip {i} names chip {}",
+                c.index
+            );
         }
         if c.pos_m.norm() > 0.25 || !c.pos_m.iter().all(|v| v.is_finite()) {
-            bail!("board {serial}: chip {i} position {:?} mm is not on the board", c.pos_m * 1e3);
+            bail!(
+                "board {serial}: chip {i} position {:?} mm is not on the board",
+                c.pos_m * 1e3
+            );
         }
         for o in &g.chips[..i] {
             if (o.pos_m - c.pos_m).norm() < 1e-4 {
-                bail!("board {serial}: chips {} and {i} report the same position", o.index);
+                bail!(
+                    "board {serial}: chips {} and {i} report the same position",
+                    o.index
+                );
             }
         }
     }
@@ -258,7 +279,8 @@ impl StepSink for EngineSink<'_> {
         let mut reasons = Vec::new();
         for b in self.boards {
             let state = b.capture.state.lock().expect("capture");
-            let sync = quality::session_sync(&self.session_records, &state.frames, b.sync_count_before);
+            let sync =
+                quality::session_sync(&self.session_records, &state.frames, b.sync_count_before);
             if let Err(r) = quality::check_step(
                 record,
                 sync.as_ref(),
@@ -282,9 +304,11 @@ impl StepSink for EngineSink<'_> {
             .map_err(|e| sink_err(format!("{e:#}")))?;
         if !accepted {
             self.session_records.pop();
-            let _ = self
-                .ui
-                .try_send(UiEvent::Warning(format!("step '{}' repeated: {}", record.name, reason.clone().unwrap_or_default())));
+            let _ = self.ui.try_send(UiEvent::Warning(format!(
+                "step '{}' repeated: {}",
+                record.name,
+                reason.clone().unwrap_or_default()
+            )));
             return Ok(Quality::Repeat(reason.unwrap_or_default()));
         }
         Ok(Quality::Accept)
@@ -386,7 +410,11 @@ pub async fn execute(
     });
     // Either stop request cancels the executor.
     let cancel = CancellationToken::new();
-    let (c1, op, lf) = (cancel.clone(), stop.operator.clone(), stop.link_failed.clone());
+    let (c1, op, lf) = (
+        cancel.clone(),
+        stop.operator.clone(),
+        stop.link_failed.clone(),
+    );
     let watcher = tokio::spawn(async move {
         tokio::select! {
             _ = op.cancelled() => {}
@@ -422,7 +450,11 @@ pub async fn execute(
 }
 
 /// A board's name, scales and live capture state.
-pub type HealthSource = (String, ArrayConfig, Arc<Mutex<crate::capture::CaptureState>>);
+pub type HealthSource = (
+    String,
+    ArrayConfig,
+    Arc<Mutex<crate::capture::CaptureState>>,
+);
 
 pub fn health_snapshot(boards: &[HealthSource]) -> Vec<BoardHealth> {
     boards
@@ -494,7 +526,11 @@ pub async fn start_captures(
     for mut l in links {
         l.source.start().await.map_err(device_err)?;
         let serial = l.identity.serial.clone();
-        let cap = Capture::start(l.source, &run_dir.capture_path(&serial, session), stop.link_failed.clone())?;
+        let cap = Capture::start(
+            l.source,
+            &run_dir.capture_path(&serial, session),
+            stop.link_failed.clone(),
+        )?;
         out.push(BoardRun {
             serial,
             config: l.config,
@@ -531,14 +567,22 @@ pub fn session_entry(session: u32, boards: &[BoardRun]) -> SessionEntry {
 }
 
 /// Resolve the plan for this table and these boards (before any motion).
-pub fn resolve_plan(cfg: &StationConfig, info: &TableInfo, links: &[BoardLink]) -> Result<Vec<Step>> {
+pub fn resolve_plan(
+    cfg: &StationConfig,
+    info: &TableInfo,
+    links: &[BoardLink],
+) -> Result<Vec<Step>> {
     let gyro_fs = links
         .iter()
         .map(|l| l.config.gyro_fs_dps)
         .fold(f64::INFINITY, f64::min);
     let limits = PlanLimits {
         table: Some(info.clone()),
-        gyro_fs_dps: if gyro_fs.is_finite() { gyro_fs } else { cfg.array.gyro_range_dps as f64 },
+        gyro_fs_dps: if gyro_fs.is_finite() {
+            gyro_fs
+        } else {
+            cfg.array.gyro_range_dps as f64
+        },
     };
     cfg.plan
         .resolve(&cfg.turntable.geometry(), &limits)

@@ -60,8 +60,12 @@ impl RunResults {
 pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), LinkCounters::default())),
-        Err(e) => return Err(e).with_context(|| format!("cannot read capture '{}'", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Ok((Vec::new(), LinkCounters::default()));
+        }
+        Err(e) => {
+            return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
+        }
     };
     let mut dec = FrameDecoder::new();
     dec.expect_restart();
@@ -114,7 +118,11 @@ pub fn board_dataset(
             hasher_input.extend(std::fs::read(&path)?);
             files.push(path.file_name().unwrap().to_string_lossy().into_owned());
         }
-        frames_by_session.push((s.session, frames, s.sync_count_before.get(b).copied().unwrap_or(0)));
+        frames_by_session.push((
+            s.session,
+            frames,
+            s.sync_count_before.get(b).copied().unwrap_or(0),
+        ));
     }
     let sessions: Vec<SessionFrames> = frames_by_session
         .iter()
@@ -146,7 +154,11 @@ pub fn board_dataset(
     })
 }
 
-fn chip_result(c: &Result<ChipCalibration, SolveError>, v: Option<&reports::verify::ChipVerification>, index: usize) -> ChipResult {
+fn chip_result(
+    c: &Result<ChipCalibration, SolveError>,
+    v: Option<&reports::verify::ChipVerification>,
+    index: usize,
+) -> ChipResult {
     let (pass, reason) = match (c, v) {
         (Err(e), _) => (false, Some(e.to_string())),
         (Ok(_), Some(v)) => (v.verdict.pass, v.verdict.failures.first().cloned()),
@@ -188,16 +200,27 @@ pub fn finish_run(
     let notes: Vec<String> = lines
         .iter()
         .filter(|l| !l.accepted)
-        .map(|l| format!("step '{}' attempt {} repeated: {}", l.record.name, l.record.attempt, l.reason.clone().unwrap_or_default()))
+        .map(|l| {
+            format!(
+                "step '{}' attempt {} repeated: {}",
+                l.record.name,
+                l.record.attempt,
+                l.reason.clone().unwrap_or_default()
+            )
+        })
         .collect();
     let finished_utc = crate::utc_now();
     let mut boards = Vec::new();
     for b in 0..manifest.boards.len() {
         let data = board_dataset(run_dir, &manifest, &records, b)?;
         let serial = data.entry.serial.clone();
-        let _ = ui.try_send(UiEvent::Log(format!("board {serial}: solving {} chips", data.dataset.geometry.len())));
+        let _ = ui.try_send(UiEvent::Log(format!(
+            "board {serial}: solving {} chips",
+            data.dataset.geometry.len()
+        )));
         let cals = solve::solve_board(&data.dataset);
-        let verification = reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);
+        let verification =
+            reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);
         let identity = BoardIdentity {
             model: data.entry.model.clone(),
             serial: serial.clone(),
@@ -238,7 +261,8 @@ pub fn finish_run(
             allan,
             notes: notes.clone(),
         };
-        let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report).map_err(|e| anyhow!("{e}"))?;
+        let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report)
+            .map_err(|e| anyhow!("{e}"))?;
         let chips = (0..data.dataset.geometry.len())
             .map(|i| {
                 let v = verification.chips.iter().find(|v| v.index == Some(i));
@@ -250,7 +274,10 @@ pub fn finish_run(
             pass: verification.verdict.pass,
             failures: verification.verdict.failures.clone(),
             calibration_file: written.map(|w| w.latest.display().to_string()),
-            report_files: vec![paths.html.display().to_string(), paths.markdown.display().to_string()],
+            report_files: vec![
+                paths.html.display().to_string(),
+                paths.markdown.display().to_string(),
+            ],
             chips,
             counters: data.dataset.counters,
         });
@@ -262,7 +289,10 @@ pub fn finish_run(
 }
 
 /// Allan analysis of the longest still calibration window, when long enough.
-fn allan_for(ds: &BoardDataset, cals: &[Result<ChipCalibration, SolveError>]) -> Option<reports::allan::BoardAllan> {
+fn allan_for(
+    ds: &BoardDataset,
+    cals: &[Result<ChipCalibration, SolveError>],
+) -> Option<reports::allan::BoardAllan> {
     let w = ds
         .still
         .iter()
@@ -273,7 +303,11 @@ fn allan_for(ds: &BoardDataset, cals: &[Result<ChipCalibration, SolveError>]) ->
     }
     let comps: Vec<_> = cals
         .iter()
-        .map(|c| c.as_ref().ok().and_then(|c| procedures::fusion::Compensator::new(c).ok()))
+        .map(|c| {
+            c.as_ref()
+                .ok()
+                .and_then(|c| procedures::fusion::Compensator::new(c).ok())
+        })
         .collect();
     reports::allan::board_allan(w, &ds.geometry, &comps, ds.config.period_s()).ok()
 }
@@ -282,10 +316,18 @@ fn allan_for(ds: &BoardDataset, cals: &[Result<ChipCalibration, SolveError>]) ->
 pub fn cmd_report(dir: &Path) -> Result<()> {
     let run_dir = RunDir::open(dir)?;
     let (tx, _rx) = mpsc::channel(1024);
-    let out = dir.parent().and_then(Path::parent).map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    let out = dir
+        .parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
     let res = finish_run(&run_dir, &out, &tx, false)?;
     for b in &res.boards {
-        println!("board {}: {}", b.serial, if b.pass { "PASS" } else { "FAIL" });
+        println!(
+            "board {}: {}",
+            b.serial,
+            if b.pass { "PASS" } else { "FAIL" }
+        );
         for r in &b.report_files {
             println!("  {r}");
         }

@@ -20,10 +20,18 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
             "steps": s.steps.len(),
             "nominal_s": s.steps.iter().map(|(_, d)| d).sum::<f64>(),
         }),
-        UiEvent::Exec(ExecEvent::StepStarted { index, name, attempt }) => {
+        UiEvent::Exec(ExecEvent::StepStarted {
+            index,
+            name,
+            attempt,
+        }) => {
             json!({"event": "step_started", "index": index, "name": name, "attempt": attempt})
         }
-        UiEvent::Exec(ExecEvent::StepProgress { index, fraction, elapsed_s }) => {
+        UiEvent::Exec(ExecEvent::StepProgress {
+            index,
+            fraction,
+            elapsed_s,
+        }) => {
             // Every 10 % of a step is enough for a log.
             let decile = (fraction * 10.0).floor() as i64;
             if (*index, decile) == *last_progress {

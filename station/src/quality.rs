@@ -50,7 +50,8 @@ impl Checker<'_> {
         for i in 0..(f.n_chips as usize).min(self.c_b_c.len()) {
             if f.chip_valid(i) {
                 let g = &f.chips[i].gyro;
-                let v = Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64) / self.cfg.gyro_lsb_per_dps;
+                let v =
+                    Vector3::new(g[0] as f64, g[1] as f64, g[2] as f64) / self.cfg.gyro_lsb_per_dps;
                 sum += self.c_b_c[i] * v;
                 n += 1;
             }
@@ -112,7 +113,11 @@ pub fn check_step(
     };
     let checker = Checker {
         cfg,
-        c_b_c: geometry.chips.iter().map(|c| c.axes.chip_to_board()).collect(),
+        c_b_c: geometry
+            .chips
+            .iter()
+            .map(|c| c.axes.chip_to_board())
+            .collect(),
     };
     let window = frames_between(frames, t0, t1);
     let expected = ((t1 - t0) * 1e-6 * cfg.rate_hz as f64).round() as u64;
@@ -134,7 +139,11 @@ pub fn check_step(
     // Temperature drift.
     let per = cfg.rate_hz as usize;
     if window.len() > 2 * per {
-        let first = window[..per].iter().filter_map(|f| checker.mean_temp(f)).sum::<f64>() / per as f64;
+        let first = window[..per]
+            .iter()
+            .filter_map(|f| checker.mean_temp(f))
+            .sum::<f64>()
+            / per as f64;
         let last = window[window.len() - per..]
             .iter()
             .filter_map(|f| checker.mean_temp(f))

@@ -29,7 +29,9 @@ use crate::engine::Devices;
 use crate::rundir::SimSpec;
 use anyhow::{Context, Result, anyhow, bail};
 use drivers::array::client::ArrayClient;
-use drivers::array::sim::{DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle};
+use drivers::array::sim::{
+    DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle,
+};
 use drivers::sim::SyncLine;
 use drivers::turntable::client::{ClientOptions, Rtc3Client};
 use drivers::turntable::controller::{CommandKnob, FaultPlan, FaultWhen, SimConfig, fault_bit};
@@ -75,16 +77,45 @@ pub fn sim_config(cfg: &mut StationConfig, args: &SimRigArgs) -> Result<()> {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Fault {
     Ber(f64),
-    Drop { board: usize, at_s: f64, frames: u32 },
-    DeadChip { board: usize, chip: usize },
-    Saturate { board: usize, chip: usize },
-    Unplug { board: usize, at_s: f64 },
-    ArrayRefuse { board: usize, keyword: String },
-    Serial { board: usize, serial: String },
+    Drop {
+        board: usize,
+        at_s: f64,
+        frames: u32,
+    },
+    DeadChip {
+        board: usize,
+        chip: usize,
+    },
+    Saturate {
+        board: usize,
+        chip: usize,
+    },
+    Unplug {
+        board: usize,
+        at_s: f64,
+    },
+    ArrayRefuse {
+        board: usize,
+        keyword: String,
+    },
+    Serial {
+        board: usize,
+        serial: String,
+    },
     Mount(Rotation3<f64>),
-    Refuse { keyword: String, times: Option<u32> },
-    NoReply { keyword: String, times: Option<u32> },
-    LateReply { keyword: String, ms: u64, times: Option<u32> },
+    Refuse {
+        keyword: String,
+        times: Option<u32>,
+    },
+    NoReply {
+        keyword: String,
+        times: Option<u32>,
+    },
+    LateReply {
+        keyword: String,
+        ms: u64,
+        times: Option<u32>,
+    },
     TableFaultAt(f64),
     TableFaultAfter(f64),
     EStop(f64),
@@ -116,7 +147,11 @@ fn keyword_times(s: &str, spec: &str) -> Result<(String, Option<u32>)> {
 
 /// Parse one `--fault` spec.
 pub fn parse_fault(spec: &str) -> Result<Fault> {
-    let bad = || anyhow!("fault '{spec}' is not understood (see `station run --help` and the README's fault table)");
+    let bad = || {
+        anyhow!(
+            "fault '{spec}' is not understood (see `station run --help` and the README's fault table)"
+        )
+    };
     if let Some(t) = spec.strip_prefix("table-fault@") {
         return Ok(Fault::TableFaultAt(num(t, spec, "time in s")?));
     }
@@ -232,7 +267,11 @@ pub struct SimParts {
 
 /// Build the simulators for a spec and configuration.
 pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
-    let faults = spec.faults.iter().map(|f| parse_fault(f)).collect::<Result<Vec<_>>>()?;
+    let faults = spec
+        .faults
+        .iter()
+        .map(|f| parse_fault(f))
+        .collect::<Result<Vec<_>>>()?;
     let mut tcfg = SimConfig::rtc3(cfg.turntable.axes.len());
     for f in &faults {
         match f {
@@ -269,7 +308,11 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
                     bc.faults.garbage_byte_rate = r / 2.0;
                     bc.faults.bit_flip_rate = r / 2.0;
                 }
-                Fault::Drop { board, at_s, frames } if *board == i => bc.faults.drop_bursts.push(DropBurst {
+                Fault::Drop {
+                    board,
+                    at_s,
+                    frames,
+                } if *board == i => bc.faults.drop_bursts.push(DropBurst {
                     at: Duration::from_secs_f64(*at_s),
                     frames: *frames,
                 }),
@@ -297,7 +340,11 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
         }
         boards.push(SimBoard::new(bc));
     }
-    Ok(SimParts { table, boards, sync })
+    Ok(SimParts {
+        table,
+        boards,
+        sync,
+    })
 }
 
 impl SimRig {
@@ -328,7 +375,10 @@ impl SimRig {
             tokio::spawn(async move {
                 let _ = board.serve(dev, motion, sync).await;
             });
-            clients.push(Box::new(ArrayClient::new(format!("sim:array{}", i + 1), host)));
+            clients.push(Box::new(ArrayClient::new(
+                format!("sim:array{}", i + 1),
+                host,
+            )));
             handles.push(h);
         }
         Ok(SimRig {

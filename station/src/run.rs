@@ -88,7 +88,10 @@ pub async fn run(
                 .iter()
                 .map(|l| (l.source.port().to_string(), l.identity.clone()))
                 .collect(),
-            steps: steps.iter().map(|s| (s.name.clone(), s.nominal_s())).collect(),
+            steps: steps
+                .iter()
+                .map(|s| (s.name.clone(), s.nominal_s()))
+                .collect(),
             warnings: warnings.clone(),
         }))
         .await;
@@ -98,16 +101,27 @@ pub async fn run(
                 "resuming at step {} of {}: {}",
                 start + 1,
                 steps.len(),
-                steps.get(start).map(|s| s.name.as_str()).unwrap_or("(verdict only)")
+                steps
+                    .get(start)
+                    .map(|s| s.name.as_str())
+                    .unwrap_or("(verdict only)")
             )))
             .await;
     }
     if !confirm.wait().await {
         bail!("the operator declined the set-up; nothing moved");
     }
-    let session = manifest.sessions.iter().map(|s| s.session).max().unwrap_or(0) + 1;
+    let session = manifest
+        .sessions
+        .iter()
+        .map(|s| s.session)
+        .max()
+        .unwrap_or(0)
+        + 1;
     let boards = engine::start_captures(links, &run_dir, session, &stop).await?;
-    manifest.sessions.push(engine::session_entry(session, &boards));
+    manifest
+        .sessions
+        .push(engine::session_entry(session, &boards));
     run_dir.write_manifest(&manifest)?;
     let axes = geometry.axis_count();
     let split = engine::first_verify_step(&steps);

@@ -103,10 +103,9 @@ impl BoardEntry {
                 Ok(ChipGeometry {
                     index: c.index,
                     pos_m: Vector3::from(c.pos_mm) * 1e-3,
-                    axes: c
-                        .axes
-                        .parse::<AxisMap>()
-                        .map_err(|e| anyhow::anyhow!("run.toml board {} chip {}: {e}", self.serial, c.index))?,
+                    axes: c.axes.parse::<AxisMap>().map_err(|e| {
+                        anyhow::anyhow!("run.toml board {} chip {}: {e}", self.serial, c.index)
+                    })?,
                 })
             })
             .collect::<Result<Vec<_>>>()
@@ -174,7 +173,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         std::process::id()
     ));
     {
-        let mut f = File::create(&tmp).with_context(|| format!("cannot write '{}'", tmp.display()))?;
+        let mut f =
+            File::create(&tmp).with_context(|| format!("cannot write '{}'", tmp.display()))?;
         f.write_all(bytes)?;
         f.sync_all()?;
     }
@@ -203,7 +203,8 @@ impl RunDir {
             n += 1;
             path = runs.join(format!("{utc_stamp}-{n}"));
         }
-        std::fs::create_dir(&path).with_context(|| format!("cannot create '{}'", path.display()))?;
+        std::fs::create_dir(&path)
+            .with_context(|| format!("cannot create '{}'", path.display()))?;
         Ok(RunDir { path })
     }
 
@@ -230,7 +231,8 @@ impl RunDir {
 
     pub fn read_manifest(&self) -> Result<Manifest> {
         let p = self.manifest_path();
-        let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read '{}'", p.display()))?;
+        let text = std::fs::read_to_string(&p)
+            .with_context(|| format!("cannot read '{}'", p.display()))?;
         let m: Manifest = crate::config::parse_toml(&text, &p.display().to_string())?;
         if m.schema_version != MANIFEST_SCHEMA {
             anyhow::bail!(

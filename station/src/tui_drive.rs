@@ -5,7 +5,9 @@ use crate::engine::{Devices, SetupInfo, StopControl, UiEvent};
 use crate::finish::RunResults;
 use crate::run::{self, Confirm, RunRequest};
 use crate::tui::app::{Action, App, Command};
-use crate::tui::model::{BoardHealth, BoardResultView, ChipHealth, ChipResultView, FailureView, ResultsView, SetupView};
+use crate::tui::model::{
+    BoardHealth, BoardResultView, ChipHealth, ChipResultView, FailureView, ResultsView, SetupView,
+};
 use procedures::exec::ExecEvent;
 use std::io::IsTerminal;
 use tokio::sync::{mpsc, oneshot};
@@ -15,28 +17,55 @@ pub fn setup_view(s: &SetupInfo, req: &RunRequest) -> SetupView {
     let cfg = &req.cfg;
     let site = &cfg.site;
     let mut plan = Vec::new();
-    for (prefix, label) in [("accel", "six-position"), ("rate", "rate"), ("verify", "verification")] {
-        let steps: Vec<_> = s.steps.iter().filter(|(n, _)| n.starts_with(prefix)).collect();
+    for (prefix, label) in [
+        ("accel", "six-position"),
+        ("rate", "rate"),
+        ("verify", "verification"),
+    ] {
+        let steps: Vec<_> = s
+            .steps
+            .iter()
+            .filter(|(n, _)| n.starts_with(prefix))
+            .collect();
         if !steps.is_empty() {
             let total: f64 = steps.iter().map(|(_, d)| d).sum();
-            plan.push(format!("{label}: {} steps, {:.1} min", steps.len(), total / 60.0));
+            plan.push(format!(
+                "{label}: {} steps, {:.1} min",
+                steps.len(),
+                total / 60.0
+            ));
         }
     }
     let r = &cfg.plan.rate;
     plan.push(format!(
         "rotations {:?} deg about {} at {} deg/s, {} deg/s^2",
         r.angles_deg,
-        r.axes.iter().map(|a| a.to_string()).collect::<Vec<_>>().join(" "),
+        r.axes
+            .iter()
+            .map(|a| a.to_string())
+            .collect::<Vec<_>>()
+            .join(" "),
         r.rate_dps,
         r.acc_dps2
     ));
     SetupView {
-        operator: if cfg.operator.is_empty() { "(not set: --operator)".into() } else { cfg.operator.clone() },
+        operator: if cfg.operator.is_empty() {
+            "(not set: --operator)".into()
+        } else {
+            cfg.operator.clone()
+        },
         station_id: cfg.station_id.clone(),
         boards: s
             .boards
             .iter()
-            .map(|(port, id)| (port.clone(), id.serial.clone(), format!("{} / fw {}", id.model, id.firmware), id.chips))
+            .map(|(port, id)| {
+                (
+                    port.clone(),
+                    id.serial.clone(),
+                    format!("{} / fw {}", id.model, id.firmware),
+                    id.chips,
+                )
+            })
             .collect(),
         site: format!(
             "{:.4} deg N, {:.0} m, g = {:.6} m/s^2",
@@ -61,7 +90,12 @@ pub fn results_view(r: &RunResults) -> ResultsView {
                 serial: b.serial.clone(),
                 pass: b.pass,
                 failures: b.failures.clone(),
-                files: b.calibration_file.iter().cloned().chain(b.report_files.iter().cloned()).collect(),
+                files: b
+                    .calibration_file
+                    .iter()
+                    .cloned()
+                    .chain(b.report_files.iter().cloned())
+                    .collect(),
                 chips: b
                     .chips
                     .iter()
@@ -151,7 +185,11 @@ pub async fn run_with_tui(
     }
     let rate_hz = req.cfg.array.rate_hz as f64;
     let (confirm_tx, confirm_rx) = oneshot::channel();
-    let confirm = if yes { Confirm::Auto } else { Confirm::Ask(confirm_rx) };
+    let confirm = if yes {
+        Confirm::Auto
+    } else {
+        Confirm::Ask(confirm_rx)
+    };
     let setup_req = RunRequest {
         cfg: req.cfg.clone(),
         out_dir: req.out_dir.clone(),
@@ -160,7 +198,8 @@ pub async fn run_with_tui(
     };
     let engine_ui = ui_tx.clone();
     let engine_stop = stop.clone();
-    let mut engine = tokio::spawn(async move { run::run(req, devices, engine_ui, engine_stop, confirm).await });
+    let mut engine =
+        tokio::spawn(async move { run::run(req, devices, engine_ui, engine_stop, confirm).await });
     drop(ui_tx);
     // Connect and check before showing anything: errors here print plainly.
     let mut early = Vec::new();
@@ -247,15 +286,26 @@ pub async fn run_with_tui(
     crate::tui::install_panic_hook();
     let ui_result = match crate::tui::TerminalGuard::enter() {
         Ok(mut guard) => {
-            let engine_actions = futures::stream::unfold(act_rx, |mut rx| async move { rx.recv().await.map(|a| (a, rx)) });
-            let r = crate::tui::run_tui(guard.terminal(), &mut app, crate::tui::terminal_actions(), engine_actions, cmd_tx).await;
+            let engine_actions = futures::stream::unfold(act_rx, |mut rx| async move {
+                rx.recv().await.map(|a| (a, rx))
+            });
+            let r = crate::tui::run_tui(
+                guard.terminal(),
+                &mut app,
+                crate::tui::terminal_actions(),
+                engine_actions,
+                cmd_tx,
+            )
+            .await;
             drop(guard);
             r.map_err(|e| anyhow::anyhow!("{e}"))
         }
         Err(e) => Err(anyhow::anyhow!("{e}")),
     };
     let _ = commands.await;
-    let result = outcome.await.unwrap_or_else(|e| Err(anyhow::anyhow!("{e}")));
+    let result = outcome
+        .await
+        .unwrap_or_else(|e| Err(anyhow::anyhow!("{e}")));
     if let Err(e) = ui_result {
         eprintln!("error: terminal UI: {e}");
     }
@@ -267,7 +317,10 @@ pub async fn run_with_tui(
                     "board {}: {}{}",
                     b.serial,
                     if b.pass { "PASS" } else { "FAIL" },
-                    b.calibration_file.as_ref().map(|f| format!(", calibration {f}")).unwrap_or_default()
+                    b.calibration_file
+                        .as_ref()
+                        .map(|f| format!(", calibration {f}"))
+                        .unwrap_or_default()
                 );
                 for f in &b.failures {
                     println!("  failed: {f}");

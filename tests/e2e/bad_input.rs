@@ -23,7 +23,8 @@ fn config_unknown_field_names_file_line_and_field() {
 
 #[test]
 fn config_malformed_value() {
-    let text = station::config::DEFAULT_TOML.replace("latitude_deg = 30.53", "latitude_deg = \"north\"");
+    let text =
+        station::config::DEFAULT_TOML.replace("latitude_deg = 30.53", "latitude_deg = \"north\"");
     let e = load_err(&text);
     assert!(e.contains("line"), "{e}");
     insta::assert_snapshot!("config_malformed_value", e);
@@ -31,9 +32,12 @@ fn config_malformed_value() {
 
 #[test]
 fn config_out_of_range() {
-    let e = load_err(&station::config::DEFAULT_TOML.replace("latitude_deg = 30.53", "latitude_deg = 130.0"));
+    let e = load_err(
+        &station::config::DEFAULT_TOML.replace("latitude_deg = 30.53", "latitude_deg = 130.0"),
+    );
     assert!(e.contains("site.latitude_deg"), "{e}");
-    let e = load_err(&station::config::DEFAULT_TOML.replace("watchdog_ms = 1000", "watchdog_ms = 20"));
+    let e =
+        load_err(&station::config::DEFAULT_TOML.replace("watchdog_ms = 1000", "watchdog_ms = 20"));
     assert!(e.contains("turntable.watchdog_ms"), "{e}");
     let e = load_err(&station::config::DEFAULT_TOML.replace("rate_hz = 200", "rate_hz = 333"));
     assert!(e.contains("array.rate_hz"), "{e}");
@@ -42,7 +46,9 @@ fn config_out_of_range() {
 
 #[test]
 fn config_version_missing_or_future() {
-    let e = load_err(&station::config::DEFAULT_TOML.replace("config_version = 1", "config_version = 9"));
+    let e = load_err(
+        &station::config::DEFAULT_TOML.replace("config_version = 1", "config_version = 9"),
+    );
     assert!(e.contains("config_version = 9 is not supported"), "{e}");
     let e = load_err(&station::config::DEFAULT_TOML.replace("config_version = 1", ""));
     assert!(e.contains("missing field 'config_version'"), "{e}");
@@ -54,7 +60,11 @@ fn plan_file_unknown_field_and_bad_rate() {
     let plan = dir.path().join("plan.toml");
     std::fs::write(&plan, "[rate]\nrate_dps = 30\nrotations = 4\n").unwrap();
     let cfg = dir.path().join("station.toml");
-    std::fs::write(&cfg, format!("config_version = 1\nplan_file = \"plan.toml\"\n")).unwrap();
+    std::fs::write(
+        &cfg,
+        format!("config_version = 1\nplan_file = \"plan.toml\"\n"),
+    )
+    .unwrap();
     let e = format!("{:#}", StationConfig::load(&cfg).unwrap_err());
     assert!(e.contains("plan.toml") && e.contains("rotations"), "{e}");
     // A rate above the gyro range is refused before any motion.
@@ -62,21 +72,33 @@ fn plan_file_unknown_field_and_bad_rate() {
     c.plan.rate.rate_dps = 1900.0;
     let run = run_sim(c, spec(1, &[]), |_, _| None);
     let e = run.error_text();
-    assert!(e.contains("gyro range") && e.contains("nothing has moved"), "{e}");
+    assert!(
+        e.contains("gyro range") && e.contains("nothing has moved"),
+        "{e}"
+    );
     assert!(run.table_safe);
 }
 
 #[test]
 fn board_serial_that_would_escape_the_output_directory() {
-    let run = run_sim(base_config(true), spec(1, &["serial=../../etc"]), |_, _| None);
+    let run = run_sim(base_config(true), spec(1, &["serial=../../etc"]), |_, _| {
+        None
+    });
     let e = run.error_text();
-    assert!(e.contains("../../etc") && e.contains("cannot name its calibration files"), "{e}");
+    assert!(
+        e.contains("../../etc") && e.contains("cannot name its calibration files"),
+        "{e}"
+    );
     assert!(!run.out.path().join("calibrations").exists());
 }
 
 #[test]
 fn board_mounted_upside_down_is_caught_before_motion() {
-    let run = run_sim(base_config(true), spec(1, &["mount=upside-down"]), |_, _| None);
+    let run = run_sim(
+        base_config(true),
+        spec(1, &["mount=upside-down"]),
+        |_, _| None,
+    );
     let e = run.error_text();
     assert!(e.contains("mounted wrong") && e.contains("board -Z"), "{e}");
     assert!(run.table_safe);
@@ -94,7 +116,12 @@ fn board_rotated_on_the_fixture_is_caught() {
 fn calibration_file_tampered_future_or_nan_is_rejected() {
     let run = run_sim(base_config(true), spec(1, &[]), |_, _| None);
     let serial = &run.serials[0];
-    let latest = run.out.path().join("calibrations").join(serial).join("latest.toml");
+    let latest = run
+        .out
+        .path()
+        .join("calibrations")
+        .join(serial)
+        .join("latest.toml");
     let text = std::fs::read_to_string(&latest).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let sub = dir.path().join(serial);
@@ -110,11 +137,16 @@ fn calibration_file_tampered_future_or_nan_is_rejected() {
     let mut tampered = text.clone();
     let d = tampered.as_bytes()[digit];
     tampered.replace_range(digit..digit + 1, if d == b'9' { "8" } else { "9" });
-    let e = reports::calfile::load(&write("tampered.toml", &tampered)).unwrap_err().to_string();
-    assert!(e.contains("checksum"), "{e}");
-    let e = reports::calfile::load(&write("future.toml", &text.replacen("schema_version = 1", "schema_version = 7", 1)))
+    let e = reports::calfile::load(&write("tampered.toml", &tampered))
         .unwrap_err()
         .to_string();
+    assert!(e.contains("checksum"), "{e}");
+    let e = reports::calfile::load(&write(
+        "future.toml",
+        &text.replacen("schema_version = 1", "schema_version = 7", 1),
+    ))
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("schema_version"), "{e}");
     let nan = text.replacen(&text[digit..digit + 1].to_string(), "nan", 0);
     let _ = nan;

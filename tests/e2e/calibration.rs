@@ -4,17 +4,32 @@ use crate::support::*;
 
 fn check_run(run: &SimRun) {
     let res = run.results();
-    assert!(res.all_pass(), "verdict: {:#?}", res.boards.iter().map(|b| (&b.serial, &b.failures)).collect::<Vec<_>>());
+    assert!(
+        res.all_pass(),
+        "verdict: {:#?}",
+        res.boards
+            .iter()
+            .map(|b| (&b.serial, &b.failures))
+            .collect::<Vec<_>>()
+    );
     assert!(run.table_safe, "table left moving or armed");
     for (b, serial) in run.serials.iter().enumerate() {
         let file = load_latest(run.out.path(), serial);
         let (z, what) = worst_sigma(&file, &run.truths[b]);
         assert!(z < 4.0, "board {serial}: {what} is {z:.2} sigma from truth");
-        let board = res.boards.iter().find(|x| &x.serial == serial).expect("board result");
+        let board = res
+            .boards
+            .iter()
+            .find(|x| &x.serial == serial)
+            .expect("board result");
         for r in &board.report_files {
             assert!(std::path::Path::new(r).is_file(), "report {r} missing");
         }
-        let html = board.report_files.iter().find(|r| r.ends_with(".html")).expect("html report");
+        let html = board
+            .report_files
+            .iter()
+            .find(|r| r.ends_with(".html"))
+            .expect("html report");
         let text = std::fs::read_to_string(html).unwrap();
         assert!(text.contains("<svg") && !text.contains("http://") && !text.contains("https://"));
     }

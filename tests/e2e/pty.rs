@@ -57,9 +57,14 @@ fn calibration_over_pseudo_terminals_in_real_time() {
         "exit {:?}\n{stdout}\n{stderr}",
         out.status.code()
     );
-    let verdict = stdout.lines().find(|l| l.contains("\"verdict\"")).unwrap_or_else(|| panic!("{stdout}\n{stderr}"));
+    let verdict = stdout
+        .lines()
+        .find(|l| l.contains("\"verdict\""))
+        .unwrap_or_else(|| panic!("{stdout}\n{stderr}"));
     let v: serde_json::Value = serde_json::from_str(verdict).unwrap();
-    let cal = v["boards"][0]["calibration"].as_str().expect("calibration path");
+    let cal = v["boards"][0]["calibration"]
+        .as_str()
+        .expect("calibration path");
     reports::calfile::load(std::path::Path::new(cal)).expect("loadable calibration");
     let _ = t0;
 }

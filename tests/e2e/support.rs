@@ -8,8 +8,8 @@ use station::config::StationConfig;
 use station::engine::{StopControl, UiEvent};
 use station::finish::RunResults;
 use station::rig::SimRig;
-use station::rundir::SimSpec;
 use station::run::{self, Confirm, RunRequest};
+use station::rundir::SimSpec;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use tokio::sync::mpsc;
@@ -41,7 +41,9 @@ impl SimRun {
         self.events
             .iter()
             .filter_map(|e| match e {
-                UiEvent::Warning(w) | UiEvent::Exec(procedures::exec::ExecEvent::Warning(w)) => Some(w.clone()),
+                UiEvent::Warning(w) | UiEvent::Exec(procedures::exec::ExecEvent::Warning(w)) => {
+                    Some(w.clone())
+                }
                 _ => None,
             })
             .collect()
@@ -50,7 +52,9 @@ impl SimRun {
         self.events
             .iter()
             .filter_map(|e| match e {
-                UiEvent::Exec(procedures::exec::ExecEvent::StepRepeated { reason, .. }) => Some(reason.clone()),
+                UiEvent::Exec(procedures::exec::ExecEvent::StepRepeated { reason, .. }) => {
+                    Some(reason.clone())
+                }
                 _ => None,
             })
             .collect()
@@ -153,10 +157,28 @@ pub fn worst_sigma(file: &CalibrationFile, truths: &[ChipTruth]) -> (f64, String
     for (i, t) in truths.iter().enumerate() {
         let Some(c) = file.chip(i) else { continue };
         for (name, k, b, ks, bs, tk, tb) in [
-            ("accel", c.accel_k(), c.accel_b(), c.accel_k_sigma(), c.accel_b_sigma(), t.accel.k, t.accel.b),
-            ("gyro", c.gyro_k(), c.gyro_b(), c.gyro_k_sigma(), c.gyro_b_sigma(), t.gyro.k, t.gyro.b),
+            (
+                "accel",
+                c.accel_k(),
+                c.accel_b(),
+                c.accel_k_sigma(),
+                c.accel_b_sigma(),
+                t.accel.k,
+                t.accel.b,
+            ),
+            (
+                "gyro",
+                c.gyro_k(),
+                c.gyro_b(),
+                c.gyro_k_sigma(),
+                c.gyro_b_sigma(),
+                t.gyro.k,
+                t.gyro.b,
+            ),
         ] {
-            let (Some(k), Some(b), Some(ks), Some(bs)) = (k, b, ks, bs) else { continue };
+            let (Some(k), Some(b), Some(ks), Some(bs)) = (k, b, ks, bs) else {
+                continue;
+            };
             let check = |est: f64, truth: f64, s: f64, what: String, worst: &mut (f64, String)| {
                 let z = (est - truth).abs() / s.max(1e-12);
                 if z > worst.0 {
@@ -165,9 +187,21 @@ pub fn worst_sigma(file: &CalibrationFile, truths: &[ChipTruth]) -> (f64, String
             };
             for r in 0..3 {
                 for cc in 0..3 {
-                    check(k[(r, cc)], tk[(r, cc)], ks[(r, cc)], format!("chip {i} {name} K[{r}][{cc}]"), &mut worst);
+                    check(
+                        k[(r, cc)],
+                        tk[(r, cc)],
+                        ks[(r, cc)],
+                        format!("chip {i} {name} K[{r}][{cc}]"),
+                        &mut worst,
+                    );
                 }
-                check(b[r], tb[r], bs[r], format!("chip {i} {name} b[{r}]"), &mut worst);
+                check(
+                    b[r],
+                    tb[r],
+                    bs[r],
+                    format!("chip {i} {name} b[{r}]"),
+                    &mut worst,
+                );
             }
         }
     }
@@ -183,6 +217,10 @@ pub fn station_bin() -> PathBuf {
     let exe = std::env::current_exe().expect("current exe");
     let dir = exe.parent().and_then(Path::parent).expect("target dir");
     let p = dir.join("station");
-    assert!(p.is_file(), "{} not built: run `cargo build --release -p station` first", p.display());
+    assert!(
+        p.is_file(),
+        "{} not built: run `cargo build --release -p station` first",
+        p.display()
+    );
     p
 }

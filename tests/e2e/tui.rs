@@ -20,7 +20,17 @@ impl Tmux {
             return None;
         }
         let ok = Command::new("tmux")
-            .args(["new-session", "-d", "-x", "100", "-y", "32", "-s", name, cmd])
+            .args([
+                "new-session",
+                "-d",
+                "-x",
+                "100",
+                "-y",
+                "32",
+                "-s",
+                name,
+                cmd,
+            ])
             .status()
             .expect("tmux")
             .success();
@@ -35,7 +45,10 @@ impl Tmux {
         String::from_utf8_lossy(&out.stdout).into_owned()
     }
     fn keys(&self, k: &str) {
-        Command::new("tmux").args(["send-keys", "-t", &self.name, k]).status().unwrap();
+        Command::new("tmux")
+            .args(["send-keys", "-t", &self.name, k])
+            .status()
+            .unwrap();
     }
     /// Wait (bounded) until the screen contains `text`.
     fn wait_for(&self, text: &str, limit: Duration) -> String {
@@ -55,7 +68,9 @@ impl Tmux {
 
 impl Drop for Tmux {
     fn drop(&mut self) {
-        let _ = Command::new("tmux").args(["kill-session", "-t", &self.name]).status();
+        let _ = Command::new("tmux")
+            .args(["kill-session", "-t", &self.name])
+            .status();
     }
 }
 
@@ -66,20 +81,36 @@ fn setup_run_and_results_screens_then_abort_mid_rotation() {
     let out = dir.path().join("out");
     let name = format!("station-e2e-{}", std::process::id());
     // A complete run, as fast as the simulation goes.
-    let cmd = format!("{} run --sim --quick --out {} ; sleep 30", bin.display(), out.display());
-    let Some(t) = Tmux::start(&name, &cmd) else { return };
+    let cmd = format!(
+        "{} run --sim --quick --out {} ; sleep 30",
+        bin.display(),
+        out.display()
+    );
+    let Some(t) = Tmux::start(&name, &cmd) else {
+        return;
+    };
     let s = t.wait_for("confirm", Duration::from_secs(60));
-    assert!(s.contains("IMU16-"), "set-up screen shows the board serial:\n{s}");
+    assert!(
+        s.contains("IMU16-"),
+        "set-up screen shows the board serial:\n{s}"
+    );
     t.keys("Enter");
     let s = t.wait_for("PASS", Duration::from_secs(120));
-    assert!(s.contains("chip") || s.contains("Chip"), "results screen:\n{s}");
+    assert!(
+        s.contains("chip") || s.contains("Chip"),
+        "results screen:\n{s}"
+    );
     t.keys("q");
     drop(t);
 
     // A run at 2x real time, aborted during a rotation.
     let out2 = dir.path().join("out2");
     let name2 = format!("station-e2e-abort-{}", std::process::id());
-    let cmd = format!("{} run --sim --quick --speed 2 --out {} ; sleep 30", bin.display(), out2.display());
+    let cmd = format!(
+        "{} run --sim --quick --speed 2 --out {} ; sleep 30",
+        bin.display(),
+        out2.display()
+    );
     let t = Tmux::start(&name2, &cmd).unwrap();
     t.wait_for("confirm", Duration::from_secs(60));
     t.keys("Enter");
@@ -88,9 +119,17 @@ fn setup_run_and_results_screens_then_abort_mid_rotation() {
     std::thread::sleep(Duration::from_millis(1500));
     t.keys("a");
     let s = t.wait_for("stopped and disarmed", Duration::from_secs(60));
-    assert!(s.contains("resume"), "aborted screen names the resume command:\n{s}");
+    assert!(
+        s.contains("resume"),
+        "aborted screen names the resume command:\n{s}"
+    );
     // The run directory is consistent: its timeline is readable.
     let runs = out2.join("runs");
-    let run = std::fs::read_dir(&runs).unwrap().next().unwrap().unwrap().path();
+    let run = std::fs::read_dir(&runs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     assert!(run.join("run.toml").is_file());
 }

@@ -1,0 +1,1 @@
+//! Faults survived (written after the drivers land).
