@@ -1,0 +1,847 @@
+//! A simulated IMU array board: [`SimBoard`].
+//!
+//! It serves the array-link protocol over any async byte stream, with the
+//! physics of the real thing: every 1 kHz instant it takes the table's true
+//! state from the [`MotionSource`], computes what each chip experiences at its
+//! place on the board ([`TableGeometry::motion`], lever arms included), and
+//! feeds the chip models ([`ChipModel`]) whose ground truth it draws from the
+//! seed. Its clock runs on `tokio::time` with its own offset and drift, and it
+//! counts the pulses on the [`SyncLine`].
+//!
+//! Fault knobs ([`SimBoardFaults`]) can be set at construction and changed
+//! while it runs through a [`SimBoardHandle`].
+
+use super::codec::{encode_reply, encode_sample};
+use crate::sim::{MotionSource, SyncLine};
+use nalgebra::Vector3;
+use procedures::board::BoardGeometry;
+use procedures::device::{ArrayConfig, ChipRaw, MAX_CHIPS, SampleFrame, frame_status};
+use procedures::earth::Site;
+use procedures::kinematics::TableGeometry;
+use procedures::rng::SimRng;
+use procedures::signal::{ChipInput, ChipModel, ChipTruth, NoiseDensity, Spreads};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::time::Instant;
+
+/// Longest command line the board accepts, bytes, not counting the terminator.
+pub const MAX_LINE_LEN: usize = 64;
+
+/// Frames dropped on the link: starting with the first output period that
+/// ends at or after `at` (time since the board's power-on), `frames`
+/// consecutive frames are not sent; `seq` still counts them and the next frame
+/// sent has status bit 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DropBurst {
+    pub at: Duration,
+    pub frames: u32,
+}
+
+/// A chip whose gyro has `gyro_gain` times its true gain, so that it hits the
+/// int16 rails during fast rotations (x20 saturates a 2000 dps chip above
+/// about 100 deg/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SaturatingChip {
+    pub chip: usize,
+    pub gyro_gain: f64,
+}
+
+/// Answer every `keyword` command with `ERR <code> <mnemonic>` (not executed).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RefuseCommand {
+    /// Command keyword as sent, case-insensitive (`START`, `GEOM?`, ...).
+    pub keyword: String,
+    pub code: u16,
+    pub mnemonic: String,
+}
+
+/// Send the reply to every `keyword` command `delay` late (executed at once).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LateReply {
+    pub keyword: String,
+    pub delay: Duration,
+}
+
+/// Fault knobs. Times are durations since the board's power-on
+/// ([`SimBoardHandle::power_on`]). The default is a healthy board.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SimBoardFaults {
+    /// Probability per byte sent that a random garbage byte is inserted
+    /// before it.
+    pub garbage_byte_rate: f64,
+    /// Probability per byte sent that one random bit of it is flipped.
+    pub bit_flip_rate: f64,
+    pub drop_bursts: Vec<DropBurst>,
+    /// Board FIFO overflows: in the output period ending at or after each
+    /// instant, the first two 1 kHz samples of the window are lost (the frame
+    /// is the mean of the other three) and status bit 0 is set.
+    pub fifo_overflows: Vec<Duration>,
+    /// This chip fails to read: zeros, `chip_ok` bit clear, status bit 4.
+    pub dead_chip: Option<usize>,
+    pub saturating_chip: Option<SaturatingChip>,
+    pub refuse: Option<RefuseCommand>,
+    pub late_reply: Option<LateReply>,
+    /// Commands with this keyword are executed but their reply is never sent.
+    pub missing_reply: Option<String>,
+    /// Close the stream at this time.
+    pub hang_up_at: Option<Duration>,
+}
+
+/// Everything that makes one simulated board.
+#[derive(Debug, Clone)]
+pub struct SimBoardConfig {
+    /// Seeds the chips' truth, their noise, temperatures and the link faults.
+    pub seed: u64,
+    /// `ID?` serial (default `IMU16-<seed>`); deliberately not validated, so
+    /// tests can make a board that reports a bad one.
+    pub serial: String,
+    pub model: String,
+    pub firmware: String,
+    pub part: String,
+    /// Chip positions and axis maps as the board reports them (and as they
+    /// truly are).
+    pub geometry: BoardGeometry,
+    pub spreads: Spreads,
+    pub noise: NoiseDensity,
+    /// The table the board is mounted on (for [`TableGeometry::motion`]).
+    pub table: TableGeometry,
+    pub site: Site,
+    /// Board centre relative to the table's centre of rotation (where its
+    /// axes meet), board frame, metres: the lever arm every chip adds its
+    /// `pos_m` to.
+    pub centre_offset_m: Vector3<f64>,
+    /// Die temperature at power-on, degC.
+    pub temp_start_c: f64,
+    /// Self-heating after power-on: rise to `temp_start_c + temp_rise_c` with
+    /// time constant `temp_tau_s`.
+    pub temp_rise_c: f64,
+    pub temp_tau_s: f64,
+    /// 1-sigma spread of the chips' temperatures around the board's, degC.
+    pub temp_chip_spread_c: f64,
+    /// The board clock's reading at power-on (the board had been running
+    /// before the simulation started), microseconds.
+    pub clock_offset_us: u64,
+    /// Board clock rate error, parts per million (positive: runs fast).
+    pub clock_drift_ppm: f64,
+    /// The configuration at power-on.
+    pub power_on_config: ArrayConfig,
+    pub faults: SimBoardFaults,
+}
+
+impl SimBoardConfig {
+    /// A healthy reference board on a standard two-axis RTC-3 at the
+    /// reference site.
+    pub fn new(seed: u64) -> Self {
+        let mut rng = SimRng::derive(seed, 0xC10C);
+        SimBoardConfig {
+            seed,
+            serial: format!("IMU16-{seed}"),
+            model: "IMUARRAY-16".into(),
+            firmware: "1.4.2".into(),
+            part: "ICM20602".into(),
+            geometry: BoardGeometry::reference16(),
+            spreads: Spreads::ICM20602,
+            noise: NoiseDensity::ICM20602,
+            table: TableGeometry::rtc3(2),
+            site: Site::REFERENCE,
+            // A fixture is never perfectly centred: a few mm in the plane and
+            // the board sitting above the trunnion axis.
+            centre_offset_m: Vector3::new(0.002, -0.0015, 0.012),
+            temp_start_c: 30.0,
+            temp_rise_c: 2.5,
+            temp_tau_s: 1200.0,
+            temp_chip_spread_c: 0.4,
+            clock_offset_us: 5_000_000 + (rng.uniform() * 60e6) as u64,
+            clock_drift_ppm: 20.0 * (2.0 * rng.uniform() - 1.0),
+            power_on_config: ArrayConfig::DEFAULT,
+            faults: SimBoardFaults::default(),
+        }
+    }
+}
+
+/// What the board has done, for tests and the simulator's display.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SimBoardStats {
+    /// SAMPLE frames put on the link.
+    pub frames_sent: u64,
+    /// Frames not sent because of a [`DropBurst`] (seq counted them).
+    pub frames_dropped: u64,
+    pub replies_sent: u64,
+    pub garbage_bytes: u64,
+    pub bit_flips: u64,
+    /// Commands received (lines, empty ones excluded).
+    pub commands: u64,
+}
+
+/// How a serving session ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServeEnd {
+    /// The host closed the stream (or it broke while writing).
+    HostClosed,
+    /// The `hang_up_at` fault closed it.
+    HungUp,
+}
+
+struct HandleInner {
+    faults: Mutex<SimBoardFaults>,
+    stats: Mutex<SimBoardStats>,
+    truths: Vec<ChipTruth>,
+    temp_offsets_c: Vec<f64>,
+    geometry: BoardGeometry,
+    power_on: Instant,
+    clock_offset_us: u64,
+    clock_drift_ppm: f64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A shared view of a running board: its ground truth, clock and fault knobs.
+#[derive(Clone)]
+pub struct SimBoardHandle {
+    inner: Arc<HandleInner>,
+}
+
+impl SimBoardHandle {
+    pub fn faults(&self) -> SimBoardFaults {
+        lock(&self.inner.faults).clone()
+    }
+    pub fn set_faults(&self, faults: SimBoardFaults) {
+        *lock(&self.inner.faults) = faults;
+    }
+    pub fn update_faults(&self, f: impl FnOnce(&mut SimBoardFaults)) {
+        f(&mut lock(&self.inner.faults));
+    }
+    /// Each chip's true errors (board axes), by chip index.
+    pub fn truths(&self) -> &[ChipTruth] {
+        &self.inner.truths
+    }
+    /// Each chip's temperature offset from the board's, degC.
+    pub fn temp_offsets_c(&self) -> &[f64] {
+        &self.inner.temp_offsets_c
+    }
+    pub fn geometry(&self) -> &BoardGeometry {
+        &self.inner.geometry
+    }
+    /// The tokio instant of the board's power-on (construction).
+    pub fn power_on(&self) -> Instant {
+        self.inner.power_on
+    }
+    /// The board clock's reading at `t`, microseconds (what `t_us` says).
+    pub fn board_time_us(&self, t: Instant) -> u64 {
+        let inner = &self.inner;
+        let since = t.saturating_duration_since(inner.power_on).as_nanos() as f64;
+        inner.clock_offset_us + (since * (1.0 + inner.clock_drift_ppm * 1e-6) / 1000.0) as u64
+    }
+    pub fn stats(&self) -> SimBoardStats {
+        *lock(&self.inner.stats)
+    }
+}
+
+/// Streaming state while START is in effect.
+struct Streaming {
+    /// Tokio instant the first output period began.
+    start: Instant,
+    /// Output periods completed since START (the next frame's seq).
+    k: u64,
+}
+
+/// A simulated IMU array board.
+pub struct SimBoard {
+    cfg: SimBoardConfig,
+    handle: SimBoardHandle,
+    chips: Vec<ChipModel>,
+    conf: ArrayConfig,
+    streaming: Option<Streaming>,
+    seq: u32,
+    sync_count: u32,
+    sync_polled: Instant,
+    last_pulse: Option<Instant>,
+    overflow_flag: bool,
+    link_drop_flag: bool,
+    drop_remaining: u32,
+    bursts_done: Vec<DropBurst>,
+    overflows_done: Vec<Duration>,
+    link_rng: SimRng,
+    /// Replies waiting for their (late) time.
+    delayed: Vec<(Instant, String)>,
+}
+
+impl SimBoard {
+    /// Power the board on now (tokio time).
+    pub fn new(cfg: SimBoardConfig) -> Self {
+        let mut truth_rng = SimRng::derive(cfg.seed, 1);
+        let mut temp_rng = SimRng::derive(cfg.seed, 2);
+        let truths: Vec<ChipTruth> = cfg
+            .geometry
+            .chips
+            .iter()
+            .map(|_| ChipTruth::draw(&mut truth_rng, &cfg.spreads))
+            .collect();
+        let chips = cfg
+            .geometry
+            .chips
+            .iter()
+            .zip(&truths)
+            .map(|(g, t)| {
+                let noise_seed = SimRng::derive(cfg.seed, 100 + g.index as u64).next_u64();
+                ChipModel::new(*t, cfg.noise, g.axes, noise_seed)
+            })
+            .collect();
+        let temp_offsets_c = cfg
+            .geometry
+            .chips
+            .iter()
+            .map(|_| cfg.temp_chip_spread_c * temp_rng.normal())
+            .collect();
+        let power_on = Instant::now();
+        let handle = SimBoardHandle {
+            inner: Arc::new(HandleInner {
+                faults: Mutex::new(cfg.faults.clone()),
+                stats: Mutex::new(SimBoardStats::default()),
+                truths,
+                temp_offsets_c,
+                geometry: cfg.geometry.clone(),
+                power_on,
+                clock_offset_us: cfg.clock_offset_us,
+                clock_drift_ppm: cfg.clock_drift_ppm,
+            }),
+        };
+        SimBoard {
+            link_rng: SimRng::derive(cfg.seed, 3),
+            conf: cfg.power_on_config,
+            cfg,
+            handle,
+            chips,
+            streaming: None,
+            seq: 0,
+            sync_count: 0,
+            sync_polled: power_on,
+            last_pulse: None,
+            overflow_flag: false,
+            link_drop_flag: false,
+            drop_remaining: 0,
+            bursts_done: Vec::new(),
+            overflows_done: Vec::new(),
+            delayed: Vec::new(),
+        }
+    }
+
+    pub fn handle(&self) -> SimBoardHandle {
+        self.handle.clone()
+    }
+    pub fn config(&self) -> &SimBoardConfig {
+        &self.cfg
+    }
+    /// Each chip's true errors (board axes), by chip index.
+    pub fn truths(&self) -> &[ChipTruth] {
+        self.handle.truths()
+    }
+
+    /// Serve one session on `stream` until the host closes it (or a hang-up
+    /// fault does), then give up the stream. Streaming stops with the
+    /// session, as when DTR drops.
+    pub async fn serve<T: AsyncRead + AsyncWrite + Unpin>(
+        mut self,
+        stream: T,
+        motion: Arc<dyn MotionSource>,
+        sync: SyncLine,
+    ) -> std::io::Result<ServeEnd> {
+        self.serve_session(stream, motion, sync).await
+    }
+
+    /// Like [`SimBoard::serve`], keeping the board (its clock, configuration
+    /// and seq) for the next session, as a powered board does across port
+    /// re-opens.
+    pub async fn serve_session<T: AsyncRead + AsyncWrite + Unpin>(
+        &mut self,
+        mut stream: T,
+        motion: Arc<dyn MotionSource>,
+        sync: SyncLine,
+    ) -> std::io::Result<ServeEnd> {
+        let mut rbuf = [0u8; 512];
+        let mut line = Vec::with_capacity(MAX_LINE_LEN);
+        let mut line_too_long = false;
+        let mut out = Vec::with_capacity(4096);
+        let mut wire = Vec::with_capacity(4096);
+        let result = loop {
+            let faults = self.handle.faults();
+            let power_on = self.handle.power_on();
+            let hang_up = faults.hang_up_at.map(|d| power_on + d);
+            let next_frame = self.next_frame_at();
+            let next_reply = self.delayed.iter().map(|r| r.0).min();
+            let far = Instant::now() + Duration::from_secs(86_400);
+            tokio::select! {
+                biased;
+                _ = tokio::time::sleep_until(hang_up.unwrap_or(far)), if hang_up.is_some() => {
+                    let _ = stream.shutdown().await;
+                    break Ok(ServeEnd::HungUp);
+                }
+                _ = tokio::time::sleep_until(next_frame.unwrap_or(far)), if next_frame.is_some() => {
+                    self.produce_frame(next_frame.unwrap_or(far), motion.as_ref(), &sync, &faults, &mut out);
+                }
+                _ = tokio::time::sleep_until(next_reply.unwrap_or(far)), if next_reply.is_some() => {
+                    let now = Instant::now();
+                    let mut i = 0;
+                    while i < self.delayed.len() {
+                        if self.delayed[i].0 <= now {
+                            let (_, text) = self.delayed.remove(i);
+                            self.emit_reply(&text, &mut out);
+                        } else {
+                            i += 1;
+                        }
+                    }
+                }
+                r = stream.read(&mut rbuf) => match r {
+                    Ok(0) => break Ok(ServeEnd::HostClosed),
+                    Ok(n) => {
+                        for &b in &rbuf[..n] {
+                            if b == b'\n' || b == b'\r' {
+                                if line_too_long {
+                                    self.reply_to(b"", "ERR 11 LINE_TOO_LONG".into(), &faults, &mut out);
+                                } else if !line.is_empty() {
+                                    self.command(&line, &faults, &mut out);
+                                }
+                                line.clear();
+                                line_too_long = false;
+                            } else if line.len() < MAX_LINE_LEN {
+                                line.push(b);
+                            } else {
+                                line_too_long = true;
+                            }
+                        }
+                    }
+                    Err(e) if is_closed(&e) => break Ok(ServeEnd::HostClosed),
+                    Err(e) => break Err(e),
+                },
+            }
+            if !out.is_empty() {
+                self.corrupt(&out, &mut wire, &faults);
+                out.clear();
+                match stream.write_all(&wire).await {
+                    Ok(()) => {}
+                    Err(e) if is_closed(&e) => break Ok(ServeEnd::HostClosed),
+                    Err(e) => break Err(e),
+                }
+            }
+        };
+        // The session is over: stop streaming, as when DTR drops.
+        self.streaming = None;
+        self.delayed.clear();
+        result
+    }
+
+    fn true_period_s(&self, hz: f64) -> f64 {
+        1.0 / hz / (1.0 + self.cfg.clock_drift_ppm * 1e-6)
+    }
+
+    /// When the current output period ends (true time).
+    fn next_frame_at(&self) -> Option<Instant> {
+        let s = self.streaming.as_ref()?;
+        let p = self.true_period_s(self.conf.rate_hz as f64);
+        Some(s.start + Duration::from_secs_f64((s.k + 1) as f64 * p))
+    }
+
+    fn chip_temp_c(&self, i: usize, t: Instant) -> f64 {
+        let since = t
+            .saturating_duration_since(self.handle.power_on())
+            .as_secs_f64();
+        self.cfg.temp_start_c
+            + self.cfg.temp_rise_c * (1.0 - (-since / self.cfg.temp_tau_s.max(1e-9)).exp())
+            + self.handle.temp_offsets_c()[i]
+    }
+
+    /// Sample the chips over the period ending at `t_end` and put its frame
+    /// on the link (unless a drop burst eats it).
+    fn produce_frame(
+        &mut self,
+        t_end: Instant,
+        motion: &dyn MotionSource,
+        sync: &SyncLine,
+        faults: &SimBoardFaults,
+        out: &mut Vec<u8>,
+    ) {
+        let power_on = self.handle.power_on();
+        let conf = self.conf;
+        let n = self.chips.len().min(MAX_CHIPS);
+        let per = (1000 / conf.rate_hz.max(1)).max(1) as usize;
+        let ms_true = self.true_period_s(1000.0);
+        let period_true = self.true_period_s(conf.rate_hz as f64);
+
+        for (i, chip) in self.chips.iter_mut().enumerate() {
+            chip.dead = faults.dead_chip == Some(i);
+            chip.gyro_gain_fault = match faults.saturating_chip {
+                Some(s) if s.chip == i => s.gyro_gain,
+                _ => 1.0,
+            };
+        }
+        let overflow = faults
+            .fifo_overflows
+            .iter()
+            .find(|at| power_on + **at <= t_end && !self.overflows_done.contains(at))
+            .copied();
+        let lost_samples = if let Some(at) = overflow {
+            self.overflows_done.push(at);
+            self.overflow_flag = true;
+            if per > 1 { 2 } else { 0 }
+        } else {
+            0
+        };
+
+        for j in lost_samples..per {
+            let back = (per - 1 - j) as f64 * ms_true;
+            let t = t_end
+                .checked_sub(Duration::from_secs_f64(back))
+                .unwrap_or(t_end);
+            let state = motion.state_at(t);
+            let m = self.cfg.table.motion(&state, &self.cfg.site);
+            let omega_dps = m.omega_ib_b_dps();
+            let mut temps_c = [0.0; MAX_CHIPS];
+            for (i, temp) in temps_c.iter_mut().enumerate().take(n) {
+                *temp = self.chip_temp_c(i, t);
+            }
+            for (i, chip) in self.chips.iter_mut().enumerate().take(n) {
+                let r = self.cfg.centre_offset_m + self.cfg.geometry.chips[i].pos_m;
+                chip.sample_1khz(
+                    &ChipInput {
+                        f_mps2: m.specific_force_at(&r),
+                        omega_dps,
+                        temp_c: temps_c[i],
+                    },
+                    &conf,
+                );
+            }
+        }
+        let mut chips = [ChipRaw::default(); MAX_CHIPS];
+        let mut chip_ok: u16 = 0;
+        for (i, chip) in self.chips.iter_mut().enumerate().take(n) {
+            chips[i] = chip.output(&conf);
+            if !chip.dead {
+                chip_ok |= 1 << i;
+            }
+        }
+
+        // SYNC IN: every pulse since power-up counts, even while stopped.
+        let pulses = sync.pulses_between(self.sync_polled, t_end);
+        self.sync_polled = t_end;
+        self.sync_count = self.sync_count.wrapping_add(pulses.len() as u32);
+        if let Some(last) = pulses.last() {
+            self.last_pulse = Some(*last);
+        }
+        let period_start = t_end
+            .checked_sub(Duration::from_secs_f64(period_true))
+            .unwrap_or(t_end);
+        let sync_in_period = pulses.iter().any(|p| *p > period_start);
+        let t_us = self.handle.board_time_us(t_end);
+        let sync_age_us = match self.last_pulse {
+            None => u32::MAX,
+            Some(p) => t_us
+                .saturating_sub(self.handle.board_time_us(p))
+                .min(u32::MAX as u64) as u32,
+        };
+
+        let mut status = 0;
+        if self.overflow_flag {
+            status |= frame_status::FIFO_OVERFLOW;
+        }
+        if self.link_drop_flag {
+            status |= frame_status::LINK_DROP;
+        }
+        if sync_in_period {
+            status |= frame_status::SYNC_IN;
+        }
+        if chip_ok != ((1u32 << n) - 1) as u16 {
+            status |= frame_status::CHIP_READ_FAIL;
+        }
+        let frame = SampleFrame {
+            seq: self.seq,
+            t_us,
+            sync_count: self.sync_count,
+            sync_age_us,
+            status,
+            chip_ok,
+            n_chips: n as u8,
+            chips,
+        };
+
+        for b in &faults.drop_bursts {
+            if power_on + b.at <= t_end && !self.bursts_done.contains(b) {
+                self.bursts_done.push(*b);
+                self.drop_remaining += b.frames;
+            }
+        }
+        if self.drop_remaining > 0 {
+            self.drop_remaining -= 1;
+            self.link_drop_flag = true;
+            lock(&self.handle.inner.stats).frames_dropped += 1;
+        } else {
+            encode_sample(&frame, out).expect("the board has 1 to 16 chips");
+            self.overflow_flag = false;
+            self.link_drop_flag = false;
+            lock(&self.handle.inner.stats).frames_sent += 1;
+        }
+        self.seq = self.seq.wrapping_add(1);
+        if let Some(s) = self.streaming.as_mut() {
+            s.k += 1;
+        }
+    }
+
+    fn emit_reply(&mut self, text: &str, out: &mut Vec<u8>) {
+        // Reply texts are built here from short fields; the longest (ID?) is
+        // well under the 200-byte limit unless a test configures huge names,
+        // in which case the reply is cut, as a fixed-size firmware buffer would.
+        let mut t = text;
+        while encode_reply(t, out).is_err() {
+            let mut cut = t.len().min(super::codec::MAX_REPLY_LEN);
+            while !t.is_char_boundary(cut) {
+                cut -= 1;
+            }
+            t = &t[..cut];
+        }
+        lock(&self.handle.inner.stats).replies_sent += 1;
+    }
+
+    /// Send `text` as the reply to the command `keyword`, through the reply
+    /// faults.
+    fn reply_to(
+        &mut self,
+        keyword: &[u8],
+        text: String,
+        faults: &SimBoardFaults,
+        out: &mut Vec<u8>,
+    ) {
+        let kw = std::str::from_utf8(keyword).unwrap_or("");
+        if faults
+            .missing_reply
+            .as_deref()
+            .is_some_and(|k| !kw.is_empty() && k.eq_ignore_ascii_case(kw))
+        {
+            return;
+        }
+        if let Some(late) = &faults.late_reply
+            && !kw.is_empty()
+            && late.keyword.eq_ignore_ascii_case(kw)
+        {
+            self.delayed.push((Instant::now() + late.delay, text));
+            return;
+        }
+        self.emit_reply(&text, out);
+    }
+
+    /// Execute one command line (not empty, not too long) and reply.
+    fn command(&mut self, line: &[u8], faults: &SimBoardFaults, out: &mut Vec<u8>) {
+        lock(&self.handle.inner.stats).commands += 1;
+        let text = String::from_utf8_lossy(line);
+        let mut words = text.split_ascii_whitespace();
+        let Some(keyword) = words.next() else {
+            // Only blanks: an empty line.
+            return;
+        };
+        let args: Vec<&str> = words.collect();
+        let kw = keyword.to_ascii_uppercase();
+        if let Some(r) = &faults.refuse
+            && r.keyword.eq_ignore_ascii_case(&kw)
+        {
+            let reply = format!("ERR {} {}", r.code, r.mnemonic);
+            self.reply_to(kw.as_bytes(), reply, faults, out);
+            return;
+        }
+        let reply = self.execute(&kw, &args);
+        self.reply_to(kw.as_bytes(), reply, faults, out);
+    }
+
+    fn execute(&mut self, kw: &str, args: &[&str]) -> String {
+        const UNKNOWN: &str = "ERR 1 UNKNOWN_CMD";
+        const SYNTAX: &str = "ERR 2 SYNTAX";
+        const RANGE: &str = "ERR 4 OUT_OF_RANGE";
+        const BUSY: &str = "ERR 9 BUSY";
+        let no_args = |reply: String| {
+            if args.is_empty() {
+                reply
+            } else {
+                SYNTAX.into()
+            }
+        };
+        match kw {
+            "ID?" => no_args(format!(
+                "OK board={} serial={} fw={} chips={} chip={}",
+                self.cfg.model,
+                self.cfg.serial,
+                self.cfg.firmware,
+                self.chips.len(),
+                self.cfg.part
+            )),
+            "CONF?" => {
+                let c = &self.conf;
+                no_args(format!(
+                    "OK rate={} gyro_fs={} accel_fs={} gyro_lsb={} accel_lsb={} temp_lsb={} temp_off={}",
+                    c.rate_hz,
+                    c.gyro_fs_dps,
+                    c.accel_fs_g,
+                    c.gyro_lsb_per_dps,
+                    c.accel_lsb_per_g,
+                    c.temp_lsb_per_c,
+                    c.temp_offset_c
+                ))
+            }
+            "GEOM?" => {
+                let [a] = args else {
+                    return SYNTAX.into();
+                };
+                let Some(v) = parse_number(a) else {
+                    return SYNTAX.into();
+                };
+                if v.fract() != 0.0 || v < 0.0 || v >= self.chips.len() as f64 {
+                    return RANGE.into();
+                }
+                let g = &self.cfg.geometry.chips[v as usize];
+                let mm = g.pos_m * 1e3;
+                format!(
+                    "OK {} pos_mm={:.3},{:.3},{:.3} axes={}",
+                    v as usize, mm.x, mm.y, mm.z, g.axes
+                )
+            }
+            "RATE" => {
+                let [a] = args else {
+                    return SYNTAX.into();
+                };
+                let Some(v) = parse_number(a) else {
+                    return SYNTAX.into();
+                };
+                if v != 200.0 && v != 1000.0 {
+                    return RANGE.into();
+                }
+                if self.streaming.is_some() {
+                    return BUSY.into();
+                }
+                self.conf.rate_hz = v as u32;
+                "OK".into()
+            }
+            "RANGE" => {
+                let [a, b] = args else {
+                    return SYNTAX.into();
+                };
+                let (Some(dps), Some(g)) = (parse_number(a), parse_number(b)) else {
+                    return SYNTAX.into();
+                };
+                let gyro_lsb = match dps {
+                    250.0 => 131.0,
+                    500.0 => 65.5,
+                    1000.0 => 32.8,
+                    2000.0 => 16.4,
+                    _ => return RANGE.into(),
+                };
+                let accel_lsb = match g {
+                    2.0 => 16384.0,
+                    4.0 => 8192.0,
+                    8.0 => 4096.0,
+                    16.0 => 2048.0,
+                    _ => return RANGE.into(),
+                };
+                if self.streaming.is_some() {
+                    return BUSY.into();
+                }
+                self.conf.gyro_fs_dps = dps;
+                self.conf.accel_fs_g = g;
+                self.conf.gyro_lsb_per_dps = gyro_lsb;
+                self.conf.accel_lsb_per_g = accel_lsb;
+                "OK".into()
+            }
+            "START" => no_args({
+                if args.is_empty() && self.streaming.is_none() {
+                    self.seq = 0;
+                    for chip in &mut self.chips {
+                        // Start the first window empty.
+                        let _ = chip.output(&self.conf);
+                    }
+                    self.streaming = Some(Streaming {
+                        start: Instant::now(),
+                        k: 0,
+                    });
+                }
+                "OK".into()
+            }),
+            "STOP" => no_args({
+                if args.is_empty() {
+                    self.streaming = None;
+                }
+                "OK".into()
+            }),
+            "PING" => no_args(format!(
+                "OK {}",
+                self.handle.board_time_us(Instant::now()) / 1000
+            )),
+            _ => UNKNOWN.into(),
+        }
+    }
+
+    /// Copy `out` to `wire` through the garbage and bit-flip faults.
+    fn corrupt(&mut self, out: &[u8], wire: &mut Vec<u8>, faults: &SimBoardFaults) {
+        wire.clear();
+        if faults.garbage_byte_rate <= 0.0 && faults.bit_flip_rate <= 0.0 {
+            wire.extend_from_slice(out);
+            return;
+        }
+        let (mut garbage, mut flips) = (0, 0);
+        for &b in out {
+            if faults.garbage_byte_rate > 0.0 && self.link_rng.uniform() < faults.garbage_byte_rate
+            {
+                wire.push(self.link_rng.next_u64() as u8);
+                garbage += 1;
+            }
+            if faults.bit_flip_rate > 0.0 && self.link_rng.uniform() < faults.bit_flip_rate {
+                wire.push(b ^ (1 << (self.link_rng.next_u64() % 8)));
+                flips += 1;
+            } else {
+                wire.push(b);
+            }
+        }
+        let mut s = lock(&self.handle.inner.stats);
+        s.garbage_bytes += garbage;
+        s.bit_flips += flips;
+    }
+}
+
+fn is_closed(e: &std::io::Error) -> bool {
+    use std::io::ErrorKind::*;
+    matches!(
+        e.kind(),
+        BrokenPipe | ConnectionReset | ConnectionAborted | UnexpectedEof
+    )
+}
+
+/// The turntable manual's number grammar: `[+-]?[0-9]+(\.[0-9]+)?`.
+pub fn parse_number(s: &str) -> Option<f64> {
+    let b = s.as_bytes();
+    let body = match b.first()? {
+        b'+' | b'-' => &b[1..],
+        _ => b,
+    };
+    let (int, frac) = match body.iter().position(|&c| c == b'.') {
+        Some(i) => (&body[..i], Some(&body[i + 1..])),
+        None => (body, None),
+    };
+    let digits = |d: &[u8]| !d.is_empty() && d.iter().all(u8::is_ascii_digit);
+    if !digits(int) || frac.is_some_and(|f| !digits(f)) {
+        return None;
+    }
+    s.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn number_grammar() {
+        assert_eq!(parse_number("200"), Some(200.0));
+        assert_eq!(parse_number("200.0"), Some(200.0));
+        assert_eq!(parse_number("+0.5"), Some(0.5));
+        assert_eq!(parse_number("-12"), Some(-12.0));
+        for bad in [".5", "5.", "1e3", "", "+", "0x10", "2 00", "1.2.3"] {
+            assert_eq!(parse_number(bad), None, "{bad}");
+        }
+    }
+}
