@@ -148,6 +148,12 @@ impl ArrayClient {
             .map_err(|_| self.protocol("PING", format!("'OK {text}' is not 'OK <uptime_ms>'")))
     }
 
+    /// Send any command line (no terminator) and return the board's reply
+    /// text as it came, `ERR` replies included (for diagnostics and tests).
+    pub async fn raw_command(&mut self, line: &str) -> DeviceResult<String> {
+        self.command(line).await
+    }
+
     fn protocol(&self, command: &str, detail: String) -> DeviceError {
         DeviceError::Protocol {
             port: self.port.clone(),

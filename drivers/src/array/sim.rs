@@ -185,6 +185,9 @@ pub enum ServeEnd {
 
 struct HandleInner {
     faults: Mutex<SimBoardFaults>,
+    /// Wakes the serving loop when the knobs change (a hang-up time set while
+    /// the board idles must still fire).
+    faults_changed: tokio::sync::Notify,
     stats: Mutex<SimBoardStats>,
     truths: Vec<ChipTruth>,
     temp_offsets_c: Vec<f64>,
@@ -210,9 +213,11 @@ impl SimBoardHandle {
     }
     pub fn set_faults(&self, faults: SimBoardFaults) {
         *lock(&self.inner.faults) = faults;
+        self.inner.faults_changed.notify_one();
     }
     pub fn update_faults(&self, f: impl FnOnce(&mut SimBoardFaults)) {
         f(&mut lock(&self.inner.faults));
+        self.inner.faults_changed.notify_one();
     }
     /// Each chip's true errors (board axes), by chip index.
     pub fn truths(&self) -> &[ChipTruth] {
@@ -300,6 +305,7 @@ impl SimBoard {
         let handle = SimBoardHandle {
             inner: Arc::new(HandleInner {
                 faults: Mutex::new(cfg.faults.clone()),
+                faults_changed: tokio::sync::Notify::new(),
                 stats: Mutex::new(SimBoardStats::default()),
                 truths,
                 temp_offsets_c,
@@ -366,6 +372,7 @@ impl SimBoard {
         let mut line_too_long = false;
         let mut out = Vec::with_capacity(4096);
         let mut wire = Vec::with_capacity(4096);
+        let inner = self.handle.inner.clone();
         let result = loop {
             let faults = self.handle.faults();
             let power_on = self.handle.power_on();
@@ -394,9 +401,12 @@ impl SimBoard {
                         }
                     }
                 }
+                _ = inner.faults_changed.notified() => {}
                 r = stream.read(&mut rbuf) => match r {
                     Ok(0) => break Ok(ServeEnd::HostClosed),
                     Ok(n) => {
+                        // The knobs as they are now, not as the wait began.
+                        let faults = self.handle.faults();
                         for &b in &rbuf[..n] {
                             if b == b'\n' || b == b'\r' {
                                 if line_too_long {
