@@ -69,7 +69,9 @@ fn literal_frame() -> SampleFrame {
     }
 }
 
-/// What came out of the decoder, owned.
+/// What came out of the decoder, owned. (Boxing the sample would only make
+/// the tests harder to read.)
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 enum Out {
     Sample(SampleFrame),
@@ -82,7 +84,7 @@ fn decode_pieces(pieces: &[&[u8]]) -> (Vec<Out>, FrameDecoder) {
     for p in pieces {
         d.push(p, &mut |f| {
             out.push(match f {
-                Decoded::Sample(s) => Out::Sample(s),
+                Decoded::Sample(s) => Out::Sample(*s),
                 Decoded::Reply(t) => Out::Reply(t.into_owned()),
             })
         });

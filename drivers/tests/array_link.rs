@@ -360,7 +360,7 @@ async fn a_dead_chip_is_flagged_invalid() {
     let b = collect(&mut r.client, 50).await.unwrap();
     let f = b.frames.last().unwrap();
     assert!(!f.chip_valid(5) && f.chip_valid(4) && f.chip_valid(6));
-    assert_eq!(f.chip_ok, 0xFFFF & !(1 << 5));
+    assert_eq!(f.chip_ok, !(1u16 << 5));
     assert_ne!(f.status & frame_status::CHIP_READ_FAIL, 0);
     assert_eq!(f.chips[5], Default::default());
 }

@@ -319,7 +319,7 @@ async fn run_reader<R: AsyncRead + Unpin>(mut rd: R, shared: Arc<Shared>) {
             decoder.expect_restart();
         }
         decoder.push(&buf[..n], &mut |d| match d {
-            Decoded::Sample(f) => frames.push(f),
+            Decoded::Sample(f) => frames.push(*f),
             Decoded::Reply(t) => replies.push(t.into_owned()),
         });
         {

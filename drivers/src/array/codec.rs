@@ -181,7 +181,8 @@ pub fn encode_reply(text: &str, out: &mut Vec<u8>) -> Result<(), EncodeError> {
 /// One good frame, as the decoder hands it out.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Decoded<'a> {
-    Sample(SampleFrame),
+    /// Borrowed from the decoder (copy it to keep it: it is `Copy`).
+    Sample(&'a SampleFrame),
     /// The reply text, borrowed from the decoder's input when it is valid
     /// UTF-8 (the board sends ASCII); other bytes are replaced by U+FFFD.
     Reply(Cow<'a, str>),
@@ -210,6 +211,9 @@ pub struct FrameDecoder {
     last_seq: Option<u32>,
     restart_pending: bool,
     seq_restarts: u64,
+    /// The frame being handed out (so the callback gets a reference, not a
+    /// 264-byte value).
+    scratch: SampleFrame,
 }
 
 impl Default for FrameDecoder {
@@ -226,6 +230,16 @@ impl FrameDecoder {
             last_seq: None,
             restart_pending: false,
             seq_restarts: 0,
+            scratch: SampleFrame {
+                seq: 0,
+                t_us: 0,
+                sync_count: 0,
+                sync_age_us: 0,
+                status: 0,
+                chip_ok: 0,
+                n_chips: 0,
+                chips: [ChipRaw::default(); MAX_CHIPS],
+            },
         }
     }
 
@@ -331,9 +345,9 @@ impl FrameDecoder {
         let len = u16::from_le_bytes([d[4], d[5]]) as usize;
         let plausible = match d[3] {
             TYPE_SAMPLE => {
-                len >= SAMPLE_FIXED_LEN + CHIP_LEN
-                    && len <= MAX_SAMPLE_LEN
-                    && (len - SAMPLE_FIXED_LEN) % CHIP_LEN == 0
+                // Exactly 24 + 14 n bytes for 1 <= n <= 16 chips.
+                let n = len.saturating_sub(SAMPLE_FIXED_LEN) / CHIP_LEN;
+                (1..=MAX_CHIPS).contains(&n) && len == SAMPLE_FIXED_LEN + CHIP_LEN * n
             }
             _ => len <= MAX_REPLY_LEN,
         };
@@ -362,15 +376,16 @@ impl FrameDecoder {
             return;
         }
         self.counters.sample_frames += 1;
-        let frame = parse_sample(payload);
-        self.track_seq(frame.seq);
-        if frame.status & frame_status::FIFO_OVERFLOW != 0 {
+        parse_sample(payload, &mut self.scratch);
+        let (seq, status) = (self.scratch.seq, self.scratch.status);
+        self.track_seq(seq);
+        if status & frame_status::FIFO_OVERFLOW != 0 {
             self.counters.overflow_flags += 1;
         }
-        if frame.status & frame_status::LINK_DROP != 0 {
+        if status & frame_status::LINK_DROP != 0 {
             self.counters.link_drop_flags += 1;
         }
-        out(Decoded::Sample(frame));
+        out(Decoded::Sample(&self.scratch));
     }
 
     fn track_seq(&mut self, seq: u32) {
@@ -402,28 +417,29 @@ fn le_i16(b: &[u8], at: usize) -> i16 {
     i16::from_le_bytes([b[at], b[at + 1]])
 }
 
-/// A SAMPLE payload whose length the decoder has already checked.
-fn parse_sample(p: &[u8]) -> SampleFrame {
+/// A SAMPLE payload whose length the decoder has already checked, into `f`
+/// (chips beyond the frame's are zeroed, so equal frames compare equal).
+fn parse_sample(p: &[u8], f: &mut SampleFrame) {
     let n = (p.len() - SAMPLE_FIXED_LEN) / CHIP_LEN;
-    let mut chips = [ChipRaw::default(); MAX_CHIPS];
-    for (i, c) in chips.iter_mut().enumerate().take(n) {
+    for (i, c) in f.chips.iter_mut().enumerate() {
         let o = SAMPLE_FIXED_LEN + CHIP_LEN * i;
-        *c = ChipRaw {
-            accel: [le_i16(p, o), le_i16(p, o + 2), le_i16(p, o + 4)],
-            gyro: [le_i16(p, o + 6), le_i16(p, o + 8), le_i16(p, o + 10)],
-            temp: le_i16(p, o + 12),
+        *c = if i < n {
+            ChipRaw {
+                accel: [le_i16(p, o), le_i16(p, o + 2), le_i16(p, o + 4)],
+                gyro: [le_i16(p, o + 6), le_i16(p, o + 8), le_i16(p, o + 10)],
+                temp: le_i16(p, o + 12),
+            }
+        } else {
+            ChipRaw::default()
         };
     }
-    SampleFrame {
-        seq: le_u32(p, 0),
-        t_us: u64::from_le_bytes(p[4..12].try_into().expect("8 bytes")),
-        sync_count: le_u32(p, 12),
-        sync_age_us: le_u32(p, 16),
-        status: u16::from_le_bytes([p[20], p[21]]),
-        chip_ok: u16::from_le_bytes([p[22], p[23]]),
-        n_chips: n as u8,
-        chips,
-    }
+    f.seq = le_u32(p, 0);
+    f.t_us = u64::from_le_bytes(p[4..12].try_into().expect("8 bytes"));
+    f.sync_count = le_u32(p, 12);
+    f.sync_age_us = le_u32(p, 16);
+    f.status = u16::from_le_bytes([p[20], p[21]]);
+    f.chip_ok = u16::from_le_bytes([p[22], p[23]]);
+    f.n_chips = n as u8;
 }
 
 #[cfg(test)]
