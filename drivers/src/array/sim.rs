@@ -84,7 +84,7 @@ pub struct SimBoardFaults {
     pub late_reply: Option<LateReply>,
     /// Commands with this keyword are executed but their reply is never sent.
     pub missing_reply: Option<String>,
-    /// Close the stream at this time.
+    /// Close the stream at this time (once: the knob clears itself).
     pub hang_up_at: Option<Duration>,
 }
 
@@ -384,6 +384,8 @@ impl SimBoard {
                 biased;
                 _ = tokio::time::sleep_until(hang_up.unwrap_or(far)), if hang_up.is_some() => {
                     let _ = stream.shutdown().await;
+                    // One hang-up per setting: a later session starts healthy.
+                    self.handle.update_faults(|f| f.hang_up_at = None);
                     break Ok(ServeEnd::HungUp);
                 }
                 _ = tokio::time::sleep_until(next_frame.unwrap_or(far)), if next_frame.is_some() => {
