@@ -552,3 +552,107 @@ async fn faults_are_deterministic_per_seed() {
     assert_eq!(counters[0], counters[1]);
     assert!(counters[0] > 0);
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_board_keeps_its_state_across_sessions() {
+    let mut board = SimBoard::new(SimBoardConfig::new(14));
+    let handle = board.handle();
+    for session in 0..2 {
+        let (host, dev) = tokio::io::duplex(64 * 1024);
+        let mut client = ArrayClient::new(PORT.into(), host);
+        let served = async {
+            let end = board.serve_session(dev, level(), SyncLine::new()).await;
+            assert_eq!(end.unwrap(), ServeEnd::HostClosed);
+        };
+        let host_side = async move {
+            if session == 0 {
+                client.set_rate(1000).await.unwrap();
+                client.start().await.unwrap();
+                collect(&mut client, 10).await.unwrap();
+            } else {
+                // The rate stuck; streaming stopped with the last session.
+                assert_eq!(client.config().await.unwrap().rate_hz, 1000);
+                let mut b = Batch::default();
+                client
+                    .read(&mut b, Duration::from_millis(50))
+                    .await
+                    .unwrap();
+                assert!(b.frames.is_empty());
+                client.start().await.unwrap();
+                let b = collect(&mut client, 5).await.unwrap();
+                assert_eq!(b.frames[0].seq, 0);
+            }
+            drop(client);
+        };
+        tokio::join!(served, host_side);
+    }
+    assert!(handle.stats().frames_sent >= 15);
+}
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Random text, or a real keyword (any case) with arguments that look
+    /// like numbers more often than not.
+    fn line() -> impl Strategy<Value = String> {
+        let keyword = prop_oneof![
+            Just("ID?"),
+            Just("CONF?"),
+            Just("GEOM?"),
+            Just("RATE"),
+            Just("RANGE"),
+            Just("START"),
+            Just("STOP"),
+            Just("PING"),
+            Just("rate"),
+            Just("Geom?"),
+        ];
+        let arg = prop_oneof![
+            "[+-]?[0-9]{1,4}(\\.[0-9]{1,2})?",
+            Just("200".to_string()),
+            Just("1000".to_string()),
+            Just("16".to_string()),
+            Just("2000".to_string()),
+            Just("8".to_string()),
+            "[ -~]{0,6}",
+        ];
+        prop_oneof![
+            1 => "[ -~]{0,80}",
+            3 => (keyword, proptest::collection::vec(arg, 0..3))
+                .prop_map(|(k, a)| format!("{k} {}", a.join(" "))),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(60))]
+
+        /// Any printable line gets exactly one reply, `OK...` or one of the
+        /// manual's errors, and the board keeps answering.
+        #[test]
+        fn every_line_gets_one_well_formed_reply(
+            lines in proptest::collection::vec(line(), 1..8)
+        ) {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_time()
+                .start_paused(true)
+                .build()
+                .unwrap();
+            rt.block_on(async {
+                let mut r = rig(SimBoardConfig::new(2));
+                for line in lines.iter().filter(|l| !l.trim().is_empty()) {
+                    let reply = r.client.raw_command(line).await.unwrap();
+                    let ok = reply == "OK" || reply.starts_with("OK ");
+                    let err = ["ERR 1 UNKNOWN_CMD", "ERR 2 SYNTAX", "ERR 4 OUT_OF_RANGE",
+                        "ERR 9 BUSY", "ERR 11 LINE_TOO_LONG"].contains(&reply.as_str());
+                    assert!(ok || err, "'{line}' -> '{reply}'");
+                    if line.len() > 64 {
+                        assert_eq!(reply, "ERR 11 LINE_TOO_LONG", "'{line}'");
+                    }
+                }
+                r.client.ping().await.unwrap();
+                assert_eq!(r.client.stats().unexpected_replies, 0);
+            });
+        }
+    }
+}
