@@ -1,1 +1,23 @@
-//! RTC-3 turntable (in progress).
+//! The RTC-3 rate-table controller: its line protocol, the driver and a
+//! simulator that answers exactly as the manual says.
+//!
+//! - [`protocol`]: the pure line codec (framing, tags, checksums, reply parsers);
+//! - [`Rtc3Client`] ([`client`]): implements [`procedures::device::Turntable`]
+//!   over any async byte stream (a [`crate::transport::SerialLink`] or a pipe);
+//! - [`SimController`] ([`controller`]): the controller as a pure state machine;
+//! - [`SimTable`] / [`SimHandle`] ([`sim`]): the simulator served over a byte
+//!   stream on `tokio::time`, with ground truth ([`crate::sim::MotionSource`])
+//!   and fault knobs;
+//! - [`motion`]: the exact trapezoidal profiles the simulator runs.
+
+pub mod client;
+pub mod controller;
+pub mod motion;
+pub mod protocol;
+pub mod sim;
+
+pub use client::{ClientOptions, Rtc3Client};
+pub use controller::{
+    CommandKnob, FaultPlan, FaultWhen, Response, SimConfig, SimController, SimFaults, fault_bit,
+};
+pub use sim::{ServeEnd, SimHandle, SimTable};

@@ -1,0 +1,801 @@
+//! [`Rtc3Client`]: the RTC-3 driver, implementing
+//! [`procedures::device::Turntable`] over any async byte stream.
+//!
+//! One actor task owns the stream. It keeps one command outstanding, tags
+//! every line `#<n>` so that a reply arriving after its timeout is
+//! recognised and dropped, retries only queries, feeds the watchdog while
+//! any axis may be armed, writes the abort byte ahead of everything else,
+//! and turns unsolicited `!` lines into events (for `subscribe()`) and into
+//! errors of the command or wait in progress.
+
+use super::protocol::{
+    self, ABORT_BYTE, CONTROLLER_LINE_MAX, Frame, LineSplitter, Reply, format_host_line,
+    format_number, parse_controller_line,
+};
+use async_trait::async_trait;
+use procedures::device::{
+    AbortSwitch, AxisMode, DeviceError, DeviceResult, Mark, TableEvent, TableInfo, TableStatus,
+    Turntable, fault_bit_names, stat,
+};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::sync::{Notify, broadcast, mpsc, oneshot};
+use tokio::time::Instant;
+
+/// Client settings. Times are host-side bounds; the manual says the
+/// controller replies within 50 ms and the host waits 250 ms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClientOptions {
+    /// Reply timeout of queries (`...?`, `PING`).
+    pub query_timeout: Duration,
+    /// Reply timeout of every other command.
+    pub command_timeout: Duration,
+    /// Extra attempts for a query that timed out (motion is never retried).
+    pub query_retries: u32,
+    /// Host watchdog set in `connect()`, ms (100..10000).
+    pub watchdog_ms: u32,
+    /// Send every line with `*HH` (the controller then answers with it too).
+    pub checksum: bool,
+    /// Capacity of the event broadcast channel.
+    pub event_capacity: usize,
+}
+
+impl Default for ClientOptions {
+    fn default() -> Self {
+        ClientOptions {
+            query_timeout: Duration::from_millis(250),
+            command_timeout: Duration::from_millis(250),
+            query_retries: 2,
+            watchdog_ms: 1000,
+            checksum: false,
+            event_capacity: 256,
+        }
+    }
+}
+
+/// Is `body` a query the manual allows to retry?
+fn is_query(body: &str) -> bool {
+    let kw = body.split(' ').next().unwrap_or("");
+    kw.ends_with('?') || kw == "PING"
+}
+
+struct Request {
+    body: String,
+    reply: oneshot::Sender<DeviceResult<String>>,
+}
+
+/// What the actor shares with the handle.
+#[derive(Default)]
+struct LinkState {
+    /// Why the link died, once it has.
+    lost: Option<String>,
+    /// Lines whose reply came after its command had timed out (dropped by tag).
+    late_replies: u64,
+    /// Controller lines that could not be parsed.
+    bad_lines: u64,
+}
+
+/// The out-of-band abort: a `Notify` the actor waits on first.
+struct AbortByte {
+    notify: Arc<Notify>,
+}
+
+impl AbortSwitch for AbortByte {
+    fn abort_now(&self) {
+        self.notify.notify_one();
+    }
+}
+
+/// The RTC-3 turntable client.
+pub struct Rtc3Client {
+    port: String,
+    requests: mpsc::Sender<Request>,
+    events: broadcast::Sender<TableEvent>,
+    /// Our own subscription, for `wait_done`.
+    own_events: broadcast::Receiver<TableEvent>,
+    abort: Arc<Notify>,
+    state: Arc<Mutex<LinkState>>,
+    info: Option<TableInfo>,
+    opts: ClientOptions,
+}
+
+impl Rtc3Client {
+    /// Wrap `stream` (a serial link or an in-process pipe) and start the
+    /// actor task (needs a tokio runtime). Nothing is sent until `connect()`.
+    pub fn new<T>(port_name: String, stream: T, opts: ClientOptions) -> Self
+    where
+        T: AsyncRead + AsyncWrite + Send + Unpin + 'static,
+    {
+        let (req_tx, req_rx) = mpsc::channel(8);
+        let (events, own_events) = broadcast::channel(opts.event_capacity.max(16));
+        let abort = Arc::new(Notify::new());
+        let state = Arc::new(Mutex::new(LinkState::default()));
+        let actor = Actor {
+            port: port_name.clone(),
+            opts: opts.clone(),
+            events: events.clone(),
+            abort: abort.clone(),
+            state: state.clone(),
+            tag: 0,
+            armed: Armed::Unknown,
+            wdog_ms: None,
+            last_ok: Instant::now(),
+            expect_aborted: 0,
+        };
+        tokio::spawn(actor.run(stream, req_rx));
+        Rtc3Client {
+            port: port_name,
+            requests: req_tx,
+            events,
+            own_events,
+            abort,
+            state,
+            info: None,
+            opts,
+        }
+    }
+
+    /// What `connect()` learned.
+    pub fn info(&self) -> Option<&TableInfo> {
+        self.info.as_ref()
+    }
+
+    /// Replies that arrived after their command had timed out (dropped).
+    pub fn late_replies(&self) -> u64 {
+        self.state.lock().map(|s| s.late_replies).unwrap_or(0)
+    }
+
+    /// Controller lines that could not be parsed.
+    pub fn bad_lines(&self) -> u64 {
+        self.state.lock().map(|s| s.bad_lines).unwrap_or(0)
+    }
+
+    fn lost_error(&self) -> DeviceError {
+        let reason = self
+            .state
+            .lock()
+            .ok()
+            .and_then(|s| s.lost.clone())
+            .unwrap_or_else(|| "driver task ended".into());
+        DeviceError::LinkLost {
+            port: self.port.clone(),
+            reason,
+        }
+    }
+
+    /// Send one command and wait for its `OK` data (or the error).
+    pub async fn command(&mut self, body: &str) -> DeviceResult<String> {
+        let (tx, rx) = oneshot::channel();
+        let req = Request {
+            body: body.to_string(),
+            reply: tx,
+        };
+        if self.requests.send(req).await.is_err() {
+            return Err(self.lost_error());
+        }
+        match rx.await {
+            Ok(r) => r,
+            Err(_) => Err(self.lost_error()),
+        }
+    }
+
+    fn num(&self, command: &str, v: f64) -> DeviceResult<String> {
+        format_number(v).ok_or_else(|| DeviceError::Protocol {
+            port: self.port.clone(),
+            command: command.to_string(),
+            detail: format!("{v} cannot be sent (the protocol has no NaN or infinity)"),
+        })
+    }
+
+    fn data_error(&self, command: &str, e: protocol::DataError) -> DeviceError {
+        DeviceError::Protocol {
+            port: self.port.clone(),
+            command: command.to_string(),
+            detail: e.to_string(),
+        }
+    }
+
+    /// Forget events that arrived before a new motion command, so that
+    /// `wait_done` only sees this command's `! DONE`.
+    fn drain_own_events(&mut self) {
+        while let Ok(_) | Err(broadcast::error::TryRecvError::Lagged(_)) =
+            self.own_events.try_recv()
+        {}
+    }
+
+    /// Wait (at most `timeout`) for `! DONE axis` of the last motion command.
+    /// A fault, e-stop, watchdog trip or abort meanwhile is returned as its
+    /// error at once; the watchdog is fed meanwhile.
+    pub async fn wait_done(&mut self, axis: u8, timeout: Duration) -> DeviceResult<()> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let ev = tokio::select! {
+                ev = self.own_events.recv() => ev,
+                _ = tokio::time::sleep_until(deadline) => {
+                    return Err(DeviceError::Timeout {
+                        port: self.port.clone(),
+                        command: format!("wait for DONE {axis}"),
+                        timeout_ms: timeout.as_millis() as u64,
+                    });
+                }
+            };
+            match ev {
+                Ok(TableEvent::Done { axis: a }) if a == axis => return Ok(()),
+                Ok(ev) => {
+                    if let Some(e) = event_error(&self.port, &ev) {
+                        return Err(e);
+                    }
+                }
+                Err(broadcast::error::RecvError::Lagged(_)) => {}
+                Err(broadcast::error::RecvError::Closed) => return Err(self.lost_error()),
+            }
+        }
+    }
+
+    /// `STATUS? <n>`: one axis and the controller time.
+    pub async fn axis_status(&mut self, axis: u8) -> DeviceResult<(procedures::device::AxisStatus, u64)> {
+        let cmd = format!("STATUS? {axis}");
+        let data = self.command(&cmd).await?;
+        let (_, st, t) = protocol::parse_status_axis(&data).map_err(|e| self.data_error(&cmd, e))?;
+        Ok((st, t))
+    }
+
+    /// `ABORT` as a command (the abort byte is [`Turntable::abort_switch`]).
+    pub async fn abort(&mut self) -> DeviceResult<()> {
+        self.command("ABORT").await.map(drop)
+    }
+
+    pub fn options(&self) -> &ClientOptions {
+        &self.opts
+    }
+}
+
+/// The error an unsolicited line means for a command or wait in progress.
+fn event_error(port: &str, ev: &TableEvent) -> Option<DeviceError> {
+    let port = port.to_string();
+    match ev {
+        TableEvent::Fault { axis, word, .. } => Some(DeviceError::Fault {
+            port,
+            axis: *axis,
+            word: *word,
+            bits: fault_bit_names(*word),
+        }),
+        TableEvent::EStop => Some(DeviceError::EStop { port }),
+        TableEvent::Watchdog => Some(DeviceError::WatchdogTrip { port }),
+        TableEvent::Aborted => Some(DeviceError::Aborted { port }),
+        TableEvent::Done { .. } | TableEvent::Stopped { .. } => None,
+    }
+}
+
+#[async_trait]
+impl Turntable for Rtc3Client {
+    fn port(&self) -> &str {
+        &self.port
+    }
+
+    async fn connect(&mut self) -> DeviceResult<TableInfo> {
+        let hello = self.command("HELLO 1").await?;
+        let (proto, n) =
+            protocol::parse_hello(&hello).map_err(|e| self.data_error("HELLO 1", e))?;
+        if proto != 1 {
+            return Err(DeviceError::Protocol {
+                port: self.port.clone(),
+                command: "HELLO 1".into(),
+                detail: format!("controller speaks protocol {proto}, this driver 1"),
+            });
+        }
+        let idn = self.command("*IDN?").await?;
+        let identity = protocol::parse_idn(&idn).map_err(|e| self.data_error("*IDN?", e))?;
+        let axes_data = self.command("AXES?").await?;
+        let kinds = protocol::parse_axes(&axes_data).map_err(|e| self.data_error("AXES?", e))?;
+        if kinds.len() != n {
+            return Err(DeviceError::Protocol {
+                port: self.port.clone(),
+                command: "AXES?".into(),
+                detail: format!("HELLO said {n} axes, AXES? lists {}", kinds.len()),
+            });
+        }
+        let mut axes = Vec::with_capacity(n);
+        for k in 1..=n {
+            let cmd = format!("LIM? {k}");
+            let data = self.command(&cmd).await?;
+            let (axis, lim) = protocol::parse_lim(&data).map_err(|e| self.data_error(&cmd, e))?;
+            if axis as usize != k || lim.kind != kinds[k - 1] {
+                return Err(DeviceError::Protocol {
+                    port: self.port.clone(),
+                    command: cmd,
+                    detail: format!("'{data}' does not match AXES? '{axes_data}'"),
+                });
+            }
+            axes.push(lim);
+        }
+        let w = self.opts.watchdog_ms;
+        self.command(&format!("WDOG {w}")).await?;
+        // Learn whether anything is still armed (keep-alive needs it).
+        self.status().await?;
+        let info = TableInfo { identity, axes };
+        self.info = Some(info.clone());
+        Ok(info)
+    }
+
+    async fn status(&mut self) -> DeviceResult<TableStatus> {
+        let data = self.command("STATUS? ALL").await?;
+        protocol::parse_status_all(&data).map_err(|e| self.data_error("STATUS? ALL", e))
+    }
+
+    async fn arm_all(&mut self) -> DeviceResult<()> {
+        self.command("ARM ALL").await.map(drop)
+    }
+
+    async fn set_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
+        let m = protocol::mode_name(mode);
+        self.command(&format!("MODE {axis} {m}")).await.map(drop)
+    }
+
+    async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
+        let v = self.num("PROF", vel_dps)?;
+        let a = self.num("PROF", acc_dps2)?;
+        self.command(&format!("PROF {axis} {v} {a}")).await.map(drop)
+    }
+
+    async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
+        let d = self.num("MOVE", deg)?;
+        self.drain_own_events();
+        self.command(&format!("MOVE {axis} {d}")).await.map(drop)
+    }
+
+    async fn move_rel(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
+        let d = self.num("MOVR", deg)?;
+        self.drain_own_events();
+        self.command(&format!("MOVR {axis} {d}")).await.map(drop)
+    }
+
+    async fn set_rate(&mut self, axis: u8, dps: f64) -> DeviceResult<()> {
+        let r = self.num("RATE", dps)?;
+        self.drain_own_events();
+        self.command(&format!("RATE {axis} {r}")).await.map(drop)
+    }
+
+    async fn stop_all(&mut self) -> DeviceResult<()> {
+        self.command("STOP ALL").await.map(drop)
+    }
+
+    async fn disarm_all(&mut self) -> DeviceResult<()> {
+        self.command("DISARM ALL").await.map(drop)
+    }
+
+    async fn reset(&mut self) -> DeviceResult<()> {
+        self.command("RESET").await.map(drop)
+    }
+
+    async fn mark(&mut self) -> DeviceResult<Mark> {
+        let data = self.command("MARK").await?;
+        protocol::parse_mark(&data).map_err(|e| self.data_error("MARK", e))
+    }
+
+    fn subscribe(&self) -> broadcast::Receiver<TableEvent> {
+        self.events.subscribe()
+    }
+
+    fn abort_switch(&self) -> Arc<dyn AbortSwitch> {
+        Arc::new(AbortByte {
+            notify: self.abort.clone(),
+        })
+    }
+}
+
+// ---------------------------------------------------------------- the actor
+
+/// What the host knows about the drives (for the keep-alive).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Armed {
+    No,
+    Yes,
+    /// After DISARM, ABORT or a trip: the drives go off at the end of a
+    /// ramp; keep feeding (with STATUS?, which tells) until known.
+    Unknown,
+}
+
+/// The command in flight.
+struct InFlight {
+    body: String,
+    tag: u16,
+    attempt: u32,
+    deadline: Instant,
+    /// `None` for the actor's own keep-alive and follow-up queries.
+    reply: Option<oneshot::Sender<DeviceResult<String>>>,
+    /// An internal `STATUS? ALL` after a timed-out command: the timeout
+    /// error to return once it is answered.
+    after_timeout: Option<(oneshot::Sender<DeviceResult<String>>, DeviceError)>,
+}
+
+struct Actor {
+    port: String,
+    opts: ClientOptions,
+    events: broadcast::Sender<TableEvent>,
+    abort: Arc<Notify>,
+    state: Arc<Mutex<LinkState>>,
+    tag: u16,
+    armed: Armed,
+    wdog_ms: Option<u32>,
+    last_ok: Instant,
+    /// `! ABORTED` lines we caused (abort byte or ABORT): not errors.
+    expect_aborted: u32,
+}
+
+enum Step {
+    Continue,
+    Lost(String),
+}
+
+impl Actor {
+    fn next_tag(&mut self) -> u16 {
+        self.tag = self.tag.wrapping_add(1);
+        if self.tag == 0 {
+            self.tag = 1;
+        }
+        self.tag
+    }
+
+    fn timeout_for(&self, body: &str) -> Duration {
+        if is_query(body) {
+            self.opts.query_timeout
+        } else {
+            self.opts.command_timeout
+        }
+    }
+
+    async fn send<W: AsyncWrite + Unpin>(
+        &mut self,
+        wr: &mut W,
+        body: &str,
+        attempt: u32,
+        reply: Option<oneshot::Sender<DeviceResult<String>>>,
+        after_timeout: Option<(oneshot::Sender<DeviceResult<String>>, DeviceError)>,
+    ) -> Result<InFlight, (String, Option<oneshot::Sender<DeviceResult<String>>>)> {
+        let tag = self.next_tag();
+        let line = format_host_line(Some(tag), body, self.opts.checksum);
+        if line.len() - 1 > protocol::HOST_LINE_MAX {
+            // Never happens with the driver's own commands; refuse locally.
+            if let Some(r) = reply {
+                let _ = r.send(Err(DeviceError::Protocol {
+                    port: self.port.clone(),
+                    command: body.to_string(),
+                    detail: format!("line of {} bytes exceeds 128", line.len() - 1),
+                }));
+            }
+            return Err((String::new(), None));
+        }
+        if let Err(e) = write_flush(wr, line.as_bytes()).await {
+            return Err((format!("write failed: {e}"), reply.or(after_timeout.map(|a| a.0))));
+        }
+        Ok(InFlight {
+            body: body.to_string(),
+            tag,
+            attempt,
+            deadline: Instant::now() + self.timeout_for(body),
+            reply,
+            after_timeout,
+        })
+    }
+
+    fn keepalive_due(&self) -> Option<Instant> {
+        let w = self.wdog_ms?;
+        if self.armed == Armed::No {
+            return None;
+        }
+        Some(self.last_ok + Duration::from_millis((w / 4).max(1) as u64))
+    }
+
+    fn note_armed_from_status(&mut self, data: &str) {
+        if let Ok(s) = protocol::parse_status_all(data) {
+            self.armed = if s.any(stat::ARMED) {
+                Armed::Yes
+            } else {
+                Armed::No
+            };
+        }
+    }
+
+    fn note_ok(&mut self, body: &str, data: &str) {
+        self.last_ok = Instant::now();
+        let kw = body.split(' ').next().unwrap_or("");
+        match kw {
+            "ARM" => self.armed = Armed::Yes,
+            "DISARM" => self.armed = Armed::Unknown,
+            "ABORT" => {
+                self.armed = Armed::Unknown;
+                self.expect_aborted += 1;
+            }
+            "STATUS?" if body == "STATUS? ALL" => self.note_armed_from_status(data),
+            "WDOG" => {
+                if let Some(ms) = body.split(' ').nth(1).and_then(|s| s.parse().ok()) {
+                    self.wdog_ms = Some(ms);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    async fn run<T>(
+        mut self,
+        stream: T,
+        mut requests: mpsc::Receiver<Request>,
+    ) where
+        T: AsyncRead + AsyncWrite + Send + Unpin + 'static,
+    {
+        let (mut rd, mut wr) = tokio::io::split(stream);
+        let mut splitter = LineSplitter::new(CONTROLLER_LINE_MAX, false);
+        let mut frames = Vec::new();
+        let mut buf = [0u8; 1024];
+        let mut inflight: Option<InFlight> = None;
+        let reason = loop {
+            let keepalive = if inflight.is_none() {
+                self.keepalive_due()
+            } else {
+                None
+            };
+            let deadline = inflight.as_ref().map(|f| f.deadline);
+            let step = tokio::select! {
+                biased;
+                _ = self.abort.notified() => {
+                    match write_flush(&mut wr, &[ABORT_BYTE]).await {
+                        Ok(()) => {
+                            self.expect_aborted += 1;
+                            self.armed = Armed::Unknown;
+                            Step::Continue
+                        }
+                        Err(e) => Step::Lost(format!("write failed: {e}")),
+                    }
+                }
+                r = rd.read(&mut buf) => match r {
+                    Ok(0) => Step::Lost("end of stream (the device or cable went away)".into()),
+                    Ok(n) => {
+                        splitter.push(&buf[..n], &mut frames);
+                        let mut step = Step::Continue;
+                        for f in std::mem::take(&mut frames) {
+                            if let Step::Lost(r) = self.on_frame(f, &mut inflight, &mut wr).await {
+                                step = Step::Lost(r);
+                                break;
+                            }
+                        }
+                        step
+                    }
+                    Err(e) => Step::Lost(e.to_string()),
+                },
+                req = requests.recv(), if inflight.is_none() => match req {
+                    None => break "client dropped".to_string(),
+                    Some(req) => match self.send(&mut wr, &req.body, 0, Some(req.reply), None).await {
+                        Ok(f) => {
+                            inflight = Some(f);
+                            Step::Continue
+                        }
+                        Err((r, tx)) if !r.is_empty() => {
+                            if let Some(tx) = tx {
+                                let _ = tx.send(Err(DeviceError::LinkLost { port: self.port.clone(), reason: r.clone() }));
+                            }
+                            Step::Lost(r)
+                        }
+                        Err(_) => Step::Continue,
+                    },
+                },
+                _ = sleep_opt(deadline) => self.on_timeout(&mut inflight, &mut wr).await,
+                _ = sleep_opt(keepalive) => {
+                    let body = if self.armed == Armed::Unknown { "STATUS? ALL" } else { "PING" };
+                    match self.send(&mut wr, body, 0, None, None).await {
+                        Ok(f) => {
+                            inflight = Some(f);
+                            Step::Continue
+                        }
+                        Err((r, _)) => Step::Lost(r),
+                    }
+                }
+            };
+            if let Step::Lost(r) = step {
+                break r;
+            }
+        };
+        if let Ok(mut s) = self.state.lock() {
+            s.lost = Some(reason.clone());
+        }
+        let err = DeviceError::LinkLost {
+            port: self.port.clone(),
+            reason,
+        };
+        if let Some(f) = inflight.take() {
+            fail(f, err.clone());
+        }
+        // Requests already queued get the same answer.
+        requests.close();
+        while let Ok(req) = requests.try_recv() {
+            let _ = req.reply.send(Err(err.clone()));
+        }
+    }
+
+    async fn on_timeout<W: AsyncWrite + Unpin>(
+        &mut self,
+        inflight: &mut Option<InFlight>,
+        wr: &mut W,
+    ) -> Step {
+        let Some(f) = inflight.take() else {
+            return Step::Continue;
+        };
+        let timeout_ms = self.timeout_for(&f.body).as_millis() as u64;
+        let timeout = DeviceError::Timeout {
+            port: self.port.clone(),
+            command: f.body.clone(),
+            timeout_ms,
+        };
+        if is_query(&f.body) && f.attempt < self.opts.query_retries {
+            // A query may be asked again; the old tag's reply will be dropped.
+            return match self
+                .send(wr, &f.body, f.attempt + 1, f.reply, f.after_timeout)
+                .await
+            {
+                Ok(nf) => {
+                    *inflight = Some(nf);
+                    Step::Continue
+                }
+                Err((r, _)) => Step::Lost(r),
+            };
+        }
+        if let Some((tx, orig)) = f.after_timeout {
+            // The follow-up status query failed too: report the original timeout.
+            let _ = tx.send(Err(orig));
+            return Step::Continue;
+        }
+        match f.reply {
+            Some(tx) if !is_query(&f.body) => {
+                // Motion and other commands are never repeated blindly: ask
+                // what the table is doing, then report the timeout.
+                match self
+                    .send(wr, "STATUS? ALL", 0, None, Some((tx, timeout)))
+                    .await
+                {
+                    Ok(nf) => {
+                        *inflight = Some(nf);
+                        Step::Continue
+                    }
+                    Err((r, _)) => Step::Lost(r),
+                }
+            }
+            Some(tx) => {
+                let _ = tx.send(Err(timeout));
+                Step::Continue
+            }
+            None => Step::Continue,
+        }
+    }
+
+    async fn on_frame<W: AsyncWrite + Unpin>(
+        &mut self,
+        frame: Frame,
+        inflight: &mut Option<InFlight>,
+        _wr: &mut W,
+    ) -> Step {
+        let parsed = match frame {
+            Frame::Line(l) => parse_controller_line(&l),
+            Frame::TooLong { len, .. } => Err(protocol::ProtocolError::TooLong {
+                len,
+                max: CONTROLLER_LINE_MAX,
+            }),
+            Frame::Abort => return Step::Continue,
+        };
+        let line = match parsed {
+            Ok(l) => l,
+            Err(e) => {
+                if let Ok(mut s) = self.state.lock() {
+                    s.bad_lines += 1;
+                }
+                // The garbled line may have been the reply: fail the command
+                // in progress rather than wait for its timeout.
+                if let Some(f) = inflight.take() {
+                    let err = DeviceError::Protocol {
+                        port: self.port.clone(),
+                        command: f.body.clone(),
+                        detail: e.to_string(),
+                    };
+                    fail(f, err);
+                }
+                return Step::Continue;
+            }
+        };
+        match line.reply {
+            Reply::Event(ev) => {
+                self.on_event(&ev, inflight);
+                let _ = self.events.send(ev);
+            }
+            reply => {
+                let ours = inflight.as_ref().is_some_and(|f| Some(f.tag) == line.tag);
+                if !ours {
+                    // A late reply to a command that already timed out (or
+                    // a stray line): recognised by its tag and dropped.
+                    if let Ok(mut s) = self.state.lock() {
+                        s.late_replies += 1;
+                    }
+                    return Step::Continue;
+                }
+                let f = inflight.take().expect("checked above");
+                match reply {
+                    Reply::Ok(data) => {
+                        self.note_ok(&f.body, &data);
+                        if let Some((tx, orig)) = f.after_timeout {
+                            let _ = tx.send(Err(orig));
+                        } else if let Some(tx) = f.reply {
+                            let _ = tx.send(Ok(data));
+                        }
+                    }
+                    Reply::Err {
+                        code,
+                        mnemonic,
+                        detail,
+                    } => {
+                        let err = DeviceError::Refused {
+                            port: self.port.clone(),
+                            command: f.body.clone(),
+                            code,
+                            mnemonic,
+                            detail,
+                        };
+                        if let Some((tx, orig)) = f.after_timeout {
+                            let _ = tx.send(Err(orig));
+                        } else if let Some(tx) = f.reply {
+                            let _ = tx.send(Err(err));
+                        }
+                    }
+                    Reply::Event(_) => unreachable!("handled above"),
+                }
+            }
+        }
+        Step::Continue
+    }
+
+    fn on_event(&mut self, ev: &TableEvent, inflight: &mut Option<InFlight>) {
+        match ev {
+            TableEvent::Aborted if self.expect_aborted > 0 => {
+                // Our own abort: expected, not an error.
+                self.expect_aborted -= 1;
+                return;
+            }
+            TableEvent::Fault { .. }
+            | TableEvent::EStop
+            | TableEvent::Watchdog
+            | TableEvent::Aborted => self.armed = Armed::Unknown,
+            TableEvent::Done { .. } | TableEvent::Stopped { .. } => return,
+        }
+        // The command in progress learns at once; its reply (still to come,
+        // same tag) is dropped.
+        if let Some(err) = event_error(&self.port, ev)
+            && let Some(f) = inflight.as_mut()
+        {
+            if let Some(tx) = f.reply.take() {
+                let _ = tx.send(Err(err.clone()));
+            }
+            if let Some((tx, _)) = f.after_timeout.take() {
+                let _ = tx.send(Err(err));
+            }
+        }
+    }
+}
+
+fn fail(f: InFlight, err: DeviceError) {
+    if let Some(tx) = f.reply {
+        let _ = tx.send(Err(err.clone()));
+    }
+    if let Some((tx, _)) = f.after_timeout {
+        let _ = tx.send(Err(err));
+    }
+}
+
+async fn write_flush<W: AsyncWrite + Unpin>(wr: &mut W, bytes: &[u8]) -> std::io::Result<()> {
+    wr.write_all(bytes).await?;
+    wr.flush().await
+}
+
+async fn sleep_opt(at: Option<Instant>) {
+    match at {
+        Some(t) => tokio::time::sleep_until(t).await,
+        None => std::future::pending().await,
+    }
+}

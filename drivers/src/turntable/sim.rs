@@ -1,0 +1,315 @@
+//! [`SimTable`]: the simulated RTC-3 served over any async byte stream on
+//! `tokio::time` (a tokio duplex in tests, a pseudo-terminal for
+//! `station sim`), and [`SimHandle`], the shared handle that exposes the
+//! ground truth ([`MotionSource`]) and the run-time fault knobs.
+
+use super::controller::{CommandKnob, FaultPlan, SimConfig, SimController, SimFaults};
+use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter};
+use crate::sim::{MotionSource, SyncLine};
+use procedures::device::TableStatus;
+use procedures::kinematics::TableState;
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::sync::Notify;
+use tokio::time::Instant;
+
+/// How far ahead EVT pulses are put on the SYNC line, so that a board
+/// reading the line up to "now" never misses one (a plan change within this
+/// window is not reflected in pulses already put out).
+const EVT_LOOKAHEAD: Duration = Duration::from_millis(2);
+
+struct Shared {
+    ctl: Mutex<SimController>,
+    /// The simulated power-up instant (controller time 0).
+    base: Instant,
+    wake: Notify,
+    sync: SyncLine,
+}
+
+/// Shared handle to one simulated controller: ground truth, knobs, clock.
+/// Cheap to clone; implements [`MotionSource`] for the board simulators.
+#[derive(Clone)]
+pub struct SimHandle {
+    inner: Arc<Shared>,
+}
+
+impl SimHandle {
+    fn lock(&self) -> MutexGuard<'_, SimController> {
+        self.inner.ctl.lock().expect("simulated controller poisoned")
+    }
+
+    /// Controller time now, s since the simulated power-up.
+    pub fn now_s(&self) -> f64 {
+        self.t_of(Instant::now())
+    }
+
+    fn t_of(&self, t: Instant) -> f64 {
+        t.saturating_duration_since(self.inner.base).as_secs_f64()
+    }
+
+    /// The instant of controller time `t_s`.
+    pub fn instant_of(&self, t_s: f64) -> Instant {
+        self.inner.base + Duration::from_secs_f64(t_s.max(0.0))
+    }
+
+    /// The simulated power-up instant (controller time T = 0).
+    pub fn power_up(&self) -> Instant {
+        self.inner.base
+    }
+
+    /// The SYNC OUT line (MARK and EVT pulses).
+    pub fn sync_line(&self) -> SyncLine {
+        self.inner.sync.clone()
+    }
+
+    /// Run `f` on the controller brought up to now, then wake the server so
+    /// that whatever `f` caused goes out at once.
+    pub fn with<R>(&self, f: impl FnOnce(&mut SimController, f64) -> R) -> R {
+        let t = self.now_s();
+        let r = {
+            let mut c = self.lock();
+            c.advance_to(t);
+            f(&mut c, t)
+        };
+        self.inner.wake.notify_one();
+        r
+    }
+
+    /// The true status now (what `STATUS? ALL` would answer).
+    pub fn status(&self) -> TableStatus {
+        self.with(|c, t| c.status_at(t))
+    }
+
+    pub fn press_estop(&self) {
+        self.with(|c, t| c.set_estop(t, true));
+    }
+    pub fn release_estop(&self) {
+        self.with(|c, t| c.set_estop(t, false));
+    }
+    /// Latch fault `bit` on `axis` now.
+    pub fn latch_fault(&self, axis: u8, bit: u8) {
+        self.with(|c, t| c.latch_fault(t, axis, bit));
+    }
+    /// Latch a fault later (at a time, or after N deg of travel from now).
+    pub fn schedule_fault(&self, plan: FaultPlan) {
+        self.with(|c, _| c.schedule_fault(plan));
+    }
+    /// Refuse `keyword` with ERR `code` (`times`: how often, `None` always).
+    pub fn refuse(&self, keyword: &str, code: u16, times: Option<u32>) {
+        self.with(|c, _| c.refuse_command(knob(keyword, times), code));
+    }
+    /// Delay the reply to `keyword` by `ms`.
+    pub fn delay_reply(&self, keyword: &str, ms: u64, times: Option<u32>) {
+        self.with(|c, _| c.delay_reply(knob(keyword, times), ms));
+    }
+    /// Never send the reply to `keyword`.
+    pub fn drop_reply(&self, keyword: &str, times: Option<u32>) {
+        self.with(|c, _| c.drop_reply(knob(keyword, times)));
+    }
+    pub fn clear_command_knobs(&self) {
+        self.with(|c, _| c.clear_command_knobs());
+    }
+    /// Replace every fault knob.
+    pub fn set_faults(&self, faults: SimFaults) {
+        self.with(|c, _| c.set_faults(faults));
+    }
+    /// Close the stream now (the serving task returns [`ServeEnd::HungUp`]).
+    pub fn hang_up(&self) {
+        self.with(|c, t| c.hang_up_at_ms(Some((t * 1000.0) as u64)));
+    }
+    /// Close the stream at controller time `t_ms`.
+    pub fn hang_up_at_ms(&self, t_ms: u64) {
+        self.with(|c, _| c.hang_up_at_ms(Some(t_ms)));
+    }
+}
+
+fn knob(keyword: &str, times: Option<u32>) -> CommandKnob {
+    match times {
+        Some(n) => CommandKnob::times(keyword, n),
+        None => CommandKnob::always(keyword),
+    }
+}
+
+impl MotionSource for SimHandle {
+    /// Exact motion at `t` (the last `history_s` seconds, or now). Instants
+    /// after "now" are taken as now's plan extrapolated.
+    fn state_at(&self, t: Instant) -> TableState {
+        let t_s = self.t_of(t);
+        let now_s = self.now_s();
+        let mut c = self.lock();
+        if t_s.min(now_s) > c.now_s() {
+            // Let anything due (a fault mid-rotation) happen before answering.
+            c.advance_to(t_s.min(now_s));
+            drop(c);
+            self.inner.wake.notify_one();
+            return self.lock().state_at(t_s);
+        }
+        c.state_at(t_s)
+    }
+}
+
+/// Why [`SimTable::serve`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ServeEnd {
+    /// The host closed its end.
+    HostClosed,
+    /// The hang-up knob closed the stream.
+    HungUp,
+}
+
+/// The simulated RTC-3 controller, ready to be served over a byte stream.
+pub struct SimTable {
+    handle: SimHandle,
+}
+
+impl SimTable {
+    /// Power up now (controller time 0 = `tokio::time::Instant::now()`).
+    pub fn new(config: SimConfig) -> Self {
+        Self::with_sync(config, SyncLine::new())
+    }
+
+    /// Power up now, pulsing `sync` on MARK and EVT.
+    pub fn with_sync(config: SimConfig, sync: SyncLine) -> Self {
+        SimTable {
+            handle: SimHandle {
+                inner: Arc::new(Shared {
+                    ctl: Mutex::new(SimController::new(config)),
+                    base: Instant::now(),
+                    wake: Notify::new(),
+                    sync,
+                }),
+            },
+        }
+    }
+
+    pub fn handle(&self) -> SimHandle {
+        self.handle.clone()
+    }
+
+    /// The ground truth for board simulators.
+    pub fn motion(&self) -> Arc<dyn MotionSource> {
+        Arc::new(self.handle.clone())
+    }
+
+    /// Serve in a task.
+    pub fn spawn<S>(&self, stream: S) -> tokio::task::JoinHandle<std::io::Result<ServeEnd>>
+    where
+        S: AsyncRead + AsyncWrite + Send + Unpin + 'static,
+    {
+        let t = SimTable {
+            handle: self.handle.clone(),
+        };
+        tokio::spawn(async move { t.serve(stream).await })
+    }
+
+    /// Answer the host on `stream` until it closes or a hang-up knob fires.
+    /// The controller's state outlives the stream (serve again to reconnect).
+    pub async fn serve<S>(&self, stream: S) -> std::io::Result<ServeEnd>
+    where
+        S: AsyncRead + AsyncWrite + Unpin,
+    {
+        let h = &self.handle;
+        let (mut rd, mut wr) = tokio::io::split(stream);
+        let mut splitter = LineSplitter::new(HOST_LINE_MAX, true);
+        let mut frames = Vec::new();
+        let mut queue: VecDeque<Frame> = VecDeque::new();
+        // The reply being "computed": due instant, reply, lines after it.
+        let mut pending: Option<(Instant, Option<String>, Vec<String>)> = None;
+        let mut buf = [0u8; 1024];
+        let latency = Duration::from_millis(h.lock().config().reply_latency_ms);
+        {
+            // Lines produced while no host listened are gone, as on a real wire.
+            let mut c = h.lock();
+            c.advance_to(h.now_s());
+            c.take_output();
+        }
+        loop {
+            let now = Instant::now();
+            let t = h.t_of(now);
+            let (lines, next_s, hang, evt_on) = {
+                let mut c = h.lock();
+                c.advance_to(t);
+                if c.hang_up_due(t) {
+                    c.hang_up_at_ms(None);
+                    (Vec::new(), None, true, false)
+                } else {
+                    while pending.is_none() {
+                        let Some(frame) = queue.pop_front() else { break };
+                        let resp = match frame {
+                            Frame::Line(l) => c.handle_line(t, &l),
+                            Frame::TooLong { head, .. } => c.line_too_long(t, &head),
+                            Frame::Abort => continue,
+                        };
+                        let due = now + latency + Duration::from_millis(resp.delay_ms);
+                        pending = Some((due, resp.reply, resp.after));
+                    }
+                    let evt_on = c.evt_active();
+                    c.evt_pulses_until(h.t_of(now + EVT_LOOKAHEAD));
+                    for p in c.take_pulses() {
+                        h.inner.sync.pulse(h.instant_of(p));
+                    }
+                    let next = c.next_event_s();
+                    let hang = c.hang_up_s();
+                    let next = match (next, hang) {
+                        (Some(a), Some(b)) => Some(a.min(b)),
+                        (a, b) => a.or(b),
+                    };
+                    (c.take_output(), next, false, evt_on)
+                }
+            };
+            if hang {
+                return Ok(ServeEnd::HungUp);
+            }
+            for l in &lines {
+                wr.write_all(l.as_bytes()).await?;
+            }
+            if let Some((due, _, _)) = &pending
+                && *due <= now
+            {
+                let (_, reply, after) = pending.take().expect("checked above");
+                if let Some(r) = reply {
+                    wr.write_all(r.as_bytes()).await?;
+                }
+                for l in after {
+                    wr.write_all(l.as_bytes()).await?;
+                }
+                wr.flush().await?;
+                continue;
+            }
+            wr.flush().await?;
+            let mut wake = now + Duration::from_secs(3600);
+            if let Some(s) = next_s {
+                // 1 us late so that the event is due when we wake.
+                wake = wake.min(h.instant_of(s) + Duration::from_micros(1));
+            }
+            if let Some((due, _, _)) = &pending {
+                wake = wake.min(*due);
+            }
+            if evt_on {
+                wake = wake.min(now + Duration::from_millis(1));
+            }
+            let wake = wake.max(now + Duration::from_micros(1));
+            tokio::select! {
+                r = rd.read(&mut buf) => {
+                    let n = r?;
+                    if n == 0 {
+                        return Ok(ServeEnd::HostClosed);
+                    }
+                    splitter.push(&buf[..n], &mut frames);
+                    for f in frames.drain(..) {
+                        if f == Frame::Abort {
+                            // Out of band: acted on at once, even with lines queued.
+                            h.lock().abort_byte(h.now_s());
+                        } else {
+                            queue.push_back(f);
+                        }
+                    }
+                }
+                _ = tokio::time::sleep_until(wake) => {}
+                _ = h.inner.wake.notified() => {}
+            }
+        }
+    }
+}
