@@ -39,6 +39,9 @@ pub struct ClientOptions {
     pub checksum: bool,
     /// Capacity of the event broadcast channel.
     pub event_capacity: usize,
+    /// Feed the watchdog while armed. Only a test of the controller's
+    /// watchdog turns this off.
+    pub keepalive: bool,
 }
 
 impl Default for ClientOptions {
@@ -50,6 +53,7 @@ impl Default for ClientOptions {
             watchdog_ms: 1000,
             checksum: false,
             event_capacity: 256,
+            keepalive: true,
         }
     }
 }
@@ -482,7 +486,7 @@ impl Actor {
 
     fn keepalive_due(&self) -> Option<Instant> {
         let w = self.wdog_ms?;
-        if self.armed == Armed::No {
+        if self.armed == Armed::No || !self.opts.keepalive {
             return None;
         }
         Some(self.last_ok + Duration::from_millis((w / 4).max(1) as u64))
