@@ -173,21 +173,18 @@ pub fn pty_pair() -> Result<(SerialLink, String), DeviceError> {
         port: "pty".into(),
         detail: format!("cannot create a pseudo-terminal: {}", e.description),
     })?;
-    let path = slave
-        .name()
-        .ok_or_else(|| DeviceError::Io {
-            port: "pty".into(),
-            detail: "pseudo-terminal without a slave path".into(),
-        })?;
+    let path = slave.name().ok_or_else(|| DeviceError::Io {
+        port: "pty".into(),
+        detail: "pseudo-terminal without a slave path".into(),
+    })?;
     // pair() takes no lock on the slave (and we must not: even a shared
     // flock would make the host's exclusive open fail as busy).
     let _ = master.set_timeout(POLL);
-    let link = bridge(format!("pty-master:{path}"), master, Some(slave)).map_err(|e| {
-        DeviceError::Io {
+    let link =
+        bridge(format!("pty-master:{path}"), master, Some(slave)).map_err(|e| DeviceError::Io {
             port: path.clone(),
             detail: e,
-        }
-    })?;
+        })?;
     Ok((link, path))
 }
 

@@ -209,7 +209,11 @@ async fn a_status_in_flight_when_the_estop_opens_fails_with_estop() {
     tokio::time::sleep(Duration::from_millis(100)).await;
     let s = r.client.status().await.unwrap();
     assert!(s.any(stat::ESTOP));
-    assert_eq!(r.client.late_replies(), 0, "the reply was still ours, only consumed");
+    assert_eq!(
+        r.client.late_replies(),
+        0,
+        "the reply was still ours, only consumed"
+    );
 }
 
 #[tokio::test(start_paused = true)]
@@ -289,7 +293,10 @@ async fn refused_commands_carry_code_and_mnemonic() {
             detail: String::new()
         }
     );
-    assert_eq!(e.to_string(), "sim-table: 'MOVE 1 10' refused: ERR 6 NOT_ARMED");
+    assert_eq!(
+        e.to_string(),
+        "sim-table: 'MOVE 1 10' refused: ERR 6 NOT_ARMED"
+    );
     r.sim.refuse("ARM", 8, Some(1));
     let e = r.client.arm_all().await.unwrap_err();
     assert!(
@@ -391,6 +398,9 @@ async fn checksummed_session() {
     let s = r.client.status().await.unwrap();
     assert!(s.any(stat::ARMED));
     let sent = String::from_utf8(r.sent.lock().unwrap().clone()).unwrap();
-    assert!(sent.lines().all(|l| l.len() > 3 && &l[l.len() - 3..l.len() - 2] == "*"));
+    assert!(
+        sent.lines()
+            .all(|l| l.len() > 3 && &l[l.len() - 3..l.len() - 2] == "*")
+    );
     assert_eq!(r.client.bad_lines(), 0);
 }

@@ -36,7 +36,10 @@ fn unsolicited(c: &mut SimController) -> Vec<String> {
 
 fn session(config: SimConfig, t_s: f64) -> SimController {
     let mut c = SimController::new(config);
-    assert_eq!(reply(&mut c, t_s, "HELLO 1"), format!("OK PROTO 1 AXES {}", c.axis_count()));
+    assert_eq!(
+        reply(&mut c, t_s, "HELLO 1"),
+        format!("OK PROTO 1 AXES {}", c.axis_count())
+    );
     c
 }
 
@@ -84,13 +87,18 @@ fn refusals_before_hello_and_precedence_of_parsing() {
     // Queries and PING work before HELLO; anything else is LOCKED.
     assert!(reply(&mut c, 0.1, "*IDN?").starts_with("OK RTC,RTC-3,"));
     assert_eq!(reply(&mut c, 0.1, "AXES?"), "OK 2 1:CONT 2:CONT");
-    assert_eq!(reply(&mut c, 0.1, "LIM? 2"), "OK 2 POS=CONT RATE=400.0 ACC=200.0");
+    assert_eq!(
+        reply(&mut c, 0.1, "LIM? 2"),
+        "OK 2 POS=CONT RATE=400.0 ACC=200.0"
+    );
     assert_eq!(reply(&mut c, 0.1, "WDOG?"), "OK 1000");
     assert_eq!(reply(&mut c, 0.1, "ERR?"), "OK 0 NONE");
     assert_eq!(reply(&mut c, 0.1, "POS? 1"), "OK 0.0000");
     assert_eq!(reply(&mut c, 0.1, "RATE? 2"), "OK 0.0000");
     assert_eq!(reply(&mut c, 0.1, "PING"), "OK 100");
-    for cmd in ["ARM ALL", "WDOG 500", "MARK", "RESET", "ABORT", "STOP ALL", "EVT OFF"] {
+    for cmd in [
+        "ARM ALL", "WDOG 500", "MARK", "RESET", "ABORT", "STOP ALL", "EVT OFF",
+    ] {
         assert_eq!(reply(&mut c, 0.2, cmd), "ERR 10 LOCKED", "{cmd}");
     }
     // Parsing refusals (orders 3..6) come before LOCKED (7).
@@ -217,14 +225,23 @@ fn fault_latched_mid_rotation_stops_everything() {
     };
     let mut c = session(SimConfig::standard().with_faults(faults), 0.0);
     assert_eq!(reply(&mut c, 0.0, "WDOG 10000"), "OK");
-    for l in ["ARM ALL", "MODE 1 POS", "PROF 1 30 5", "MODE 2 RATE", "RATE 2 20"] {
+    for l in [
+        "ARM ALL",
+        "MODE 1 POS",
+        "PROF 1 30 5",
+        "MODE 2 RATE",
+        "RATE 2 20",
+    ] {
         assert_eq!(reply(&mut c, 0.0, l), "OK", "{l}");
     }
     assert_eq!(reply(&mut c, 0.0, "MOVR 1 1440"), "OK");
     // 90 deg of ramp in 6 s, then 10 deg at 30 deg/s: 100 deg at 6.3333 s.
     let t_fault = 6.0 + 10.0 / 30.0;
     for k in 1..=6 {
-        assert_eq!(reply(&mut c, k as f64, "PING").split(' ').next(), Some("OK"));
+        assert_eq!(
+            reply(&mut c, k as f64, "PING").split(' ').next(),
+            Some("OK")
+        );
     }
     c.advance_to(t_fault - 1e-6);
     assert_eq!(unsolicited(&mut c), vec!["! DONE 2"]);
@@ -254,7 +271,13 @@ fn fault_latched_mid_rotation_stops_everything() {
 #[test]
 fn abort_ramp_latches_aborted() {
     let mut c = session(SimConfig::standard(), 0.0);
-    for l in ["WDOG 10000", "ARM ALL", "MODE 1 RATE", "PROF 1 100 200", "RATE 1 100"] {
+    for l in [
+        "WDOG 10000",
+        "ARM ALL",
+        "MODE 1 RATE",
+        "PROF 1 100 200",
+        "RATE 1 100",
+    ] {
         assert_eq!(reply(&mut c, 0.0, l), "OK");
     }
     c.advance_to(1.0);
@@ -268,7 +291,10 @@ fn abort_ramp_latches_aborted() {
     assert!(!s.any(stat::ARMED) && s.any(stat::ABORTED) && !s.any(stat::FAULT));
     assert_eq!(reply(&mut c, 1.7, "ARM ALL"), "ERR 7 FAULT_LATCHED");
     // The ABORT command: OK, then `! ABORTED`.
-    assert_eq!(send(&mut c, 1.8, "ABORT"), ("OK".into(), vec!["! ABORTED".into()]));
+    assert_eq!(
+        send(&mut c, 1.8, "ABORT"),
+        ("OK".into(), vec!["! ABORTED".into()])
+    );
     assert_eq!(reply(&mut c, 1.9, "RESET"), "OK");
     assert_eq!(reply(&mut c, 1.9, "ARM ALL"), "OK");
 }
@@ -279,20 +305,29 @@ fn checksum_mode_and_tags() {
     let with_cs = |body: &str| format!("{body}*{:02X}", xor_checksum(body.as_bytes()));
     // Tags come back; unsolicited lines carry none.
     assert_eq!(reply(&mut c, 0.001, "#7 PING"), "#7 OK 1");
-    assert_eq!(reply(&mut c, 0.001, "#65535 FROB"), "#65535 ERR 1 UNKNOWN_CMD FROB");
+    assert_eq!(
+        reply(&mut c, 0.001, "#65535 FROB"),
+        "#65535 ERR 1 UNKNOWN_CMD FROB"
+    );
     assert_eq!(reply(&mut c, 0.001, "#x PING"), "ERR 2 SYNTAX bad tag");
     // The first correctly checksummed line turns checksum mode on...
     let r = reply(&mut c, 0.002, &with_cs("#8 PING"));
     assert_eq!(r, with_cs("#8 OK 2"));
     // ...for every controller line after it, checksummed input or not.
     assert_eq!(reply(&mut c, 0.003, "PING"), with_cs("OK 3"));
-    assert_eq!(reply(&mut c, 0.003, "#9 PING*00"), with_cs("#9 ERR 12 CHECKSUM"));
+    assert_eq!(
+        reply(&mut c, 0.003, "#9 PING*00"),
+        with_cs("#9 ERR 12 CHECKSUM")
+    );
     let (r, after) = send(&mut c, 0.004, "STOP 1");
     assert_eq!((r, after), (with_cs("OK"), vec![with_cs("! STOPPED 1")]));
     // HELLO ends it; a checksummed HELLO turns it straight back on.
     assert_eq!(reply(&mut c, 0.005, "HELLO 1"), "OK PROTO 1 AXES 2");
     assert_eq!(reply(&mut c, 0.005, "PING"), "OK 5");
-    assert_eq!(reply(&mut c, 0.006, &with_cs("HELLO 1")), with_cs("OK PROTO 1 AXES 2"));
+    assert_eq!(
+        reply(&mut c, 0.006, &with_cs("HELLO 1")),
+        with_cs("OK PROTO 1 AXES 2")
+    );
     // Lower-case hex is accepted on input.
     let lower = format!("PING*{:02x}", xor_checksum(b"PING"));
     assert_eq!(reply(&mut c, 0.007, &lower), with_cs("OK 7"));
@@ -305,7 +340,14 @@ fn mark_and_evt_pulses() {
     assert_eq!(reply(&mut c, 0.0105, "MARK"), "OK 1 T=11");
     assert_eq!(reply(&mut c, 0.0200, "MARK"), "OK 2 T=21");
     assert_eq!(c.take_pulses(), vec![0.011, 0.021]);
-    for l in ["WDOG 10000", "ARM ALL", "MODE 1 RATE", "PROF 1 100 200", "RATE 1 100", "EVT 1 10"] {
+    for l in [
+        "WDOG 10000",
+        "ARM ALL",
+        "MODE 1 RATE",
+        "PROF 1 100 200",
+        "RATE 1 100",
+        "EVT 1 10",
+    ] {
         assert_eq!(reply(&mut c, 0.1, l), "OK");
     }
     // 0.5 s to reach 100 deg/s (25 deg), then 10 deg every 0.1 s.
@@ -328,7 +370,10 @@ fn limited_axis_brakes_at_its_limit() {
     let config = SimConfig::standard().with_limits(2, -95.0, 95.0);
     let mut c = session(config, 0.0);
     assert_eq!(reply(&mut c, 0.0, "AXES?"), "OK 2 1:CONT 2:LIM:-95.0:95.0");
-    assert_eq!(reply(&mut c, 0.0, "LIM? 2"), "OK 2 POS=-95.0:95.0 RATE=400.0 ACC=200.0");
+    assert_eq!(
+        reply(&mut c, 0.0, "LIM? 2"),
+        "OK 2 POS=-95.0:95.0 RATE=400.0 ACC=200.0"
+    );
     assert_eq!(reply(&mut c, 0.0, "WDOG 10000"), "OK");
     for l in ["ARM ALL", "MODE 2 POS"] {
         assert_eq!(reply(&mut c, 0.0, l), "OK");
@@ -354,7 +399,13 @@ fn limited_axis_brakes_at_its_limit() {
 #[test]
 fn disarm_ramp_reports_stopped_and_arm_cancels_drive_off() {
     let mut c = session(SimConfig::standard(), 0.0);
-    for l in ["WDOG 10000", "ARM ALL", "MODE 1 RATE", "PROF 1 100 100", "RATE 1 100"] {
+    for l in [
+        "WDOG 10000",
+        "ARM ALL",
+        "MODE 1 RATE",
+        "PROF 1 100 100",
+        "RATE 1 100",
+    ] {
         assert_eq!(reply(&mut c, 0.0, l), "OK");
     }
     c.advance_to(2.0);
@@ -364,7 +415,9 @@ fn disarm_ramp_reports_stopped_and_arm_cancels_drive_off() {
     c.advance_to(3.5);
     assert_eq!(unsolicited(&mut c), vec!["! STOPPED 1"]);
     let s = c.status_at(3.5);
-    assert!(s.axes[0].stat & stat::ARMED != 0 && s.axes[0].mode == procedures::device::AxisMode::Off);
+    assert!(
+        s.axes[0].stat & stat::ARMED != 0 && s.axes[0].mode == procedures::device::AxisMode::Off
+    );
     assert_eq!(reply(&mut c, 3.5, "DISARM ALL"), "OK");
     assert!(!c.status_at(3.5).any(stat::ARMED));
 }
@@ -382,7 +435,10 @@ fn command_knobs() {
         .delay_reply
         .push((drivers::turntable::CommandKnob::always("PING"), 400));
     let mut c = session(SimConfig::standard().with_faults(faults), 0.0);
-    assert_eq!(reply(&mut c, 0.0, "ARM ALL"), "ERR 7 FAULT_LATCHED (simulated)");
+    assert_eq!(
+        reply(&mut c, 0.0, "ARM ALL"),
+        "ERR 7 FAULT_LATCHED (simulated)"
+    );
     assert_eq!(reply(&mut c, 0.0, "ARM ALL"), "OK");
     let r = c.handle_line(0.1, b"MARK");
     assert_eq!(r.reply, None);

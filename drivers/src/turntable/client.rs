@@ -238,10 +238,14 @@ impl Rtc3Client {
     }
 
     /// `STATUS? <n>`: one axis and the controller time.
-    pub async fn axis_status(&mut self, axis: u8) -> DeviceResult<(procedures::device::AxisStatus, u64)> {
+    pub async fn axis_status(
+        &mut self,
+        axis: u8,
+    ) -> DeviceResult<(procedures::device::AxisStatus, u64)> {
         let cmd = format!("STATUS? {axis}");
         let data = self.command(&cmd).await?;
-        let (_, st, t) = protocol::parse_status_axis(&data).map_err(|e| self.data_error(&cmd, e))?;
+        let (_, st, t) =
+            protocol::parse_status_axis(&data).map_err(|e| self.data_error(&cmd, e))?;
         Ok((st, t))
     }
 
@@ -340,7 +344,9 @@ impl Turntable for Rtc3Client {
     async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
         let v = self.num("PROF", vel_dps)?;
         let a = self.num("PROF", acc_dps2)?;
-        self.command(&format!("PROF {axis} {v} {a}")).await.map(drop)
+        self.command(&format!("PROF {axis} {v} {a}"))
+            .await
+            .map(drop)
     }
 
     async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
@@ -472,7 +478,10 @@ impl Actor {
             return Err((String::new(), None));
         }
         if let Err(e) = write_flush(wr, line.as_bytes()).await {
-            return Err((format!("write failed: {e}"), reply.or(after_timeout.map(|a| a.0))));
+            return Err((
+                format!("write failed: {e}"),
+                reply.or(after_timeout.map(|a| a.0)),
+            ));
         }
         Ok(InFlight {
             body: body.to_string(),
@@ -522,11 +531,8 @@ impl Actor {
         }
     }
 
-    async fn run<T>(
-        mut self,
-        stream: T,
-        mut requests: mpsc::Receiver<Request>,
-    ) where
+    async fn run<T>(mut self, stream: T, mut requests: mpsc::Receiver<Request>)
+    where
         T: AsyncRead + AsyncWrite + Send + Unpin + 'static,
     {
         let (mut rd, mut wr) = tokio::io::split(stream);

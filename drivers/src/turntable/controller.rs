@@ -9,8 +9,8 @@
 
 use super::motion::{Seg, Track, plan_move, plan_rate, plan_stop};
 use super::protocol::{
-    self, MAX_TRAVEL_DEG, WDOG_RANGE_MS, code, error_mnemonic, fault_bit_mnemonic,
-    format_4dp, format_axes, format_axis_status, format_controller_line, format_event, format_lim,
+    self, MAX_TRAVEL_DEG, WDOG_RANGE_MS, code, error_mnemonic, fault_bit_mnemonic, format_4dp,
+    format_axes, format_axis_status, format_controller_line, format_event, format_lim,
     parse_number, parse_uint, split_frame,
 };
 use procedures::device::{
@@ -430,9 +430,7 @@ impl SimController {
 
     /// The stream should be closed now.
     pub fn hang_up_due(&self, t_s: f64) -> bool {
-        self.faults
-            .hang_up_at_ms
-            .is_some_and(|h| ms_of(t_s) >= h)
+        self.faults.hang_up_at_ms.is_some_and(|h| ms_of(t_s) >= h)
     }
 
     fn pos_of(&self, axis: u8, t: f64) -> f64 {
@@ -686,9 +684,10 @@ impl SimController {
             && t_s > self.evt_until_s
         {
             let mut out = Vec::new();
-            let idx = self.axes[k]
-                .track
-                .floor_crossings(self.evt_until_s, t_s, step, idx, &mut out);
+            let idx =
+                self.axes[k]
+                    .track
+                    .floor_crossings(self.evt_until_s, t_s, step, idx, &mut out);
             self.evt = Some((k, step, idx));
             self.evt_until_s = t_s;
             self.pulses_s.extend(out);
@@ -716,7 +715,10 @@ impl SimController {
     /// Latch fault `bit` on `axis` (1..N) at `t_s`: every axis then stops on
     /// the abort ramp and disarms.
     pub fn latch_fault(&mut self, t_s: f64, axis: u8, bit: u8) {
-        let Some(k) = (axis as usize).checked_sub(1).filter(|k| *k < self.axes.len()) else {
+        let Some(k) = (axis as usize)
+            .checked_sub(1)
+            .filter(|k| *k < self.axes.len())
+        else {
             return;
         };
         self.axes[k].fault |= 1 << bit;
@@ -1380,11 +1382,7 @@ impl SimController {
                 if self.estop {
                     return Err(refuse(code::ESTOP));
                 }
-                if self
-                    .axes
-                    .iter()
-                    .any(|a| a.armed || a.track.moving_at(t))
-                {
+                if self.axes.iter().any(|a| a.armed || a.track.moving_at(t)) {
                     return Err(refuse(code::NOT_STOPPED));
                 }
                 for a in &mut self.axes {

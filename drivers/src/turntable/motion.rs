@@ -61,10 +61,7 @@ impl Track {
 
     fn index_at(&self, t: f64) -> usize {
         // Segments are few (a handful per move plus a short history).
-        self.segs
-            .iter()
-            .rposition(|s| s.t0 <= t)
-            .unwrap_or(0)
+        self.segs.iter().rposition(|s| s.t0 <= t).unwrap_or(0)
     }
 
     pub fn seg_at(&self, t: f64) -> &Seg {
@@ -157,7 +154,14 @@ impl Track {
 
     /// Every time in (ta, tb] at which floor(position / step) changes, with
     /// the new index, given the index `k` at `ta`. Returns the index at `tb`.
-    pub fn floor_crossings(&self, ta: f64, tb: f64, step: f64, mut k: i64, out: &mut Vec<f64>) -> i64 {
+    pub fn floor_crossings(
+        &self,
+        ta: f64,
+        tb: f64,
+        step: f64,
+        mut k: i64,
+        out: &mut Vec<f64>,
+    ) -> i64 {
         for (s, lo, hi, _plo, phi) in self.monotonic(ta, tb) {
             let k_end = (phi / step).floor() as i64;
             if k_end > k {
@@ -371,7 +375,9 @@ mod tests {
         // Moving away.
         let tr = run(plan_move(0.0, 0.0, -10.0, 10.0, 30.0, 5.0));
         assert_eq!(tr.at(1000.0).0, 10.0);
-        let max_p = (0..2000).map(|i| tr.at(i as f64 * 0.01).0).fold(f64::MIN, f64::max);
+        let max_p = (0..2000)
+            .map(|i| tr.at(i as f64 * 0.01).0)
+            .fold(f64::MIN, f64::max);
         assert!(max_p <= 10.0 + 1e-9);
     }
 

@@ -68,7 +68,9 @@ pub enum ProtocolError {
     TooLong { len: usize, max: usize },
     #[error("non-ASCII byte 0x{byte:02X} at offset {offset}")]
     NonAscii { byte: u8, offset: usize },
-    #[error("checksum mismatch in '{line}': the line says *{given:02X}, its bytes give *{computed:02X}")]
+    #[error(
+        "checksum mismatch in '{line}': the line says *{given:02X}, its bytes give *{computed:02X}"
+    )]
     Checksum {
         line: String,
         given: u8,
@@ -214,11 +216,9 @@ pub fn split_frame(line: &str) -> Result<Framed<'_>, ProtocolError> {
     }
     let mut tag = None;
     if let Some(after) = rest.strip_prefix('#') {
-        let (digits, body) = after
-            .split_once(' ')
-            .ok_or_else(|| ProtocolError::BadTag {
-                line: line.to_string(),
-            })?;
+        let (digits, body) = after.split_once(' ').ok_or_else(|| ProtocolError::BadTag {
+            line: line.to_string(),
+        })?;
         if digits.is_empty() || digits.len() > 5 || !digits.bytes().all(|b| b.is_ascii_digit()) {
             return Err(ProtocolError::BadTag {
                 line: line.to_string(),
@@ -635,7 +635,10 @@ pub fn parse_axes(data: &str) -> Result<Vec<AxisKind>, DataError> {
         });
     }
     if kinds.len() != n {
-        return Err(bad(data, format!("{n} axes announced, {} listed", kinds.len())));
+        return Err(bad(
+            data,
+            format!("{n} axes announced, {} listed", kinds.len()),
+        ));
     }
     Ok(kinds)
 }
@@ -757,8 +760,12 @@ mod tests {
         assert_eq!(s.pos_deg(), [720.0, -90.0, 0.0]);
         assert_eq!(format_status_all(&s), data);
         assert!(parse_status_all("T=42").is_err());
-        assert!(parse_status_all("T=42; 2 MODE=OFF POS=0 RATE=0 STAT=0x0000 FAULT=0x0000").is_err());
-        assert!(parse_status_all("T=4.2; 1 MODE=OFF POS=0 RATE=0 STAT=0x0000 FAULT=0x0000").is_err());
+        assert!(
+            parse_status_all("T=42; 2 MODE=OFF POS=0 RATE=0 STAT=0x0000 FAULT=0x0000").is_err()
+        );
+        assert!(
+            parse_status_all("T=4.2; 1 MODE=OFF POS=0 RATE=0 STAT=0x0000 FAULT=0x0000").is_err()
+        );
     }
 
     #[test]
@@ -897,10 +904,17 @@ mod tests {
 
     #[test]
     fn numbers() {
-        for (s, v) in [("-12", -12.0), ("+0.5", 0.5), ("30.25", 30.25), ("1440", 1440.0)] {
+        for (s, v) in [
+            ("-12", -12.0),
+            ("+0.5", 0.5),
+            ("30.25", 30.25),
+            ("1440", 1440.0),
+        ] {
             assert_eq!(parse_number(s), Some(v), "{s}");
         }
-        for s in [".5", "1.", "1e3", "", "+", "--1", "1.2.3", "0x10", " 1", "inf", "NaN"] {
+        for s in [
+            ".5", "1.", "1e3", "", "+", "--1", "1.2.3", "0x10", " 1", "inf", "NaN",
+        ] {
             assert_eq!(parse_number(s), None, "{s}");
         }
         assert_eq!(parse_uint("1000"), Some(1000));

@@ -37,7 +37,10 @@ pub struct SimHandle {
 
 impl SimHandle {
     fn lock(&self) -> MutexGuard<'_, SimController> {
-        self.inner.ctl.lock().expect("simulated controller poisoned")
+        self.inner
+            .ctl
+            .lock()
+            .expect("simulated controller poisoned")
     }
 
     /// Controller time now, s since the simulated power-up.
@@ -236,7 +239,9 @@ impl SimTable {
                     (Vec::new(), None, true, false)
                 } else {
                     while pending.is_none() {
-                        let Some(frame) = queue.pop_front() else { break };
+                        let Some(frame) = queue.pop_front() else {
+                            break;
+                        };
                         let resp = match frame {
                             Frame::Line(l) => c.handle_line(t, &l),
                             Frame::TooLong { head, .. } => c.line_too_long(t, &head),
