@@ -260,11 +260,10 @@ fn bridge(name: String, port: TTYPort, keep: Option<TTYPort>) -> Result<SerialLi
                     match block_on(pipe_rd.read(&mut buf)) {
                         Ok(0) | Err(_) => break,
                         Ok(n) => {
-                            if let Err(e) = writer_port.write_all(&buf[..n]) {
+                            if let Err(e) = write_port(&mut writer_port, &buf[..n], &closed) {
                                 set_lost(format!("write failed: {e}"));
                                 break;
                             }
-                            let _ = writer_port.flush();
                         }
                     }
                 }
@@ -280,6 +279,29 @@ fn bridge(name: String, port: TTYPort, keep: Option<TTYPort>) -> Result<SerialLi
         closed,
         _keep: keep,
     })
+}
+
+/// Write all of `bytes`, waiting (in poll periods) while the port's output
+/// buffer is full rather than calling a slow line dead.
+fn write_port(port: &mut TTYPort, mut bytes: &[u8], closed: &AtomicBool) -> io::Result<()> {
+    while !bytes.is_empty() {
+        match port.write(bytes) {
+            Ok(0) => return Err(io::Error::new(io::ErrorKind::WriteZero, "port took no bytes")),
+            Ok(n) => bytes = &bytes[n..],
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::TimedOut | io::ErrorKind::Interrupted | io::ErrorKind::WouldBlock
+                ) =>
+            {
+                if closed.load(Ordering::SeqCst) {
+                    return Ok(());
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
 }
 
 /// Wakes a parked pump thread.

@@ -8,6 +8,7 @@ use drivers::turntable::protocol::xor_checksum;
 use drivers::turntable::{FaultPlan, FaultWhen, SimConfig, SimController, SimFaults, SimTable};
 use procedures::device::stat;
 use std::time::Duration;
+use tokio::time::Instant;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// Send one line at `t_s`; the reply without CRLF, then the lines after it.
@@ -479,4 +480,64 @@ async fn abort_byte_mid_line_over_a_stream() {
     let abort_at = h.power_up() + Duration::from_millis(500);
     let s = h.state_at(abort_at - Duration::from_millis(100));
     assert!((s.rate_dps[0] - 50.0).abs() < 1e-9);
+}
+
+#[test]
+fn three_axis_build() {
+    let mut c = session(SimConfig::rtc3(3), 0.0);
+    assert_eq!(reply(&mut c, 0.0, "AXES?"), "OK 3 1:CONT 2:CONT 3:CONT");
+    for l in ["WDOG 10000", "ARM ALL", "MODE 3 POS", "PROF 3 90 200", "MOVE 3 -90"] {
+        assert_eq!(reply(&mut c, 0.0, l), "OK", "{l}");
+    }
+    c.advance_to(5.0);
+    assert_eq!(unsolicited(&mut c), vec!["! DONE 3"]);
+    let s = c.status_at(5.0);
+    assert_eq!(s.axes.len(), 3);
+    assert_eq!(s.pos_deg(), [0.0, 0.0, -90.0]);
+    assert!(reply(&mut c, 5.0, "STATUS? ALL").contains("; 3 MODE=POS POS=-90.0000 RATE=0.0000 STAT=0x0005 FAULT=0x0000"));
+    assert_eq!(reply(&mut c, 5.0, "ARM 4"), "ERR 3 BAD_AXIS");
+}
+
+/// The served simulator puts EVT and MARK pulses on the SYNC line at their
+/// exact instants, and e-stop knobs fire on time.
+#[tokio::test(start_paused = true)]
+async fn served_sync_pulses_and_scheduled_estop() {
+    let sim = SimTable::new(SimConfig::standard());
+    let h = sim.handle();
+    let sync = h.sync_line();
+    let (mut host, dev) = tokio::io::duplex(4096);
+    let _task = sim.spawn(dev);
+    host.write_all(b"HELLO 1\nWDOG 10000\nARM ALL\nMODE 1 RATE\nPROF 1 100 200\nEVT 1 10\nRATE 1 100\n")
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let t0 = h.power_up();
+    let pulses = sync.pulses_between(t0, Instant::now());
+    // RATE starts a few ms after power-up (7 lines, 1 ms each); from then on
+    // 100 t^2 deg until 0.5 s, then 100 deg/s: crossings 10 deg apart.
+    assert!((5..=8).contains(&pulses.len()), "{}", pulses.len());
+    let gaps: Vec<f64> = pulses
+        .windows(2)
+        .map(|w| (w[1] - w[0]).as_secs_f64())
+        .collect();
+    assert!(gaps.iter().rev().take(2).all(|g| (g - 0.1).abs() < 1e-6), "{gaps:?}");
+    // Each pulse is where the true motion crosses a multiple of 10 deg.
+    for p in &pulses {
+        let pos = h.state_at(*p).pos_deg[0];
+        assert!((pos / 10.0 - (pos / 10.0).round()).abs() < 1e-6, "{pos}");
+    }
+    let before = Instant::now();
+    host.write_all(b"EVT OFF\nMARK\n").await.unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let late = sync.pulses_between(before, Instant::now());
+    assert_eq!(late.len(), 1, "the MARK pulse only");
+    // An e-stop at T = 1200 ms stops everything.
+    h.estop_at_ms(1200, true);
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let mut buf = vec![0u8; 4096];
+    let n = host.read(&mut buf).await.unwrap();
+    let text = String::from_utf8_lossy(&buf[..n]).to_string();
+    assert!(text.contains("! ESTOP\r\n"), "{text}");
+    let s = h.status();
+    assert!(s.any(stat::ESTOP) && !s.any(stat::ARMED) && !s.any(stat::MOVING));
 }

@@ -400,6 +400,11 @@ impl SimController {
         self.faults.faults.push(plan);
     }
 
+    /// Press (`true`) or release the e-stop at controller time `t_ms`.
+    pub fn schedule_estop(&mut self, t_ms: u64, pressed: bool) {
+        self.faults.estop_at_ms.push((t_ms, pressed));
+    }
+
     pub fn refuse_command(&mut self, knob: CommandKnob, code: u16) {
         self.faults.refuse.push((knob, code));
     }

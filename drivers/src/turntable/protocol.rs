@@ -433,7 +433,7 @@ fn parse_event(line: &str, rest: &str) -> Result<TableEvent, ProtocolError> {
     })
 }
 
-/// The text of an unsolicited line, without `! ` framing... with it: `! DONE 1`.
+/// The text of an unsolicited line, e.g. `! DONE 1` (no tag, no terminator).
 pub fn format_event(ev: &TableEvent) -> String {
     match ev {
         TableEvent::Done { axis } => format!("! DONE {axis}"),

@@ -91,6 +91,10 @@ impl SimHandle {
     pub fn release_estop(&self) {
         self.with(|c, t| c.set_estop(t, false));
     }
+    /// Press (`true`) or release the e-stop at controller time `t_ms`.
+    pub fn estop_at_ms(&self, t_ms: u64, pressed: bool) {
+        self.with(|c, _| c.schedule_estop(t_ms, pressed));
+    }
     /// Latch fault `bit` on `axis` now.
     pub fn latch_fault(&self, axis: u8, bit: u8) {
         self.with(|c, t| c.latch_fault(t, axis, bit));
