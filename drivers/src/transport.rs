@@ -286,12 +286,19 @@ fn bridge(name: String, port: TTYPort, keep: Option<TTYPort>) -> Result<SerialLi
 fn write_port(port: &mut TTYPort, mut bytes: &[u8], closed: &AtomicBool) -> io::Result<()> {
     while !bytes.is_empty() {
         match port.write(bytes) {
-            Ok(0) => return Err(io::Error::new(io::ErrorKind::WriteZero, "port took no bytes")),
+            Ok(0) => {
+                return Err(io::Error::new(
+                    io::ErrorKind::WriteZero,
+                    "port took no bytes",
+                ));
+            }
             Ok(n) => bytes = &bytes[n..],
             Err(e)
                 if matches!(
                     e.kind(),
-                    io::ErrorKind::TimedOut | io::ErrorKind::Interrupted | io::ErrorKind::WouldBlock
+                    io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                        | io::ErrorKind::WouldBlock
                 ) =>
             {
                 if closed.load(Ordering::SeqCst) {

@@ -404,3 +404,53 @@ async fn checksummed_session() {
     );
     assert_eq!(r.client.bad_lines(), 0);
 }
+
+/// A device that answers garbage: protocol errors quoting the byte, never a
+/// panic, and the client stays usable.
+#[tokio::test(start_paused = true)]
+async fn garbage_replies_are_protocol_errors() {
+    use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+    let (host, dev) = tokio::io::duplex(8192);
+    let mut client = Rtc3Client::new("fake".into(), host, ClientOptions::default());
+    tokio::spawn(async move {
+        let (rd, mut wr) = tokio::io::split(dev);
+        let mut lines = BufReader::new(rd).lines();
+        let mut n = 0;
+        while let Ok(Some(line)) = lines.next_line().await {
+            let tag = line.split(' ').next().unwrap().to_string();
+            n += 1;
+            let reply: Vec<u8> = match n {
+                1 => format!("{tag} OK \u{e9}\r\n").into_bytes(),
+                2 => [
+                    format!("{tag} OK ").into_bytes(),
+                    vec![b'x'; 600],
+                    b"\r\n".to_vec(),
+                ]
+                .concat(),
+                3 => format!("{tag} OK 1 T=12*00\r\n").into_bytes(),
+                4 => format!("{tag} BANANA\r\n").into_bytes(),
+                _ => format!("{tag} OK 7 T=99\r\n").into_bytes(),
+            };
+            wr.write_all(&reply).await.unwrap();
+        }
+    });
+    let e = client.mark().await.unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "fake: protocol error after 'MARK': non-ASCII byte 0xC3 at offset 6"
+    );
+    let e = client.mark().await.unwrap_err();
+    assert!(
+        e.to_string().contains("longer than the 512-byte limit"),
+        "{e}"
+    );
+    let e = client.mark().await.unwrap_err();
+    assert!(e.to_string().contains("checksum mismatch"), "{e}");
+    let e = client.mark().await.unwrap_err();
+    assert!(e.to_string().contains("neither OK, ERR nor '!'"), "{e}");
+    assert_eq!(client.bad_lines(), 4);
+    assert_eq!(
+        client.mark().await.unwrap(),
+        procedures::device::Mark { no: 7, t_ms: 99 }
+    );
+}

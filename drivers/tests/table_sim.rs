@@ -8,8 +8,8 @@ use drivers::turntable::protocol::xor_checksum;
 use drivers::turntable::{FaultPlan, FaultWhen, SimConfig, SimController, SimFaults, SimTable};
 use procedures::device::stat;
 use std::time::Duration;
-use tokio::time::Instant;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::time::Instant;
 
 /// Send one line at `t_s`; the reply without CRLF, then the lines after it.
 fn send(c: &mut SimController, t_s: f64, line: &str) -> (String, Vec<String>) {
@@ -486,7 +486,13 @@ async fn abort_byte_mid_line_over_a_stream() {
 fn three_axis_build() {
     let mut c = session(SimConfig::rtc3(3), 0.0);
     assert_eq!(reply(&mut c, 0.0, "AXES?"), "OK 3 1:CONT 2:CONT 3:CONT");
-    for l in ["WDOG 10000", "ARM ALL", "MODE 3 POS", "PROF 3 90 200", "MOVE 3 -90"] {
+    for l in [
+        "WDOG 10000",
+        "ARM ALL",
+        "MODE 3 POS",
+        "PROF 3 90 200",
+        "MOVE 3 -90",
+    ] {
         assert_eq!(reply(&mut c, 0.0, l), "OK", "{l}");
     }
     c.advance_to(5.0);
@@ -494,7 +500,10 @@ fn three_axis_build() {
     let s = c.status_at(5.0);
     assert_eq!(s.axes.len(), 3);
     assert_eq!(s.pos_deg(), [0.0, 0.0, -90.0]);
-    assert!(reply(&mut c, 5.0, "STATUS? ALL").contains("; 3 MODE=POS POS=-90.0000 RATE=0.0000 STAT=0x0005 FAULT=0x0000"));
+    assert!(
+        reply(&mut c, 5.0, "STATUS? ALL")
+            .contains("; 3 MODE=POS POS=-90.0000 RATE=0.0000 STAT=0x0005 FAULT=0x0000")
+    );
     assert_eq!(reply(&mut c, 5.0, "ARM 4"), "ERR 3 BAD_AXIS");
 }
 
@@ -507,9 +516,11 @@ async fn served_sync_pulses_and_scheduled_estop() {
     let sync = h.sync_line();
     let (mut host, dev) = tokio::io::duplex(4096);
     let _task = sim.spawn(dev);
-    host.write_all(b"HELLO 1\nWDOG 10000\nARM ALL\nMODE 1 RATE\nPROF 1 100 200\nEVT 1 10\nRATE 1 100\n")
-        .await
-        .unwrap();
+    host.write_all(
+        b"HELLO 1\nWDOG 10000\nARM ALL\nMODE 1 RATE\nPROF 1 100 200\nEVT 1 10\nRATE 1 100\n",
+    )
+    .await
+    .unwrap();
     tokio::time::sleep(Duration::from_millis(1000)).await;
     let t0 = h.power_up();
     let pulses = sync.pulses_between(t0, Instant::now());
@@ -520,7 +531,10 @@ async fn served_sync_pulses_and_scheduled_estop() {
         .windows(2)
         .map(|w| (w[1] - w[0]).as_secs_f64())
         .collect();
-    assert!(gaps.iter().rev().take(2).all(|g| (g - 0.1).abs() < 1e-6), "{gaps:?}");
+    assert!(
+        gaps.iter().rev().take(2).all(|g| (g - 0.1).abs() < 1e-6),
+        "{gaps:?}"
+    );
     // Each pulse is where the true motion crosses a multiple of 10 deg.
     for p in &pulses {
         let pos = h.state_at(*p).pos_deg[0];
