@@ -158,6 +158,8 @@ pub fn open_serial(path: &str, baud: u32) -> Result<SerialLink, DeviceError> {
     port.set_exclusive(true).map_err(|e| open_error(path, &e))?;
     // Best effort: pseudo-terminals have no modem lines.
     let _ = port.write_data_terminal_ready(true);
+    // Whatever sat in the input buffer belongs to an earlier session.
+    let _ = port.clear(serialport::ClearBuffer::Input);
     bridge(path.to_string(), port, None).map_err(|e| DeviceError::Io {
         port: path.to_string(),
         detail: e,

@@ -555,3 +555,36 @@ async fn served_sync_pulses_and_scheduled_estop() {
     let s = h.status();
     assert!(s.any(stat::ESTOP) && !s.any(stat::ARMED) && !s.any(stat::MOVING));
 }
+
+proptest::proptest! {
+    /// Exactly one reply line per command, whatever the line: `OK` or `ERR`,
+    /// one CRLF, within 512 bytes; and an `ERR` never changes the state.
+    #[test]
+    fn one_reply_per_line(
+        words in proptest::collection::vec(
+            proptest::sample::select(vec![
+                "HELLO", "1", "2", "ALL", "ARM", "DISARM", "MODE", "POS", "RATE", "OFF", "MOVE",
+                "MOVR", "PROF", "STOP", "ABORT", "RESET", "STATUS?", "PING", "WDOG", "WDOG?",
+                "MARK", "EVT", "-12", "+0.5", "30.25", ".5", "1e3", "400", "1440", "#3", "*IDN?",
+                "AXES?", "LIM?", "ERR?", "POS?", "RATE?", "x", "",
+            ]),
+            1..6,
+        ),
+        t_ms in 0u64..100_000,
+    ) {
+        let mut c = SimController::new(SimConfig::standard());
+        let _ = c.handle_line(0.0, b"HELLO 1");
+        let line = words.join(" ");
+        let before = c.status_at(t_ms as f64 / 1000.0);
+        let r = c.handle_line(t_ms as f64 / 1000.0, line.as_bytes());
+        let reply = r.reply.expect("one reply");
+        proptest::prop_assert!(reply.ends_with("\r\n") && reply.matches("\r\n").count() == 1);
+        proptest::prop_assert!(reply.len() <= 514);
+        let body = reply.trim_end().trim_start_matches(|ch: char| ch != 'O' && ch != 'E');
+        proptest::prop_assert!(body.starts_with("OK") || body.starts_with("ERR "), "{}", reply);
+        if body.starts_with("ERR ") {
+            let after = c.status_at(t_ms as f64 / 1000.0);
+            proptest::prop_assert_eq!(before, after, "{} changed the state", line);
+        }
+    }
+}

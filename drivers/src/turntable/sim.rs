@@ -211,6 +211,18 @@ impl SimTable {
         tokio::spawn(async move { t.serve(stream).await })
     }
 
+    /// Serve on a new pseudo-terminal (for `station sim`): returns the path
+    /// the station opens with [`crate::transport::open_serial`], and the task.
+    pub fn serve_on_pty(
+        &self,
+    ) -> Result<
+        (String, tokio::task::JoinHandle<std::io::Result<ServeEnd>>),
+        procedures::device::DeviceError,
+    > {
+        let (master, path) = crate::transport::pty_pair()?;
+        Ok((path, self.spawn(master)))
+    }
+
     /// Answer the host on `stream` until it closes or a hang-up knob fires.
     /// The controller's state outlives the stream (serve again to reconnect).
     pub async fn serve<S>(&self, stream: S) -> std::io::Result<ServeEnd>
