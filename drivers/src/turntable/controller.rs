@@ -642,7 +642,7 @@ impl SimController {
             let (ms, pressed) = self.faults.estop_at_ms[k];
             if ms as f64 / 1000.0 <= t {
                 self.faults.estop_at_ms.remove(k);
-                self.set_estop(t, pressed);
+                self.apply_estop(t, pressed);
             } else {
                 k += 1;
             }
@@ -654,7 +654,7 @@ impl SimController {
             if due {
                 self.faults.faults.remove(k);
                 self.fault_ref_deg.remove(k);
-                self.latch_fault(t, f.axis, f.bit);
+                self.apply_fault(t, f.axis, f.bit);
             } else {
                 k += 1;
             }
@@ -704,6 +704,10 @@ impl SimController {
     /// Open (`true`) or close the e-stop chain at `t_s`.
     pub fn set_estop(&mut self, t_s: f64, pressed: bool) {
         self.advance_to(t_s);
+        self.apply_estop(self.now_s, pressed);
+    }
+
+    fn apply_estop(&mut self, t_s: f64, pressed: bool) {
         if pressed == self.estop {
             return;
         }
@@ -720,6 +724,11 @@ impl SimController {
     /// Latch fault `bit` on `axis` (1..N) at `t_s`: every axis then stops on
     /// the abort ramp and disarms.
     pub fn latch_fault(&mut self, t_s: f64, axis: u8, bit: u8) {
+        self.advance_to(t_s);
+        self.apply_fault(self.now_s, axis, bit);
+    }
+
+    fn apply_fault(&mut self, t_s: f64, axis: u8, bit: u8) {
         let Some(k) = (axis as usize)
             .checked_sub(1)
             .filter(|k| *k < self.axes.len())
