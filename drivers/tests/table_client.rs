@@ -454,3 +454,20 @@ async fn garbage_replies_are_protocol_errors() {
         procedures::device::Mark { no: 7, t_ms: 99 }
     );
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_wait_in_progress_ends_with_link_lost_at_once() {
+    let mut r = armed_pos_rig().await;
+    r.client.set_profile(1, 30.0, 5.0).await.unwrap();
+    r.client.move_rel(1, 1440.0).await.unwrap();
+    r.sim.hang_up_at_ms((r.sim.now_s() * 1000.0) as u64 + 3000);
+    let t0 = Instant::now();
+    let e = r
+        .client
+        .wait_done(1, Duration::from_secs(70))
+        .await
+        .unwrap_err();
+    assert!(e.is_link_lost(), "{e}");
+    let at = t0.elapsed().as_secs_f64();
+    assert!((2.9..3.1).contains(&at), "{at}");
+}

@@ -20,7 +20,7 @@ use procedures::device::{
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::sync::{Notify, broadcast, mpsc, oneshot};
+use tokio::sync::{Notify, broadcast, mpsc, oneshot, watch};
 use tokio::time::Instant;
 
 /// Client settings. Times are host-side bounds; the manual says the
@@ -100,6 +100,8 @@ pub struct Rtc3Client {
     own_events: broadcast::Receiver<TableEvent>,
     abort: Arc<Notify>,
     state: Arc<Mutex<LinkState>>,
+    /// Becomes `true` when the actor ends (the link is gone).
+    gone: watch::Receiver<bool>,
     info: Option<TableInfo>,
     opts: ClientOptions,
 }
@@ -115,6 +117,7 @@ impl Rtc3Client {
         let (events, own_events) = broadcast::channel(opts.event_capacity.max(16));
         let abort = Arc::new(Notify::new());
         let state = Arc::new(Mutex::new(LinkState::default()));
+        let (gone_tx, gone) = watch::channel(false);
         let actor = Actor {
             port: port_name.clone(),
             opts: opts.clone(),
@@ -126,6 +129,7 @@ impl Rtc3Client {
             wdog_ms: None,
             last_ok: Instant::now(),
             expect_aborted: 0,
+            gone: gone_tx,
         };
         tokio::spawn(actor.run(stream, req_rx));
         Rtc3Client {
@@ -135,6 +139,7 @@ impl Rtc3Client {
             own_events,
             abort,
             state,
+            gone,
             info: None,
             opts,
         }
@@ -213,9 +218,29 @@ impl Rtc3Client {
     /// error at once; the watchdog is fed meanwhile.
     pub async fn wait_done(&mut self, axis: u8, timeout: Duration) -> DeviceResult<()> {
         let deadline = Instant::now() + timeout;
+        let mut gone = self.gone.clone();
         loop {
+            if *gone.borrow_and_update() {
+                // Events that arrived before the link died still count.
+                match self.own_events.try_recv() {
+                    Ok(TableEvent::Done { axis: a }) if a == axis => return Ok(()),
+                    Ok(ev) => match event_error(&self.port, &ev) {
+                        Some(e) => return Err(e),
+                        None => continue,
+                    },
+                    Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
+                    Err(_) => return Err(self.lost_error()),
+                }
+            }
             let ev = tokio::select! {
                 ev = self.own_events.recv() => ev,
+                r = gone.changed() => {
+                    if r.is_err() {
+                        // The actor ended without a word (it cannot, but never spin).
+                        return Err(self.lost_error());
+                    }
+                    continue;
+                }
                 _ = tokio::time::sleep_until(deadline) => {
                     return Err(DeviceError::Timeout {
                         port: self.port.clone(),
@@ -432,6 +457,7 @@ struct Actor {
     last_ok: Instant,
     /// `! ABORTED` lines we caused (abort byte or ABORT): not errors.
     expect_aborted: u32,
+    gone: watch::Sender<bool>,
 }
 
 enum Step {
@@ -609,6 +635,7 @@ impl Actor {
         if let Ok(mut s) = self.state.lock() {
             s.lost = Some(reason.clone());
         }
+        self.gone.send_replace(true);
         let err = DeviceError::LinkLost {
             port: self.port.clone(),
             reason,

@@ -6,6 +6,32 @@
 //! to let timed things happen (profile ends, watchdog, scheduled faults). The
 //! controller queues the unsolicited lines and SYNC pulses it produces;
 //! [`SimTable`](super::sim::SimTable) serves it over a byte stream.
+//!
+//! Where the manual is silent, this controller:
+//! - powers up with `PROF 10 10` on every axis and `WDOG 1000`;
+//! - refuses the `ABORT` *command* before `HELLO` (`ERR 10`, it changes
+//!   state); the abort *byte* works at any time;
+//! - sends `! ABORTED` when the abort starts (after the `OK` of `ABORT`);
+//!   the abort ramp is [`SimConfig::abort_acc_dps2`] (default 200 deg/s^2);
+//! - trips the watchdog when WDOG ms have passed since the last command
+//!   answered `OK` while any axis is armed (replies to `ERR` do not feed it),
+//!   latching COMM_WATCHDOG (and WDOG_TRIPPED) on every axis; the e-stop
+//!   latches ESTOP_CHAIN on every axis; other faults only on their axis;
+//! - sets mode OFF at once on `DISARM` (drive off at the end of the ramp);
+//!   an `ARM` during the ramp keeps the drive on, in mode OFF;
+//! - after `STOP` holds the stop position as the POS demand (so `MOVR`
+//!   counts from there) and 0 as the RATE demand;
+//! - accepts `MOVE` targets and `MOVR` distances up to 1e9 deg on a
+//!   continuous axis; on a limited axis the target must be within limits;
+//!   `PROF` needs 0 < vel <= max rate and 0 < acc <= max acc (`ERR 4`);
+//! - runs `RATE` on a limited axis as a profile to the limit at that rate:
+//!   LIMITING from the start of braking, and while held at the limit;
+//! - answers a malformed tag (`#x PING`) with an untagged `ERR 2 SYNTAX`;
+//! - adds a short detail to some refusals (`ERR 4 OUT_OF_RANGE vel 0..400.0`);
+//! - samples `STATUS?` on the 1 ms tick `T` it reports; `MARK` pulses on the
+//!   next tick (`T = floor(now_ms) + 1`);
+//! - with the drop-reply knob executes the command (and is fed by it), only
+//!   the reply is lost; with the delay knob it takes no other line meanwhile.
 
 use super::motion::{Seg, Track, plan_move, plan_rate, plan_stop};
 use super::protocol::{
