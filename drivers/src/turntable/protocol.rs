@@ -4,7 +4,7 @@
 //! controller lines are `[#<tag> ]OK[ <data>]`, `[#<tag> ]ERR <code>
 //! <MNEMONIC>[ <detail>]` or an unsolicited `! ...` line, ended by CRLF, with
 //! `*HH` in checksum mode. [`LineSplitter`] cuts a byte stream into lines,
-//! [`parse_controller_line`] and [`parse_host_frame`] take one line apart, and
+//! [`parse_controller_line`] and [`split_frame`] take one line apart, and
 //! the `parse_*` functions read the data of the replies the client needs. The
 //! `format_*` functions are what the simulator writes, so every parser is
 //! tested against its formatter as well as against the manual's literals.
