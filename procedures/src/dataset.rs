@@ -108,3 +108,739 @@ impl BoardDataset {
         self.rotations.iter().filter(move |w| w.purpose == purpose)
     }
 }
+
+// ---------------------------------------------------------------- building
+
+use crate::device::SampleFrame;
+use crate::kinematics::{TableGeometry, TableState};
+use crate::synth::Trapezoid;
+use crate::timeline::{MarkLabel, StepKind, StepRecord, SyncMap, TableSample, sync_pulses};
+
+/// One connection session's frames of one board.
+#[derive(Debug, Clone, Copy)]
+pub struct SessionFrames<'a> {
+    pub session: u32,
+    /// In arrival order (board time increasing).
+    pub frames: &'a [SampleFrame],
+    /// The board's `sync_count` in the last frame before the session's first
+    /// MARK: mark k of the session (1-based, in mark-number order) is board
+    /// pulse `sync_count_before + k`.
+    pub sync_count_before: u32,
+}
+
+/// Everything [`build`] needs about one board's run.
+#[derive(Debug, Clone)]
+pub struct DatasetInput<'a> {
+    pub serial: String,
+    /// Every step record of the run, repeats included (the last attempt of
+    /// each step index counts).
+    pub steps: &'a [StepRecord],
+    pub sessions: &'a [SessionFrames<'a>],
+    pub geometry: &'a BoardGeometry,
+    pub config: ArrayConfig,
+    pub table: &'a TableGeometry,
+    pub site: Site,
+    pub counters: LinkCounters,
+}
+
+/// Why a board's data cannot be cut into windows. Step errors name the step:
+/// the station repeats it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DatasetError {
+    #[error("no frames of session {session} for board '{serial}'")]
+    NoFrames { serial: String, session: u32 },
+    #[error(
+        "session {session}: none of its {marks} marks matches one of the {pulses} sync pulses board '{serial}' saw (is SYNC IN wired to the table's SYNC OUT?)"
+    )]
+    NoSync {
+        serial: String,
+        session: u32,
+        marks: usize,
+        pulses: usize,
+    },
+    #[error(
+        "session {session}: the marks do not fit board '{serial}''s clock (worst residual {worst_us:.0} us over {pairs} marks, limit 2000 us)"
+    )]
+    SyncResidual {
+        serial: String,
+        session: u32,
+        worst_us: f64,
+        pairs: usize,
+    },
+    #[error("step {step} ('{name}'): the {label:?} mark is missing")]
+    MissingMark {
+        step: usize,
+        name: String,
+        label: MarkLabel,
+    },
+    #[error("step {step} ('{name}'): no frames of board '{serial}' inside the window")]
+    EmptyWindow {
+        serial: String,
+        step: usize,
+        name: String,
+    },
+    #[error("step {step} ('{name}'): the board was not still: {detail}")]
+    NotStill {
+        step: usize,
+        name: String,
+        detail: String,
+    },
+    #[error("step {step} ('{name}'): the rotation did not {end} at rest: {detail}")]
+    NotAtRest {
+        step: usize,
+        name: String,
+        /// `start` or `end`.
+        end: &'static str,
+        detail: String,
+    },
+    #[error(
+        "step {step} ('{name}'): {lost} frames of board '{serial}' were lost inside the rotation window; its integral is unusable (repeat the step)"
+    )]
+    LostFramesInRotation {
+        serial: String,
+        step: usize,
+        name: String,
+        lost: u64,
+    },
+    #[error("step {step} ('{name}'): {detail}")]
+    RotationMismatch {
+        step: usize,
+        name: String,
+        detail: String,
+    },
+    #[error("board geometry: {0}")]
+    Geometry(String),
+}
+
+/// How far outside the MotionStart..MotionEnd marks a rotation window
+/// reaches, s. The marks bracket the motion (MotionStart goes out before the
+/// MOVR, MotionEnd after the DONE), so any margin keeps the whole motion
+/// inside; 0.5 s also covers the servo's settling after IN_POSITION and any
+/// clock-map error, and costs little: the still samples outside the window
+/// still feed the gyro bias, and each second inside adds only
+/// sigma * dt * sqrt(200) = 0.004 deg of noise to the integral.
+pub const ROTATION_MARGIN_S: f64 = 0.5;
+/// Largest change of a 1 s block mean of the gyro within a still window, deg/s.
+pub const STILL_GYRO_SPREAD_DPS: f64 = 0.25;
+/// Largest mean gyro magnitude in a still window (bias included), deg/s.
+pub const STILL_GYRO_MEAN_DPS: f64 = 8.0;
+/// Largest table rate a status sample may show in a still window, deg/s.
+const STILL_TABLE_RATE_DPS: f64 = 0.01;
+/// Largest spread of the reported positions in a still window, deg.
+const STILL_TABLE_POS_DEG: f64 = 0.002;
+/// Largest difference between the turned and the commanded angle, deg.
+const ROTATION_ANGLE_TOL_DEG: f64 = 0.01;
+/// Time at the ends of a rotation window checked against the still data, s.
+const END_CHECK_S: f64 = 0.25;
+
+struct Cut {
+    chips: Vec<ChipSeries>,
+    t0_us: u64,
+    t1_us: u64,
+    lost: u64,
+}
+
+struct Converter {
+    c_b_c: Vec<nalgebra::Matrix3<f64>>,
+    config: ArrayConfig,
+    period_us: u64,
+}
+
+impl Converter {
+    /// The frames whose averaging windows lie inside [t0, t1] (board us).
+    fn cut(&self, frames: &[SampleFrame], t0: f64, t1: f64) -> Cut {
+        let p = self.period_us as f64;
+        let lo = frames.partition_point(|f| (f.t_us as f64) < t0 + p);
+        let hi = frames.partition_point(|f| (f.t_us as f64) <= t1);
+        let n = self.c_b_c.len();
+        let mut chips = vec![ChipSeries::default(); n];
+        let sel = if lo < hi { &frames[lo..hi] } else { &[][..] };
+        for c in chips.iter_mut() {
+            c.t_us.reserve(sel.len());
+            c.accel_mps2.reserve(sel.len());
+            c.gyro_dps.reserve(sel.len());
+            c.temp_c.reserve(sel.len());
+        }
+        for f in sel {
+            for (i, c) in chips.iter_mut().enumerate() {
+                if !f.chip_valid(i) {
+                    c.invalid += 1;
+                    continue;
+                }
+                let raw = &f.chips[i];
+                if raw.saturated() {
+                    c.saturated += 1;
+                }
+                let s = self.config.to_physical(raw);
+                c.t_us.push(f.t_us);
+                c.accel_mps2.push(self.c_b_c[i] * s.accel_mps2);
+                c.gyro_dps.push(self.c_b_c[i] * s.gyro_dps);
+                c.temp_c.push(s.temp_c);
+            }
+        }
+        // Frames missing by seq inside the window, placed by interpolating
+        // the board time between the frames around each gap.
+        let mut lost = 0;
+        let a = lo.saturating_sub(1);
+        let b = (hi + 1).min(frames.len());
+        for w in frames[a..b].windows(2) {
+            let gap = w[1].seq.wrapping_sub(w[0].seq);
+            if gap > 1 {
+                let dt = (w[1].t_us as f64 - w[0].t_us as f64) / gap as f64;
+                for k in 1..gap {
+                    let t = w[0].t_us as f64 + dt * k as f64;
+                    if t >= t0 + p - 0.5 * dt && t <= t1 + 0.5 * dt {
+                        lost += 1;
+                    }
+                }
+            }
+        }
+        let (t0_us, t1_us) = if sel.is_empty() {
+            (t0.max(0.0) as u64, t1.max(0.0) as u64)
+        } else {
+            (sel[0].t_us - self.period_us, sel[sel.len() - 1].t_us)
+        };
+        Cut {
+            chips,
+            t0_us,
+            t1_us,
+            lost,
+        }
+    }
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+fn mean3(v: &[Vector3<f64>]) -> Vector3<f64> {
+    v.iter().sum::<Vector3<f64>>() / v.len().max(1) as f64
+}
+
+/// The board's motion as its gyros see it in a supposedly still window: the
+/// median over chips of (largest change of a block mean, |mean|), deg/s.
+fn gyro_motion(chips: &[ChipSeries]) -> Option<(f64, f64)> {
+    let mut spreads = Vec::new();
+    let mut means = Vec::new();
+    for c in chips {
+        let n = c.gyro_dps.len();
+        if n < 20 {
+            continue;
+        }
+        let block = (n / 4).clamp(10, 200);
+        let mut lo = Vector3::repeat(f64::INFINITY);
+        let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+        for b in c.gyro_dps.chunks(block).filter(|b| b.len() * 2 >= block) {
+            let m = mean3(b);
+            lo = lo.inf(&m);
+            hi = hi.sup(&m);
+        }
+        spreads.push((hi - lo).max());
+        means.push(mean3(&c.gyro_dps).norm());
+    }
+    Some((median(spreads)?, median(means)?))
+}
+
+fn check_gyro_still(chips: &[ChipSeries]) -> Result<(), String> {
+    if let Some((spread, mean)) = gyro_motion(chips) {
+        if spread > STILL_GYRO_SPREAD_DPS {
+            return Err(format!(
+                "the gyros' mean rate changed by {spread:.3} deg/s within the window (limit {STILL_GYRO_SPREAD_DPS} deg/s)"
+            ));
+        }
+        if mean > STILL_GYRO_MEAN_DPS {
+            return Err(format!(
+                "the gyros read {mean:.2} deg/s (more than any bias, limit {STILL_GYRO_MEAN_DPS} deg/s)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Table samples in [t0, t1] (controller ms) must show the table at rest;
+/// returns their median position.
+fn check_table_still(samples: &[TableSample], t0: f64, t1: f64) -> Result<Option<[f64; 3]>, String> {
+    let inside: Vec<&TableSample> = samples
+        .iter()
+        .filter(|s| (s.t_ms as f64) >= t0 && (s.t_ms as f64) <= t1)
+        .collect();
+    if inside.is_empty() {
+        return Ok(None);
+    }
+    let mut pos = [0.0; 3];
+    for k in 0..3 {
+        let v: Vec<f64> = inside.iter().map(|s| s.pos_deg[k]).collect();
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if hi - lo > STILL_TABLE_POS_DEG {
+            return Err(format!(
+                "table axis {} moved from {lo:.4} to {hi:.4} deg",
+                k + 1
+            ));
+        }
+        if let Some(s) = inside
+            .iter()
+            .find(|s| s.rate_dps[k].abs() > STILL_TABLE_RATE_DPS)
+        {
+            return Err(format!(
+                "table axis {} reported {:.4} deg/s at T={} ms",
+                k + 1,
+                s.rate_dps[k],
+                s.t_ms
+            ));
+        }
+        pos[k] = median(v).unwrap_or(0.0);
+    }
+    Ok(Some(pos))
+}
+
+/// Composite Simpson over [a, b] with at most `h` s per sub-interval.
+fn simpson(a: f64, b: f64, h: f64, f: &dyn Fn(f64) -> Vector3<f64>) -> Vector3<f64> {
+    if b <= a {
+        return Vector3::zeros();
+    }
+    let n = (((b - a) / h).ceil() as usize).max(1) * 2;
+    let dx = (b - a) / n as f64;
+    let mut s = f(a) + f(b);
+    for i in 1..n {
+        let w = if i % 2 == 1 { 4.0 } else { 2.0 };
+        s += f(a + dx * i as f64) * w;
+    }
+    s * dx / 3.0
+}
+
+/// The table axis' angle history through a rotation: a trapezoid of `dist`
+/// starting at `start_s` (controller s) from `before` (all axes).
+struct RotationHistory {
+    before: [f64; 3],
+    axis_index: usize,
+    profile: Trapezoid,
+    start_s: f64,
+}
+
+impl RotationHistory {
+    fn state(&self, t_s: f64) -> TableState {
+        let (d, r, a) = self.profile.eval(t_s - self.start_s);
+        let mut s = TableState::at_rest(self.before);
+        s.pos_deg[self.axis_index] += d;
+        s.rate_dps[self.axis_index] = r;
+        s.acc_dps2[self.axis_index] = a;
+        s
+    }
+
+    /// Breakpoints of the profile, controller s.
+    fn breakpoints(&self) -> [f64; 4] {
+        let p = &self.profile;
+        [
+            self.start_s,
+            self.start_s + p.ramp_s,
+            self.start_s + p.ramp_s + p.cruise_s,
+            self.start_s + p.duration_s(),
+        ]
+    }
+
+    /// The Earth's rate integrated along the attitude history over [a, b]
+    /// (controller s), board frame, rad.
+    fn earth_integral(&self, table: &TableGeometry, site: &Site, a: f64, b: f64) -> Vector3<f64> {
+        let w_ie_n = site.earth_rate_ned_radps();
+        let f = |t: f64| table.attitude(&self.state(t).pos_deg).inverse() * w_ie_n;
+        let mut cuts = vec![a];
+        cuts.extend(self.breakpoints().iter().copied().filter(|t| *t > a && *t < b));
+        cuts.push(b);
+        cuts.windows(2)
+            .map(|w| simpson(w[0], w[1], 0.01, &f))
+            .sum()
+    }
+}
+
+fn last_attempts(steps: &[StepRecord]) -> Vec<&StepRecord> {
+    let mut best: std::collections::BTreeMap<usize, &StepRecord> = Default::default();
+    for r in steps {
+        match best.get(&r.index) {
+            Some(prev) if prev.attempt > r.attempt => {}
+            _ => {
+                best.insert(r.index, r);
+            }
+        }
+    }
+    best.into_values().collect()
+}
+
+/// Cut one board's run into still and rotation windows with their true
+/// inputs (see [`ROTATION_MARGIN_S`] for the rotation windows; the still
+/// parts of a rotation step outside its window become still windows of the
+/// step's purpose, named `<step> (still before|after)`).
+pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
+    let serial = input.serial.clone();
+    let geometry = input.geometry;
+    if geometry.len() > crate::device::MAX_CHIPS {
+        return Err(DatasetError::Geometry(format!(
+            "{} chips, a board frame carries at most {}",
+            geometry.len(),
+            crate::device::MAX_CHIPS
+        )));
+    }
+    let cfg = input.config;
+    let per = (1000 / cfg.rate_hz.max(1)).max(1) as u64;
+    let conv = Converter {
+        c_b_c: geometry
+            .chips
+            .iter()
+            .map(|c| c.axes.chip_to_board())
+            .collect(),
+        config: cfg,
+        period_us: per * 1000,
+    };
+    // One clock map per session, from every mark issued in it (repeats too).
+    let mut maps = std::collections::BTreeMap::new();
+    for sf in input.sessions {
+        let mut marks: Vec<crate::device::Mark> = input
+            .steps
+            .iter()
+            .filter(|r| r.session == sf.session)
+            .flat_map(|r| r.marks.iter().map(|m| m.1))
+            .collect();
+        if marks.is_empty() {
+            continue;
+        }
+        marks.sort_by_key(|m| m.no);
+        marks.dedup();
+        let pulses = sync_pulses(sf.frames);
+        let map = SyncMap::fit(&marks, &pulses, sf.sync_count_before).ok_or(
+            DatasetError::NoSync {
+                serial: serial.clone(),
+                session: sf.session,
+                marks: marks.len(),
+                pulses: pulses.len(),
+            },
+        )?;
+        if map.worst_residual_us > 2000.0 {
+            return Err(DatasetError::SyncResidual {
+                serial: serial.clone(),
+                session: sf.session,
+                worst_us: map.worst_residual_us,
+                pairs: map.pairs,
+            });
+        }
+        maps.insert(sf.session, (map, sf.frames));
+    }
+    let mut still = Vec::new();
+    let mut rotations = Vec::new();
+    let positions: Vec<Vector3<f64>> = geometry.chips.iter().map(|c| c.pos_m).collect();
+    for rec in last_attempts(input.steps) {
+        if matches!(rec.kind, StepKind::Operator { .. }) {
+            continue;
+        }
+        let (map, frames) = *maps.get(&rec.session).ok_or(DatasetError::NoFrames {
+            serial: serial.clone(),
+            session: rec.session,
+        })?;
+        let mark = |label| {
+            rec.mark(label)
+                .map(|m| m.t_ms as f64)
+                .ok_or(DatasetError::MissingMark {
+                    step: rec.index,
+                    name: rec.name.clone(),
+                    label,
+                })
+        };
+        let not_still = |detail: String| DatasetError::NotStill {
+            step: rec.index,
+            name: rec.name.clone(),
+            detail,
+        };
+        let still_window = |name: String,
+                            angles: [f64; 3],
+                            t0_ms: f64,
+                            t1_ms: f64|
+         -> Result<Option<StillWindow>, DatasetError> {
+            let cut = conv.cut(frames, map.board_us(t0_ms), map.board_us(t1_ms));
+            if cut.chips.iter().all(|c| c.is_empty() && c.invalid == 0) {
+                return Ok(None);
+            }
+            let m = input.table.motion(&TableState::at_rest(angles), &input.site);
+            Ok(Some(StillWindow {
+                step: rec.index,
+                name,
+                purpose: rec.purpose,
+                angles_deg: angles,
+                c_n_b: m.c_n_b,
+                f_centre_b_mps2: m.f_centre_b,
+                omega_b_dps: m.omega_ib_b_dps(),
+                f_chip_b_mps2: positions.iter().map(|r| m.specific_force_at(r)).collect(),
+                t0_us: cut.t0_us,
+                t1_us: cut.t1_us,
+                chips: cut.chips,
+                lost_frames: cut.lost,
+            }))
+        };
+        match &rec.kind {
+            StepKind::Still { angles_deg, .. } => {
+                let (t0, t1) = (mark(MarkLabel::StepStart)?, mark(MarkLabel::StepEnd)?);
+                let angles = check_table_still(&rec.samples, t0, t1)
+                    .map_err(not_still)?
+                    .unwrap_or(*angles_deg);
+                let w = still_window(rec.name.clone(), angles, t0, t1)?.ok_or_else(|| {
+                    DatasetError::EmptyWindow {
+                        serial: serial.clone(),
+                        step: rec.index,
+                        name: rec.name.clone(),
+                    }
+                })?;
+                check_gyro_still(&w.chips).map_err(not_still)?;
+                still.push(w);
+            }
+            StepKind::Rotation {
+                board_axis,
+                table_axis,
+                table_angle_deg,
+                board_angle_deg,
+                rate_dps,
+                acc_dps2,
+                start_angles_deg,
+            } => {
+                let s0 = mark(MarkLabel::StepStart)?;
+                let m0 = mark(MarkLabel::MotionStart)?;
+                let m1 = mark(MarkLabel::MotionEnd)?;
+                let s1 = mark(MarkLabel::StepEnd)?;
+                let margin_ms = ROTATION_MARGIN_S * 1000.0;
+                let w0 = (m0 - margin_ms).max(s0);
+                let w1 = (m1 + margin_ms).min(s1);
+                let at_rest = |end: &'static str, detail: String| DatasetError::NotAtRest {
+                    step: rec.index,
+                    name: rec.name.clone(),
+                    end,
+                    detail,
+                };
+                let before = check_table_still(&rec.samples, s0, m0)
+                    .map_err(|d| at_rest("start", d))?
+                    .unwrap_or(*start_angles_deg);
+                let k = *table_axis as usize - 1;
+                let mut after_cmd = before;
+                after_cmd[k] += table_angle_deg;
+                let after = check_table_still(&rec.samples, m1, s1)
+                    .map_err(|d| at_rest("end", d))?
+                    .unwrap_or(after_cmd);
+                let delta = after[k] - before[k];
+                if (delta - table_angle_deg).abs() > ROTATION_ANGLE_TOL_DEG {
+                    return Err(DatasetError::RotationMismatch {
+                        step: rec.index,
+                        name: rec.name.clone(),
+                        detail: format!(
+                            "table axis {table_axis} turned {delta:.4} deg, {table_angle_deg} deg were commanded"
+                        ),
+                    });
+                }
+                // The board turns about its axis by the table's angle times
+                // the sign the plan resolved (board angle / table angle).
+                let sign = if board_angle_deg * table_angle_deg < 0.0 {
+                    -1.0
+                } else {
+                    1.0
+                };
+                let board_angle = delta * sign;
+                let profile = Trapezoid::new(delta, *rate_dps, *acc_dps2);
+                // Anchor the profile on the status samples taken while
+                // turning; without them, on the MotionStart mark.
+                let starts: Vec<f64> = rec
+                    .samples
+                    .iter()
+                    .filter(|s| (s.t_ms as f64) > m0 && (s.t_ms as f64) < m1)
+                    .filter_map(|s| {
+                        let covered = (s.pos_deg[k] - before[k]) * delta.signum();
+                        let frac = covered / delta.abs();
+                        (0.02..0.98)
+                            .contains(&frac)
+                            .then(|| s.t_ms as f64 / 1000.0 - profile.time_at(covered))
+                    })
+                    .collect();
+                let earliest = m0 / 1000.0;
+                let latest = (m1 / 1000.0 - profile.duration_s()).max(earliest);
+                let start_s = median(starts)
+                    .unwrap_or(earliest)
+                    .clamp(earliest, latest);
+                let history = RotationHistory {
+                    before,
+                    axis_index: k,
+                    profile,
+                    start_s,
+                };
+                let cut = conv.cut(frames, map.board_us(w0), map.board_us(w1));
+                if cut.chips.iter().all(|c| c.is_empty()) {
+                    return Err(DatasetError::EmptyWindow {
+                        serial: serial.clone(),
+                        step: rec.index,
+                        name: rec.name.clone(),
+                    });
+                }
+                if cut.lost > 0 {
+                    return Err(DatasetError::LostFramesInRotation {
+                        serial: serial.clone(),
+                        step: rec.index,
+                        name: rec.name.clone(),
+                        lost: cut.lost,
+                    });
+                }
+                let to_ctrl_s = |b_us: u64| (b_us as f64 - map.offset_us) / map.scale / 1000.0;
+                let (c0, c1) = (to_ctrl_s(cut.t0_us), to_ctrl_s(cut.t1_us));
+                let earth = history.earth_integral(input.table, &input.site, c0, c1);
+                let theta_earth_deg = earth.map(f64::to_degrees);
+                let theta_true_deg = board_axis.vector() * board_angle + theta_earth_deg;
+                let bp = history.breakpoints();
+                let constant_rate = (profile.cruise_s > 0.0).then(|| {
+                    let e = history.earth_integral(input.table, &input.site, bp[1], bp[2]);
+                    let rate = board_axis.vector() * profile.peak_dps * delta.signum() * sign
+                        + e.map(f64::to_degrees) / profile.cruise_s;
+                    let b = |t_s: f64| map.board_us(t_s * 1000.0).round().max(0.0) as u64;
+                    (b(bp[1]), b(bp[2]), rate)
+                });
+                let dt_s = conv.period_us as f64 / map.scale / 1000.0;
+                // The still parts outside the window.
+                let still_before =
+                    still_window(format!("{} (still before)", rec.name), before, s0, w0)?;
+                let still_after =
+                    still_window(format!("{} (still after)", rec.name), after, w1, s1)?;
+                for (end, w) in [("start", &still_before), ("end", &still_after)] {
+                    if let Some(w) = w {
+                        check_gyro_still(&w.chips).map_err(|d| at_rest(end, d))?;
+                    }
+                }
+                check_rotation_ends(&cut.chips, &still_before, &still_after)
+                    .map_err(|(end, d)| at_rest(end, d))?;
+                check_rotation_angle(&cut.chips, &still_before, &still_after, dt_s, board_axis, board_angle)
+                    .map_err(|detail| DatasetError::RotationMismatch {
+                        step: rec.index,
+                        name: rec.name.clone(),
+                        detail,
+                    })?;
+                still.extend(still_before);
+                still.extend(still_after);
+                rotations.push(RotationWindow {
+                    step: rec.index,
+                    name: rec.name.clone(),
+                    purpose: rec.purpose,
+                    board_axis: *board_axis,
+                    board_angle_deg: board_angle,
+                    rate_dps: *rate_dps,
+                    theta_true_deg,
+                    theta_earth_deg,
+                    t0_us: cut.t0_us,
+                    t1_us: cut.t1_us,
+                    dt_s,
+                    constant_rate,
+                    chips: cut.chips,
+                    lost_frames: cut.lost,
+                });
+            }
+            StepKind::Operator { .. } => {}
+        }
+    }
+    Ok(BoardDataset {
+        serial,
+        geometry: geometry.clone(),
+        config: cfg,
+        site: input.site,
+        still,
+        rotations,
+        counters: input.counters,
+    })
+}
+
+/// Per chip, the mean gyro of a still window.
+fn still_means(w: &Option<StillWindow>) -> Vec<Option<Vector3<f64>>> {
+    match w {
+        Some(w) => w
+            .chips
+            .iter()
+            .map(|c| (!c.is_empty()).then(|| mean3(&c.gyro_dps)))
+            .collect(),
+        None => Vec::new(),
+    }
+}
+
+/// The first and last [`END_CHECK_S`] of a rotation window must read what the
+/// still data beside them read (the table at rest).
+fn check_rotation_ends(
+    chips: &[ChipSeries],
+    before: &Option<StillWindow>,
+    after: &Option<StillWindow>,
+) -> Result<(), (&'static str, String)> {
+    let b = still_means(before);
+    let a = still_means(after);
+    let mut d_start = Vec::new();
+    let mut d_end = Vec::new();
+    for (i, c) in chips.iter().enumerate() {
+        let n = c.gyro_dps.len();
+        if n < 4 {
+            continue;
+        }
+        let span = c.t_us[n - 1] - c.t_us[0];
+        let per = span as f64 / (n - 1) as f64;
+        let m = ((END_CHECK_S * 1e6 / per.max(1.0)) as usize).clamp(1, n / 2);
+        if let Some(Some(r)) = b.get(i) {
+            d_start.push((mean3(&c.gyro_dps[..m]) - r).norm());
+        }
+        if let Some(Some(r)) = a.get(i) {
+            d_end.push((mean3(&c.gyro_dps[n - m..]) - r).norm());
+        }
+    }
+    for (end, d) in [("start", d_start), ("end", d_end)] {
+        if let Some(v) = median(d)
+            && v > STILL_GYRO_SPREAD_DPS
+        {
+            return Err((
+                end,
+                format!(
+                    "the gyros read {v:.3} deg/s more at the window's {end} than in the still data beside it (limit {STILL_GYRO_SPREAD_DPS} deg/s)"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The gyros (bias from the still data removed) must have seen roughly the
+/// commanded rotation: catches a table that turned the wrong axis or way.
+fn check_rotation_angle(
+    chips: &[ChipSeries],
+    before: &Option<StillWindow>,
+    after: &Option<StillWindow>,
+    dt_s: f64,
+    axis: &crate::board::SignedAxis,
+    board_angle_deg: f64,
+) -> Result<(), String> {
+    let b = still_means(before);
+    let a = still_means(after);
+    let mut seen = Vec::new();
+    for (i, c) in chips.iter().enumerate() {
+        if c.gyro_dps.is_empty() {
+            continue;
+        }
+        let bias = match (b.get(i).copied().flatten(), a.get(i).copied().flatten()) {
+            (Some(x), Some(y)) => (x + y) * 0.5,
+            (Some(x), None) | (None, Some(x)) => x,
+            (None, None) => Vector3::zeros(),
+        };
+        let sum: Vector3<f64> = c.gyro_dps.iter().map(|g| g - bias).sum::<Vector3<f64>>() * dt_s;
+        seen.push(sum.dot(&axis.vector()));
+    }
+    let Some(angle) = median(seen) else {
+        return Ok(());
+    };
+    let tol = 0.05 * board_angle_deg.abs() + 2.0;
+    if (angle - board_angle_deg).abs() > tol {
+        return Err(format!(
+            "the gyros saw {angle:.1} deg about board {axis}, the table turned {board_angle_deg:.1} deg"
+        ));
+    }
+    Ok(())
+}

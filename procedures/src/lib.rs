@@ -28,4 +28,5 @@ pub mod plan;
 pub mod rng;
 pub mod signal;
 pub mod solve;
+pub mod synth;
 pub mod timeline;
