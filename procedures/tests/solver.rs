@@ -96,3 +96,63 @@ fn solver_recovers_all_sixteen_chips_within_their_sigma() {
     eprintln!("worst z {worst}");
     assert!(worst < 4.5, "worst normalised error {worst}");
 }
+
+fn short_i2nav_plan() -> Plan {
+    let mut p = Plan::reference_i2nav();
+    p.accel.dwell_s = 20.0;
+    p.accel.settle_s = 1.0;
+    p.accel.between_s = 2.0;
+    p.rate.angles_deg = vec![-360.0, 360.0];
+    p.rate.rate_dps = 60.0;
+    p.rate.acc_dps2 = 30.0;
+    p.rate.still_s = 3.0;
+    p.verify.poses.clear();
+    p.verify.rotations.clear();
+    p.move_profile.vel_dps = 60.0;
+    p.move_profile.acc_dps2 = 60.0;
+    p
+}
+
+/// Largest |estimate - truth| / sigma over every parameter of every chip.
+fn worst_z(results: &[Result<procedures::solve::ChipCalibration, SolveError>], run: &SynthRun) -> f64 {
+    let mut worst: f64 = 0.0;
+    for (i, res) in results.iter().enumerate() {
+        let cal = res.as_ref().unwrap_or_else(|e| panic!("chip {i}: {e}"));
+        let t = &run.truths[i];
+        for (est, truth) in [(&cal.accel, &t.accel), (&cal.gyro, &t.gyro)] {
+            for a in 0..3 {
+                for b in 0..3 {
+                    worst = worst.max(((est.k[(a, b)] - truth.k[(a, b)]) / est.k_sigma[(a, b)]).abs());
+                }
+                worst = worst.max(((est.b[a] - truth.b[a]) / est.b_sigma[a]).abs());
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn i2nav_round_trip_recovers_the_truth() {
+    use procedures::import::i2nav;
+    let plan = short_i2nav_plan();
+    let table = TableGeometry::rtc3(3);
+    let geometry = i2nav::geometry();
+    let seed = 5;
+    let r = synth::simulate(
+        &plan,
+        &table,
+        &Site::REFERENCE,
+        &geometry,
+        &synth::draw_board(seed),
+        seed,
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    i2nav::write_dir(dir.path(), &r, &geometry, &ArrayConfig::DEFAULT).unwrap();
+    let (ds, results) = i2nav::solve_i2nav(dir.path(), Some(&plan), Site::REFERENCE, 0.0).unwrap();
+    assert_eq!(ds.still_for(procedures::timeline::Purpose::Accel).count(), 6);
+    assert_eq!(ds.rotations.len(), 6);
+    let worst = worst_z(&results, &r);
+    eprintln!("i2nav worst z {worst}");
+    assert!(worst < 4.5, "worst normalised error {worst}");
+}
