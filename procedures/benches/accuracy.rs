@@ -138,9 +138,7 @@ fn main() {
     let ug = 1e6 / 9.806_65;
     let dph = 3600.0;
     println!();
-    println!(
-        "Accuracy over {boards} boards x 16 chips, default plan, 2-axis table, lat 30.53 deg"
-    );
+    println!("Accuracy over {boards} boards x 16 chips, default plan, 2-axis table, lat 30.53 deg");
     println!(
         "per-sample noise: accel {:.5} m/s^2, gyro {:.5} deg/s (ICM20602, 200 Hz, int16)",
         sigma_a, sigma_g

@@ -368,7 +368,11 @@ fn check_gyro_still(chips: &[ChipSeries]) -> Result<(), String> {
 
 /// Table samples in [t0, t1] (controller ms) must show the table at rest;
 /// returns their median position.
-fn check_table_still(samples: &[TableSample], t0: f64, t1: f64) -> Result<Option<[f64; 3]>, String> {
+fn check_table_still(
+    samples: &[TableSample],
+    t0: f64,
+    t1: f64,
+) -> Result<Option<[f64; 3]>, String> {
     let inside: Vec<&TableSample> = samples
         .iter()
         .filter(|s| (s.t_ms as f64) >= t0 && (s.t_ms as f64) <= t1)
@@ -377,7 +381,7 @@ fn check_table_still(samples: &[TableSample], t0: f64, t1: f64) -> Result<Option
         return Ok(None);
     }
     let mut pos = [0.0; 3];
-    for k in 0..3 {
+    for (k, p) in pos.iter_mut().enumerate() {
         let v: Vec<f64> = inside.iter().map(|s| s.pos_deg[k]).collect();
         let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -398,7 +402,7 @@ fn check_table_still(samples: &[TableSample], t0: f64, t1: f64) -> Result<Option
                 s.t_ms
             ));
         }
-        pos[k] = median(v).unwrap_or(0.0);
+        *p = median(v).unwrap_or(0.0);
     }
     Ok(Some(pos))
 }
@@ -454,11 +458,14 @@ impl RotationHistory {
         let w_ie_n = site.earth_rate_ned_radps();
         let f = |t: f64| table.attitude(&self.state(t).pos_deg).inverse() * w_ie_n;
         let mut cuts = vec![a];
-        cuts.extend(self.breakpoints().iter().copied().filter(|t| *t > a && *t < b));
+        cuts.extend(
+            self.breakpoints()
+                .iter()
+                .copied()
+                .filter(|t| *t > a && *t < b),
+        );
         cuts.push(b);
-        cuts.windows(2)
-            .map(|w| simpson(w[0], w[1], 0.01, &f))
-            .sum()
+        cuts.windows(2).map(|w| simpson(w[0], w[1], 0.01, &f)).sum()
     }
 }
 
@@ -515,14 +522,13 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
         marks.sort_by_key(|m| m.no);
         marks.dedup();
         let pulses = sync_pulses(sf.frames);
-        let map = SyncMap::fit(&marks, &pulses, sf.sync_count_before).ok_or(
-            DatasetError::NoSync {
+        let map =
+            SyncMap::fit(&marks, &pulses, sf.sync_count_before).ok_or(DatasetError::NoSync {
                 serial: serial.clone(),
                 session: sf.session,
                 marks: marks.len(),
                 pulses: pulses.len(),
-            },
-        )?;
+            })?;
         if map.worst_residual_us > 2000.0 {
             return Err(DatasetError::SyncResidual {
                 serial: serial.clone(),
@@ -567,7 +573,9 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
             if cut.chips.iter().all(|c| c.is_empty() && c.invalid == 0) {
                 return Ok(None);
             }
-            let m = input.table.motion(&TableState::at_rest(angles), &input.site);
+            let m = input
+                .table
+                .motion(&TableState::at_rest(angles), &input.site);
             Ok(Some(StillWindow {
                 step: rec.index,
                 name,
@@ -665,9 +673,7 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
                     .collect();
                 let earliest = m0 / 1000.0;
                 let latest = (m1 / 1000.0 - profile.duration_s()).max(earliest);
-                let start_s = median(starts)
-                    .unwrap_or(earliest)
-                    .clamp(earliest, latest);
+                let start_s = median(starts).unwrap_or(earliest).clamp(earliest, latest);
                 let history = RotationHistory {
                     before,
                     axis_index: k,
@@ -716,12 +722,19 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
                 }
                 check_rotation_ends(&cut.chips, &still_before, &still_after)
                     .map_err(|(end, d)| at_rest(end, d))?;
-                check_rotation_angle(&cut.chips, &still_before, &still_after, dt_s, board_axis, board_angle)
-                    .map_err(|detail| DatasetError::RotationMismatch {
-                        step: rec.index,
-                        name: rec.name.clone(),
-                        detail,
-                    })?;
+                check_rotation_angle(
+                    &cut.chips,
+                    &still_before,
+                    &still_after,
+                    dt_s,
+                    board_axis,
+                    board_angle,
+                )
+                .map_err(|detail| DatasetError::RotationMismatch {
+                    step: rec.index,
+                    name: rec.name.clone(),
+                    detail,
+                })?;
                 still.extend(still_before);
                 still.extend(still_after);
                 rotations.push(RotationWindow {

@@ -207,7 +207,7 @@ pub mod i2nav {
                 }
             }
             if let Some(&prev) = c.t_s.last()
-                && !(v[0] > prev)
+                && v[0].partial_cmp(&prev) != Some(std::cmp::Ordering::Greater)
             {
                 return Err(ImportError::NonMonotonic {
                     path: path.into(),
@@ -240,7 +240,11 @@ pub mod i2nav {
         let n = chips[0].t_s.len();
         let period = {
             let t = &chips[0].t_s;
-            if n > 1 { (t[n - 1] - t[0]) / (n - 1) as f64 } else { 1.0 }
+            if n > 1 {
+                (t[n - 1] - t[0]) / (n - 1) as f64
+            } else {
+                1.0
+            }
         };
         for c in &chips[1..] {
             if c.t_s.len() != n {
@@ -424,7 +428,10 @@ pub mod i2nav {
                 _ => merged.push(r),
             }
         }
-        let accel_steps: Vec<&Step> = steps.iter().filter(|s| s.purpose == Purpose::Accel).collect();
+        let accel_steps: Vec<&Step> = steps
+            .iter()
+            .filter(|s| s.purpose == Purpose::Accel)
+            .collect();
         let rot_steps: Vec<(&Step, Vector3<f64>)> = steps
             .iter()
             .filter(|s| s.purpose == Purpose::Gyro)
@@ -511,8 +518,11 @@ pub mod i2nav {
                     .sum::<Vector3<f64>>()
                     / neighbours.len() as f64
             };
-            let theta: Vector3<f64> =
-                g[r.start..r.end].iter().map(|v| v - local_bias).sum::<Vector3<f64>>() * dt;
+            let theta: Vector3<f64> = g[r.start..r.end]
+                .iter()
+                .map(|v| v - local_bias)
+                .sum::<Vector3<f64>>()
+                * dt;
             let axis = SignedAxis::nearest(&theta);
             let about = theta[axis.axis].abs();
             let single_axis = about > 0.98 * theta.norm();
@@ -641,10 +651,13 @@ pub mod i2nav {
         let rot_for_still = |d: &DetectedStill| {
             det.rotations
                 .iter()
-                .find(|r| d.end <= r.start && r.start - d.end <= 2 * (STILL_MARGIN_S / dt) as usize + 2)
+                .find(|r| {
+                    d.end <= r.start && r.start - d.end <= 2 * (STILL_MARGIN_S / dt) as usize + 2
+                })
                 .or_else(|| {
                     det.rotations.iter().find(|r| {
-                        d.start >= r.end && d.start - r.end <= 2 * (STILL_MARGIN_S / dt) as usize + 2
+                        d.start >= r.end
+                            && d.start - r.end <= 2 * (STILL_MARGIN_S / dt) as usize + 2
                     })
                 })
         };
@@ -710,13 +723,15 @@ pub mod i2nav {
             if let Some(i) = (w0 + 1..w1).find(|&i| t[i] - t[i - 1] > 1.5 * dt) {
                 return Err(ImportError::Detection(format!(
                     "step {} ('{}'): samples missing at {:.3} s inside the rotation; its integral is unusable",
-                    s.index, s.name, t[i - 1]
+                    s.index,
+                    s.name,
+                    t[i - 1]
                 )));
             }
             // Attitude history: the data's own angle about the axis, scaled
             // to the commanded total (the table is the accurate reference).
-            let bias = mean(&g[w0..r.start.max(w0 + 1)]) * 0.5
-                + mean(&g[r.end.min(w1 - 1)..w1]) * 0.5;
+            let bias =
+                mean(&g[w0..r.start.max(w0 + 1)]) * 0.5 + mean(&g[r.end.min(w1 - 1)..w1]) * 0.5;
             let e = board_axis.vector();
             let mut angle = Vec::with_capacity(w1 - w0);
             let mut acc = 0.0;

@@ -331,7 +331,11 @@ pub fn accel_design(ds: &BoardDataset, chip: usize) -> Result<Design, SolveError
         }
         check_finite(c, sensor, chip, &w.name)?;
         check_saturation(ds, c, sensor, chip, &w.name)?;
-        let f = w.f_chip_b_mps2.get(chip).copied().unwrap_or(w.f_centre_b_mps2);
+        let f = w
+            .f_chip_b_mps2
+            .get(chip)
+            .copied()
+            .unwrap_or(w.f_centre_b_mps2);
         if !f.iter().all(|x| x.is_finite()) {
             return Err(SolveError::NonFinite {
                 chip,
@@ -468,7 +472,11 @@ pub fn gyro_design(
 
 /// The decomposition of K (see [`Decomposition`]).
 pub fn decompose(k: &Matrix3<f64>) -> Decomposition {
-    let rows = [k.row(0).transpose(), k.row(1).transpose(), k.row(2).transpose()];
+    let rows = [
+        k.row(0).transpose(),
+        k.row(1).transpose(),
+        k.row(2).transpose(),
+    ];
     let scale_ppm = Vector3::new(
         (rows[0].norm() - 1.0) * 1e6,
         (rows[1].norm() - 1.0) * 1e6,
@@ -546,7 +554,7 @@ pub fn solve_design(
     } else {
         f64::INFINITY
     };
-    if !(condition <= opts.max_condition) {
+    if condition.is_nan() || condition > opts.max_condition {
         return Err(SolveError::Singular {
             chip,
             sensor,
@@ -586,7 +594,12 @@ pub fn solve_design(
         }
         b_sigma[i] = (var * inv[(3, 3)]).sqrt();
     }
-    let all_finite = k.iter().chain(b.iter()).chain(k_sigma.iter()).chain(b_sigma.iter()).all(|v| v.is_finite());
+    let all_finite = k
+        .iter()
+        .chain(b.iter())
+        .chain(k_sigma.iter())
+        .chain(b_sigma.iter())
+        .all(|v| v.is_finite());
     if !all_finite {
         return Err(singular);
     }

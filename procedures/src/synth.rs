@@ -108,7 +108,7 @@ pub fn draw_board(seed: u64) -> Vec<ChipTruth> {
 
 /// `n` chips drawn with [`Spreads::ICM20602`].
 pub fn draw_chips(seed: u64, n: usize) -> Vec<ChipTruth> {
-    let mut rng = SimRng::derive(seed, 0x7472_7574_68);
+    let mut rng = SimRng::derive(seed, 0x0074_7275_7468);
     (0..n)
         .map(|_| ChipTruth::draw(&mut rng, &Spreads::ICM20602))
         .collect()
@@ -265,8 +265,8 @@ impl Recorder {
                 from_deg: self.pos,
                 profiles,
             });
-            for k in 0..3 {
-                self.pos[k] += dist[k];
+            for (p, d) in self.pos.iter_mut().zip(dist) {
+                *p += d;
             }
         }
         dur
@@ -392,8 +392,7 @@ pub fn simulate_with(
                 dist[*table_axis as usize - 1] = *table_angle_deg;
                 let dur = rec.start_move(dist, *rate_dps, *acc_dps2);
                 debug_assert!(
-                    (dur - profile_duration_s(*table_angle_deg, *rate_dps, *acc_dps2)).abs()
-                        < 1e-9
+                    (dur - profile_duration_s(*table_angle_deg, *rate_dps, *acc_dps2)).abs() < 1e-9
                 );
                 // `! DONE` arrives on the next status poll's turnaround.
                 rec.t_s += dur + 0.008;
@@ -591,7 +590,10 @@ mod tests {
         assert!(map.worst_residual_us <= 1.0, "{map:?}");
         assert!((map.scale / 1000.0 - 1.0 - 20e-6).abs() < 1e-7, "{map:?}");
         // Consecutive seq, 5 ms apart.
-        assert!(run.frames.windows(2).all(|w| w[1].seq == w[0].seq + 1
-            && w[1].t_us - w[0].t_us == 5000));
+        assert!(
+            run.frames
+                .windows(2)
+                .all(|w| w[1].seq == w[0].seq + 1 && w[1].t_us - w[0].t_us == 5000)
+        );
     }
 }

@@ -6,8 +6,11 @@ use procedures::device::{ArrayConfig, LinkCounters};
 use procedures::earth::Site;
 use procedures::kinematics::TableGeometry;
 use procedures::plan::Plan;
+use procedures::signal::NoiseDensity;
 use procedures::solve::{self, SolveError};
 use procedures::synth::{self, SynthOptions, SynthRun};
+use procedures::timeline::Purpose;
+use std::sync::OnceLock;
 
 /// A short plan with the default structure (keeps each test to seconds).
 fn short_plan() -> Plan {
@@ -58,43 +61,67 @@ fn build(run: &SynthRun, table: &TableGeometry) -> Result<BoardDataset, DatasetE
     })
 }
 
+/// One short run on the standard table and its dataset, shared by the tests.
+fn base() -> &'static (SynthRun, BoardDataset) {
+    static BASE: OnceLock<(SynthRun, BoardDataset)> = OnceLock::new();
+    BASE.get_or_init(|| {
+        let table = TableGeometry::rtc3(2);
+        let r = run(&short_plan(), &table, 11, &SynthOptions::default());
+        let ds = build(&r, &table).unwrap();
+        (r, ds)
+    })
+}
+
 #[test]
 fn solver_recovers_all_sixteen_chips_within_their_sigma() {
-    let table = TableGeometry::rtc3(2);
-    let r = run(&short_plan(), &table, 11, &SynthOptions::default());
-    let ds = build(&r, &table).unwrap();
+    let (r, ds) = base();
     assert_eq!(ds.rotations.len(), 6);
-    let results = solve::solve_board(&ds);
-    let mut worst: f64 = 0.0;
-    for (i, res) in results.iter().enumerate() {
-        let cal = res.as_ref().unwrap_or_else(|e| panic!("chip {i}: {e}"));
-        let t = &r.truths[i];
-        for (est, truth) in [(&cal.accel, &t.accel), (&cal.gyro, &t.gyro)] {
-            for a in 0..3 {
-                for b in 0..3 {
-                    let z = (est.k[(a, b)] - truth.k[(a, b)]) / est.k_sigma[(a, b)];
-                    worst = worst.max(z.abs());
-                }
-                let z = (est.b[a] - truth.b[a]) / est.b_sigma[a];
-                worst = worst.max(z.abs());
-            }
-        }
-        eprintln!(
-            "chip {i}: accel sK {:.2e} sb {:.2e} res {:.4} raw {:.4} cond {:.1} | gyro sK {:.2e} sb {:.2e} res {:.4} raw {:.4} cond {:.1}",
-            cal.accel.k_sigma[(0, 0)],
-            cal.accel.b_sigma[0],
-            cal.accel.residual_rms[0],
-            cal.accel.raw_residual_rms[0],
-            cal.accel.condition,
-            cal.gyro.k_sigma[(0, 0)],
-            cal.gyro.b_sigma[0],
-            cal.gyro.residual_rms[0],
-            cal.gyro.raw_residual_rms[0],
-            cal.gyro.condition,
-        );
-    }
-    eprintln!("worst z {worst}");
+    assert_eq!(ds.still_for(Purpose::Accel).count(), 6);
+    // Each rotation's still parts feed the gyro bias.
+    assert_eq!(ds.still_for(Purpose::Gyro).count(), 12);
+    let results = solve::solve_board(ds);
+    let worst = worst_z(&results, r);
     assert!(worst < 4.5, "worst normalised error {worst}");
+    for cal in results.iter().map(|c| c.as_ref().unwrap()) {
+        let (sa, sg) = NoiseDensity::ICM20602.output_sigma(&ArrayConfig::DEFAULT);
+        for i in 0..3 {
+            // Post-fit residuals are the white noise; raw ones are far larger.
+            assert!((cal.accel.residual_rms[i] / sa - 1.0).abs() < 0.05);
+            assert!((cal.gyro.residual_rms[i] / sg - 1.0).abs() < 0.05);
+        }
+        assert!(cal.gyro.raw_residual_rms.norm() > 3.0 * sg);
+        assert!(cal.accel.raw_residual_rms.norm() > 3.0 * sa);
+        assert!(cal.accel.condition < 10.0 && cal.gyro.condition < 10.0);
+        // The decomposition is that of the estimate.
+        let d = solve::decompose(&cal.accel.k);
+        assert_eq!(d, cal.accel.decomposition);
+    }
+}
+
+#[test]
+fn decomposition_of_a_known_k() {
+    use nalgebra::{Matrix3, Rotation3, Vector3};
+    // K = S C: scale 1000/-500/200 ppm rows times a small rotation.
+    let c = Rotation3::from_scaled_axis(Vector3::new(1e-3, -2e-3, 0.5e-3));
+    let s = Matrix3::from_diagonal(&Vector3::new(1.001, 0.9995, 1.0002));
+    let d = solve::decompose(&(s * c.matrix()));
+    assert!(
+        (d.scale_ppm - Vector3::new(1000.0, -500.0, 200.0)).norm() < 1e-6,
+        "{d:?}"
+    );
+    assert!(d.nonorthogonality_mrad.norm() < 1e-9, "{d:?}");
+    // Rows are orthogonal, so the polar factor is C (up to the scale's tiny
+    // non-commutation, second order).
+    assert!(
+        (d.misalignment_mrad - Vector3::new(1.0, -2.0, 0.5)).norm() < 2e-3,
+        "{d:?}"
+    );
+    // A skew of 1 mrad between x and y.
+    let mut k = Matrix3::identity();
+    k[(1, 0)] = 1e-3;
+    let d = solve::decompose(&k);
+    assert!((d.nonorthogonality_mrad.z - 1.0).abs() < 1e-3, "{d:?}");
+    assert!(d.nonorthogonality_mrad.x.abs() < 1e-9);
 }
 
 fn short_i2nav_plan() -> Plan {
@@ -114,7 +141,10 @@ fn short_i2nav_plan() -> Plan {
 }
 
 /// Largest |estimate - truth| / sigma over every parameter of every chip.
-fn worst_z(results: &[Result<procedures::solve::ChipCalibration, SolveError>], run: &SynthRun) -> f64 {
+fn worst_z(
+    results: &[Result<procedures::solve::ChipCalibration, SolveError>],
+    run: &SynthRun,
+) -> f64 {
     let mut worst: f64 = 0.0;
     for (i, res) in results.iter().enumerate() {
         let cal = res.as_ref().unwrap_or_else(|e| panic!("chip {i}: {e}"));
@@ -122,7 +152,8 @@ fn worst_z(results: &[Result<procedures::solve::ChipCalibration, SolveError>], r
         for (est, truth) in [(&cal.accel, &t.accel), (&cal.gyro, &t.gyro)] {
             for a in 0..3 {
                 for b in 0..3 {
-                    worst = worst.max(((est.k[(a, b)] - truth.k[(a, b)]) / est.k_sigma[(a, b)]).abs());
+                    worst =
+                        worst.max(((est.k[(a, b)] - truth.k[(a, b)]) / est.k_sigma[(a, b)]).abs());
                 }
                 worst = worst.max(((est.b[a] - truth.b[a]) / est.b_sigma[a]).abs());
             }
@@ -150,9 +181,473 @@ fn i2nav_round_trip_recovers_the_truth() {
     let dir = tempfile::tempdir().unwrap();
     i2nav::write_dir(dir.path(), &r, &geometry, &ArrayConfig::DEFAULT).unwrap();
     let (ds, results) = i2nav::solve_i2nav(dir.path(), Some(&plan), Site::REFERENCE, 0.0).unwrap();
-    assert_eq!(ds.still_for(procedures::timeline::Purpose::Accel).count(), 6);
+    assert_eq!(ds.still_for(Purpose::Accel).count(), 6);
     assert_eq!(ds.rotations.len(), 6);
     let worst = worst_z(&results, &r);
     eprintln!("i2nav worst z {worst}");
     assert!(worst < 4.5, "worst normalised error {worst}");
+}
+
+// ---------------------------------------------------------------- degenerate input
+
+fn accel_err(ds: &BoardDataset, chip: usize) -> SolveError {
+    solve::solve_chip(ds, chip).unwrap_err()
+}
+
+#[test]
+fn too_few_accel_windows() {
+    let (_, ds) = base();
+    let mut ds = ds.clone();
+    let mut kept = 0;
+    ds.still.retain(|w| {
+        if w.purpose != Purpose::Accel {
+            return true;
+        }
+        kept += 1;
+        kept <= 3
+    });
+    assert!(matches!(
+        accel_err(&ds, 0),
+        SolveError::TooFewWindows {
+            chip: 0,
+            sensor: solve::Sensor::Accel,
+            have: 3,
+            need: 4
+        }
+    ));
+}
+
+#[test]
+fn too_few_samples() {
+    let (_, ds) = base();
+    let mut ds = ds.clone();
+    for w in ds.still.iter_mut() {
+        let c = &mut w.chips[2];
+        c.t_us.truncate(5);
+        c.accel_mps2.truncate(5);
+        c.gyro_dps.truncate(5);
+    }
+    let e = accel_err(&ds, 2);
+    assert!(
+        matches!(
+            e,
+            SolveError::TooFewSamples {
+                chip: 2,
+                have: 30,
+                need: 100,
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn singular_accel_design() {
+    let (_, ds) = base();
+    let mut ds = ds.clone();
+    // Gravity only ever along z: the x and y columns of K are undetermined.
+    for w in ds.still.iter_mut().filter(|w| w.purpose == Purpose::Accel) {
+        for f in w.f_chip_b_mps2.iter_mut() {
+            *f = nalgebra::Vector3::new(0.0, 0.0, f.z.signum() * 9.79);
+        }
+    }
+    let e = accel_err(&ds, 0);
+    assert!(
+        matches!(
+            e,
+            SolveError::Singular {
+                sensor: solve::Sensor::Accel,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("singular"), "{e}");
+}
+
+#[test]
+fn rotations_must_span_three_axes() {
+    let (_, ds) = base();
+    let mut ds = ds.clone();
+    ds.rotations.retain(|w| w.board_axis.axis != 2);
+    let e = accel_err(&ds, 0);
+    assert!(
+        matches!(e, SolveError::RotationsDoNotSpan { chip: 0, .. }),
+        "{e}"
+    );
+    ds.rotations.truncate(2);
+    let e = accel_err(&ds, 0);
+    assert!(
+        matches!(
+            e,
+            SolveError::TooFewWindows {
+                sensor: solve::Sensor::Gyro,
+                have: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn non_finite_values_are_typed_errors() {
+    let (_, ds) = base();
+    let mut bad = ds.clone();
+    bad.still[1].chips[4].accel_mps2[10].y = f64::NAN;
+    let e = accel_err(&bad, 4);
+    assert!(
+        matches!(&e, SolveError::NonFinite { chip: 4, sensor: solve::Sensor::Accel, window } if window == &ds.still[1].name),
+        "{e}"
+    );
+    let mut bad = ds.clone();
+    bad.rotations[0].chips[4].gyro_dps[3].x = f64::INFINITY;
+    let e = accel_err(&bad, 4);
+    assert!(
+        matches!(
+            e,
+            SolveError::NonFinite {
+                sensor: solve::Sensor::Gyro,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // The other chips are unaffected.
+    assert!(solve::solve_chip(&bad, 5).is_ok());
+}
+
+#[test]
+fn dead_chips_are_typed_errors() {
+    let (_, ds) = base();
+    let mut stuck = ds.clone();
+    for w in stuck.still.iter_mut() {
+        let c = &mut w.chips[6];
+        c.accel_mps2
+            .iter_mut()
+            .for_each(|v| *v = nalgebra::Vector3::new(0.1, 0.2, 9.0));
+        c.gyro_dps
+            .iter_mut()
+            .for_each(|v| *v = nalgebra::Vector3::zeros());
+    }
+    let e = accel_err(&stuck, 6);
+    assert!(
+        matches!(&e, SolveError::DeadChip { chip: 6, detail } if detail.contains("constant")),
+        "{e}"
+    );
+    assert!(matches!(
+        accel_err(ds, 16),
+        SolveError::NoChip {
+            chip: 16,
+            chips: 16
+        }
+    ));
+
+    // A chip the board flags dead, through the whole chain.
+    let table = TableGeometry::rtc3(2);
+    let opts = SynthOptions {
+        dead_chips: vec![9],
+        ..SynthOptions::default()
+    };
+    let r = run(&short_plan(), &table, 12, &opts);
+    let ds = build(&r, &table).unwrap();
+    let results = solve::solve_board(&ds);
+    for (i, res) in results.iter().enumerate() {
+        if i == 9 {
+            let e = res.as_ref().unwrap_err();
+            assert!(
+                matches!(e, SolveError::DeadChip { chip: 9, detail } if detail.contains("no valid samples")),
+                "{e}"
+            );
+        } else {
+            assert!(res.is_ok(), "chip {i}");
+        }
+    }
+}
+
+#[test]
+fn saturated_gyro_is_a_typed_error() {
+    let table = TableGeometry::rtc3(2);
+    // 60 deg/s times 40 is beyond the 2000 deg/s full scale.
+    let opts = SynthOptions {
+        gyro_gain_faults: vec![(3, 40.0)],
+        ..SynthOptions::default()
+    };
+    let r = run(&short_plan(), &table, 13, &opts);
+    let ds = build(&r, &table).unwrap();
+    let e = accel_err(&ds, 3);
+    match &e {
+        SolveError::Saturated {
+            chip: 3,
+            sensor: solve::Sensor::Gyro,
+            window,
+            samples,
+            ..
+        } => {
+            assert!(window.starts_with("rate "), "{window}");
+            assert!(*samples > 100);
+        }
+        _ => panic!("{e}"),
+    }
+    assert!(e.to_string().contains("saturated"), "{e}");
+    assert!(solve::solve_chip(&ds, 2).is_ok());
+}
+
+#[test]
+fn wrong_axis_map_is_implausible_and_invalid_rotation_samples_incomplete() {
+    let (r, ds) = base();
+    let table = TableGeometry::rtc3(2);
+    let mut geometry = BoardGeometry::reference16();
+    geometry.chips[0].axes = "+Y-X+Z".parse().unwrap();
+    let sessions = [SessionFrames {
+        session: 1,
+        frames: &r.frames,
+        sync_count_before: r.sync_count_before,
+    }];
+    let wrong = dataset::build(&DatasetInput {
+        serial: "SIM-0001".into(),
+        steps: &r.steps,
+        sessions: &sessions,
+        geometry: &geometry,
+        config: ArrayConfig::DEFAULT,
+        table: &table,
+        site: Site::REFERENCE,
+        counters: LinkCounters::default(),
+    })
+    .unwrap();
+    let e = accel_err(&wrong, 0);
+    assert!(matches!(e, SolveError::Implausible { chip: 0, .. }), "{e}");
+    assert!(e.to_string().contains("GEOM?"), "{e}");
+
+    let mut ds = ds.clone();
+    ds.rotations[2].chips[1].invalid = 3;
+    let e = accel_err(&ds, 1);
+    assert!(
+        matches!(&e, SolveError::IncompleteRotation { chip: 1, step, invalid: 3, .. } if *step == ds.rotations[2].step),
+        "{e}"
+    );
+}
+
+// ---------------------------------------------------------------- dataset errors
+
+fn step_index(r: &SynthRun, prefix: &str) -> usize {
+    r.steps
+        .iter()
+        .find(|s| s.name.starts_with(prefix))
+        .unwrap()
+        .index
+}
+
+#[test]
+fn a_still_window_with_motion_names_the_step() {
+    let (r, _) = base();
+    let table = TableGeometry::rtc3(2);
+    let step = &r.steps[2];
+    let map_ms = |t_ms: u64| r.board_offset_us + r.board_scale * t_ms as f64;
+    let t0 = map_ms(
+        step.mark(procedures::timeline::MarkLabel::StepStart)
+            .unwrap()
+            .t_ms,
+    );
+    let t1 = map_ms(
+        step.mark(procedures::timeline::MarkLabel::StepEnd)
+            .unwrap()
+            .t_ms,
+    );
+    let mid = 0.5 * (t0 + t1);
+    // The board turned at 2 deg/s in the second half of the window, unseen
+    // by the table's encoders.
+    let mut bad = r.clone();
+    for f in bad
+        .frames
+        .iter_mut()
+        .filter(|f| (f.t_us as f64) > mid && (f.t_us as f64) < t1)
+    {
+        for c in f.chips.iter_mut() {
+            c.gyro[0] = c.gyro[0].saturating_add(33);
+        }
+    }
+    let e = build(&bad, &table).unwrap_err();
+    assert!(
+        matches!(&e, DatasetError::NotStill { step: s, name, .. } if *s == step.index && name == &step.name),
+        "{e}"
+    );
+    // The table's own status says it moved.
+    let mut bad = r.clone();
+    let k = bad.steps[2].samples.len() / 2;
+    bad.steps[2].samples[k].rate_dps[0] = 3.0;
+    let e = build(&bad, &table).unwrap_err();
+    assert!(
+        matches!(&e, DatasetError::NotStill { step: 2, detail, .. } if detail.contains("table axis 1")),
+        "{e}"
+    );
+    assert_starts_with(
+        &e.to_string(),
+        "step 2 ('accel 3/6: -Z up'): the board was not still",
+    );
+}
+
+fn assert_starts_with(text: &str, starts: &str) {
+    assert!(text.starts_with(starts), "{text}");
+}
+
+#[test]
+fn a_rotation_not_at_rest_names_the_step() {
+    let table = TableGeometry::rtc3(2);
+    // The table started turning a second before the MotionStart mark.
+    let opts = SynthOptions {
+        command_latency_s: -1.0,
+        ..SynthOptions::default()
+    };
+    let r = run(&short_plan(), &table, 14, &opts);
+    let first_rotation = step_index(&r, "rate ");
+    let e = build(&r, &table).unwrap_err();
+    assert!(
+        matches!(&e, DatasetError::NotAtRest { step, end: "start", .. } if *step == first_rotation),
+        "{e}"
+    );
+    // Without the table's status the gyros see it too.
+    let mut r = r;
+    for s in r.steps.iter_mut() {
+        s.samples.clear();
+    }
+    let e = build(&r, &table).unwrap_err();
+    assert!(
+        matches!(&e, DatasetError::NotAtRest { step, end: "start", detail, .. } if *step == first_rotation && detail.contains("gyros")),
+        "{e}"
+    );
+}
+
+#[test]
+fn lost_frames_inside_a_rotation_name_the_step() {
+    let (r, _) = base();
+    let table = TableGeometry::rtc3(2);
+    let rot = r
+        .steps
+        .iter()
+        .find(|s| s.name.starts_with("rate +Y"))
+        .unwrap();
+    let t = |l| r.board_offset_us + r.board_scale * rot.mark(l).unwrap().t_ms as f64;
+    let mid = 0.5
+        * (t(procedures::timeline::MarkLabel::MotionStart)
+            + t(procedures::timeline::MarkLabel::MotionEnd));
+    let mut bad = r.clone();
+    let i = bad.frames.partition_point(|f| (f.t_us as f64) < mid);
+    bad.frames.drain(i..i + 3);
+    let e = build(&bad, &table).unwrap_err();
+    assert!(
+        matches!(&e, DatasetError::LostFramesInRotation { step, lost: 3, .. } if *step == rot.index),
+        "{e}"
+    );
+    assert!(e.to_string().contains(&rot.name), "{e}");
+    // Lost frames in a still window are only counted.
+    let still = &r.steps[0];
+    let t0 = r.board_offset_us
+        + r.board_scale
+            * still
+                .mark(procedures::timeline::MarkLabel::StepStart)
+                .unwrap()
+                .t_ms as f64;
+    let mut ok = r.clone();
+    let i = ok.frames.partition_point(|f| (f.t_us as f64) < t0 + 1e6);
+    ok.frames.drain(i..i + 2);
+    let ds = build(&ok, &table).unwrap();
+    assert_eq!(ds.still[0].lost_frames, 2);
+}
+
+#[test]
+fn only_the_last_attempt_counts_and_sync_is_checked() {
+    let (r, ds0) = base();
+    let table = TableGeometry::rtc3(2);
+    // A failed first attempt of step 1 whose window caught a rotation (its
+    // marks are real pulses: those of a rotation's motion).
+    let rot = r
+        .steps
+        .iter()
+        .find(|s| s.name.starts_with("rate "))
+        .unwrap();
+    use procedures::timeline::MarkLabel as L;
+    let mut first = r.steps[1].clone();
+    first.attempt = 1;
+    first.marks = vec![
+        (L::StepStart, rot.mark(L::MotionStart).unwrap()),
+        (L::StepEnd, rot.mark(L::MotionEnd).unwrap()),
+    ];
+    let mut bad = r.clone();
+    bad.steps[1].attempt = 2;
+    bad.steps.insert(1, first.clone());
+    let ds = build(&bad, &table).unwrap();
+    assert_eq!(ds.still[1], ds0.still[1]);
+    // Were that attempt the last, the step would be refused.
+    let mut bad2 = bad.clone();
+    bad2.steps[1].attempt = 3;
+    assert!(matches!(
+        build(&bad2, &table).unwrap_err(),
+        DatasetError::NotStill { step: 1, .. }
+    ));
+
+    // A mark 5 ms off the board's pulse breaks the clock fit.
+    let mut bad = r.clone();
+    bad.steps[3].marks[0].1.t_ms += 5;
+    let e = build(&bad, &table).unwrap_err();
+    assert!(
+        matches!(e, DatasetError::SyncResidual { session: 1, .. }),
+        "{e}"
+    );
+    // Wrong pulse numbering: no mark matches.
+    let mut bad = r.clone();
+    bad.sync_count_before += 1000;
+    let e = build(&bad, &table).unwrap_err();
+    assert!(matches!(e, DatasetError::NoSync { session: 1, .. }), "{e}");
+}
+
+#[test]
+fn rotation_truth_includes_the_exact_earth_integral() {
+    // theta_true against a brute-force integral of the simulation's own
+    // board rate over the window (1 kHz, the inputs the chips were fed).
+    let (r, ds) = base();
+    let table = TableGeometry::rtc3(2);
+    for w in &ds.rotations {
+        let rec = r.steps.iter().find(|s| s.index == w.step).unwrap();
+        let procedures::timeline::StepKind::Rotation {
+            table_axis,
+            table_angle_deg,
+            rate_dps,
+            acc_dps2,
+            start_angles_deg,
+            ..
+        } = rec.kind.clone()
+        else {
+            panic!()
+        };
+        let start_ms = rec
+            .mark(procedures::timeline::MarkLabel::MotionStart)
+            .unwrap()
+            .t_ms as f64
+            + SynthOptions::default().command_latency_s * 1000.0;
+        let p = synth::Trapezoid::new(table_angle_deg, rate_dps, acc_dps2);
+        let c0 = r.controller_ms(w.t0_us as f64);
+        let c1 = r.controller_ms(w.t1_us as f64);
+        let steps = ((c1 - c0) / 0.25) as usize;
+        let h = (c1 - c0) / steps as f64;
+        let mut sum = nalgebra::Vector3::zeros();
+        for i in 0..steps {
+            let t = c0 + (i as f64 + 0.5) * h;
+            let (d, rate, acc) = p.eval((t - start_ms) / 1000.0);
+            let mut s = procedures::kinematics::TableState::at_rest(start_angles_deg);
+            s.pos_deg[table_axis as usize - 1] += d;
+            s.rate_dps[table_axis as usize - 1] = rate;
+            s.acc_dps2[table_axis as usize - 1] = acc;
+            sum += table.motion(&s, &Site::REFERENCE).omega_ib_b_dps() * h / 1000.0;
+        }
+        let err = (sum - w.theta_true_deg).norm();
+        assert!(
+            err < 2e-4,
+            "{}: {err} deg ({sum:?} vs {:?})",
+            w.name,
+            w.theta_true_deg
+        );
+        assert!(w.theta_earth_deg.norm() > 0.01);
+    }
 }
