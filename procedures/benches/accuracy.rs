@@ -69,8 +69,11 @@ fn main() {
     for board in 0..boards {
         let seed = 1000 + board as u64;
         let truths = synth::draw_board(seed);
+        let t_sim = Instant::now();
         let run = synth::simulate(&plan, &table, &site, &geometry, &truths, seed)
             .expect("the default plan runs on the standard table");
+        let sim_s = t_sim.elapsed().as_secs_f64();
+        let t_build = Instant::now();
         let sessions = [SessionFrames {
             session: 1,
             frames: &run.frames,
@@ -87,6 +90,8 @@ fn main() {
             counters: LinkCounters::default(),
         })
         .expect("synthetic data cut into windows");
+        let build_s = t_build.elapsed().as_secs_f64();
+        let t_solve = Instant::now();
         for (chip, truth) in truths.iter().enumerate() {
             let designs = solve::accel_design(&ds, chip)
                 .and_then(|a| Ok((a, solve::gyro_design(&ds, chip, &opts)?)));
@@ -130,8 +135,9 @@ fn main() {
             }
         }
         eprintln!(
-            "board {}/{boards} done ({:.1} s)",
+            "board {}/{boards}: simulate {sim_s:.1} s, windows {build_s:.1} s, solve (twice) {:.1} s; total {:.1} s",
             board + 1,
+            t_solve.elapsed().as_secs_f64(),
             started.elapsed().as_secs_f64()
         );
     }

@@ -224,10 +224,12 @@ pub const ROTATION_MARGIN_S: f64 = 0.5;
 pub const STILL_GYRO_SPREAD_DPS: f64 = 0.25;
 /// Largest mean gyro magnitude in a still window (bias included), deg/s.
 pub const STILL_GYRO_MEAN_DPS: f64 = 8.0;
-/// Largest table rate a status sample may show in a still window, deg/s.
-const STILL_TABLE_RATE_DPS: f64 = 0.01;
-/// Largest spread of the reported positions in a still window, deg.
-const STILL_TABLE_POS_DEG: f64 = 0.002;
+/// Largest table rate a status sample may show in a still window, deg/s
+/// (well above encoder jitter, well below any real motion).
+const STILL_TABLE_RATE_DPS: f64 = 0.05;
+/// Largest spread of the reported positions in a still window, deg
+/// (ten times the controller's IN_POSITION band).
+const STILL_TABLE_POS_DEG: f64 = 0.01;
 /// Largest difference between the turned and the commanded angle, deg.
 const ROTATION_ANGLE_TOL_DEG: f64 = 0.01;
 /// Time at the ends of a rotation window checked against the still data, s.
@@ -472,8 +474,9 @@ impl RotationHistory {
 fn last_attempts(steps: &[StepRecord]) -> Vec<&StepRecord> {
     let mut best: std::collections::BTreeMap<usize, &StepRecord> = Default::default();
     for r in steps {
+        // A later session's attempt (a resume) replaces an earlier session's.
         match best.get(&r.index) {
-            Some(prev) if prev.attempt > r.attempt => {}
+            Some(prev) if (prev.session, prev.attempt) > (r.session, r.attempt) => {}
             _ => {
                 best.insert(r.index, r);
             }

@@ -1,5 +1,32 @@
 //! Per-chip least-squares solvers (accelerometer six-position, gyro rate
 //! with Earth-rate correction), their uncertainty, and the decomposition of K.
+//!
+//! Model, per chip and sensor, board axes, physical units:
+//! `meas = K * true + b + noise`.
+//!
+//! - Accelerometer ([`accel_design`]): every sample of every still window of
+//!   purpose Accel against the true specific force at the chip (gravity in
+//!   the board frame plus the lever-arm terms, from the table's kinematics).
+//! - Gyro ([`gyro_design`]): each rotation window (purpose Gyro) gives
+//!   `sum(meas) * dt = K * theta_true + b * T`, `theta_true` the table's
+//!   rotation plus the Earth's exact contribution along the attitude
+//!   history, `dt` the sample period on the controller's clock (the board
+//!   clock's rate error would otherwise bias the scale); the row is scaled by
+//!   `1 / (dt sqrt(N))` so its noise equals one sample's. Stacked with every
+//!   still sample (purpose Accel, and the still parts of the rotation steps)
+//!   against the Earth's rate in the board frame: `meas = K * w_ie_b + b`.
+//!   Verification windows are never used.
+//! - Windows (see [`crate::dataset::build`]): a still step's window is its
+//!   StepStart..StepEnd marks; a rotation's runs from 0.5 s before its
+//!   MotionStart mark to 0.5 s after its MotionEnd mark, the rest of the step
+//!   being still windows.
+//!
+//! Both designs are decoupled per output axis (same 4-column design, three
+//! right-hand sides) and solved by QR (faer). The 1-sigma of every parameter
+//! is `sqrt(s^2 (A^T A)^-1)` with `s^2` the residual variance; the condition
+//! number is that of the design with one scale per parameter group (the three
+//! K columns share one, so a missing input direction shows). Degenerate input
+//! is a [`SolveError`], never NaN.
 
 use nalgebra::{Matrix3, Vector3};
 

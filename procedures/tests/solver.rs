@@ -651,3 +651,156 @@ fn rotation_truth_includes_the_exact_earth_integral() {
         assert!(w.theta_earth_deg.norm() > 0.01);
     }
 }
+
+// ---------------------------------------------------------------- i2Nav files
+
+fn write_sample(out: &mut Vec<u8>, v: [f64; 7]) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+/// A tiny valid recording: 16 chips, `n` samples at 200 Hz, board still.
+fn tiny_recording(dir: &std::path::Path, n: usize) {
+    use procedures::import::i2nav;
+    for i in 0..16 {
+        let mut out = Vec::new();
+        for k in 0..n {
+            write_sample(&mut out, [k as f64 * 0.005, 0.1, 0.0, 0.0, 0.0, 0.0, 9.79]);
+        }
+        std::fs::write(dir.join(i2nav::file_name(i)), out).unwrap();
+    }
+}
+
+#[test]
+fn i2nav_file_errors_name_the_file() {
+    use procedures::import::i2nav::{self, ImportError};
+    let dir = tempfile::tempdir().unwrap();
+    tiny_recording(dir.path(), 50);
+    let rec = i2nav::read_dir(dir.path()).unwrap();
+    assert_eq!((rec.chips.len(), rec.samples()), (16, 50));
+    assert_eq!(i2nav::file_name(9), "ImuArray_2_2_IMU.bin");
+
+    let f = dir.path().join("ImuArray_1_3_IMU.bin");
+    let good = std::fs::read(&f).unwrap();
+    // A torn last sample.
+    std::fs::write(&f, &good[..good.len() - 3]).unwrap();
+    let e = i2nav::read_dir(dir.path()).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::BadLength { path, bytes } if path == &f && *bytes == 50 * 56 - 3),
+        "{e}"
+    );
+    assert!(e.to_string().contains("ImuArray_1_3_IMU.bin"), "{e}");
+    // Time going backwards.
+    let mut bad = good.clone();
+    bad[10 * 56..10 * 56 + 8].copy_from_slice(&0.001f64.to_le_bytes());
+    std::fs::write(&f, &bad).unwrap();
+    let e = i2nav::read_dir(dir.path()).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::NonMonotonic { sample: 10, .. }),
+        "{e}"
+    );
+    // NaN in the accelerometer's y.
+    let mut bad = good.clone();
+    bad[7 * 56 + 5 * 8..7 * 56 + 6 * 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    std::fs::write(&f, &bad).unwrap();
+    let e = i2nav::read_dir(dir.path()).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            ImportError::NonFinite {
+                sample: 7,
+                column: 5,
+                name: "accel y",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // One chip short of samples.
+    std::fs::write(&f, &good[..good.len() - 56]).unwrap();
+    let e = i2nav::read_dir(dir.path()).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            ImportError::SampleCount {
+                samples: 49,
+                expected: 50,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // A missing chip.
+    std::fs::remove_file(&f).unwrap();
+    let e = i2nav::read_dir(dir.path()).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::MissingChip { chip: 2, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("ImuArray_1_3_IMU.bin"), "{e}");
+}
+
+#[test]
+fn i2nav_recording_against_the_wrong_plan() {
+    use procedures::import::i2nav::{self, ImportError};
+    let plan = short_i2nav_plan();
+    let table = TableGeometry::rtc3(3);
+    let geometry = i2nav::geometry();
+    let r = synth::simulate(
+        &plan,
+        &table,
+        &Site::REFERENCE,
+        &geometry,
+        &synth::draw_board(6),
+        6,
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    i2nav::write_dir(dir.path(), &r, &geometry, &ArrayConfig::DEFAULT).unwrap();
+    let rec = i2nav::read_dir(dir.path()).unwrap();
+    let (_, steps) = i2nav::reference_steps(&plan, 0.0).unwrap();
+    let det = i2nav::detect(&rec, &steps).unwrap();
+    // What the data says: the poses' up axes and the rotations' axes, senses and sizes.
+    let ups: Vec<String> = det
+        .still
+        .iter()
+        .filter(|s| s.step.is_some())
+        .map(|s| s.up.to_string())
+        .collect();
+    assert_eq!(ups, ["+Z", "-Y", "-Z", "+Y", "+X", "-X"]);
+    let rots: Vec<(String, i64)> = det
+        .rotations
+        .iter()
+        .map(|d| (d.axis.to_string(), d.theta_deg[d.axis.axis].round() as i64))
+        .collect();
+    for ((axis, angle), want) in rots.iter().zip([
+        ("X", -360),
+        ("X", 360),
+        ("Y", -360),
+        ("Y", 360),
+        ("Z", -360),
+        ("Z", 360),
+    ]) {
+        assert!(axis.ends_with(want.0), "{rots:?}");
+        assert!((angle - want.1).abs() <= 3, "{rots:?}");
+    }
+    // Poses in another order.
+    let mut swapped = plan.clone();
+    swapped.accel.poses.swap(1, 2);
+    let (_, steps) = i2nav::reference_steps(&swapped, 0.0).unwrap();
+    let e = i2nav::detect(&rec, &steps).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::PlanMismatch(d) if d.contains("-Y up") && d.contains("expects -Z")),
+        "{e}"
+    );
+    // Rotations of another size.
+    let mut bigger = plan.clone();
+    bigger.rate.angles_deg = vec![-450.0, 450.0];
+    let (_, steps) = i2nav::reference_steps(&bigger, 0.0).unwrap();
+    let e = i2nav::detect(&rec, &steps).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::PlanMismatch(d) if d.contains("turned 360")),
+        "{e}"
+    );
+}
