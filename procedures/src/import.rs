@@ -16,7 +16,10 @@ pub mod i2nav {
     //! accelerometer pose whose up axis is where the board-mean specific force
     //! points; a moving run whose integrated rate is about one board axis and
     //! as large as a plan rotation is a rotation (axis, sense and size from
-    //! the integral). Both sequences are checked against the plan.
+    //! the integral). Every pose and rotation of the plan must be found, once,
+    //! in any order (the published recordings interleave them: +Z up, the Z
+    //! rotations, -Y up, the Y rotations, ...); a pose or a rotation the plan
+    //! does not have is an error.
     //!
     //! Assumptions (the files carry no more): the time column is true time;
     //! every chip's axes are the board's; chips sit on a 2 x 8 grid of
@@ -459,8 +462,23 @@ pub mod i2nav {
         let at = |i: usize| rec.chips[0].t_s[i.min(n - 1)];
         let mut still = Vec::new();
         let mut rotations = Vec::new();
-        let mut next_pose = 0;
-        let mut next_rot = 0;
+        // The plan's steps each match one window of the data, in any order
+        // (the recordings interleave poses and rotations).
+        let mut pose_done = vec![false; accel_steps.len()];
+        let mut rot_done = vec![false; rot_steps.len()];
+        let rotation_ups: Vec<SignedAxis> = steps
+            .iter()
+            .filter_map(|s| match &s.action {
+                StepAction::Rotation {
+                    start_angles_deg, ..
+                } => {
+                    let up =
+                        TableGeometry::rtc3(3).c_t_b(start_angles_deg).inverse() * Vector3::z();
+                    Some(SignedAxis::nearest(&up))
+                }
+                _ => None,
+            })
+            .collect();
         for (ri, r) in merged.iter().enumerate() {
             if !r.moving {
                 if r.end - r.start <= 2 * margin + 1 {
@@ -469,11 +487,9 @@ pub mod i2nav {
                 let (s0, s1) = (r.start + margin, r.end - margin);
                 let f = mean(&a[s0..s1]);
                 let up = SignedAxis::nearest(&f);
-                let long = (r.end - r.start) as f64 * dt >= 0.5 * dwell;
+                let long = (r.end - r.start) as f64 * dt >= 0.8 * dwell;
                 let mut step = None;
-                if long && next_pose < accel_steps.len() {
-                    let want = accel_steps[next_pose];
-                    let want_up = pose_up(want);
+                if long {
                     if f.normalize().dot(&up.vector()) < 0.99 {
                         return Err(ImportError::Detection(format!(
                             "the still window at {:.1}..{:.1} s has no axis up (mean specific force {:.3?} m/s^2)",
@@ -482,18 +498,25 @@ pub mod i2nav {
                             f.as_slice()
                         )));
                     }
-                    if Some(up) != want_up {
+                    let free = (0..accel_steps.len())
+                        .find(|&i| !pose_done[i] && pose_up(accel_steps[i]) == Some(up));
+                    if let Some(i) = free {
+                        pose_done[i] = true;
+                        step = Some(accel_steps[i].index);
+                    } else if !accel_steps.iter().any(|s| pose_up(s) == Some(up))
+                        && !rotation_ups.contains(&up)
+                    {
                         return Err(ImportError::PlanMismatch(format!(
-                            "the still window at {:.1}..{:.1} s has board {up} up; the plan's step {} ('{}') expects {}",
+                            "the still window at {:.1}..{:.1} s has board {up} up; the plan has no such pose (its poses: {})",
                             at(s0),
                             at(s1),
-                            want.index,
-                            want.name,
-                            want_up.map_or("a tilted pose".to_string(), |u| u.to_string())
+                            accel_steps
+                                .iter()
+                                .map(|s| s.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join("; ")
                         )));
                     }
-                    step = Some(want.index);
-                    next_pose += 1;
                 }
                 still.push(DetectedStill {
                     start: s0,
@@ -527,23 +550,34 @@ pub mod i2nav {
             let about = theta[axis.axis].abs();
             let single_axis = about > 0.98 * theta.norm();
             let rotation_like = single_axis && theta.norm() >= 0.8 * min_rot;
-            if !rotation_like || next_rot >= rot_steps.len() {
+            if !rotation_like {
                 continue;
             }
-            let (want, v) = rot_steps[next_rot];
-            if (theta - v).norm() > 0.05 * v.norm() + 5.0 {
+            let matched = (0..rot_steps.len()).find(|&i| {
+                let v = rot_steps[i].1;
+                !rot_done[i] && (theta - v).norm() <= 0.05 * v.norm() + 5.0
+            });
+            let Some(i) = matched else {
+                if rot_done.iter().all(|d| *d) {
+                    // Beyond the calibration (a verification drive): not ours.
+                    continue;
+                }
                 return Err(ImportError::PlanMismatch(format!(
-                    "the motion at {:.1}..{:.1} s turned {:.1} deg about board {}; the plan's step {} ('{}') expects {:+} deg about {}",
+                    "the motion at {:.1}..{:.1} s turned {:+.1} deg about board +{}; the plan has no such rotation left (remaining: {})",
                     at(r.start),
                     at(r.end),
-                    theta[axis.axis].abs(),
-                    axis,
-                    want.index,
-                    want.name,
-                    rotation_angle(want),
-                    rotation_axis(want),
+                    theta[axis.axis],
+                    axis.letter(),
+                    rot_steps
+                        .iter()
+                        .zip(&rot_done)
+                        .filter(|(_, d)| !**d)
+                        .map(|((s, _), _)| s.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join("; ")
                 )));
-            }
+            };
+            let want = rot_steps[i].0;
             let before_still = ri > 0 && !merged[ri - 1].moving;
             let after_still = merged.get(ri + 1).is_some_and(|x| !x.moving);
             if !(before_still && after_still) {
@@ -553,6 +587,7 @@ pub mod i2nav {
                     at(r.end)
                 )));
             }
+            rot_done[i] = true;
             rotations.push(DetectedRotation {
                 start: r.start,
                 end: r.end,
@@ -561,22 +596,24 @@ pub mod i2nav {
                 angle_deg: theta[axis.axis].abs(),
                 step: want.index,
             });
-            next_rot += 1;
         }
-        if next_pose < accel_steps.len() {
+        let missing: Vec<&str> = accel_steps
+            .iter()
+            .zip(&pose_done)
+            .filter(|(_, d)| !**d)
+            .map(|(s, _)| s.name.as_str())
+            .chain(
+                rot_steps
+                    .iter()
+                    .zip(&rot_done)
+                    .filter(|(_, d)| !**d)
+                    .map(|((s, _), _)| s.name.as_str()),
+            )
+            .collect();
+        if !missing.is_empty() {
             return Err(ImportError::PlanMismatch(format!(
-                "{} still poses found, the plan has {} (next expected: '{}')",
-                next_pose,
-                accel_steps.len(),
-                accel_steps[next_pose].name
-            )));
-        }
-        if next_rot < rot_steps.len() {
-            return Err(ImportError::PlanMismatch(format!(
-                "{} rotations found, the plan has {} (next expected: '{}')",
-                next_rot,
-                rot_steps.len(),
-                rot_steps[next_rot].0.name
+                "the data shows no window for the plan's steps {}",
+                missing.join("; ")
             )));
         }
         Ok(Detection {
@@ -593,22 +630,6 @@ pub mod i2nav {
         let up = TableGeometry::rtc3(3).c_t_b(angles_deg).inverse() * Vector3::z();
         let ax = SignedAxis::nearest(&up);
         (up.dot(&ax.vector()) > 0.999).then_some(ax)
-    }
-
-    fn rotation_axis(s: &Step) -> String {
-        match &s.action {
-            StepAction::Rotation { board_axis, .. } => board_axis.to_string(),
-            _ => "?".into(),
-        }
-    }
-
-    fn rotation_angle(s: &Step) -> f64 {
-        match &s.action {
-            StepAction::Rotation {
-                board_angle_deg, ..
-            } => *board_angle_deg,
-            _ => 0.0,
-        }
     }
 
     fn series(rec: &I2navRecording, start: usize, end: usize, t_origin: f64) -> Vec<ChipSeries> {

@@ -785,13 +785,31 @@ fn i2nav_recording_against_the_wrong_plan() {
         assert!(axis.ends_with(want.0), "{rots:?}");
         assert!((angle - want.1).abs() <= 3, "{rots:?}");
     }
-    // Poses in another order.
+    // A plan whose last pose the data does not show.
+    let mut other = plan.clone();
+    other.accel.poses[5] = procedures::plan::PoseSpec::up_ref(
+        procedures::board::SignedAxis::NX,
+        procedures::board::SignedAxis::PY,
+    );
+    other.accel.poses[5].up = Some(procedures::plan::Direction::Vector([-0.6, 0.0, 0.8]));
+    let (_, steps) = i2nav::reference_steps(&other, 0.0).unwrap();
+    let e = i2nav::detect(&rec, &steps).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::PlanMismatch(d) if d.contains("board -X up") && d.contains("no such pose")),
+        "{e}"
+    );
+    // The poses in another order are the same poses.
     let mut swapped = plan.clone();
     swapped.accel.poses.swap(1, 2);
     let (_, steps) = i2nav::reference_steps(&swapped, 0.0).unwrap();
+    assert!(i2nav::detect(&rec, &steps).is_ok());
+    // A plan with a rotation the recording never made.
+    let mut more = plan.clone();
+    more.rate.angles_deg = vec![-360.0, 360.0, 720.0];
+    let (_, steps) = i2nav::reference_steps(&more, 0.0).unwrap();
     let e = i2nav::detect(&rec, &steps).unwrap_err();
     assert!(
-        matches!(&e, ImportError::PlanMismatch(d) if d.contains("-Y up") && d.contains("expects -Z")),
+        matches!(&e, ImportError::PlanMismatch(d) if d.contains("no window") && d.contains("rate +X +720 deg")),
         "{e}"
     );
     // Rotations of another size.
@@ -800,7 +818,7 @@ fn i2nav_recording_against_the_wrong_plan() {
     let (_, steps) = i2nav::reference_steps(&bigger, 0.0).unwrap();
     let e = i2nav::detect(&rec, &steps).unwrap_err();
     assert!(
-        matches!(&e, ImportError::PlanMismatch(d) if d.contains("turned 360")),
+        matches!(&e, ImportError::PlanMismatch(d) if d.contains("turned -360.") || d.contains("turned +360.")),
         "{e}"
     );
 }
