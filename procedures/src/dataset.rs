@@ -79,7 +79,9 @@ pub struct RotationWindow {
     /// whose averaging windows tile [t0, t1].
     pub t0_us: u64,
     pub t1_us: u64,
-    /// Output sample period, s.
+    /// Output sample period, s (true time: the board's period on the
+    /// controller's clock, so the board crystal's error does not bias the
+    /// gyro scale).
     pub dt_s: f64,
     /// The constant-rate part of the rotation (board time, us), if it has one,
     /// with the true rate there (board frame, deg/s, Earth included).

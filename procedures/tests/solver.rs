@@ -822,3 +822,119 @@ fn i2nav_recording_against_the_wrong_plan() {
         "{e}"
     );
 }
+
+#[test]
+fn a_resumed_run_in_two_sessions_gives_the_same_windows() {
+    use procedures::timeline::MarkLabel;
+    let (r, ds0) = base();
+    let table = TableGeometry::rtc3(2);
+    // Session 2 starts at step 4: marks renumbered from 1, its own frames.
+    let split_step = 4;
+    let first_mark_2 = r.steps[split_step].mark(MarkLabel::StepStart).unwrap();
+    let split_us = r.board_offset_us + r.board_scale * (first_mark_2.t_ms as f64 - 2000.0);
+    let cut = r.frames.partition_point(|f| (f.t_us as f64) < split_us);
+    let (f1, f2) = r.frames.split_at(cut);
+    let mut steps = r.steps.clone();
+    let base_no = first_mark_2.no - 1;
+    for s in steps.iter_mut().skip(split_step) {
+        s.session = 2;
+        for m in s.marks.iter_mut() {
+            m.1.no -= base_no;
+        }
+    }
+    let sessions = [
+        SessionFrames {
+            session: 1,
+            frames: f1,
+            sync_count_before: r.sync_count_before,
+        },
+        SessionFrames {
+            session: 2,
+            frames: f2,
+            sync_count_before: f1.last().unwrap().sync_count,
+        },
+    ];
+    let geometry = BoardGeometry::reference16();
+    let ds = dataset::build(&DatasetInput {
+        serial: "SIM-0001".into(),
+        steps: &steps,
+        sessions: &sessions,
+        geometry: &geometry,
+        config: ArrayConfig::DEFAULT,
+        table: &table,
+        site: Site::REFERENCE,
+        counters: LinkCounters::default(),
+    })
+    .unwrap();
+    assert_eq!(ds.still.len(), ds0.still.len());
+    for (a, b) in ds.still.iter().zip(&ds0.still) {
+        assert_eq!(a.chips, b.chips, "{}", a.name);
+    }
+    for (a, b) in ds.rotations.iter().zip(&ds0.rotations) {
+        assert_eq!(a.chips, b.chips, "{}", a.name);
+        assert!(
+            (a.theta_true_deg - b.theta_true_deg).norm() < 1e-6,
+            "{}",
+            a.name
+        );
+    }
+    // Session 2's frames missing altogether.
+    let e = dataset::build(&DatasetInput {
+        serial: "SIM-0001".into(),
+        steps: &steps,
+        sessions: &sessions[..1],
+        geometry: &geometry,
+        config: ArrayConfig::DEFAULT,
+        table: &table,
+        site: Site::REFERENCE,
+        counters: LinkCounters::default(),
+    })
+    .unwrap_err();
+    assert!(
+        matches!(e, DatasetError::NoFrames { session: 2, .. }),
+        "{e}"
+    );
+}
+
+#[test]
+fn invalid_chip_samples_in_still_windows_are_excluded_and_counted() {
+    let (r, ds0) = base();
+    let table = TableGeometry::rtc3(2);
+    let mut bad = r.clone();
+    // Chip 5 failed to read in every 10th frame.
+    for f in bad.frames.iter_mut().step_by(10) {
+        f.chip_ok &= !(1 << 5);
+    }
+    // Chip 8 hit the accelerometer rail in a few frames of the first pose.
+    let w = &ds0.still[0];
+    let i0 = bad.frames.partition_point(|f| f.t_us <= w.t0_us + 5000);
+    for f in &mut bad.frames[i0 + 100..i0 + 104] {
+        f.chips[8].accel[2] = i16::MAX;
+    }
+    let ds = build(&bad, &table);
+    // Chip 5's rotation windows are incomplete now: the dataset still
+    // builds (the other chips are fine), the solver names the step.
+    let ds = ds.unwrap();
+    let s = &ds.still[0].chips[5];
+    assert!(s.invalid > 0 && s.len() + s.invalid == ds0.still[0].chips[5].len());
+    assert_eq!(ds.still[0].chips[8].saturated, 4);
+    assert!(matches!(
+        solve::solve_chip(&ds, 5).unwrap_err(),
+        SolveError::IncompleteRotation { chip: 5, .. }
+    ));
+    let e = solve::solve_chip(&ds, 8).unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            SolveError::Saturated {
+                chip: 8,
+                sensor: solve::Sensor::Accel,
+                axis: 'Z',
+                samples: 4,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(solve::solve_chip(&ds, 7).is_ok());
+}
