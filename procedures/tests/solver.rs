@@ -938,3 +938,18 @@ fn invalid_chip_samples_in_still_windows_are_excluded_and_counted() {
     );
     assert!(solve::solve_chip(&ds, 7).is_ok());
 }
+
+#[test]
+fn the_quick_plan_with_its_verification_builds_and_solves() {
+    let table = TableGeometry::rtc3(2);
+    let r = run(&Plan::quick(), &table, 21, &SynthOptions::default());
+    let ds = build(&r, &table).unwrap();
+    assert_eq!(ds.still_for(Purpose::Verify).filter(|w| w.name.starts_with("verify pose")).count(), 3);
+    assert_eq!(ds.rotations_for(Purpose::Verify).count(), 1);
+    let v = ds.rotations_for(Purpose::Verify).next().unwrap();
+    assert!((v.theta_true_deg - v.theta_earth_deg - nalgebra::Vector3::new(0.0, 0.0, 180.0)).norm() < 1e-3);
+    let (_, rate, _) = v.constant_rate.map(|(a, b, w)| (a, w.z, b)).unwrap();
+    assert!((rate - 90.0).abs() < 0.01, "{rate}");
+    let worst = worst_z(&solve::solve_board(&ds), &r);
+    assert!(worst < 4.5, "{worst}");
+}
