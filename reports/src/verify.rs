@@ -1,0 +1,596 @@
+//! The verification drive and the board verdict.
+//!
+//! The fresh calibration is applied to the verification plan's data
+//! (`Purpose::Verify` windows: poses and rates the solve never saw) and
+//! compared with the truth the table's kinematics give:
+//!
+//! - at each still pose, per chip: accelerometer magnitude error
+//!   `|f_hat| - |f_true|` (mg) and direction error `angle(f_hat, f_true)`
+//!   (mrad) of the window mean, the accelerometer bias re-estimated as
+//!   `f_hat - f_true` (mg) and the gyro bias re-estimated as
+//!   `mean(w_hat) - w_earth_b` (deg/h in the report, deg/s for the limit);
+//! - for each rotation, per chip: the angle error `|integral(w_hat) - theta_true|`
+//!   (mrad, the integral over the whole window, gaps held at the last rate) and
+//!   the rate error in the constant-rate part, `(mean(w_hat) . u - |w|) / |w|`
+//!   (ppm of the rate);
+//! - the same metrics for the fused array (size-effect compensated, averaged:
+//!   [`procedures::fusion::fuse_window`]) against the board centre's truth;
+//! - the array noise check: white-noise level (standard deviation of first
+//!   differences / sqrt 2, insensitive to slow drift) of the fused output
+//!   against the mean of the single chips', as a ratio per sensor (ideal
+//!   sqrt(n), 4 for 16 chips).
+//!
+//! [`VerifyLimits`] holds the pass/fail limits; [`Verdict`] names every
+//! failed limit with the chip, the value and where it happened.
+
+use crate::MG_MPS2;
+use nalgebra::Vector3;
+use procedures::dataset::{BoardDataset, ChipSeries, RotationWindow, StillWindow};
+use procedures::fusion::{Compensator, FusedSeries};
+use procedures::solve::ChipCalibration;
+use procedures::timeline::Purpose;
+use serde::{Deserialize, Serialize};
+use std::fmt::Display;
+
+/// Pass/fail limits of the verification (station configuration
+/// `[verify.limits]`). The defaults are about five times what a correct
+/// calibration of an ICM20602-class chip reaches on the default verification
+/// drive, and well inside what a wrong one (a swapped axis, a wrong scale,
+/// a stale bias) produces:
+///
+/// - `accel_magnitude_mg = 2`: the chips' noise over a 30 s dwell is 0.03 mg
+///   and the six-position solution leaves about 0.3 mg; 2 mg is the 0.02 %
+///   scale class the array is sold for;
+/// - `accel_direction_mrad = 2`: mounting is solved to ~0.2 mrad; a 2 mrad
+///   tilt error is 2 mg of gravity leaking across;
+/// - `gyro_angle_mrad = 1`: on a 720 deg rotation (12.6 rad) that is 80 ppm,
+///   about 5x what the chip's angle random walk (0.24 deg/sqrt(h)) gives over
+///   the window;
+/// - `gyro_rate_ppm = 2000`: the rate over the constant-rate part averages
+///   noise for a few seconds only: 0.2 % catches wrong scales and misaligned
+///   axes without failing on noise;
+/// - `gyro_bias_dps = 0.05`: the chip's turn-on bias repeatability is 1 deg/s;
+///   0.05 deg/s (180 deg/h) catches a calibration that lost its bias;
+/// - `array_noise_ratio_16 = 3.3`: for 16 chips the ideal is 4 and a real
+///   board reaches about 3.5 (the paper measured 3.7 on the Allan
+///   coefficients); below 3.3 chips share noise (power supply, a bad fuse).
+///   With n usable chips the limit is scaled by sqrt(n)/4.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VerifyLimits {
+    /// Largest |accelerometer magnitude error| at any pose, mg.
+    pub accel_magnitude_mg: f64,
+    /// Largest accelerometer direction error at any pose, mrad.
+    pub accel_direction_mrad: f64,
+    /// Largest rotation angle error, mrad.
+    pub gyro_angle_mrad: f64,
+    /// Largest |rate error| in a constant-rate part, ppm of the rate.
+    pub gyro_rate_ppm: f64,
+    /// Largest residual gyro bias (norm) at any pose, deg/s.
+    pub gyro_bias_dps: f64,
+    /// Smallest white-noise ratio mean-single / fused for a 16-chip board.
+    pub array_noise_ratio_16: f64,
+}
+
+impl Default for VerifyLimits {
+    fn default() -> Self {
+        VerifyLimits {
+            accel_magnitude_mg: 2.0,
+            accel_direction_mrad: 2.0,
+            gyro_angle_mrad: 1.0,
+            gyro_rate_ppm: 2000.0,
+            gyro_bias_dps: 0.05,
+            array_noise_ratio_16: 3.3,
+        }
+    }
+}
+
+impl VerifyLimits {
+    /// The noise-ratio limit for `chips` usable chips: scaled by sqrt(n)/4.
+    pub fn array_noise_ratio_for(&self, chips: usize) -> f64 {
+        self.array_noise_ratio_16 * (chips as f64).sqrt() / 4.0
+    }
+
+    /// Every limit finite and positive; names the bad field.
+    pub fn validate(&self) -> Result<(), String> {
+        let fields = [
+            ("accel_magnitude_mg", self.accel_magnitude_mg),
+            ("accel_direction_mrad", self.accel_direction_mrad),
+            ("gyro_angle_mrad", self.gyro_angle_mrad),
+            ("gyro_rate_ppm", self.gyro_rate_ppm),
+            ("gyro_bias_dps", self.gyro_bias_dps),
+            ("array_noise_ratio_16", self.array_noise_ratio_16),
+        ];
+        for (name, v) in fields {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("verify.limits.{name} = {v} must be a positive number"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Pass or fail, with every failed limit named.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Verdict {
+    pub pass: bool,
+    /// One line per failed limit: who, what, the value, the limit, where.
+    pub failures: Vec<String>,
+}
+
+impl Verdict {
+    fn from_failures(failures: Vec<String>) -> Self {
+        Verdict {
+            pass: failures.is_empty(),
+            failures,
+        }
+    }
+}
+
+/// Metrics at one still verification pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PoseCheck {
+    pub name: String,
+    /// Samples averaged.
+    pub samples: usize,
+    /// |f_hat| - |f_true|, mg.
+    pub accel_magnitude_error_mg: f64,
+    /// Angle between f_hat and f_true, mrad.
+    pub accel_direction_error_mrad: f64,
+    /// f_hat - f_true, board axes, mg.
+    pub accel_bias_residual_mg: [f64; 3],
+    /// mean(w_hat) - w_earth_b, board axes, deg/h.
+    pub gyro_bias_residual_dph: [f64; 3],
+}
+
+/// Metrics of one verification rotation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RotationCheck {
+    pub name: String,
+    /// "+Z" etc.
+    pub axis: String,
+    /// Commanded board rotation, deg.
+    pub angle_deg: f64,
+    pub samples: usize,
+    /// integral(w_hat) - theta_true, board axes, mrad.
+    pub angle_error_vec_mrad: [f64; 3],
+    /// Norm of `angle_error_vec_mrad`, mrad.
+    pub angle_error_mrad: f64,
+    /// Rate error in the constant-rate part, ppm of the rate (signed); `None`
+    /// if the rotation had no constant-rate part with samples.
+    pub rate_error_ppm: Option<f64>,
+}
+
+/// The worst value of each metric over the drive (absolute values).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Worst {
+    /// mg.
+    pub accel_magnitude_mg: f64,
+    /// mrad.
+    pub accel_direction_mrad: f64,
+    /// Residual gyro bias norm, deg/s.
+    pub gyro_bias_dps: f64,
+    /// mrad.
+    pub gyro_angle_mrad: f64,
+    /// ppm.
+    pub gyro_rate_ppm: f64,
+}
+
+/// One chip's (or the array's) verification.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChipVerification {
+    /// Chip index; `None` for the fused array.
+    pub index: Option<usize>,
+    /// Why the chip has no calibration to verify (dead chip, failed solve).
+    pub calibration_error: Option<String>,
+    pub poses: Vec<PoseCheck>,
+    pub rotations: Vec<RotationCheck>,
+    pub worst: Worst,
+    pub verdict: Verdict,
+}
+
+impl ChipVerification {
+    /// "chip 3" or "array".
+    pub fn label(&self) -> String {
+        match self.index {
+            Some(i) => format!("chip {i}"),
+            None => "array".into(),
+        }
+    }
+}
+
+/// The array noise check on the still verification poses.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ArrayNoise {
+    /// Chips averaged.
+    pub chips: usize,
+    /// Mean single-chip white noise per sample, m/s^2 and deg/s.
+    pub single_accel_mps2: f64,
+    pub single_gyro_dps: f64,
+    /// The fused output's, m/s^2 and deg/s.
+    pub fused_accel_mps2: f64,
+    pub fused_gyro_dps: f64,
+    /// single / fused.
+    pub accel_ratio: f64,
+    pub gyro_ratio: f64,
+    /// The limit for this many chips.
+    pub required_ratio: f64,
+    /// sqrt(chips).
+    pub ideal_ratio: f64,
+}
+
+/// The whole board's verification.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BoardVerification {
+    pub limits: VerifyLimits,
+    /// Indexed by chip index.
+    pub chips: Vec<ChipVerification>,
+    /// The fused array; `None` if no chip could be fused.
+    pub array: Option<ChipVerification>,
+    pub noise: Option<ArrayNoise>,
+    /// Board verdict: every chip's failures, the array's, and the noise check.
+    pub verdict: Verdict,
+}
+
+fn mean(v: &[Vector3<f64>]) -> Vector3<f64> {
+    v.iter().sum::<Vector3<f64>>() / v.len().max(1) as f64
+}
+
+fn arr(v: Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+fn pose_check(name: &str, accel: &[Vector3<f64>], gyro: &[Vector3<f64>], f_true: &Vector3<f64>, w_true_dps: &Vector3<f64>) -> PoseCheck {
+    let f = mean(accel);
+    let w = mean(gyro);
+    PoseCheck {
+        name: name.into(),
+        samples: accel.len(),
+        accel_magnitude_error_mg: (f.norm() - f_true.norm()) / MG_MPS2,
+        // atan2(|a x b|, a . b) keeps its precision at small angles, unlike acos.
+        accel_direction_error_mrad: f.cross(f_true).norm().atan2(f.dot(f_true)) * 1e3,
+        accel_bias_residual_mg: arr((f - f_true) / MG_MPS2),
+        gyro_bias_residual_dph: arr((w - w_true_dps) * 3600.0),
+    }
+}
+
+fn rotation_check(w: &RotationWindow, t_us: &[u64], gyro: &[Vector3<f64>]) -> RotationCheck {
+    // Each sample closes its averaging window: integrate w_k over
+    // (t_{k-1}, t_k]; a gap holds the rate of the sample that ends it.
+    let mut theta = Vector3::zeros();
+    let mut prev = w.t0_us;
+    for (t, g) in t_us.iter().zip(gyro) {
+        let dt_s = t.saturating_sub(prev) as f64 * 1e-6;
+        theta += g * dt_s;
+        prev = *t;
+    }
+    let err = (theta - w.theta_true_deg).map(f64::to_radians) * 1e3;
+    let rate_error_ppm = w.constant_rate.and_then(|(c0, c1, rate)| {
+        let inside: Vec<Vector3<f64>> = t_us
+            .iter()
+            .zip(gyro)
+            .filter(|(t, _)| **t > c0 && **t <= c1)
+            .map(|(_, g)| *g)
+            .collect();
+        (!inside.is_empty() && rate.norm() > 0.0).then(|| {
+            let u = rate.normalize();
+            (mean(&inside).dot(&u) - rate.norm()) / rate.norm() * 1e6
+        })
+    });
+    RotationCheck {
+        name: w.name.clone(),
+        axis: w.board_axis.to_string(),
+        angle_deg: w.board_angle_deg,
+        samples: t_us.len(),
+        angle_error_vec_mrad: arr(err),
+        angle_error_mrad: err.norm(),
+        rate_error_ppm,
+    }
+}
+
+fn worst_of(poses: &[PoseCheck], rotations: &[RotationCheck]) -> Worst {
+    let mut w = Worst::default();
+    for p in poses {
+        w.accel_magnitude_mg = w.accel_magnitude_mg.max(p.accel_magnitude_error_mg.abs());
+        w.accel_direction_mrad = w.accel_direction_mrad.max(p.accel_direction_error_mrad);
+        w.gyro_bias_dps = w
+            .gyro_bias_dps
+            .max(Vector3::from(p.gyro_bias_residual_dph).norm() / 3600.0);
+    }
+    for r in rotations {
+        w.gyro_angle_mrad = w.gyro_angle_mrad.max(r.angle_error_mrad);
+        if let Some(e) = r.rate_error_ppm {
+            w.gyro_rate_ppm = w.gyro_rate_ppm.max(e.abs());
+        }
+    }
+    w
+}
+
+/// Check a chip's (or the array's) metrics against the limits; one failure
+/// line per limit, at its worst pose or rotation.
+fn judge(who: &str, poses: &[PoseCheck], rotations: &[RotationCheck], l: &VerifyLimits) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut pose_limit = |value: &dyn Fn(&PoseCheck) -> f64, what: &str, unit: &str, limit: f64| {
+        if let Some(p) = poses
+            .iter()
+            .filter(|p| value(p) > limit || !value(p).is_finite())
+            .max_by(|a, b| value(a).total_cmp(&value(b)))
+        {
+            out.push(format!(
+                "{who}: {what} {:.3} {unit} at '{}' exceeds the limit of {limit} {unit}",
+                value(p),
+                p.name
+            ));
+        }
+    };
+    pose_limit(&|p| p.accel_magnitude_error_mg.abs(), "accelerometer magnitude error", "mg", l.accel_magnitude_mg);
+    pose_limit(&|p| p.accel_direction_error_mrad, "accelerometer direction error", "mrad", l.accel_direction_mrad);
+    pose_limit(
+        &|p| Vector3::from(p.gyro_bias_residual_dph).norm() / 3600.0,
+        "residual gyro bias",
+        "deg/s",
+        l.gyro_bias_dps,
+    );
+    let mut rot_limit = |value: &dyn Fn(&RotationCheck) -> f64, what: &str, unit: &str, limit: f64| {
+        if let Some(r) = rotations
+            .iter()
+            .filter(|r| value(r) > limit || value(r).is_nan())
+            .max_by(|a, b| value(a).total_cmp(&value(b)))
+        {
+            out.push(format!(
+                "{who}: {what} {:.3} {unit} on '{}' exceeds the limit of {limit} {unit}",
+                value(r),
+                r.name
+            ));
+        }
+    };
+    rot_limit(&|r| r.angle_error_mrad, "gyro angle error", "mrad", l.gyro_angle_mrad);
+    rot_limit(&|r| r.rate_error_ppm.map_or(0.0, f64::abs), "gyro rate error", "ppm", l.gyro_rate_ppm);
+    out
+}
+
+fn verify_series(
+    index: Option<usize>,
+    still: &[&StillWindow],
+    rotations: &[&RotationWindow],
+    series: &dyn Fn(Window<'_>) -> Option<Series>,
+    limits: &VerifyLimits,
+) -> ChipVerification {
+    let who = match index {
+        Some(i) => format!("chip {i}"),
+        None => "array".to_string(),
+    };
+    let mut failures = Vec::new();
+    let mut poses = Vec::new();
+    for w in still {
+        match series(Window::Still(w)) {
+            Some(s) if !s.t_us.is_empty() => {
+                let f_true = match index {
+                    Some(i) => w.f_chip_b_mps2.get(i).copied().unwrap_or(w.f_centre_b_mps2),
+                    None => w.f_centre_b_mps2,
+                };
+                poses.push(pose_check(&w.name, &s.accel, &s.gyro, &f_true, &w.omega_b_dps));
+            }
+            _ => failures.push(format!("{who}: no valid samples at '{}'", w.name)),
+        }
+    }
+    let mut rots = Vec::new();
+    for w in rotations {
+        match series(Window::Rotation(w)) {
+            Some(s) if !s.t_us.is_empty() => rots.push(rotation_check(w, &s.t_us, &s.gyro)),
+            _ => failures.push(format!("{who}: no valid samples on '{}'", w.name)),
+        }
+    }
+    failures.extend(judge(&who, &poses, &rots, limits));
+    ChipVerification {
+        index,
+        calibration_error: None,
+        worst: worst_of(&poses, &rots),
+        poses,
+        rotations: rots,
+        verdict: Verdict::from_failures(failures),
+    }
+}
+
+enum Window<'a> {
+    Still(&'a StillWindow),
+    Rotation(&'a RotationWindow),
+}
+
+impl Window<'_> {
+    fn chips(&self) -> &[ChipSeries] {
+        match self {
+            Window::Still(w) => &w.chips,
+            Window::Rotation(w) => &w.chips,
+        }
+    }
+}
+
+struct Series {
+    t_us: Vec<u64>,
+    accel: Vec<Vector3<f64>>,
+    gyro: Vec<Vector3<f64>>,
+}
+
+impl From<FusedSeries> for Series {
+    fn from(f: FusedSeries) -> Self {
+        Series {
+            t_us: f.t_us,
+            accel: f.accel_mps2,
+            gyro: f.gyro_dps,
+        }
+    }
+}
+
+/// White noise per sample: sd of first differences / sqrt 2 (a constant or
+/// slowly drifting signal drops out), mean of the three axes.
+pub fn white_noise_per_sample(v: &[Vector3<f64>]) -> Option<f64> {
+    if v.len() < 3 {
+        return None;
+    }
+    let d: Vec<Vector3<f64>> = v.windows(2).map(|w| w[1] - w[0]).collect();
+    let m = mean(&d);
+    let var = d
+        .iter()
+        .map(|x| (x - m).component_mul(&(x - m)))
+        .sum::<Vector3<f64>>()
+        / (d.len() - 1) as f64;
+    Some(var.map(|x| (x / 2.0).sqrt()).sum() / 3.0)
+}
+
+/// Verify a board: apply each chip's calibration (or its error) to the
+/// `Purpose::Verify` windows of `ds`, fuse the calibrated chips, check the
+/// array noise, and judge against `limits`. `cals` is indexed by chip index;
+/// an `Err` (a dead chip, a failed solve) fails that chip with its reason
+/// while the others are judged on their own. Chips of the board missing from
+/// `cals` fail as "no calibration".
+pub fn verify_board<E: Display>(
+    ds: &BoardDataset,
+    cals: &[Result<ChipCalibration, E>],
+    limits: &VerifyLimits,
+) -> BoardVerification {
+    let still: Vec<&StillWindow> = ds.still_for(Purpose::Verify).collect();
+    let rotations: Vec<&RotationWindow> = ds.rotations_for(Purpose::Verify).collect();
+    let n = ds.geometry.len().max(cals.len());
+    let mut compensators: Vec<Option<Compensator>> = vec![None; n];
+    let mut chips = Vec::with_capacity(n);
+    let mut failures = Vec::new();
+    if still.is_empty() && rotations.is_empty() {
+        failures.push("board: the dataset has no verification windows (Purpose::Verify)".to_string());
+    }
+    for i in 0..n {
+        let cal_error = match cals.get(i) {
+            None => Some("no calibration".to_string()),
+            Some(Err(e)) => Some(format!("calibration failed: {e}")),
+            Some(Ok(c)) => match Compensator::new(c) {
+                Ok(comp) => {
+                    compensators[i] = Some(comp);
+                    None
+                }
+                Err(e) => Some(format!("calibration unusable: {e}")),
+            },
+        };
+        let v = match (&cal_error, compensators[i]) {
+            (None, Some(comp)) => {
+                let series = |w: Window<'_>| {
+                    w.chips().get(i).map(|s| {
+                        let s = comp.series(s);
+                        Series {
+                            t_us: s.t_us,
+                            accel: s.accel_mps2,
+                            gyro: s.gyro_dps,
+                        }
+                    })
+                };
+                verify_series(Some(i), &still, &rotations, &series, limits)
+            }
+            _ => {
+                let reason = cal_error.unwrap_or_default();
+                ChipVerification {
+                    index: Some(i),
+                    calibration_error: Some(reason.clone()),
+                    poses: Vec::new(),
+                    rotations: Vec::new(),
+                    worst: Worst::default(),
+                    verdict: Verdict::from_failures(vec![format!("chip {i}: {reason}")]),
+                }
+            }
+        };
+        failures.extend(v.verdict.failures.iter().cloned());
+        chips.push(v);
+    }
+    let used = compensators.iter().filter(|c| c.is_some()).count();
+    let fuse = |w: Window<'_>| {
+        procedures::fusion::fuse_window(w.chips(), &ds.geometry, &compensators)
+            .ok()
+            .map(Series::from)
+    };
+    let array = (used > 0).then(|| verify_series(None, &still, &rotations, &fuse, limits));
+    if let Some(a) = &array {
+        failures.extend(a.verdict.failures.iter().cloned());
+    } else {
+        failures.push("array: no chip has a usable calibration".to_string());
+    }
+    let noise = array_noise(&still, &ds.geometry, &compensators, limits);
+    match &noise {
+        Some(nz) => {
+            for (what, r) in [("accelerometer", nz.accel_ratio), ("gyro", nz.gyro_ratio)] {
+                if !(r >= nz.required_ratio) {
+                    failures.push(format!(
+                        "array: {what} noise ratio {r:.2} is below the limit of {:.2} for {} chips (ideal {:.2})",
+                        nz.required_ratio, nz.chips, nz.ideal_ratio
+                    ));
+                }
+            }
+        }
+        None if used > 1 => failures.push("array: no still verification pose to check the array noise on".into()),
+        None => {}
+    }
+    BoardVerification {
+        limits: *limits,
+        chips,
+        array,
+        noise,
+        verdict: Verdict::from_failures(failures),
+    }
+}
+
+fn array_noise(
+    still: &[&StillWindow],
+    geometry: &procedures::board::BoardGeometry,
+    compensators: &[Option<Compensator>],
+    limits: &VerifyLimits,
+) -> Option<ArrayNoise> {
+    let used = compensators.iter().filter(|c| c.is_some()).count();
+    if used < 2 {
+        return None;
+    }
+    let (mut sa, mut sg, mut fa, mut fg, mut windows) = (0.0, 0.0, 0.0, 0.0, 0usize);
+    for w in still {
+        let Ok(fused) = procedures::fusion::fuse_window(&w.chips, geometry, compensators) else {
+            continue;
+        };
+        let (Some(a), Some(g)) = (
+            white_noise_per_sample(&fused.accel_mps2),
+            white_noise_per_sample(&fused.gyro_dps),
+        ) else {
+            continue;
+        };
+        let mut single = (0.0, 0.0, 0usize);
+        for (i, c) in compensators.iter().enumerate() {
+            let (Some(c), Some(s)) = (c, w.chips.get(i)) else { continue };
+            let s = c.series(s);
+            if let (Some(a), Some(g)) = (white_noise_per_sample(&s.accel_mps2), white_noise_per_sample(&s.gyro_dps)) {
+                single.0 += a;
+                single.1 += g;
+                single.2 += 1;
+            }
+        }
+        if single.2 == 0 {
+            continue;
+        }
+        sa += single.0 / single.2 as f64;
+        sg += single.1 / single.2 as f64;
+        fa += a;
+        fg += g;
+        windows += 1;
+    }
+    if windows == 0 {
+        return None;
+    }
+    let k = windows as f64;
+    let (sa, sg, fa, fg) = (sa / k, sg / k, fa / k, fg / k);
+    Some(ArrayNoise {
+        chips: used,
+        single_accel_mps2: sa,
+        single_gyro_dps: sg,
+        fused_accel_mps2: fa,
+        fused_gyro_dps: fg,
+        accel_ratio: sa / fa,
+        gyro_ratio: sg / fg,
+        required_ratio: limits.array_noise_ratio_for(used),
+        ideal_ratio: (used as f64).sqrt(),
+    })
+}
