@@ -1,8 +1,9 @@
+#![allow(dead_code)]
 //! A small, exact test-data generator: a simulated 16-chip board
 //! (`procedures::signal::ChipModel`, 1 kHz counts averaged to 200 Hz) on a
 //! simulated three-axis table (`TableGeometry::motion`), producing
 //! `BoardDataset` windows with their true inputs.
-#![allow(dead_code)]
+
 
 use nalgebra::{Matrix3, Vector3};
 use procedures::board::{BoardGeometry, SignedAxis};

@@ -1,0 +1,165 @@
+use crate::fixture::{fixture, meta, DEAD};
+use reports::ReportError;
+use reports::calfile::{self, CalibrationFile, LATEST, load, parse, validate_serial, write};
+use std::fs;
+use std::path::Path;
+
+fn written(dir: &Path) -> std::path::PathBuf {
+    write(dir, &fixture().file).unwrap().path
+}
+
+/// Error text with the temporary directory replaced, for snapshots.
+fn msg(e: &ReportError, dir: &Path) -> String {
+    e.to_string().replace(&dir.display().to_string(), "<out>")
+}
+
+#[test]
+fn write_then_load_round_trips_and_latest_is_a_copy() {
+    let out = tempfile::tempdir().unwrap();
+    let w = write(out.path(), &fixture().file).unwrap();
+    assert_eq!(
+        w.path,
+        out.path().join("calibrations/A16-000123/20261213T093553Z.toml")
+    );
+    assert_eq!(w.latest, out.path().join("calibrations/A16-000123").join(LATEST));
+    let back = load(&w.path).unwrap();
+    assert_eq!(back, fixture().file);
+    assert_eq!(load(&w.latest).unwrap(), back);
+    assert_eq!(fs::read(&w.path).unwrap(), fs::read(&w.latest).unwrap());
+    // No temporary file is left behind.
+    let names: Vec<String> = fs::read_dir(w.path.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    // The dead chip is kept, uncalibrated, with its reason.
+    let dead = back.chip(DEAD).unwrap();
+    assert!(!dead.calibrated && dead.accel.is_none());
+    assert!(dead.failure.as_deref().unwrap().contains("no valid sample"));
+    assert!(!back.verdict.pass);
+}
+
+#[test]
+fn a_calibration_is_never_overwritten() {
+    let out = tempfile::tempdir().unwrap();
+    let first = write(out.path(), &fixture().file).unwrap();
+    let before = fs::read(&first.path).unwrap();
+    // A second run in the same second, with a different operator.
+    let mut m = meta("2026-12-13T09:35:53Z");
+    m.station.operator = "second operator".into();
+    let f = &fixture();
+    let second_file = CalibrationFile::assemble(m, &f.ds.geometry, &f.cals, &f.verification).unwrap();
+    let second = write(out.path(), &second_file).unwrap();
+    assert_eq!(second.path.file_name().unwrap(), "20261213T093553Z-2.toml");
+    assert_eq!(fs::read(&first.path).unwrap(), before, "first file untouched");
+    assert_eq!(load(&second.latest).unwrap().station.operator, "second operator");
+    let third = write(out.path(), &second_file).unwrap();
+    assert_eq!(third.path.file_name().unwrap(), "20261213T093553Z-3.toml");
+}
+
+#[test]
+fn the_file_reads_as_documented() {
+    let text = fixture().file.to_toml().unwrap();
+    assert!(text.starts_with("# IMU array calibration."));
+    assert!(text.contains("\nschema_version = 1\n"));
+    assert!(text.contains("\nchecksum = \"sha256:"));
+    for key in [
+        "[board]", "[station]", "[site]", "[capture]", "[verdict]", "[plan.accel]", "[plan.verify]", "[[chip]]",
+        "[chip.accel]", "[chip.gyro]", "[chip.verification]", "bias_mps2 = ", "bias_dps = ",
+        "gravity_mps2 = ", "sha256 = ", "position_m = ", "axes = ",
+    ] {
+        assert!(text.contains(key), "missing {key}");
+    }
+    // K is row-major: the first row of chip 0's K is its first array.
+    let k = fixture().file.chip(0).unwrap().accel.unwrap().k;
+    let truth = fixture().synth_truth[0].accel.k;
+    assert_eq!(k[0], [truth[(0, 0)], truth[(0, 1)], truth[(0, 2)]]);
+}
+
+fn tamper(text: &str, from: &str, to: &str) -> String {
+    assert!(text.contains(from), "fixture text has no '{from}'");
+    text.replacen(from, to, 1)
+}
+
+#[test]
+fn loading_rejects_bad_files_naming_file_and_field() {
+    let out = tempfile::tempdir().unwrap();
+    let path = written(out.path());
+    let good = fs::read_to_string(&path).unwrap();
+    let reject = |text: String| -> String {
+        fs::write(&path, text).unwrap();
+        msg(&load(&path).unwrap_err(), out.path())
+    };
+    let schema = reject(tamper(&good, "schema_version = 1", "schema_version = 2"));
+    let missing = reject(tamper(&good, "firmware = \"2.4.1\"\n", ""));
+    let unknown = reject(tamper(&good, "firmware = \"2.4.1\"\n", "firmware = \"2.4.1\"\nfirmwre = \"x\"\n"));
+    let k00 = fixture().file.chip(0).unwrap().accel.unwrap().k[0][0];
+    let k_line = format!("k = [[{k00:?}, ");
+    let nan = reject(tamper(&good, &k_line, "k = [[nan, "));
+    let inf = reject(tamper(&good, "latitude_deg = 30.53", "latitude_deg = inf"));
+    let edited = reject(tamper(&good, "latitude_deg = 30.53", "latitude_deg = 30.54"));
+    let syntax = reject(tamper(&good, "[board]", "[board"));
+    insta::assert_snapshot!(
+        "load_errors",
+        [schema, missing, unknown, nan, inf, edited, syntax].join("\n")
+    );
+    fs::write(&path, &good).unwrap();
+    assert!(load(&path).is_ok());
+}
+
+#[test]
+fn loading_rejects_a_serial_that_is_not_the_directory_s() {
+    let out = tempfile::tempdir().unwrap();
+    let path = written(out.path());
+    let other = out.path().join("calibrations/A16-999999");
+    fs::create_dir_all(&other).unwrap();
+    let moved = other.join("20261213T093553Z.toml");
+    fs::copy(&path, &moved).unwrap();
+    let e = load(&moved).unwrap_err();
+    insta::assert_snapshot!("serial_not_directory", msg(&e, out.path()));
+    // parse() alone does not look at the directory.
+    assert!(parse(&fs::read_to_string(&moved).unwrap(), &moved).is_ok());
+}
+
+#[test]
+fn loading_rejects_a_singular_k_even_with_a_valid_checksum() {
+    let out = tempfile::tempdir().unwrap();
+    let path = written(out.path());
+    let mut f = fixture().file.clone();
+    f.chip[2].gyro.as_mut().unwrap().k = [[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+    f.seal().unwrap();
+    fs::write(&path, f.to_toml().unwrap()).unwrap();
+    let e = load(&path).unwrap_err();
+    insta::assert_snapshot!("singular_k", msg(&e, out.path()));
+    // And writing one is refused before anything reaches the disk.
+    let e = write(&out.path().join("second"), &f).unwrap_err();
+    assert!(e.to_string().contains("chip[2].gyro.k"), "{e}");
+    assert!(!out.path().join("second/calibrations").exists());
+}
+
+#[test]
+fn an_unsealed_or_stale_file_is_not_written() {
+    let out = tempfile::tempdir().unwrap();
+    let mut f = fixture().file.clone();
+    f.station.operator = "changed after sealing".into();
+    let e = write(out.path(), &f).unwrap_err();
+    assert!(e.to_string().contains("checksum"), "{e}");
+    f.checksum = None;
+    assert!(write(out.path(), &f).unwrap_err().to_string().contains("not sealed"));
+}
+
+#[test]
+fn serials_are_validated_before_they_become_paths() {
+    for ok in ["A16-000123", "imu_array.rev2", "X", &"9".repeat(64)] {
+        assert!(validate_serial(ok).is_ok(), "{ok}");
+    }
+    let bad = ["", "../etc", "..", ".hidden", "a/b", "a\\b", "tab\there", "nl\n", "a b", "ser\u{0}ial", &"9".repeat(65), "é"];
+    let msgs: Vec<String> = bad.iter().map(|s| validate_serial(s).unwrap_err().to_string()).collect();
+    insta::assert_snapshot!("bad_serials", msgs.join("\n"));
+    assert!(calfile::board_dir(Path::new("/out"), "../x").is_err());
+    // A device reporting such a serial cannot get a calibration written.
+    let f = &fixture();
+    let mut m = meta("2026-12-13T09:35:53Z");
+    m.board.serial = "../../boot".into();
+    assert!(CalibrationFile::assemble(m, &f.ds.geometry, &f.cals, &f.verification).is_err());
+}
