@@ -209,7 +209,10 @@ pub fn fuse_window(
     if used.is_empty() {
         return Err(FusionError::NoChips);
     }
-    let mut t_us: Vec<u64> = used.iter().flat_map(|(_, _, s)| s.t_us.iter().copied()).collect();
+    let mut t_us: Vec<u64> = used
+        .iter()
+        .flat_map(|(_, _, s)| s.t_us.iter().copied())
+        .collect();
     t_us.sort_unstable();
     t_us.dedup();
     let n = t_us.len();

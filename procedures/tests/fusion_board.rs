@@ -11,7 +11,9 @@ use procedures::timeline::Purpose;
 use synth::Synth;
 
 fn compensators(s: &Synth) -> Vec<Option<Compensator>> {
-    (0..16).map(|i| Some(Compensator::new(&s.truth_cal(i)).unwrap())).collect()
+    (0..16)
+        .map(|i| Some(Compensator::new(&s.truth_cal(i)).unwrap()))
+        .collect()
 }
 
 fn mean(v: &[Vector3<f64>]) -> Vector3<f64> {
@@ -20,7 +22,10 @@ fn mean(v: &[Vector3<f64>]) -> Vector3<f64> {
 
 fn sd(v: &[Vector3<f64>]) -> Vector3<f64> {
     let m = mean(v);
-    (v.iter().map(|x| (x - m).component_mul(&(x - m))).sum::<Vector3<f64>>() / v.len() as f64)
+    (v.iter()
+        .map(|x| (x - m).component_mul(&(x - m)))
+        .sum::<Vector3<f64>>()
+        / v.len() as f64)
         .map(f64::sqrt)
 }
 
@@ -37,8 +42,16 @@ fn fused_still_matches_truth_within_noise_over_sqrt_n() {
     let fsd = sd(&fused.accel_mps2);
     let gsd = sd(&fused.gyro_dps);
     for k in 0..3 {
-        assert!((fsd[k] / (sa / 4.0) - 1.0).abs() < 0.1, "accel sd {fsd} vs {}", sa / 4.0);
-        assert!((gsd[k] / (sg / 4.0) - 1.0).abs() < 0.1, "gyro sd {gsd} vs {}", sg / 4.0);
+        assert!(
+            (fsd[k] / (sa / 4.0) - 1.0).abs() < 0.1,
+            "accel sd {fsd} vs {}",
+            sa / 4.0
+        );
+        assert!(
+            (gsd[k] / (sg / 4.0) - 1.0).abs() < 0.1,
+            "gyro sd {gsd} vs {}",
+            sg / 4.0
+        );
     }
     // The mean equals the truth at the centre within 4 sigma of the mean.
     let n = fused.len() as f64;
@@ -84,12 +97,16 @@ fn size_effect_is_removed_during_rotation() {
         let j = single.t_us.binary_search(t).unwrap();
         worst_single = worst_single.max((single.accel_mps2[j].norm() - g).abs());
     }
-    assert!(worst_single > 0.05, "the corner chip feels the centripetal force: {worst_single}");
+    assert!(
+        worst_single > 0.05,
+        "the corner chip feels the centripetal force: {worst_single}"
+    );
     // Quantisation of the counts (2.4 mg) dominates what is left.
     assert!(worst_fused < 5e-3, "fused |f| - g = {worst_fused}");
     // The corner chip alone, moved to the centre by eq. 5, sees gravity only.
-    let only_corner: Vec<Option<Compensator>> =
-        (0..16).map(|i| if i == corner { comps[i] } else { None }).collect();
+    let only_corner: Vec<Option<Compensator>> = (0..16)
+        .map(|i| if i == corner { comps[i] } else { None })
+        .collect();
     let moved = fuse_window(&r.chips, &s.geometry, &only_corner).unwrap();
     let worst_moved = moved
         .t_us
@@ -98,9 +115,16 @@ fn size_effect_is_removed_during_rotation() {
         .filter(|(t, _)| **t >= c0 + 20_000 && **t <= c1)
         .map(|(_, f)| (f.norm() - g).abs())
         .fold(0.0, f64::max);
-    assert!(worst_moved < 1e-2, "corner chip at the centre: |f| - g = {worst_moved}");
+    assert!(
+        worst_moved < 1e-2,
+        "corner chip at the centre: |f| - g = {worst_moved}"
+    );
     let mid = fused.t_us.iter().position(|t| *t >= (c0 + c1) / 2).unwrap();
-    assert!((fused.gyro_dps[mid] - rate).norm() < 0.02, "{} vs {rate}", fused.gyro_dps[mid]);
+    assert!(
+        (fused.gyro_dps[mid] - rate).norm() < 0.02,
+        "{} vs {rate}",
+        fused.gyro_dps[mid]
+    );
 }
 
 #[test]
@@ -122,5 +146,8 @@ fn excluded_and_missing_chips() {
     assert_eq!(fused.chips_used[10], 14);
     assert_eq!(fused.chips_used[100], 13);
     let none: Vec<Option<Compensator>> = vec![None; 16];
-    assert_eq!(fuse_window(&w.chips, &s.geometry, &none), Err(FusionError::NoChips));
+    assert_eq!(
+        fuse_window(&w.chips, &s.geometry, &none),
+        Err(FusionError::NoChips)
+    );
 }

@@ -43,7 +43,10 @@ pub fn overlapping_adev(record: &str, y: &[f64], dt_s: f64) -> Result<AllanCurve
         return Err(err(format!("sample period {dt_s} s is not positive")));
     }
     if y.len() < 16 {
-        return Err(err(format!("{} samples is too short (need at least 16)", y.len())));
+        return Err(err(format!(
+            "{} samples is too short (need at least 16)",
+            y.len()
+        )));
     }
     if let Some(k) = y.iter().position(|v| !v.is_finite()) {
         return Err(err(format!("sample {k} is {}", y[k])));
@@ -89,9 +92,12 @@ pub struct NoiseCoefficients {
     pub random_walk_points: usize,
     /// Bias instability, record units: minimum of the curve / 0.664.
     pub bias_instability: f64,
-    /// Where the minimum is, s. At the longest tau the record was too short
-    /// to reach the flicker floor and the value is an upper bound.
+    /// Where the minimum is, s.
     pub bias_instability_tau_s: f64,
+    /// False when the minimum is the curve's last point: the record was too
+    /// short to reach the flicker floor and `bias_instability` is an upper
+    /// bound.
+    pub floor_reached: bool,
 }
 
 /// Read the random walk and bias instability off `curve`.
@@ -131,6 +137,7 @@ pub fn coefficients(curve: &AllanCurve) -> NoiseCoefficients {
         random_walk_points: pts.len(),
         bias_instability: min / FLICKER_FLOOR_FACTOR,
         bias_instability_tau_s: curve.tau_s[imin],
+        floor_reached: imin + 1 < n,
     }
 }
 
@@ -165,9 +172,18 @@ impl SensorNoise {
         self.coefficients.iter().map(|c| c.random_walk).sum::<f64>() / 3.0
     }
 
+    /// True if every axis reached its flicker floor.
+    pub fn floor_reached(&self) -> bool {
+        self.coefficients.iter().all(|c| c.floor_reached)
+    }
+
     /// Mean bias instability of the three axes.
     pub fn mean_bias_instability(&self) -> f64 {
-        self.coefficients.iter().map(|c| c.bias_instability).sum::<f64>() / 3.0
+        self.coefficients
+            .iter()
+            .map(|c| c.bias_instability)
+            .sum::<f64>()
+            / 3.0
     }
 }
 
@@ -225,7 +241,11 @@ pub fn board_allan(
         let s = c.series(s);
         chips.push(ChipNoise {
             index: Some(i),
-            accel: SensorNoise::of(&format!("{} chip {i} accel", window.name), &s.accel_mps2, dt_s)?,
+            accel: SensorNoise::of(
+                &format!("{} chip {i} accel", window.name),
+                &s.accel_mps2,
+                dt_s,
+            )?,
             gyro: SensorNoise::of(&format!("{} chip {i} gyro", window.name), &s.gyro_dps, dt_s)?,
         });
     }
@@ -238,10 +258,19 @@ pub fn board_allan(
     let fused = fusion_window_series(&window.chips, geometry, compensators, &window.name)?;
     let fused = ChipNoise {
         index: None,
-        accel: SensorNoise::of(&format!("{} array accel", window.name), &fused.accel_mps2, dt_s)?,
-        gyro: SensorNoise::of(&format!("{} array gyro", window.name), &fused.gyro_dps, dt_s)?,
+        accel: SensorNoise::of(
+            &format!("{} array accel", window.name),
+            &fused.accel_mps2,
+            dt_s,
+        )?,
+        gyro: SensorNoise::of(
+            &format!("{} array gyro", window.name),
+            &fused.gyro_dps,
+            dt_s,
+        )?,
     };
-    let mean = |f: &dyn Fn(&ChipNoise) -> f64| chips.iter().map(f).sum::<f64>() / chips.len() as f64;
+    let mean =
+        |f: &dyn Fn(&ChipNoise) -> f64| chips.iter().map(f).sum::<f64>() / chips.len() as f64;
     Ok(BoardAllan {
         record: window.name.clone(),
         record_s: (window.t1_us.saturating_sub(window.t0_us)) as f64 * 1e-6,

@@ -199,8 +199,22 @@ macro_rules! sensor_entry {
     };
 }
 
-sensor_entry!(AccelEntry, "m/s^2", bias_mps2, bias_sigma_mps2, residual_rms_mps2, raw_residual_rms_mps2);
-sensor_entry!(GyroEntry, "deg/s", bias_dps, bias_sigma_dps, residual_rms_dps, raw_residual_rms_dps);
+sensor_entry!(
+    AccelEntry,
+    "m/s^2",
+    bias_mps2,
+    bias_sigma_mps2,
+    residual_rms_mps2,
+    raw_residual_rms_mps2
+);
+sensor_entry!(
+    GyroEntry,
+    "deg/s",
+    bias_dps,
+    bias_sigma_dps,
+    residual_rms_dps,
+    raw_residual_rms_dps
+);
 
 fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
     [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]])
@@ -315,7 +329,11 @@ impl CalibrationFile {
         if cals.len() != geometry.len() {
             return Err(input(
                 "chip".into(),
-                format!("{} calibrations for a board of {} chips", cals.len(), geometry.len()),
+                format!(
+                    "{} calibrations for a board of {} chips",
+                    cals.len(),
+                    geometry.len()
+                ),
             ));
         }
         let mut chip = Vec::with_capacity(cals.len());
@@ -392,7 +410,10 @@ impl CalibrationFile {
 
     /// `sha256:<hex>` of [`CalibrationFile::canonical`].
     pub fn compute_checksum(&self) -> Result<String> {
-        Ok(format!("sha256:{}", sha256_hex(self.canonical()?.as_bytes())))
+        Ok(format!(
+            "sha256:{}",
+            sha256_hex(self.canonical()?.as_bytes())
+        ))
     }
 
     /// Set the checksum from the content.
@@ -428,46 +449,77 @@ impl CalibrationFile {
         if self.schema_version != SCHEMA_VERSION {
             return Err(field(
                 "schema_version".into(),
-                format!("unknown schema version {} (this station reads {SCHEMA_VERSION})", self.schema_version),
+                format!(
+                    "unknown schema version {} (this station reads {SCHEMA_VERSION})",
+                    self.schema_version
+                ),
             ));
         }
-        validate_serial(&self.board.serial).map_err(|e| field("board.serial".into(), e.to_string()))?;
+        validate_serial(&self.board.serial)
+            .map_err(|e| field("board.serial".into(), e.to_string()))?;
         parse_time(&self.station.time_utc).map_err(|r| field("station.time_utc".into(), r))?;
         let h = &self.capture.sha256;
-        if h.len() != 64 || !h.bytes().all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase()) {
-            return Err(field("capture.sha256".into(), format!("'{h}' is not a lower-case hex SHA-256")));
+        if h.len() != 64
+            || !h
+                .bytes()
+                .all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase())
+        {
+            return Err(field(
+                "capture.sha256".into(),
+                format!("'{h}' is not a lower-case hex SHA-256"),
+            ));
         }
         if self.chip.len() != self.board.chips {
             return Err(field(
                 "chip".into(),
-                format!("{} [[chip]] entries for a board of {} chips", self.chip.len(), self.board.chips),
+                format!(
+                    "{} [[chip]] entries for a board of {} chips",
+                    self.chip.len(),
+                    self.board.chips
+                ),
             ));
         }
         for (n, c) in self.chip.iter().enumerate() {
             let at = |f: &str| format!("chip[{n}].{f}");
             if c.index != n {
-                return Err(field(at("index"), format!("{} where {n} was expected (chips in index order)", c.index)));
+                return Err(field(
+                    at("index"),
+                    format!("{} where {n} was expected (chips in index order)", c.index),
+                ));
             }
             c.axis_map().map_err(|r| field(at("axes"), r))?;
             match (c.calibrated, &c.accel, &c.gyro, &c.failure) {
                 (true, Some(a), Some(g), None) => {
                     for (name, k) in [("accel.k", a.k_matrix()), ("gyro.k", g.k_matrix())] {
                         let det = k.determinant();
-                        if !(det.abs() > MIN_K_DET) {
-                            return Err(field(at(name), format!("K is singular (determinant {det:e})")));
+                        if det.is_nan() || det.abs() <= MIN_K_DET {
+                            return Err(field(
+                                at(name),
+                                format!("K is singular (determinant {det:e})"),
+                            ));
                         }
                     }
                 }
-                (true, None, _, _) => return Err(field(at("accel"), "missing for a calibrated chip".into())),
-                (true, _, None, _) => return Err(field(at("gyro"), "missing for a calibrated chip".into())),
+                (true, None, _, _) => {
+                    return Err(field(at("accel"), "missing for a calibrated chip".into()));
+                }
+                (true, _, None, _) => {
+                    return Err(field(at("gyro"), "missing for a calibrated chip".into()));
+                }
                 (true, _, _, Some(_)) => {
                     return Err(field(at("failure"), "present on a calibrated chip".into()));
                 }
                 (false, _, _, None) => {
-                    return Err(field(at("failure"), "missing: an uncalibrated chip must say why".into()));
+                    return Err(field(
+                        at("failure"),
+                        "missing: an uncalibrated chip must say why".into(),
+                    ));
                 }
                 (false, Some(_), _, _) | (false, _, Some(_), _) => {
-                    return Err(field(at("calibrated"), "false, but the chip has accel/gyro values".into()));
+                    return Err(field(
+                        at("calibrated"),
+                        "false, but the chip has accel/gyro values".into(),
+                    ));
                 }
                 (false, None, None, Some(_)) => {}
             }
@@ -500,12 +552,18 @@ pub fn validate_serial(serial: &str) -> Result<()> {
         return bad("it is empty".into());
     }
     if serial.len() > MAX_SERIAL_LEN {
-        return bad(format!("it is {} bytes long (at most {MAX_SERIAL_LEN})", serial.len()));
+        return bad(format!(
+            "it is {} bytes long (at most {MAX_SERIAL_LEN})",
+            serial.len()
+        ));
     }
     if serial.starts_with('.') {
         return bad("it starts with '.' (would be hidden or a parent directory)".into());
     }
-    if let Some(c) = serial.chars().find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))) {
+    if let Some(c) = serial
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
         let what = match c {
             '/' | '\\' => "a path separator".to_string(),
             c if c.is_control() => format!("the control character {:?}", c),
@@ -550,7 +608,8 @@ fn write_temp(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
         .truncate(true)
         .open(&tmp)
         .map_err(io_err(&tmp, "create"))?;
-    f.write_all(text.as_bytes()).map_err(io_err(&tmp, "write"))?;
+    f.write_all(text.as_bytes())
+        .map_err(io_err(&tmp, "write"))?;
     f.sync_all().map_err(io_err(&tmp, "fsync"))?;
     Ok(tmp)
 }
@@ -580,7 +639,9 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
         return Err(ReportError::Input {
             what: "calibration file",
             field: "checksum".into(),
-            reason: format!("{sum} does not match the content ({computed}); seal it again after changes"),
+            reason: format!(
+                "{sum} does not match the content ({computed}); seal it again after changes"
+            ),
         });
     }
     fs::create_dir_all(&dir).map_err(io_err(&dir, "create directory"))?;
@@ -589,7 +650,11 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
     let tmp = write_temp(&dir, &format!("{stem}.toml"), &text)?;
     let mut placed = None;
     for n in 1..=999 {
-        let name = if n == 1 { format!("{stem}.toml") } else { format!("{stem}-{n}.toml") };
+        let name = if n == 1 {
+            format!("{stem}.toml")
+        } else {
+            format!("{stem}-{n}.toml")
+        };
         let target = dir.join(name);
         // A hard link fails with AlreadyExists instead of replacing the target.
         match fs::hard_link(&tmp, &target) {
@@ -608,7 +673,10 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
     let path = placed.ok_or_else(|| ReportError::Io {
         path: dir.join(format!("{stem}.toml")),
         action: "create",
-        source: std::io::Error::new(std::io::ErrorKind::AlreadyExists, "999 calibrations in the same second"),
+        source: std::io::Error::new(
+            std::io::ErrorKind::AlreadyExists,
+            "999 calibrations in the same second",
+        ),
     })?;
     let latest = dir.join(LATEST);
     let tmp = write_temp(&dir, LATEST, &text)?;
@@ -626,7 +694,11 @@ fn non_finite(prefix: &str, v: &toml::Value) -> Option<(String, f64)> {
             .enumerate()
             .find_map(|(i, x)| non_finite(&format!("{prefix}[{i}]"), x)),
         toml::Value::Table(t) => t.iter().find_map(|(k, x)| {
-            let p = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+            let p = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
             non_finite(&p, x)
         }),
         _ => None,
@@ -635,7 +707,10 @@ fn non_finite(prefix: &str, v: &toml::Value) -> Option<(String, f64)> {
 
 fn line_of(text: &str, span: Option<std::ops::Range<usize>>) -> String {
     match span {
-        Some(s) => format!("line {}: ", text[..s.start.min(text.len())].matches('\n').count() + 1),
+        Some(s) => format!(
+            "line {}: ",
+            text[..s.start.min(text.len())].matches('\n').count() + 1
+        ),
         None => String::new(),
     }
 }
@@ -689,7 +764,10 @@ pub fn parse(text: &str, path: &Path) -> Result<CalibrationFile> {
 pub fn load(path: &Path) -> Result<CalibrationFile> {
     let text = fs::read_to_string(path).map_err(io_err(path, "read"))?;
     let file = parse(&text, path)?;
-    let dir = path.parent().and_then(|p| p.file_name()).and_then(|n| n.to_str());
+    let dir = path
+        .parent()
+        .and_then(|p| p.file_name())
+        .and_then(|n| n.to_str());
     if dir != Some(file.board.serial.as_str()) {
         return Err(ReportError::Field {
             path: path.to_path_buf(),

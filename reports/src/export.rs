@@ -65,7 +65,11 @@ pub struct Compensation {
 
 /// The compensation of `sensor` of chip `index`; `None` if the chip is not
 /// calibrated.
-pub fn compensation(cal: &CalibrationFile, index: usize, sensor: Sensor) -> Result<Option<Compensation>> {
+pub fn compensation(
+    cal: &CalibrationFile,
+    index: usize,
+    sensor: Sensor,
+) -> Result<Option<Compensation>> {
     let chip = cal.chip(index).ok_or_else(|| ReportError::Input {
         what: "export",
         field: format!("chip[{index}]"),
@@ -78,7 +82,14 @@ pub fn compensation(cal: &CalibrationFile, index: usize, sensor: Sensor) -> Resu
     };
     let bad = |reason: String| ReportError::Input {
         what: "export",
-        field: format!("chip[{index}].{}.k", if sensor == Sensor::Accel { "accel" } else { "gyro" }),
+        field: format!(
+            "chip[{index}].{}.k",
+            if sensor == Sensor::Accel {
+                "accel"
+            } else {
+                "gyro"
+            }
+        ),
         reason,
     };
     let k_inv = k.try_inverse().ok_or_else(|| bad("K is singular".into()))?;
@@ -126,7 +137,11 @@ pub fn crc32(bytes: &[u8]) -> u32 {
     for &b in bytes {
         crc ^= b as u32;
         for _ in 0..8 {
-            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
         }
     }
     !crc
@@ -140,7 +155,10 @@ pub fn flat_binary(cal: &CalibrationFile) -> Result<Vec<u8>> {
         return Err(ReportError::Input {
             what: "export",
             field: "board.serial".into(),
-            reason: format!("'{}' is longer than the 32 bytes of the binary layout", cal.board.serial),
+            reason: format!(
+                "'{}' is longer than the 32 bytes of the binary layout",
+                cal.board.serial
+            ),
         });
     }
     let time = chrono::DateTime::parse_from_rfc3339(&cal.station.time_utc)
@@ -227,17 +245,22 @@ pub fn c_header(cal: &CalibrationFile) -> Result<String> {
         cal.station.time_utc,
         cal.checksum.as_deref().unwrap_or("none"),
     ));
-    h.push_str(&format!("#ifndef {guard}\n#define {guard}\n\n#include <stdint.h>\n\n"));
+    h.push_str(&format!(
+        "#ifndef {guard}\n#define {guard}\n\n#include <stdint.h>\n\n"
+    ));
     h.push_str(&format!("#define IMUCAL_CHIPS {n}\n"));
     h.push_str(&format!("#define IMUCAL_BLOB_LEN {}\n", blob.len()));
     h.push_str(&format!("#define IMUCAL_BLOB_CRC32 0x{crc:08X}u\n\n"));
-    h.push_str(&format!("static const uint8_t imucal_chip_flags[IMUCAL_CHIPS] = {{"));
-    for (i, chip) in cal.chip.iter().enumerate() {
-        h.push_str(&format!("{}0x{:02X}", if i == 0 { "" } else { ", " }, blob[BLOB_HEADER_LEN + BLOB_CHIP_LEN * i + 1]));
-        let _ = chip;
-    }
+    h.push_str("static const uint8_t imucal_chip_flags[IMUCAL_CHIPS] = {");
+    let flags: Vec<String> = (0..n)
+        .map(|i| format!("0x{:02X}", blob[BLOB_HEADER_LEN + BLOB_CHIP_LEN * i + 1]))
+        .collect();
+    h.push_str(&flags.join(", "));
     h.push_str("};\n\n");
-    for (sensor, name, unit) in [(Sensor::Accel, "accel", "m/s^2"), (Sensor::Gyro, "gyro", "deg/s")] {
+    for (sensor, name, unit) in [
+        (Sensor::Accel, "accel", "m/s^2"),
+        (Sensor::Gyro, "gyro", "deg/s"),
+    ] {
         let comps: Vec<Option<Compensation>> = cal
             .chip
             .iter()

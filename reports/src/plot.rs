@@ -55,7 +55,11 @@ fn bounds(values: impl Iterator<Item = f64>, log: bool) -> Option<(f64, f64)> {
     if log {
         Some((lo / 1.5, hi * 1.5))
     } else {
-        let pad = if hi > lo { (hi - lo) * 0.08 } else { lo.abs().max(1.0) * 0.1 };
+        let pad = if hi > lo {
+            (hi - lo) * 0.08
+        } else {
+            lo.abs().max(1.0) * 0.1
+        };
         Some((lo - pad, hi + pad))
     }
 }
@@ -67,8 +71,10 @@ pub(crate) fn render(spec: &PlotSpec) -> Result<String> {
         message: m,
     };
     let pts = || spec.series.iter().flat_map(|s| s.points.iter());
-    let x = bounds(pts().map(|p| p.0), spec.log_x).ok_or_else(|| err("no finite x values".into()))?;
-    let y = bounds(pts().map(|p| p.1), spec.log_y).ok_or_else(|| err("no finite y values".into()))?;
+    let x =
+        bounds(pts().map(|p| p.0), spec.log_x).ok_or_else(|| err("no finite x values".into()))?;
+    let y =
+        bounds(pts().map(|p| p.1), spec.log_y).ok_or_else(|| err("no finite y values".into()))?;
     let r = match (spec.log_x, spec.log_y) {
         (false, false) => draw(spec, x.0..x.1, y.0..y.1),
         (true, true) => draw(spec, (x.0..x.1).log_scale(), (y.0..y.1).log_scale()),
@@ -110,7 +116,12 @@ where
                 .points
                 .iter()
                 .copied()
-                .filter(|p| p.0.is_finite() && p.1.is_finite() && (!spec.log_x || p.0 > 0.0) && (!spec.log_y || p.1 > 0.0))
+                .filter(|p| {
+                    p.0.is_finite()
+                        && p.1.is_finite()
+                        && (!spec.log_x || p.0 > 0.0)
+                        && (!spec.log_y || p.1 > 0.0)
+                })
                 .collect();
             let color = s.color;
             let anno = match s.mark {
@@ -118,9 +129,12 @@ where
                     .draw_series(LineSeries::new(pts, color.stroke_width(width)))
                     .map_err(|e| e.to_string())?,
                 Mark::Points => chart
-                    .draw_series(PointSeries::of_element(pts, 3, color.filled(), &|c, sz, st| {
-                        EmptyElement::at(c) + Circle::new((0, 0), sz, st)
-                    }))
+                    .draw_series(PointSeries::of_element(
+                        pts,
+                        3,
+                        color.filled(),
+                        &|c, sz, st| EmptyElement::at(c) + Circle::new((0, 0), sz, st),
+                    ))
                     .map_err(|e| e.to_string())?,
             };
             if let Some(name) = &s.name {

@@ -16,7 +16,7 @@
 //! single chips against the fused array.
 
 use crate::allan::BoardAllan;
-use crate::calfile::{ChipEntry, CalibrationFile};
+use crate::calfile::{CalibrationFile, ChipEntry};
 use crate::plot::{self, GREY, Mark, PALETTE, PlotSpec, Series};
 use crate::verify::BoardVerification;
 use crate::{MG_MPS2, ReportError, Result, io_err};
@@ -108,10 +108,20 @@ impl Table {
     }
     fn markdown(&self) -> String {
         let cell = |s: &str| s.replace('|', "\\|");
-        let mut out = format!("| {} |\n", self.header.iter().map(|h| cell(h)).collect::<Vec<_>>().join(" | "));
+        let mut out = format!(
+            "| {} |\n",
+            self.header
+                .iter()
+                .map(|h| cell(h))
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
         out += &format!("|{}\n", "---|".repeat(self.header.len()));
         for r in &self.rows {
-            out += &format!("| {} |\n", r.iter().map(|h| cell(h)).collect::<Vec<_>>().join(" | "));
+            out += &format!(
+                "| {} |\n",
+                r.iter().map(|h| cell(h)).collect::<Vec<_>>().join(" | ")
+            );
         }
         out
     }
@@ -167,15 +177,30 @@ fn summary(r: &RunReport) -> Vec<Block> {
     let k = &r.counters;
     let mut t = Table::new(&["Item", "Value"]);
     t.row(vec!["Verdict".into(), verdict_word(c.verdict.pass).into()]);
-    t.row(vec!["Board".into(), format!("{} serial {} firmware {}", c.board.model, c.board.serial, c.board.firmware)]);
-    t.row(vec!["Chips".into(), format!("{} x {}", c.board.chips, c.board.part)]);
+    t.row(vec![
+        "Board".into(),
+        format!(
+            "{} serial {} firmware {}",
+            c.board.model, c.board.serial, c.board.firmware
+        ),
+    ]);
+    t.row(vec![
+        "Chips".into(),
+        format!("{} x {}", c.board.chips, c.board.part),
+    ]);
     t.row(vec![
         "Station".into(),
-        format!("{} (software {}), operator {}", c.station.id, c.station.software_version, c.station.operator),
+        format!(
+            "{} (software {}), operator {}",
+            c.station.id, c.station.software_version, c.station.operator
+        ),
     ]);
     t.row(vec!["Started (UTC)".into(), r.started_utc.clone()]);
     t.row(vec!["Finished (UTC)".into(), r.finished_utc.clone()]);
-    t.row(vec!["Duration".into(), duration_text(&r.started_utc, &r.finished_utc)]);
+    t.row(vec![
+        "Duration".into(),
+        duration_text(&r.started_utc, &r.finished_utc),
+    ]);
     let lost_pct = if k.sample_frames + k.lost_frames > 0 {
         100.0 * k.lost_frames as f64 / (k.sample_frames + k.lost_frames) as f64
     } else {
@@ -195,13 +220,29 @@ fn summary(r: &RunReport) -> Vec<Block> {
             c.site.latitude_deg,
             c.site.height_m,
             c.site.gravity_mps2,
-            if c.site.gravity_configured { "configured" } else { "WGS-84 normal gravity" }
+            if c.site.gravity_configured {
+                "configured"
+            } else {
+                "WGS-84 normal gravity"
+            }
         ),
     ]);
-    t.row(vec!["Calibration file".into(), r.calibration_path.clone().unwrap_or_else(|| "not written".into())]);
-    t.row(vec!["Capture".into(), format!("{} (SHA-256 {})", c.capture.file, c.capture.sha256)]);
+    t.row(vec![
+        "Calibration file".into(),
+        r.calibration_path
+            .clone()
+            .unwrap_or_else(|| "not written".into()),
+    ]);
+    t.row(vec![
+        "Capture".into(),
+        format!("{} (SHA-256 {})", c.capture.file, c.capture.sha256),
+    ]);
     let calibrated = c.chip.iter().filter(|x| x.calibrated).count();
-    let passed = c.chip.iter().filter(|x| x.calibrated && x.verification.pass).count();
+    let passed = c
+        .chip
+        .iter()
+        .filter(|x| x.calibrated && x.verification.pass)
+        .count();
     t.row(vec![
         "Chips calibrated / passed".into(),
         format!("{calibrated} / {passed} of {}", c.chip.len()),
@@ -283,7 +324,11 @@ fn gyro_section(r: &RunReport) -> Vec<Block> {
                 v3(&g.scale_ppm, 0),
                 v3(&g.misalignment_mrad, 2),
                 v3(&g.bias_dps, 4),
-                format!("{:.4} -> {:.5}", max3(&g.raw_residual_rms_dps), max3(&g.residual_rms_dps)),
+                format!(
+                    "{:.4} -> {:.5}",
+                    max3(&g.raw_residual_rms_dps),
+                    max3(&g.residual_rms_dps)
+                ),
                 format!("{:.3}", c.verification.worst.gyro_angle_mrad),
                 format!("{:.0}", c.verification.worst.gyro_rate_ppm),
                 format!("{:.1}", c.verification.worst.gyro_bias_dps * 3600.0),
@@ -312,13 +357,24 @@ fn verification_section(v: &BoardVerification) -> Vec<Block> {
         l.accel_magnitude_mg, l.accel_direction_mrad, l.gyro_angle_mrad, l.gyro_rate_ppm, l.gyro_bias_dps, l.array_noise_ratio_16
     )));
     let Some(a) = &v.array else {
-        b.push(Block::Para("No chip could be fused: no array verification.".into()));
+        b.push(Block::Para(
+            "No chip could be fused: no array verification.".into(),
+        ));
         return b;
     };
     // Mean of the single chips per pose, for comparison with the array.
     let single = |pose: usize, f: &dyn Fn(&crate::verify::PoseCheck) -> f64| {
-        let vals: Vec<f64> = v.chips.iter().filter_map(|c| c.poses.get(pose)).map(f).collect();
-        if vals.is_empty() { f64::NAN } else { vals.iter().sum::<f64>() / vals.len() as f64 }
+        let vals: Vec<f64> = v
+            .chips
+            .iter()
+            .filter_map(|c| c.poses.get(pose))
+            .map(f)
+            .collect();
+        if vals.is_empty() {
+            f64::NAN
+        } else {
+            vals.iter().sum::<f64>() / vals.len() as f64
+        }
     };
     let mut t = Table::new(&[
         "Pose",
@@ -342,8 +398,17 @@ fn verification_section(v: &BoardVerification) -> Vec<Block> {
     }
     b.push(Block::Table(t));
     let single_rot = |k: usize, f: &dyn Fn(&crate::verify::RotationCheck) -> f64| {
-        let vals: Vec<f64> = v.chips.iter().filter_map(|c| c.rotations.get(k)).map(f).collect();
-        if vals.is_empty() { f64::NAN } else { vals.iter().sum::<f64>() / vals.len() as f64 }
+        let vals: Vec<f64> = v
+            .chips
+            .iter()
+            .filter_map(|c| c.rotations.get(k))
+            .map(f)
+            .collect();
+        if vals.is_empty() {
+            f64::NAN
+        } else {
+            vals.iter().sum::<f64>() / vals.len() as f64
+        }
     };
     let mut t = Table::new(&[
         "Rotation",
@@ -362,14 +427,24 @@ fn verification_section(v: &BoardVerification) -> Vec<Block> {
             format!("{:.3}", r.angle_error_mrad),
             format!("{:.3}", single_rot(k, &|q| q.angle_error_mrad)),
             r.rate_error_ppm.map_or("n/a".into(), |e| format!("{e:.0}")),
-            format!("{:.0}", single_rot(k, &|q| q.rate_error_ppm.map_or(f64::NAN, f64::abs))),
+            format!(
+                "{:.0}",
+                single_rot(k, &|q| q.rate_error_ppm.map_or(f64::NAN, f64::abs))
+            ),
         ]);
     }
     b.push(Block::Table(t));
     b.push(Block::Heading("Array noise".into()));
     match &v.noise {
         Some(n) => {
-            let mut t = Table::new(&["Sensor", "Mean single chip", "Fused array", "Ratio", "Required", "Ideal"]);
+            let mut t = Table::new(&[
+                "Sensor",
+                "Mean single chip",
+                "Fused array",
+                "Ratio",
+                "Required",
+                "Ideal",
+            ]);
             t.row(vec![
                 "Accelerometer (mg per sample)".into(),
                 format!("{:.4}", n.single_accel_mps2 / MG_MPS2),
@@ -392,7 +467,9 @@ fn verification_section(v: &BoardVerification) -> Vec<Block> {
             )));
             b.push(Block::Table(t));
         }
-        None => b.push(Block::Para("Not checked (fewer than two calibrated chips or no still pose).".into())),
+        None => b.push(Block::Para(
+            "Not checked (fewer than two calibrated chips or no still pose).".into(),
+        )),
     }
     b
 }
@@ -401,16 +478,41 @@ fn allan_section(a: &BoardAllan) -> Vec<Block> {
     let mean = |f: &dyn Fn(&crate::allan::ChipNoise) -> f64| {
         a.chips.iter().map(f).sum::<f64>() / a.chips.len().max(1) as f64
     };
-    let mut t = Table::new(&["Coefficient", "Mean single chip", "Fused array", "Improvement"]);
+    let mut t = Table::new(&[
+        "Coefficient",
+        "Mean single chip",
+        "Fused array",
+        "Improvement",
+    ]);
     let arw = |c: &crate::allan::ChipNoise| c.gyro.mean_random_walk() * 60.0;
     let vrw = |c: &crate::allan::ChipNoise| c.accel.mean_random_walk() * 60.0;
     let gbi = |c: &crate::allan::ChipNoise| c.gyro.mean_bias_instability() * 3600.0;
     let abi = |c: &crate::allan::ChipNoise| c.accel.mean_bias_instability() / MG_MPS2;
-    t.row(vec!["ARW (deg/sqrt(h))".into(), format!("{:.4}", mean(&arw)), format!("{:.4}", arw(&a.fused)), format!("{:.2}", a.gyro_improvement)]);
-    t.row(vec!["VRW (m/s/sqrt(h))".into(), format!("{:.5}", mean(&vrw)), format!("{:.5}", vrw(&a.fused)), format!("{:.2}", a.accel_improvement)]);
-    t.row(vec!["Gyro bias instability (deg/h)".into(), format!("{:.2}", mean(&gbi)), format!("{:.2}", gbi(&a.fused)), format!("{:.2}", a.gyro_bi_improvement)]);
-    t.row(vec!["Accelerometer bias instability (mg)".into(), format!("{:.4}", mean(&abi)), format!("{:.4}", abi(&a.fused)), format!("{:.2}", a.accel_bi_improvement)]);
-    vec![
+    t.row(vec![
+        "ARW (deg/sqrt(h))".into(),
+        format!("{:.4}", mean(&arw)),
+        format!("{:.4}", arw(&a.fused)),
+        format!("{:.2}", a.gyro_improvement),
+    ]);
+    t.row(vec![
+        "VRW (m/s/sqrt(h))".into(),
+        format!("{:.5}", mean(&vrw)),
+        format!("{:.5}", vrw(&a.fused)),
+        format!("{:.2}", a.accel_improvement),
+    ]);
+    t.row(vec![
+        "Gyro bias instability (deg/h)".into(),
+        format!("{:.2}", mean(&gbi)),
+        format!("{:.2}", gbi(&a.fused)),
+        format!("{:.2}", a.gyro_bi_improvement),
+    ]);
+    t.row(vec![
+        "Accelerometer bias instability (mg)".into(),
+        format!("{:.4}", mean(&abi)),
+        format!("{:.4}", abi(&a.fused)),
+        format!("{:.2}", a.accel_bi_improvement),
+    ]);
+    let mut blocks = vec![
         Block::Heading("Allan deviation".into()),
         Block::Para(format!(
             "Static record '{}', {:.0} s, {} chips. Coefficients averaged over x, y, z; the published reference reaches about 3.7x for 16 chips (ideal 4).",
@@ -419,7 +521,18 @@ fn allan_section(a: &BoardAllan) -> Vec<Block> {
             a.chips.len()
         )),
         Block::Table(t),
-    ]
+    ];
+    let short = a
+        .chips
+        .iter()
+        .chain(std::iter::once(&a.fused))
+        .any(|c| !c.gyro.floor_reached() || !c.accel.floor_reached());
+    if short {
+        blocks.push(Block::Para(
+            "Bias instability is an upper bound: on some curves the minimum is the longest tau, the record is too short to reach the flicker floor.".into(),
+        ));
+    }
+    blocks
 }
 
 fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
@@ -432,7 +545,9 @@ fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
     b.extend(accel_section(r));
     b.extend(gyro_section(r));
     if with_plots && r.calibration.chip.iter().any(|c| c.calibrated) {
-        b.push(Block::Heading("Residuals before and after calibration".into()));
+        b.push(Block::Heading(
+            "Residuals before and after calibration".into(),
+        ));
         b.push(Block::Plot(plot::render(&residual_plot(r, true))?));
         b.push(Block::Plot(plot::render(&residual_plot(r, false))?));
     }
@@ -470,7 +585,11 @@ fn spread_plot(r: &RunReport, accel: bool) -> PlotSpec {
             .chip
             .iter()
             .filter_map(|c| {
-                let s = if accel { c.accel.map(|a| a.scale_ppm) } else { c.gyro.map(|g| g.scale_ppm) };
+                let s = if accel {
+                    c.accel.map(|a| a.scale_ppm)
+                } else {
+                    c.gyro.map(|g| g.scale_ppm)
+                };
                 s.map(|s| (c.index as f64, s[k]))
             })
             .collect();
@@ -482,7 +601,10 @@ fn spread_plot(r: &RunReport, accel: bool) -> PlotSpec {
         });
     }
     PlotSpec {
-        title: format!("{} scale factor error per chip", if accel { "Accelerometer" } else { "Gyro" }),
+        title: format!(
+            "{} scale factor error per chip",
+            if accel { "Accelerometer" } else { "Gyro" }
+        ),
         x_label: "chip".into(),
         y_label: "scale error (ppm)".into(),
         log_x: false,
@@ -495,9 +617,15 @@ fn residual_plot(r: &RunReport, accel: bool) -> PlotSpec {
     let (mut before, mut after) = (Vec::new(), Vec::new());
     for c in &r.calibration.chip {
         let v = if accel {
-            c.accel.map(|a| (max3(&a.raw_residual_rms_mps2) / MG_MPS2, max3(&a.residual_rms_mps2) / MG_MPS2))
+            c.accel.map(|a| {
+                (
+                    max3(&a.raw_residual_rms_mps2) / MG_MPS2,
+                    max3(&a.residual_rms_mps2) / MG_MPS2,
+                )
+            })
         } else {
-            c.gyro.map(|g| (max3(&g.raw_residual_rms_dps), max3(&g.residual_rms_dps)))
+            c.gyro
+                .map(|g| (max3(&g.raw_residual_rms_dps), max3(&g.residual_rms_dps)))
         };
         if let Some((b, a)) = v {
             before.push((c.index as f64, b));
@@ -505,14 +633,32 @@ fn residual_plot(r: &RunReport, accel: bool) -> PlotSpec {
         }
     }
     PlotSpec {
-        title: format!("{} residual RMS (worst axis)", if accel { "Accelerometer" } else { "Gyro" }),
+        title: format!(
+            "{} residual RMS (worst axis)",
+            if accel { "Accelerometer" } else { "Gyro" }
+        ),
         x_label: "chip".into(),
-        y_label: if accel { "residual RMS (mg)" } else { "residual RMS (deg/s)" }.into(),
+        y_label: if accel {
+            "residual RMS (mg)"
+        } else {
+            "residual RMS (deg/s)"
+        }
+        .into(),
         log_x: false,
         log_y: true,
         series: vec![
-            Series { name: Some("before calibration".into()), points: before, color: PALETTE[1], mark: Mark::Points },
-            Series { name: Some("after calibration".into()), points: after, color: PALETTE[0], mark: Mark::Points },
+            Series {
+                name: Some("before calibration".into()),
+                points: before,
+                color: PALETTE[1],
+                mark: Mark::Points,
+            },
+            Series {
+                name: Some("after calibration".into()),
+                points: after,
+                color: PALETTE[0],
+                mark: Mark::Points,
+            },
         ],
     }
 }
@@ -522,17 +668,42 @@ fn pose_plot(v: &BoardVerification) -> PlotSpec {
     let chips: Vec<(f64, f64)> = v
         .chips
         .iter()
-        .flat_map(|c| c.poses.iter().enumerate().map(|(i, p)| ((i + 1) as f64, p.accel_magnitude_error_mg)))
+        .flat_map(|c| {
+            c.poses
+                .iter()
+                .enumerate()
+                .map(|(i, p)| ((i + 1) as f64, p.accel_magnitude_error_mg))
+        })
         .collect();
-    series.push(Series { name: Some("single chips".into()), points: chips, color: GREY, mark: Mark::Points });
+    series.push(Series {
+        name: Some("single chips".into()),
+        points: chips,
+        color: GREY,
+        mark: Mark::Points,
+    });
     if let Some(a) = &v.array {
-        let pts = a.poses.iter().enumerate().map(|(i, p)| ((i + 1) as f64, p.accel_magnitude_error_mg)).collect();
-        series.push(Series { name: Some("fused array".into()), points: pts, color: PALETTE[1], mark: Mark::Line { width: 2 } });
+        let pts = a
+            .poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ((i + 1) as f64, p.accel_magnitude_error_mg))
+            .collect();
+        series.push(Series {
+            name: Some("fused array".into()),
+            points: pts,
+            color: PALETTE[1],
+            mark: Mark::Line { width: 2 },
+        });
     }
     let lim = v.limits.accel_magnitude_mg;
     let n = v.chips.iter().map(|c| c.poses.len()).max().unwrap_or(1) as f64;
     for l in [lim, -lim] {
-        series.push(Series { name: None, points: vec![(1.0, l), (n.max(2.0), l)], color: PALETTE[4], mark: Mark::Line { width: 1 } });
+        series.push(Series {
+            name: None,
+            points: vec![(1.0, l), (n.max(2.0), l)],
+            color: PALETTE[4],
+            mark: Mark::Line { width: 1 },
+        });
     }
     PlotSpec {
         title: "Accelerometer magnitude error per verification pose".into(),
@@ -549,17 +720,40 @@ fn rotation_plot(v: &BoardVerification) -> PlotSpec {
     let chips: Vec<(f64, f64)> = v
         .chips
         .iter()
-        .flat_map(|c| c.rotations.iter().enumerate().map(|(i, r)| ((i + 1) as f64, r.angle_error_mrad)))
+        .flat_map(|c| {
+            c.rotations
+                .iter()
+                .enumerate()
+                .map(|(i, r)| ((i + 1) as f64, r.angle_error_mrad))
+        })
         .collect();
-    series.push(Series { name: Some("single chips".into()), points: chips, color: GREY, mark: Mark::Points });
+    series.push(Series {
+        name: Some("single chips".into()),
+        points: chips,
+        color: GREY,
+        mark: Mark::Points,
+    });
     if let Some(a) = &v.array {
-        let pts = a.rotations.iter().enumerate().map(|(i, r)| ((i + 1) as f64, r.angle_error_mrad)).collect();
-        series.push(Series { name: Some("fused array".into()), points: pts, color: PALETTE[1], mark: Mark::Line { width: 2 } });
+        let pts = a
+            .rotations
+            .iter()
+            .enumerate()
+            .map(|(i, r)| ((i + 1) as f64, r.angle_error_mrad))
+            .collect();
+        series.push(Series {
+            name: Some("fused array".into()),
+            points: pts,
+            color: PALETTE[1],
+            mark: Mark::Line { width: 2 },
+        });
     }
     let n = v.chips.iter().map(|c| c.rotations.len()).max().unwrap_or(1) as f64;
     series.push(Series {
         name: Some("limit".into()),
-        points: vec![(1.0, v.limits.gyro_angle_mrad), (n.max(2.0), v.limits.gyro_angle_mrad)],
+        points: vec![
+            (1.0, v.limits.gyro_angle_mrad),
+            (n.max(2.0), v.limits.gyro_angle_mrad),
+        ],
         color: PALETTE[4],
         mark: Mark::Line { width: 1 },
     });
@@ -577,7 +771,12 @@ fn allan_plot(a: &BoardAllan, gyro: bool) -> PlotSpec {
     let curve = |c: &crate::allan::ChipNoise, k: usize| {
         let s = if gyro { &c.gyro } else { &c.accel };
         let scale = if gyro { 3600.0 } else { 1.0 / MG_MPS2 };
-        s.curves[k].tau_s.iter().zip(&s.curves[k].adev).map(|(t, d)| (*t, d * scale)).collect::<Vec<_>>()
+        s.curves[k]
+            .tau_s
+            .iter()
+            .zip(&s.curves[k].adev)
+            .map(|(t, d)| (*t, d * scale))
+            .collect::<Vec<_>>()
     };
     let mut series = Vec::new();
     for (n, c) in a.chips.iter().enumerate() {
@@ -599,9 +798,17 @@ fn allan_plot(a: &BoardAllan, gyro: bool) -> PlotSpec {
         });
     }
     PlotSpec {
-        title: format!("{} Allan deviation: single chips vs fused array", if gyro { "Gyro" } else { "Accelerometer" }),
+        title: format!(
+            "{} Allan deviation: single chips vs fused array",
+            if gyro { "Gyro" } else { "Accelerometer" }
+        ),
         x_label: "tau (s)".into(),
-        y_label: if gyro { "Allan deviation (deg/h)" } else { "Allan deviation (mg)" }.into(),
+        y_label: if gyro {
+            "Allan deviation (deg/h)"
+        } else {
+            "Allan deviation (mg)"
+        }
+        .into(),
         log_x: true,
         log_y: true,
         series,
@@ -610,7 +817,10 @@ fn allan_plot(a: &BoardAllan, gyro: bool) -> PlotSpec {
 
 /// The Markdown report (deterministic: everything comes from `r`).
 pub fn render_markdown(r: &RunReport) -> Result<String> {
-    let mut out = format!("# Calibration report: board {}\n\n", r.calibration.board.serial);
+    let mut out = format!(
+        "# Calibration report: board {}\n\n",
+        r.calibration.board.serial
+    );
     for b in blocks(r, false)? {
         match b {
             Block::Heading(h) => {
@@ -679,7 +889,10 @@ pub fn render_html(r: &RunReport) -> Result<String> {
 
 fn write_atomic(path: &Path, text: &str) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("report");
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("report");
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     fs::write(&tmp, text).map_err(io_err(&tmp, "write"))?;
     fs::rename(&tmp, path).map_err(io_err(path, "replace"))

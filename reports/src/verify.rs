@@ -103,7 +103,9 @@ impl VerifyLimits {
         ];
         for (name, v) in fields {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("verify.limits.{name} = {v} must be a positive number"));
+                return Err(format!(
+                    "verify.limits.{name} = {v} must be a positive number"
+                ));
             }
         }
         Ok(())
@@ -242,7 +244,13 @@ fn arr(v: Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
 
-fn pose_check(name: &str, accel: &[Vector3<f64>], gyro: &[Vector3<f64>], f_true: &Vector3<f64>, w_true_dps: &Vector3<f64>) -> PoseCheck {
+fn pose_check(
+    name: &str,
+    accel: &[Vector3<f64>],
+    gyro: &[Vector3<f64>],
+    f_true: &Vector3<f64>,
+    w_true_dps: &Vector3<f64>,
+) -> PoseCheck {
     let f = mean(accel);
     let w = mean(gyro);
     PoseCheck {
@@ -310,7 +318,12 @@ fn worst_of(poses: &[PoseCheck], rotations: &[RotationCheck]) -> Worst {
 
 /// Check a chip's (or the array's) metrics against the limits; one failure
 /// line per limit, at its worst pose or rotation.
-fn judge(who: &str, poses: &[PoseCheck], rotations: &[RotationCheck], l: &VerifyLimits) -> Vec<String> {
+fn judge(
+    who: &str,
+    poses: &[PoseCheck],
+    rotations: &[RotationCheck],
+    l: &VerifyLimits,
+) -> Vec<String> {
     let mut out = Vec::new();
     let mut pose_limit = |value: &dyn Fn(&PoseCheck) -> f64, what: &str, unit: &str, limit: f64| {
         if let Some(p) = poses
@@ -325,29 +338,50 @@ fn judge(who: &str, poses: &[PoseCheck], rotations: &[RotationCheck], l: &Verify
             ));
         }
     };
-    pose_limit(&|p| p.accel_magnitude_error_mg.abs(), "accelerometer magnitude error", "mg", l.accel_magnitude_mg);
-    pose_limit(&|p| p.accel_direction_error_mrad, "accelerometer direction error", "mrad", l.accel_direction_mrad);
+    pose_limit(
+        &|p| p.accel_magnitude_error_mg.abs(),
+        "accelerometer magnitude error",
+        "mg",
+        l.accel_magnitude_mg,
+    );
+    pose_limit(
+        &|p| p.accel_direction_error_mrad,
+        "accelerometer direction error",
+        "mrad",
+        l.accel_direction_mrad,
+    );
     pose_limit(
         &|p| Vector3::from(p.gyro_bias_residual_dph).norm() / 3600.0,
         "residual gyro bias",
         "deg/s",
         l.gyro_bias_dps,
     );
-    let mut rot_limit = |value: &dyn Fn(&RotationCheck) -> f64, what: &str, unit: &str, limit: f64| {
-        if let Some(r) = rotations
-            .iter()
-            .filter(|r| value(r) > limit || value(r).is_nan())
-            .max_by(|a, b| value(a).total_cmp(&value(b)))
-        {
-            out.push(format!(
-                "{who}: {what} {:.3} {unit} on '{}' exceeds the limit of {limit} {unit}",
-                value(r),
-                r.name
-            ));
-        }
-    };
-    rot_limit(&|r| r.angle_error_mrad, "gyro angle error", "mrad", l.gyro_angle_mrad);
-    rot_limit(&|r| r.rate_error_ppm.map_or(0.0, f64::abs), "gyro rate error", "ppm", l.gyro_rate_ppm);
+    let mut rot_limit =
+        |value: &dyn Fn(&RotationCheck) -> f64, what: &str, unit: &str, limit: f64| {
+            if let Some(r) = rotations
+                .iter()
+                .filter(|r| value(r) > limit || value(r).is_nan())
+                .max_by(|a, b| value(a).total_cmp(&value(b)))
+            {
+                out.push(format!(
+                    "{who}: {what} {:.3} {unit} on '{}' exceeds the limit of {limit} {unit}",
+                    value(r),
+                    r.name
+                ));
+            }
+        };
+    rot_limit(
+        &|r| r.angle_error_mrad,
+        "gyro angle error",
+        "mrad",
+        l.gyro_angle_mrad,
+    );
+    rot_limit(
+        &|r| r.rate_error_ppm.map_or(0.0, f64::abs),
+        "gyro rate error",
+        "ppm",
+        l.gyro_rate_ppm,
+    );
     out
 }
 
@@ -371,7 +405,13 @@ fn verify_series(
                     Some(i) => w.f_chip_b_mps2.get(i).copied().unwrap_or(w.f_centre_b_mps2),
                     None => w.f_centre_b_mps2,
                 };
-                poses.push(pose_check(&w.name, &s.accel, &s.gyro, &f_true, &w.omega_b_dps));
+                poses.push(pose_check(
+                    &w.name,
+                    &s.accel,
+                    &s.gyro,
+                    &f_true,
+                    &w.omega_b_dps,
+                ));
             }
             _ => failures.push(format!("{who}: no valid samples at '{}'", w.name)),
         }
@@ -458,21 +498,22 @@ pub fn verify_board<E: Display>(
     let mut chips = Vec::with_capacity(n);
     let mut failures = Vec::new();
     if still.is_empty() && rotations.is_empty() {
-        failures.push("board: the dataset has no verification windows (Purpose::Verify)".to_string());
+        failures
+            .push("board: the dataset has no verification windows (Purpose::Verify)".to_string());
     }
-    for i in 0..n {
+    for (i, slot) in compensators.iter_mut().enumerate() {
         let cal_error = match cals.get(i) {
             None => Some("no calibration".to_string()),
             Some(Err(e)) => Some(format!("calibration failed: {e}")),
             Some(Ok(c)) => match Compensator::new(c) {
                 Ok(comp) => {
-                    compensators[i] = Some(comp);
+                    *slot = Some(comp);
                     None
                 }
                 Err(e) => Some(format!("calibration unusable: {e}")),
             },
         };
-        let v = match (&cal_error, compensators[i]) {
+        let v = match (&cal_error, *slot) {
             (None, Some(comp)) => {
                 let series = |w: Window<'_>| {
                     w.chips().get(i).map(|s| {
@@ -517,7 +558,7 @@ pub fn verify_board<E: Display>(
     match &noise {
         Some(nz) => {
             for (what, r) in [("accelerometer", nz.accel_ratio), ("gyro", nz.gyro_ratio)] {
-                if !(r >= nz.required_ratio) {
+                if r.is_nan() || r < nz.required_ratio {
                     failures.push(format!(
                         "array: {what} noise ratio {r:.2} is below the limit of {:.2} for {} chips (ideal {:.2})",
                         nz.required_ratio, nz.chips, nz.ideal_ratio
@@ -525,7 +566,9 @@ pub fn verify_board<E: Display>(
                 }
             }
         }
-        None if used > 1 => failures.push("array: no still verification pose to check the array noise on".into()),
+        None if used > 1 => {
+            failures.push("array: no still verification pose to check the array noise on".into())
+        }
         None => {}
     }
     BoardVerification {
@@ -560,9 +603,14 @@ fn array_noise(
         };
         let mut single = (0.0, 0.0, 0usize);
         for (i, c) in compensators.iter().enumerate() {
-            let (Some(c), Some(s)) = (c, w.chips.get(i)) else { continue };
+            let (Some(c), Some(s)) = (c, w.chips.get(i)) else {
+                continue;
+            };
             let s = c.series(s);
-            if let (Some(a), Some(g)) = (white_noise_per_sample(&s.accel_mps2), white_noise_per_sample(&s.gyro_dps)) {
+            if let (Some(a), Some(g)) = (
+                white_noise_per_sample(&s.accel_mps2),
+                white_noise_per_sample(&s.gyro_dps),
+            ) {
                 single.0 += a;
                 single.1 += g;
                 single.2 += 1;

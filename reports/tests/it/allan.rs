@@ -3,7 +3,7 @@ use procedures::fusion::Compensator;
 use procedures::rng::SimRng;
 use procedures::signal::NoiseDensity;
 use procedures::timeline::Purpose;
-use reports::allan::{AllanCurve, coefficients, board_allan, overlapping_adev};
+use reports::allan::{AllanCurve, board_allan, coefficients, overlapping_adev};
 
 #[test]
 fn white_noise_follows_sigma_over_sqrt_tau() {
@@ -15,17 +15,27 @@ fn white_noise_follows_sigma_over_sqrt_tau() {
     let y: Vec<f64> = (0..400_000).map(|_| q / dt.sqrt() * rng.normal()).collect();
     let c = overlapping_adev("white", &y, dt).unwrap();
     assert_eq!(c.tau_s[0], dt);
-    assert!(c.tau_s.windows(2).all(|w| (w[1] / w[0] - 2.0).abs() < 1e-12), "octave spacing");
+    assert!(
+        c.tau_s
+            .windows(2)
+            .all(|w| (w[1] / w[0] - 2.0).abs() < 1e-12),
+        "octave spacing"
+    );
     assert!(*c.tau_s.last().unwrap() <= 400_000.0 / 4.0 * dt);
     for (t, a) in c.tau_s.iter().zip(&c.adev) {
         let expect = q / t.sqrt();
         // Relative error of the estimate ~ 1/sqrt(clusters).
         let tol = 4.0 / (400_000.0 * dt / t).sqrt();
-        assert!((a / expect - 1.0).abs() < tol.max(0.02), "tau {t}: {a} vs {expect}");
+        assert!(
+            (a / expect - 1.0).abs() < tol.max(0.02),
+            "tau {t}: {a} vs {expect}"
+        );
     }
     let k = coefficients(&c);
     assert!((k.random_walk / q - 1.0).abs() < 0.02, "{k:?}");
     assert!(k.random_walk_points >= 6, "{k:?}");
+    // Pure white noise has no floor: the minimum is the last point.
+    assert!(!k.floor_reached);
 }
 
 #[test]
@@ -59,11 +69,12 @@ fn random_walk_follows_k_sqrt_tau_over_3() {
 fn bias_instability_is_the_floor_over_0_664() {
     let c = AllanCurve {
         tau_s: vec![0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 6.4],
-        adev: vec![1.0, 0.7071, 0.5, 0.36, 0.3, 0.32, 0.4],
+        adev: vec![1.0, 0.5f64.sqrt(), 0.5, 0.36, 0.3, 0.32, 0.4],
     };
     let k = coefficients(&c);
     assert!((k.bias_instability - 0.3 / 0.664).abs() < 1e-12);
     assert_eq!(k.bias_instability_tau_s, 1.6);
+    assert!(k.floor_reached);
     // The -1/2 line through the first points: 1.0 at 0.1 s is 0.316 at 1 s.
     assert!((k.random_walk - 0.1f64.sqrt()).abs() < 0.01, "{k:?}");
 }
@@ -71,7 +82,10 @@ fn bias_instability_is_the_floor_over_0_664() {
 #[test]
 fn bad_records_are_refused_with_their_name() {
     let e = overlapping_adev("chip 3 gyro x", &[1.0; 10], 0.005).unwrap_err();
-    assert_eq!(e.to_string(), "allan deviation of 'chip 3 gyro x': 10 samples is too short (need at least 16)");
+    assert_eq!(
+        e.to_string(),
+        "allan deviation of 'chip 3 gyro x': 10 samples is too short (need at least 16)"
+    );
     let mut y = vec![0.0; 100];
     y[42] = f64::NAN;
     let e = overlapping_adev("r", &y, 0.005).unwrap_err();
@@ -82,7 +96,9 @@ fn bad_records_are_refused_with_their_name() {
 fn fused_array_improves_by_about_sqrt_16() {
     let mut s = Synth::new(99, NoiseDensity::ICM20602);
     let w = s.still("static record", Purpose::Verify, [0.0; 3], 120.0);
-    let comps: Vec<Option<Compensator>> = (0..16).map(|i| Some(Compensator::new(&s.truth_cal(i)).unwrap())).collect();
+    let comps: Vec<Option<Compensator>> = (0..16)
+        .map(|i| Some(Compensator::new(&s.truth_cal(i)).unwrap()))
+        .collect();
     let a = board_allan(&w, &s.geometry, &comps, s.cfg.period_s()).unwrap();
     assert_eq!(a.chips.len(), 16);
     assert!((a.record_s - 120.0).abs() < 1e-9);

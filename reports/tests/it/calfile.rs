@@ -1,4 +1,4 @@
-use crate::fixture::{fixture, meta, DEAD};
+use crate::fixture::{DEAD, fixture, meta};
 use reports::ReportError;
 use reports::calfile::{self, CalibrationFile, LATEST, load, parse, validate_serial, write};
 use std::fs;
@@ -19,9 +19,13 @@ fn write_then_load_round_trips_and_latest_is_a_copy() {
     let w = write(out.path(), &fixture().file).unwrap();
     assert_eq!(
         w.path,
-        out.path().join("calibrations/A16-000123/20261213T093553Z.toml")
+        out.path()
+            .join("calibrations/A16-000123/20261213T093553Z.toml")
     );
-    assert_eq!(w.latest, out.path().join("calibrations/A16-000123").join(LATEST));
+    assert_eq!(
+        w.latest,
+        out.path().join("calibrations/A16-000123").join(LATEST)
+    );
     let back = load(&w.path).unwrap();
     assert_eq!(back, fixture().file);
     assert_eq!(load(&w.latest).unwrap(), back);
@@ -48,11 +52,19 @@ fn a_calibration_is_never_overwritten() {
     let mut m = meta("2026-12-13T09:35:53Z");
     m.station.operator = "second operator".into();
     let f = &fixture();
-    let second_file = CalibrationFile::assemble(m, &f.ds.geometry, &f.cals, &f.verification).unwrap();
+    let second_file =
+        CalibrationFile::assemble(m, &f.ds.geometry, &f.cals, &f.verification).unwrap();
     let second = write(out.path(), &second_file).unwrap();
     assert_eq!(second.path.file_name().unwrap(), "20261213T093553Z-2.toml");
-    assert_eq!(fs::read(&first.path).unwrap(), before, "first file untouched");
-    assert_eq!(load(&second.latest).unwrap().station.operator, "second operator");
+    assert_eq!(
+        fs::read(&first.path).unwrap(),
+        before,
+        "first file untouched"
+    );
+    assert_eq!(
+        load(&second.latest).unwrap().station.operator,
+        "second operator"
+    );
     let third = write(out.path(), &second_file).unwrap();
     assert_eq!(third.path.file_name().unwrap(), "20261213T093553Z-3.toml");
 }
@@ -64,9 +76,23 @@ fn the_file_reads_as_documented() {
     assert!(text.contains("\nschema_version = 1\n"));
     assert!(text.contains("\nchecksum = \"sha256:"));
     for key in [
-        "[board]", "[station]", "[site]", "[capture]", "[verdict]", "[plan.accel]", "[plan.verify]", "[[chip]]",
-        "[chip.accel]", "[chip.gyro]", "[chip.verification]", "bias_mps2 = ", "bias_dps = ",
-        "gravity_mps2 = ", "sha256 = ", "position_m = ", "axes = ",
+        "[board]",
+        "[station]",
+        "[site]",
+        "[capture]",
+        "[verdict]",
+        "[plan.accel]",
+        "[plan.verify]",
+        "[[chip]]",
+        "[chip.accel]",
+        "[chip.gyro]",
+        "[chip.verification]",
+        "bias_mps2 = ",
+        "bias_dps = ",
+        "gravity_mps2 = ",
+        "sha256 = ",
+        "position_m = ",
+        "axes = ",
     ] {
         assert!(text.contains(key), "missing {key}");
     }
@@ -92,12 +118,20 @@ fn loading_rejects_bad_files_naming_file_and_field() {
     };
     let schema = reject(tamper(&good, "schema_version = 1", "schema_version = 2"));
     let missing = reject(tamper(&good, "firmware = \"2.4.1\"\n", ""));
-    let unknown = reject(tamper(&good, "firmware = \"2.4.1\"\n", "firmware = \"2.4.1\"\nfirmwre = \"x\"\n"));
+    let unknown = reject(tamper(
+        &good,
+        "firmware = \"2.4.1\"\n",
+        "firmware = \"2.4.1\"\nfirmwre = \"x\"\n",
+    ));
     let k00 = fixture().file.chip(0).unwrap().accel.unwrap().k[0][0];
     let k_line = format!("k = [[{k00:?}, ");
     let nan = reject(tamper(&good, &k_line, "k = [[nan, "));
     let inf = reject(tamper(&good, "latitude_deg = 30.53", "latitude_deg = inf"));
-    let edited = reject(tamper(&good, "latitude_deg = 30.53", "latitude_deg = 30.54"));
+    let edited = reject(tamper(
+        &good,
+        "latitude_deg = 30.53",
+        "latitude_deg = 30.54",
+    ));
     let syntax = reject(tamper(&good, "[board]", "[board"));
     insta::assert_snapshot!(
         "load_errors",
@@ -145,7 +179,12 @@ fn an_unsealed_or_stale_file_is_not_written() {
     let e = write(out.path(), &f).unwrap_err();
     assert!(e.to_string().contains("checksum"), "{e}");
     f.checksum = None;
-    assert!(write(out.path(), &f).unwrap_err().to_string().contains("not sealed"));
+    assert!(
+        write(out.path(), &f)
+            .unwrap_err()
+            .to_string()
+            .contains("not sealed")
+    );
 }
 
 #[test]
@@ -153,8 +192,24 @@ fn serials_are_validated_before_they_become_paths() {
     for ok in ["A16-000123", "imu_array.rev2", "X", &"9".repeat(64)] {
         assert!(validate_serial(ok).is_ok(), "{ok}");
     }
-    let bad = ["", "../etc", "..", ".hidden", "a/b", "a\\b", "tab\there", "nl\n", "a b", "ser\u{0}ial", &"9".repeat(65), "é"];
-    let msgs: Vec<String> = bad.iter().map(|s| validate_serial(s).unwrap_err().to_string()).collect();
+    let bad = [
+        "",
+        "../etc",
+        "..",
+        ".hidden",
+        "a/b",
+        "a\\b",
+        "tab\there",
+        "nl\n",
+        "a b",
+        "ser\u{0}ial",
+        &"9".repeat(65),
+        "é",
+    ];
+    let msgs: Vec<String> = bad
+        .iter()
+        .map(|s| validate_serial(s).unwrap_err().to_string())
+        .collect();
     insta::assert_snapshot!("bad_serials", msgs.join("\n"));
     assert!(calfile::board_dir(Path::new("/out"), "../x").is_err());
     // A device reporting such a serial cannot get a calibration written.

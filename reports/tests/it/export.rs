@@ -2,7 +2,8 @@ use crate::fixture::{DEAD, fixture};
 use nalgebra::{Matrix3, Vector3};
 use procedures::solve::Sensor;
 use reports::export::{
-    BLOB_CHIP_LEN, BLOB_HEADER_LEN, BLOB_MAGIC, c_header, compensation, crc32, flat_binary, i2nav_text,
+    BLOB_CHIP_LEN, BLOB_HEADER_LEN, BLOB_MAGIC, c_header, compensation, crc32, flat_binary,
+    i2nav_text,
 };
 
 #[test]
@@ -15,7 +16,11 @@ fn crc32_check_value() {
 fn chip_meas(i: usize, sensor: Sensor, truth: &Vector3<f64>) -> Vector3<f64> {
     let f = fixture();
     let t = &f.synth_truth[i];
-    let s = if sensor == Sensor::Accel { t.accel } else { t.gyro };
+    let s = if sensor == Sensor::Accel {
+        t.accel
+    } else {
+        t.gyro
+    };
     let meas_b = s.k * truth + s.b;
     f.ds.geometry.chips[i].axes.board_to_chip() * meas_b
 }
@@ -128,7 +133,11 @@ int main(void) {
         .arg(&c)
         .output()
         .expect("a C compiler (cc) is needed for this test");
-    assert!(cc.status.success(), "{}", String::from_utf8_lossy(&cc.stderr));
+    assert!(
+        cc.status.success(),
+        "{}",
+        String::from_utf8_lossy(&cc.stderr)
+    );
     let run = std::process::Command::new(&exe).output().unwrap();
     let out = String::from_utf8_lossy(&run.stdout);
     assert!(run.status.success(), "{out}");

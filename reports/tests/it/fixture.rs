@@ -57,10 +57,16 @@ pub fn fixture() -> &'static Fixture {
         let (still, rotations) = s.verify_drive(4.0);
         let ds = s.dataset("A16-000123", still, rotations);
         let mut cals = s.truth_cals();
-        cals[DEAD] = Err("chip 4 delivered no valid sample (chip_ok clear in every frame)".to_string());
+        cals[DEAD] =
+            Err("chip 4 delivered no valid sample (chip_ok clear in every frame)".to_string());
         let verification = verify_board(&ds, &cals, &VerifyLimits::default());
-        let file = CalibrationFile::assemble(meta("2026-12-13T09:35:53Z"), &ds.geometry, &cals, &verification)
-            .expect("assemble");
+        let file = CalibrationFile::assemble(
+            meta("2026-12-13T09:35:53Z"),
+            &ds.geometry,
+            &cals,
+            &verification,
+        )
+        .expect("assemble");
         Fixture {
             synth_truth: s.models.iter().map(|m| m.truth).collect(),
             ds,

@@ -13,8 +13,9 @@ fn allan() -> &'static BoardAllan {
     A.get_or_init(|| {
         let mut s = Synth::new(8, NoiseDensity::ICM20602);
         let w = s.still("static record", Purpose::Verify, [0.0; 3], 60.0);
-        let comps: Vec<Option<Compensator>> =
-            (0..16).map(|i| Some(Compensator::new(&s.truth_cal(i)).unwrap())).collect();
+        let comps: Vec<Option<Compensator>> = (0..16)
+            .map(|i| Some(Compensator::new(&s.truth_cal(i)).unwrap()))
+            .collect();
         board_allan(&w, &s.geometry, &comps, s.cfg.period_s()).unwrap()
     })
 }
@@ -74,7 +75,9 @@ fn check_well_formed(html: &str) -> usize {
             .collect();
         assert!(!name.is_empty(), "bad tag <{tag}>");
         if tag.starts_with('/') {
-            let open = stack.pop().unwrap_or_else(|| panic!("</{name}> closes nothing"));
+            let open = stack
+                .pop()
+                .unwrap_or_else(|| panic!("</{name}> closes nothing"));
             assert_eq!(open, name, "</{name}> closes <{open}>");
         } else if !self_closing && !VOID.contains(&name.as_str()) {
             stack.push(name);
@@ -90,12 +93,16 @@ fn html_report_is_self_contained_and_well_formed() {
     assert!(html.starts_with("<!DOCTYPE html>"));
     assert!(check_well_formed(&html) > 500);
     let lower = html.to_lowercase();
-    for forbidden in ["<script", "<link", "<img", "<iframe", "src=", "@import", "url(", "href="] {
+    for forbidden in [
+        "<script", "<link", "<img", "<iframe", "src=", "@import", "url(", "href=",
+    ] {
         assert!(!lower.contains(forbidden), "contains {forbidden}");
     }
     // The only URL allowed is the SVG namespace name (not fetched).
     let urls = lower.matches("http").count();
-    let ns = lower.matches("xmlns=\"http://www.w3.org/2000/svg\"").count();
+    let ns = lower
+        .matches("xmlns=\"http://www.w3.org/2000/svg\"")
+        .count();
     assert_eq!(urls, ns);
     // Plots: spread x2, residuals x2, poses, rotations, Allan x2.
     assert_eq!(html.matches("<svg").count(), 8);

@@ -4,7 +4,6 @@
 //! simulated three-axis table (`TableGeometry::motion`), producing
 //! `BoardDataset` windows with their true inputs.
 
-
 use nalgebra::{Matrix3, Vector3};
 use procedures::board::{BoardGeometry, SignedAxis};
 use procedures::dataset::{BoardDataset, ChipSeries, RotationWindow, StillWindow};
@@ -37,8 +36,11 @@ fn sensor_cal(k: Matrix3<f64>, b: Vector3<f64>, sigma: f64) -> SensorCalibration
         condition: 3.5,
         observations: 36,
         decomposition: Decomposition {
-            scale_ppm: Vector3::new(k.row(0).norm() - 1.0, k.row(1).norm() - 1.0, k.row(2).norm() - 1.0)
-                * 1e6,
+            scale_ppm: Vector3::new(
+                k.row(0).norm() - 1.0,
+                k.row(1).norm() - 1.0,
+                k.row(2).norm() - 1.0,
+            ) * 1e6,
             nonorthogonality_mrad: Vector3::zeros(),
             misalignment_mrad: Vector3::new(k[(2, 1)], k[(0, 2)], k[(1, 0)]) * 1e3,
         },
@@ -54,7 +56,12 @@ impl Synth {
             .iter()
             .map(|c| {
                 let truth = ChipTruth::draw(&mut rng, &Spreads::ICM20602);
-                ChipModel::new(truth, noise, c.axes, seed.wrapping_mul(31).wrapping_add(c.index as u64))
+                ChipModel::new(
+                    truth,
+                    noise,
+                    c.axes,
+                    seed.wrapping_mul(31).wrapping_add(c.index as u64),
+                )
             })
             .collect();
         Synth {
@@ -78,7 +85,9 @@ impl Synth {
     }
 
     pub fn truth_cals(&self) -> Vec<Result<ChipCalibration, String>> {
-        (0..self.models.len()).map(|i| Ok(self.truth_cal(i))).collect()
+        (0..self.models.len())
+            .map(|i| Ok(self.truth_cal(i)))
+            .collect()
     }
 
     /// Run `ms` 1 kHz instants with table state `state(t_s)` (t_s from the
@@ -136,7 +145,13 @@ impl Synth {
     }
 
     /// A still window of `dwell_s` at table angles `angles_deg`.
-    pub fn still(&mut self, name: &str, purpose: Purpose, angles_deg: [f64; 3], dwell_s: f64) -> StillWindow {
+    pub fn still(
+        &mut self,
+        name: &str,
+        purpose: Purpose,
+        angles_deg: [f64; 3],
+        dwell_s: f64,
+    ) -> StillWindow {
         let mut chips = self.empty();
         let t0_us = self.t_us;
         let s = TableState::at_rest(angles_deg);
@@ -150,7 +165,12 @@ impl Synth {
             c_n_b: m.c_n_b,
             f_centre_b_mps2: m.f_centre_b,
             omega_b_dps: m.omega_ib_b_dps(),
-            f_chip_b_mps2: self.geometry.chips.iter().map(|c| m.specific_force_at(&c.pos_m)).collect(),
+            f_chip_b_mps2: self
+                .geometry
+                .chips
+                .iter()
+                .map(|c| m.specific_force_at(&c.pos_m))
+                .collect(),
             t0_us,
             t1_us: self.t_us,
             chips,
@@ -174,7 +194,10 @@ impl Synth {
         let dist = angle_deg.abs();
         let dir = sign * angle_deg.signum();
         let t_acc = rate_dps / acc_dps2;
-        assert!(dist >= rate_dps * t_acc, "test rotations have a constant-rate part");
+        assert!(
+            dist >= rate_dps * t_acc,
+            "test rotations have a constant-rate part"
+        );
         let t_const = (dist - rate_dps * t_acc) / rate_dps;
         let still = 0.5;
         let t_move = 2.0 * t_acc + t_const;
@@ -188,7 +211,11 @@ impl Synth {
             } else if tm < t_acc {
                 (0.5 * acc_dps2 * tm * tm, acc_dps2 * tm, acc_dps2)
             } else if tm < t_acc + t_const {
-                (0.5 * rate_dps * t_acc + rate_dps * (tm - t_acc), rate_dps, 0.0)
+                (
+                    0.5 * rate_dps * t_acc + rate_dps * (tm - t_acc),
+                    rate_dps,
+                    0.0,
+                )
             } else {
                 let td = t_move - tm;
                 (dist - 0.5 * acc_dps2 * td * td, acc_dps2 * td, -acc_dps2)
@@ -205,7 +232,11 @@ impl Synth {
         let c1 = (t0_us as f64 + (still + t_acc + t_const) * 1e6).floor() as u64;
         let mid = profile(still + t_acc + 0.5 * t_const);
         let rate = self.table.motion(&mid, &self.site).omega_ib_b_dps();
-        let earth = self.table.motion(&TableState::at_rest(angles), &self.site).omega_ib_b_dps() * total;
+        let earth = self
+            .table
+            .motion(&TableState::at_rest(angles), &self.site)
+            .omega_ib_b_dps()
+            * total;
         RotationWindow {
             step: 0,
             name: name.into(),
@@ -224,7 +255,12 @@ impl Synth {
         }
     }
 
-    pub fn dataset(&self, serial: &str, still: Vec<StillWindow>, rotations: Vec<RotationWindow>) -> BoardDataset {
+    pub fn dataset(
+        &self,
+        serial: &str,
+        still: Vec<StillWindow>,
+        rotations: Vec<RotationWindow>,
+    ) -> BoardDataset {
         BoardDataset {
             serial: serial.into(),
             geometry: self.geometry.clone(),
@@ -269,8 +305,22 @@ impl Synth {
             })
             .collect();
         let rotations = vec![
-            self.rotation("verify rotation +Z", Purpose::Verify, SignedAxis::PZ, 360.0, 90.0, 180.0),
-            self.rotation("verify rotation -X", Purpose::Verify, SignedAxis::NX, 180.0, 90.0, 180.0),
+            self.rotation(
+                "verify rotation +Z",
+                Purpose::Verify,
+                SignedAxis::PZ,
+                360.0,
+                90.0,
+                180.0,
+            ),
+            self.rotation(
+                "verify rotation -X",
+                Purpose::Verify,
+                SignedAxis::NX,
+                180.0,
+                90.0,
+                180.0,
+            ),
         ];
         (still, rotations)
     }

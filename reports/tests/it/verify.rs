@@ -11,7 +11,9 @@ fn exact_calibration_passes_every_chip_but_the_dead_one() {
             assert!(!c.verdict.pass);
             assert_eq!(
                 c.verdict.failures,
-                vec!["chip 4: calibration failed: chip 4 delivered no valid sample (chip_ok clear in every frame)"]
+                vec![
+                    "chip 4: calibration failed: chip 4 delivered no valid sample (chip_ok clear in every frame)"
+                ]
             );
             continue;
         }
@@ -28,8 +30,18 @@ fn exact_calibration_passes_every_chip_but_the_dead_one() {
     let a = v.array.as_ref().unwrap();
     assert!(a.verdict.pass, "{:?}", a.verdict.failures);
     // The array beats the mean single chip.
-    let mean_angle: f64 = v.chips.iter().filter(|c| c.index != Some(DEAD)).map(|c| c.worst.gyro_angle_mrad).sum::<f64>() / 15.0;
-    assert!(a.worst.gyro_angle_mrad < mean_angle, "{} vs {mean_angle}", a.worst.gyro_angle_mrad);
+    let mean_angle: f64 = v
+        .chips
+        .iter()
+        .filter(|c| c.index != Some(DEAD))
+        .map(|c| c.worst.gyro_angle_mrad)
+        .sum::<f64>()
+        / 15.0;
+    assert!(
+        a.worst.gyro_angle_mrad < mean_angle,
+        "{} vs {mean_angle}",
+        a.worst.gyro_angle_mrad
+    );
     // Only the dead chip fails the board.
     assert_eq!(v.verdict.failures.len(), 1, "{:?}", v.verdict.failures);
     assert!(!v.verdict.pass);
@@ -46,8 +58,16 @@ fn array_noise_ratio_is_near_sqrt_n() {
     }
     // The single chip's per-sample white noise is the datasheet density's.
     let (sa, sg) = NoiseDensity::ICM20602.output_sigma(&fixture().ds.config);
-    assert!((n.single_accel_mps2 / sa - 1.0).abs() < 0.1, "{} vs {sa}", n.single_accel_mps2);
-    assert!((n.single_gyro_dps / sg - 1.0).abs() < 0.1, "{} vs {sg}", n.single_gyro_dps);
+    assert!(
+        (n.single_accel_mps2 / sa - 1.0).abs() < 0.1,
+        "{} vs {sa}",
+        n.single_accel_mps2
+    );
+    assert!(
+        (n.single_gyro_dps / sg - 1.0).abs() < 0.1,
+        "{} vs {sg}",
+        n.single_gyro_dps
+    );
 }
 
 #[test]
@@ -60,15 +80,40 @@ fn wrong_calibrations_fail_and_are_named() {
     cals[9].as_mut().unwrap().accel.b.x += 5.0 * reports::MG_MPS2;
     cals[11].as_mut().unwrap().gyro.b.y += 0.1;
     let v = verify_board(&f.ds, &cals, &VerifyLimits::default());
-    let failed: Vec<usize> = v.chips.iter().filter(|c| !c.verdict.pass).map(|c| c.index.unwrap()).collect();
+    let failed: Vec<usize> = v
+        .chips
+        .iter()
+        .filter(|c| !c.verdict.pass)
+        .map(|c| c.index.unwrap())
+        .collect();
     assert_eq!(failed, vec![DEAD, 5, 9, 11]);
     // Seeded simulation: the numbers are reproducible.
     insta::assert_snapshot!("verdict_failures", v.verdict.failures.join("\n"));
-    assert!(v.verdict.failures.iter().any(|l| l.starts_with("chip 5: gyro rate error")));
-    assert!(v.verdict.failures.iter().any(|l| l.starts_with("chip 5: gyro angle error")));
-    assert!(v.verdict.failures.iter().any(|l| l.starts_with("chip 9: accelerometer magnitude error")
-        || l.starts_with("chip 9: accelerometer direction error")));
-    assert!(v.verdict.failures.iter().any(|l| l.starts_with("chip 11: residual gyro bias")));
+    assert!(
+        v.verdict
+            .failures
+            .iter()
+            .any(|l| l.starts_with("chip 5: gyro rate error"))
+    );
+    assert!(
+        v.verdict
+            .failures
+            .iter()
+            .any(|l| l.starts_with("chip 5: gyro angle error"))
+    );
+    assert!(
+        v.verdict
+            .failures
+            .iter()
+            .any(|l| l.starts_with("chip 9: accelerometer magnitude error")
+                || l.starts_with("chip 9: accelerometer direction error"))
+    );
+    assert!(
+        v.verdict
+            .failures
+            .iter()
+            .any(|l| l.starts_with("chip 11: residual gyro bias"))
+    );
 }
 
 #[test]
@@ -80,16 +125,26 @@ fn shared_noise_fails_the_array_noise_check() {
         let c0 = w.chips[0].clone();
         w.chips.iter_mut().for_each(|c| *c = c0.clone());
     }
-    let cals: Vec<Result<_, String>> = (0..16).map(|i| {
-        let mut c = f.cals[0].clone().unwrap();
-        c.index = i;
-        Ok(c)
-    }).collect();
+    let cals: Vec<Result<_, String>> = (0..16)
+        .map(|i| {
+            let mut c = f.cals[0].clone().unwrap();
+            c.index = i;
+            Ok(c)
+        })
+        .collect();
     let v = verify_board(&ds, &cals, &VerifyLimits::default());
     let n = v.noise.unwrap();
     // (The accelerometers differ by the size-effect term only.)
-    assert!((n.gyro_ratio - 1.0).abs() < 1e-9 && (n.accel_ratio - 1.0).abs() < 1e-3, "{n:?}");
-    let lines: Vec<&String> = v.verdict.failures.iter().filter(|l| l.contains("noise ratio")).collect();
+    assert!(
+        (n.gyro_ratio - 1.0).abs() < 1e-9 && (n.accel_ratio - 1.0).abs() < 1e-3,
+        "{n:?}"
+    );
+    let lines: Vec<&String> = v
+        .verdict
+        .failures
+        .iter()
+        .filter(|l| l.contains("noise ratio"))
+        .collect();
     assert_eq!(lines.len(), 2, "{:?}", v.verdict.failures);
     assert_eq!(
         lines[0],
@@ -103,29 +158,52 @@ fn no_verification_windows_fails_the_board() {
     let ds = s.dataset("A16-1", Vec::new(), Vec::new());
     let v = verify_board(&ds, &s.truth_cals(), &VerifyLimits::default());
     assert!(!v.verdict.pass);
-    assert!(v.verdict.failures[0].contains("no verification windows"), "{:?}", v.verdict.failures);
+    assert!(
+        v.verdict.failures[0].contains("no verification windows"),
+        "{:?}",
+        v.verdict.failures
+    );
 }
 
 #[test]
 fn limits_have_documented_defaults_and_are_strict() {
     let l: VerifyLimits = toml::from_str("").unwrap();
     assert_eq!(l, VerifyLimits::default());
-    assert_eq!((l.accel_magnitude_mg, l.accel_direction_mrad, l.gyro_angle_mrad), (2.0, 2.0, 1.0));
-    assert_eq!((l.gyro_rate_ppm, l.gyro_bias_dps, l.array_noise_ratio_16), (2000.0, 0.05, 3.3));
+    assert_eq!(
+        (
+            l.accel_magnitude_mg,
+            l.accel_direction_mrad,
+            l.gyro_angle_mrad
+        ),
+        (2.0, 2.0, 1.0)
+    );
+    assert_eq!(
+        (l.gyro_rate_ppm, l.gyro_bias_dps, l.array_noise_ratio_16),
+        (2000.0, 0.05, 3.3)
+    );
     assert!((l.array_noise_ratio_for(4) - 1.65).abs() < 1e-12);
     let l: VerifyLimits = toml::from_str("gyro_rate_ppm = 500").unwrap();
     assert_eq!(l.gyro_rate_ppm, 500.0);
     let e = toml::from_str::<VerifyLimits>("gyro_rate = 500").unwrap_err();
     assert!(e.to_string().contains("gyro_rate"), "{e}");
-    let bad = VerifyLimits { gyro_bias_dps: -1.0, ..VerifyLimits::default() };
-    assert_eq!(bad.validate().unwrap_err(), "verify.limits.gyro_bias_dps = -1 must be a positive number");
+    let bad = VerifyLimits {
+        gyro_bias_dps: -1.0,
+        ..VerifyLimits::default()
+    };
+    assert_eq!(
+        bad.validate().unwrap_err(),
+        "verify.limits.gyro_bias_dps = -1 must be a positive number"
+    );
 }
 
 #[test]
 fn white_noise_estimate_ignores_drift() {
     let mut rng = procedures::rng::SimRng::new(5);
     let v: Vec<nalgebra::Vector3<f64>> = (0..20_000)
-        .map(|k| nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.5 + nalgebra::Vector3::repeat(k as f64 * 1e-3))
+        .map(|k| {
+            nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.5
+                + nalgebra::Vector3::repeat(k as f64 * 1e-3)
+        })
         .collect();
     let s = white_noise_per_sample(&v).unwrap();
     assert!((s - 0.5).abs() < 0.01, "{s}");
