@@ -28,6 +28,10 @@ pub(crate) struct PlotSpec {
     pub y_label: String,
     pub log_x: bool,
     pub log_y: bool,
+    /// x values are counts (chip index, pose number): label them as integers.
+    pub integer_x: bool,
+    /// Where the legend goes (away from the data).
+    pub legend: SeriesLabelPosition,
     pub series: Vec<Series>,
 }
 
@@ -102,9 +106,12 @@ where
             .y_label_area_size(70)
             .build_cartesian_2d(x, y)
             .map_err(|e| e.to_string())?;
-        chart
-            .configure_mesh()
-            .x_desc(spec.x_label.as_str())
+        let int_fmt = |x: &f64| format!("{x:.0}");
+        let mut mesh = chart.configure_mesh();
+        if spec.integer_x {
+            mesh.x_label_formatter(&int_fmt);
+        }
+        mesh.x_desc(spec.x_label.as_str())
             .y_desc(spec.y_label.as_str())
             .label_style(("sans-serif", 12))
             .light_line_style(RGBColor(235, 235, 235))
@@ -150,7 +157,7 @@ where
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK)
                 .label_font(("sans-serif", 12))
-                .position(SeriesLabelPosition::UpperRight)
+                .position(spec.legend.clone())
                 .draw()
                 .map_err(|e| e.to_string())?;
         }

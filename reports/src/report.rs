@@ -20,6 +20,7 @@ use crate::calfile::{CalibrationFile, ChipEntry};
 use crate::plot::{self, GREY, Mark, PALETTE, PlotSpec, Series};
 use crate::verify::BoardVerification;
 use crate::{MG_MPS2, ReportError, Result, io_err};
+use plotters::prelude::SeriesLabelPosition;
 use procedures::device::LinkCounters;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -609,6 +610,8 @@ fn spread_plot(r: &RunReport, accel: bool) -> PlotSpec {
         y_label: "scale error (ppm)".into(),
         log_x: false,
         log_y: false,
+        integer_x: true,
+        legend: SeriesLabelPosition::UpperRight,
         series,
     }
 }
@@ -646,6 +649,8 @@ fn residual_plot(r: &RunReport, accel: bool) -> PlotSpec {
         .into(),
         log_x: false,
         log_y: true,
+        integer_x: true,
+        legend: SeriesLabelPosition::MiddleRight,
         series: vec![
             Series {
                 name: Some("before calibration".into()),
@@ -711,6 +716,8 @@ fn pose_plot(v: &BoardVerification) -> PlotSpec {
         y_label: "|f| - g (mg)".into(),
         log_x: false,
         log_y: false,
+        integer_x: true,
+        legend: SeriesLabelPosition::UpperRight,
         series,
     }
 }
@@ -763,6 +770,8 @@ fn rotation_plot(v: &BoardVerification) -> PlotSpec {
         y_label: "angle error (mrad)".into(),
         log_x: false,
         log_y: false,
+        integer_x: true,
+        legend: SeriesLabelPosition::MiddleRight,
         series,
     }
 }
@@ -811,6 +820,8 @@ fn allan_plot(a: &BoardAllan, gyro: bool) -> PlotSpec {
         .into(),
         log_x: true,
         log_y: true,
+        integer_x: false,
+        legend: SeriesLabelPosition::UpperRight,
         series,
     }
 }
