@@ -540,8 +540,13 @@ fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
     let mut b = summary(r);
     if with_plots {
         b.push(Block::Heading("Parameter spread".into()));
-        b.push(Block::Plot(plot::render(&spread_plot(r, true))?));
-        b.push(Block::Plot(plot::render(&spread_plot(r, false))?));
+        if r.calibration.chip.iter().any(|c| c.calibrated) {
+            for param in [Param::Scale, Param::Misalignment, Param::Bias] {
+                for accel in [true, false] {
+                    b.push(Block::Plot(plot::render(&spread_plot(r, accel, param))?));
+                }
+            }
+        }
     }
     b.extend(accel_section(r));
     b.extend(gyro_section(r));
@@ -578,36 +583,53 @@ fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
     Ok(b)
 }
 
-fn spread_plot(r: &RunReport, accel: bool) -> PlotSpec {
-    let mut series = Vec::new();
-    for (k, axis) in ["x", "y", "z"].iter().enumerate() {
-        let points = r
-            .calibration
-            .chip
-            .iter()
-            .filter_map(|c| {
-                let s = if accel {
-                    c.accel.map(|a| a.scale_ppm)
-                } else {
-                    c.gyro.map(|g| g.scale_ppm)
-                };
-                s.map(|s| (c.index as f64, s[k]))
-            })
-            .collect();
-        series.push(Series {
-            name: Some(format!("scale {axis}")),
-            points,
+/// Which calibration parameter a spread plot shows.
+#[derive(Clone, Copy)]
+enum Param {
+    Scale,
+    Misalignment,
+    Bias,
+}
+
+fn spread_plot(r: &RunReport, accel: bool, param: Param) -> PlotSpec {
+    let value = |c: &ChipEntry| -> Option<[f64; 3]> {
+        match (accel, param) {
+            (true, Param::Scale) => c.accel.map(|a| a.scale_ppm),
+            (true, Param::Misalignment) => c.accel.map(|a| a.misalignment_mrad),
+            (true, Param::Bias) => c.accel.map(|a| a.bias_mps2.map(|b| b / MG_MPS2)),
+            (false, Param::Scale) => c.gyro.map(|g| g.scale_ppm),
+            (false, Param::Misalignment) => c.gyro.map(|g| g.misalignment_mrad),
+            (false, Param::Bias) => c.gyro.map(|g| g.bias_dps),
+        }
+    };
+    let (what, unit) = match (accel, param) {
+        (_, Param::Scale) => ("scale factor error", "ppm"),
+        (_, Param::Misalignment) => ("misalignment", "mrad"),
+        (true, Param::Bias) => ("bias", "mg"),
+        (false, Param::Bias) => ("bias", "deg/s"),
+    };
+    let series = ["x", "y", "z"]
+        .iter()
+        .enumerate()
+        .map(|(k, axis)| Series {
+            name: Some(axis.to_string()),
+            points: r
+                .calibration
+                .chip
+                .iter()
+                .filter_map(|c| value(c).map(|v| (c.index as f64, v[k])))
+                .collect(),
             color: PALETTE[k],
             mark: Mark::Points,
-        });
-    }
+        })
+        .collect();
     PlotSpec {
         title: format!(
-            "{} scale factor error per chip",
+            "{} {what} per chip",
             if accel { "Accelerometer" } else { "Gyro" }
         ),
         x_label: "chip".into(),
-        y_label: "scale error (ppm)".into(),
+        y_label: format!("{what} ({unit})"),
         log_x: false,
         log_y: false,
         integer_x: true,

@@ -104,8 +104,8 @@ fn html_report_is_self_contained_and_well_formed() {
         .matches("xmlns=\"http://www.w3.org/2000/svg\"")
         .count();
     assert_eq!(urls, ns);
-    // Plots: spread x2, residuals x2, poses, rotations, Allan x2.
-    assert_eq!(html.matches("<svg").count(), 8);
+    // Plots: spread x6, residuals x2, poses, rotations, Allan x2.
+    assert_eq!(html.matches("<svg").count(), 12);
     assert!(html.contains("Allan deviation: single chips vs fused array"));
     // Text from the device and the operator is escaped.
     assert!(html.contains("J. O&#39;Neil &lt;line 3&gt;"));
@@ -113,7 +113,7 @@ fn html_report_is_self_contained_and_well_formed() {
     // Without a long static record there is no Allan plot.
     let html = render_html(&run_report(false)).unwrap();
     check_well_formed(&html);
-    assert_eq!(html.matches("<svg").count(), 6);
+    assert_eq!(html.matches("<svg").count(), 10);
 }
 
 #[test]
