@@ -101,15 +101,27 @@ impl Synth {
         state: &dyn Fn(f64) -> TableState,
     ) -> Vector3<f64> {
         let per = (1000 / self.cfg.rate_hz) as u64;
+        // A still segment: one motion for all of it (and a faster test).
+        let s0 = state(0.0);
+        let still =
+            (s0.rate_dps == [0.0; 3] && s0.acc_dps2 == [0.0; 3] && state(ms as f64 * 1e-3) == s0)
+                .then(|| self.table.motion(&s0, &self.site));
         let mut theta = Vector3::zeros();
         for k in 0..ms {
             // The chip samples mid-millisecond, so the 200 Hz output times dt
             // is the midpoint rule of the true rate.
             let t_s = (k as f64 + 0.5) * 1e-3;
-            let m = self.table.motion(&state(t_s), &self.site);
-            for j in 0..10 {
-                let ts = k as f64 * 1e-3 + (j as f64 + 0.5) * 1e-4;
-                theta += self.table.motion(&state(ts), &self.site).omega_ib_b_dps() * 1e-4;
+            let m = match still {
+                Some(m) => m,
+                None => self.table.motion(&state(t_s), &self.site),
+            };
+            if still.is_some() {
+                theta += m.omega_ib_b_dps() * 1e-3;
+            } else {
+                for j in 0..10 {
+                    let ts = k as f64 * 1e-3 + (j as f64 + 0.5) * 1e-4;
+                    theta += self.table.motion(&state(ts), &self.site).omega_ib_b_dps() * 1e-4;
+                }
             }
             for (i, model) in self.models.iter_mut().enumerate() {
                 let input = ChipInput {
