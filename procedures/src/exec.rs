@@ -232,7 +232,7 @@ impl<'a> Executor<'a> {
         self.safe
     }
 
-    async fn emit(&self, ev: ExecEvent) {
+    fn emit(&self, ev: ExecEvent) {
         // A UI that cannot keep up must not stall the table: drop on full.
         let _ = self.events.try_send(ev);
     }
@@ -268,8 +268,7 @@ impl<'a> Executor<'a> {
             (r, Err(e)) => {
                 self.emit(ExecEvent::Warning(format!(
                     "while making the table safe: {e}"
-                )))
-                .await;
+                )));
                 r
             }
             (r, Ok(())) => r,
@@ -288,8 +287,7 @@ impl<'a> Executor<'a> {
                 .iter()
                 .map(|s| (s.name.clone(), s.nominal_s()))
                 .collect(),
-        })
-        .await;
+        });
         let first = steps.get(start).map(|s| s.name.clone()).unwrap_or_default();
         {
             let e = Self::dev(&first);
@@ -310,8 +308,7 @@ impl<'a> Executor<'a> {
                 self.emit(ExecEvent::StepFinished {
                     index: step.index,
                     record: Box::new(record.clone()),
-                })
-                .await;
+                });
                 match sink.step_done(&record).await? {
                     Quality::Accept => break,
                     Quality::Repeat(reason) => {
@@ -325,8 +322,7 @@ impl<'a> Executor<'a> {
                         self.emit(ExecEvent::StepRepeated {
                             index: step.index,
                             reason,
-                        })
-                        .await;
+                        });
                         attempt += 1;
                     }
                 }
@@ -406,8 +402,7 @@ impl<'a> Executor<'a> {
                     pos_deg: st.pos_deg(),
                     rate_dps: st.rate_dps(),
                     moving,
-                })
-                .await;
+                });
                 let elapsed = (Instant::now() - step_t0).as_secs_f64();
                 let (p0, span) = progress;
                 let frac = match wait {
@@ -421,8 +416,7 @@ impl<'a> Executor<'a> {
                     index: step.index,
                     fraction: frac.clamp(0.0, 1.0),
                     elapsed_s: elapsed,
-                })
-                .await;
+                });
                 // A DONE can race with a poll that already shows the axis in position.
                 if let Wait::Done(axis) = wait
                     && let Some(a) = st.axes.get(axis as usize - 1)
@@ -544,8 +538,7 @@ impl<'a> Executor<'a> {
             index: step.index,
             name: step.name.clone(),
             attempt,
-        })
-        .await;
+        });
         let t0 = Instant::now();
         let mut marks = Vec::new();
         let mut samples = Vec::new();
@@ -644,16 +637,14 @@ impl<'a> Executor<'a> {
                 // Restore the move profile for the next pose change.
             }
             StepAction::Operator { instruction } => {
-                self.emit(ExecEvent::Warning(format!("operator step: {instruction}")))
-                    .await;
+                self.emit(ExecEvent::Warning(format!("operator step: {instruction}")));
             }
         }
         self.emit(ExecEvent::StepProgress {
             index: step.index,
             fraction: 1.0,
             elapsed_s: (Instant::now() - t0).as_secs_f64(),
-        })
-        .await;
+        });
         Ok(StepRecord {
             index: step.index,
             name: step.name.clone(),

@@ -289,7 +289,7 @@ impl Plan {
             },
             move_profile: MoveProfile {
                 vel_dps: 120.0,
-                acc_dps2: 240.0,
+                acc_dps2: 180.0,
             },
         }
     }

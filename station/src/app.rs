@@ -1,6 +1,6 @@
 //! Command dispatch: runtimes, the UI consumer, signals and exit codes.
 
-use crate::cli::{Cli, Command, ExportFormat, RunArgs, SimRigArgs};
+use crate::cli::{Cli, Command, ExportFormat, RunArgs};
 use crate::config::{DEFAULT_TOML, StationConfig};
 use crate::engine::{StopControl, UiEvent};
 use crate::run::{self, Confirm, RunRequest};

@@ -36,7 +36,8 @@ pub struct StationConfig {
     pub plan: Plan,
     #[serde(default)]
     pub quality: QualityLimits,
-    // LIMITS-FIELD
+    #[serde(default)]
+    pub limits: reports::verify::VerifyLimits,
     #[serde(default)]
     pub output: OutputConfig,
 }

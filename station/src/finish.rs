@@ -72,7 +72,7 @@ pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
     let mut frames = Vec::new();
     dec.push(&bytes, &mut |d| {
         if let Decoded::Sample(f) = d {
-            frames.push(f);
+            frames.push(*f);
         }
     });
     Ok((frames, dec.counters()))
