@@ -622,6 +622,15 @@ fn sync_dir(dir: &Path) -> Result<()> {
     }
 }
 
+fn create_new_with(path: &Path, text: &str) -> std::io::Result<()> {
+    let mut f = fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)?;
+    f.write_all(text.as_bytes())?;
+    f.sync_all()
+}
+
 /// Write `file` (sealed) under `<output>/calibrations/<serial>/` and replace
 /// `latest.toml`; never overwrites an existing timestamped file.
 pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration> {
@@ -663,9 +672,21 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
                 break;
             }
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(e) => {
-                let _ = fs::remove_file(&tmp);
-                return Err(io_err(target, "link")(e));
+            Err(_) => {
+                // A file system without hard links: create_new still never
+                // replaces an existing file (a crash may leave it partial,
+                // which its checksum then rejects on load).
+                match create_new_with(&target, &text) {
+                    Ok(()) => {
+                        placed = Some(target);
+                        break;
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                    Err(e) => {
+                        let _ = fs::remove_file(&tmp);
+                        return Err(io_err(target, "create")(e));
+                    }
+                }
             }
         }
     }

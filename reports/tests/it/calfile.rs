@@ -218,3 +218,11 @@ fn serials_are_validated_before_they_become_paths() {
     m.board.serial = "../../boot".into();
     assert!(CalibrationFile::assemble(m, &f.ds.geometry, &f.cals, &f.verification).is_err());
 }
+
+#[test]
+#[ignore]
+fn dump_calibration_file() {
+    let out = std::env::var("REPORT_DUMP_DIR").unwrap_or_else(|_| "/tmp/report-dump".into());
+    let p = write(Path::new(&out), &fixture().file).unwrap();
+    assert!(p.latest.exists());
+}
