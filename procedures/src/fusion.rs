@@ -12,6 +12,14 @@
 //! the array carries no separate reference, and the fused rate is 4x less
 //! noisy than any single chip's.
 //!
+//! The central difference differentiates the gyro noise too: on one chip
+//! 12-25 mm from the centre it adds about 0.1 mg of noise to that chip's
+//! moved specific force at rest. In the average it cancels to the extent the
+//! layout is symmetric (the term is `w_dot x mean(r_i)`, and the reference
+//! layout's mean position is 1.6 mm above the centre), so the fused output
+//! keeps its sqrt(n) noise reduction; no filter is applied, so fast motion
+//! keeps its full bandwidth.
+//!
 //! All functions here are pure.
 
 use crate::board::BoardGeometry;

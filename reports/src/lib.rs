@@ -15,6 +15,11 @@
 //!
 //! Every fallible function returns [`ReportError`], whose variants name the
 //! file and the field concerned.
+//!
+//! Limitations: the Allan analysis takes a chip's samples in order and does
+//! not mark gaps (fine for rare frame losses, not for long dropouts); the
+//! HTML plots use the browser's generic `sans-serif` font, so text widths are
+//! estimated and labels can sit a few pixels off.
 
 pub mod allan;
 pub mod calfile;
