@@ -226,3 +226,18 @@ fn dump_calibration_file() {
     let p = write(Path::new(&out), &fixture().file).unwrap();
     assert!(p.latest.exists());
 }
+
+proptest::proptest! {
+    /// Whatever the device reports, an accepted serial is exactly one plain
+    /// path component under the output directory.
+    #[test]
+    fn accepted_serials_stay_inside_the_output(serial in "\\PC{0,70}|[-._a-zA-Z0-9/]{0,10}") {
+        if validate_serial(&serial).is_ok() {
+            let p = calfile::board_dir(Path::new("/out"), &serial).unwrap();
+            let comps: Vec<_> = p.strip_prefix("/out/calibrations").unwrap().components().collect();
+            proptest::prop_assert_eq!(comps.len(), 1);
+            proptest::prop_assert!(matches!(comps[0], std::path::Component::Normal(_)));
+            proptest::prop_assert!(!serial.contains('/') && !serial.starts_with('.'));
+        }
+    }
+}
