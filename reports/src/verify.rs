@@ -43,9 +43,12 @@ use std::fmt::Display;
 ///   scale class the array is sold for;
 /// - `accel_direction_mrad = 2`: mounting is solved to ~0.2 mrad; a 2 mrad
 ///   tilt error is 2 mg of gravity leaking across;
-/// - `gyro_angle_mrad = 1`: on a 720 deg rotation (12.6 rad) that is 80 ppm,
-///   about 5x what the chip's angle random walk (0.24 deg/sqrt(h)) gives over
-///   the window;
+/// - `gyro_angle_mrad = 2.5`: the chip's angle random walk (0.24 deg/sqrt(h))
+///   alone gives 0.33 mrad (1 sigma) over a 22 s verification window, the
+///   calibration's own uncertainty (~15 ppm of 12.6 rad) another 0.2 mrad;
+///   2.5 mrad is about 6 sigma of both, so 16 chips x several rotations do not
+///   fail on noise, while a scale error of 0.1 % on a 720 deg turn (12.6 mrad)
+///   or a 1 % cross-axis term fails at once;
 /// - `gyro_rate_ppm = 2000`: the rate over the constant-rate part averages
 ///   noise for a few seconds only: 0.2 % catches wrong scales and misaligned
 ///   axes without failing on noise;
@@ -77,7 +80,7 @@ impl Default for VerifyLimits {
         VerifyLimits {
             accel_magnitude_mg: 2.0,
             accel_direction_mrad: 2.0,
-            gyro_angle_mrad: 1.0,
+            gyro_angle_mrad: 2.5,
             gyro_rate_ppm: 2000.0,
             gyro_bias_dps: 0.05,
             array_noise_ratio_16: 3.3,

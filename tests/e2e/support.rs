@@ -1,7 +1,6 @@
 //! Running the station against the in-process simulated rig.
 
 use anyhow::Result;
-use nalgebra::{Matrix3, Vector3};
 use procedures::signal::ChipTruth;
 use reports::calfile::CalibrationFile;
 use station::config::StationConfig;
@@ -154,62 +153,34 @@ pub fn load_latest(out: &Path, serial: &str) -> CalibrationFile {
 /// Largest |estimate - truth| / sigma over K and b of every calibrated chip.
 pub fn worst_sigma(file: &CalibrationFile, truths: &[ChipTruth]) -> (f64, String) {
     let mut worst = (0.0, String::new());
+    let mut check = |est: f64, truth: f64, s: f64, what: String| {
+        let z = (est - truth).abs() / s.max(1e-12);
+        if z > worst.0 {
+            worst = (z, what);
+        }
+    };
     for (i, t) in truths.iter().enumerate() {
         let Some(c) = file.chip(i) else { continue };
-        for (name, k, b, ks, bs, tk, tb) in [
-            (
-                "accel",
-                c.accel_k(),
-                c.accel_b(),
-                c.accel_k_sigma(),
-                c.accel_b_sigma(),
-                t.accel.k,
-                t.accel.b,
-            ),
-            (
-                "gyro",
-                c.gyro_k(),
-                c.gyro_b(),
-                c.gyro_k_sigma(),
-                c.gyro_b_sigma(),
-                t.gyro.k,
-                t.gyro.b,
-            ),
-        ] {
-            let (Some(k), Some(b), Some(ks), Some(bs)) = (k, b, ks, bs) else {
-                continue;
-            };
-            let check = |est: f64, truth: f64, s: f64, what: String, worst: &mut (f64, String)| {
-                let z = (est - truth).abs() / s.max(1e-12);
-                if z > worst.0 {
-                    *worst = (z, what);
-                }
-            };
+        if let Some(a) = &c.accel {
             for r in 0..3 {
                 for cc in 0..3 {
-                    check(
-                        k[(r, cc)],
-                        tk[(r, cc)],
-                        ks[(r, cc)],
-                        format!("chip {i} {name} K[{r}][{cc}]"),
-                        &mut worst,
-                    );
+                    check(a.k[r][cc], t.accel.k[(r, cc)], a.k_sigma[r][cc], format!("chip {i} accel K[{r}][{cc}]"));
                 }
-                check(
-                    b[r],
-                    tb[r],
-                    bs[r],
-                    format!("chip {i} {name} b[{r}]"),
-                    &mut worst,
-                );
+                check(a.bias_mps2[r], t.accel.b[r], a.bias_sigma_mps2[r], format!("chip {i} accel b[{r}]"));
+            }
+        }
+        if let Some(g) = &c.gyro {
+            for r in 0..3 {
+                for cc in 0..3 {
+                    check(g.k[r][cc], t.gyro.k[(r, cc)], g.k_sigma[r][cc], format!("chip {i} gyro K[{r}][{cc}]"));
+                }
+                check(g.bias_dps[r], t.gyro.b[r], g.bias_sigma_dps[r], format!("chip {i} gyro b[{r}]"));
             }
         }
     }
     worst
 }
 
-pub type M3 = Matrix3<f64>;
-pub type V3 = Vector3<f64>;
 
 /// The `station` binary next to this test binary (cargo builds it for the
 /// station package's own integration tests).
