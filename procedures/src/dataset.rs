@@ -204,6 +204,12 @@ pub enum DatasetError {
         name: String,
         lost: u64,
     },
+    #[error("step {step} ('{name}'): the board is not in the commanded pose: {detail}")]
+    WrongPose {
+        step: usize,
+        name: String,
+        detail: String,
+    },
     #[error("step {step} ('{name}'): {detail}")]
     RotationMismatch {
         step: usize,
@@ -610,6 +616,11 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
                     }
                 })?;
                 check_gyro_still(&w.chips).map_err(not_still)?;
+                check_pose(&w).map_err(|detail| DatasetError::WrongPose {
+                    step: rec.index,
+                    name: rec.name.clone(),
+                    detail,
+                })?;
                 still.push(w);
             }
             StepKind::Rotation {
@@ -771,6 +782,41 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
         rotations,
         counters: input.counters,
     })
+}
+
+/// Largest angle between the measured and the expected specific force in a
+/// still window, deg: chips are within a degree or two of nominal, a board
+/// held the wrong way round is off by 90 or 180.
+pub const POSE_TOLERANCE_DEG: f64 = 10.0;
+
+/// The accelerometers must see gravity where the pose puts it (median over
+/// chips; chips reading nothing are left out).
+fn check_pose(w: &StillWindow) -> Result<(), String> {
+    let angles: Vec<f64> = w
+        .chips
+        .iter()
+        .zip(&w.f_chip_b_mps2)
+        .filter(|(c, _)| !c.is_empty())
+        .map(|(c, f)| (mean3(&c.accel_mps2), f))
+        .filter(|(m, _)| m.norm() > 1.0)
+        .map(|(m, f)| m.angle(f).to_degrees())
+        .collect();
+    match median(angles) {
+        Some(a) if a > POSE_TOLERANCE_DEG => {
+            let m = w
+                .chips
+                .iter()
+                .find(|c| !c.is_empty())
+                .map(|c| mean3(&c.accel_mps2))
+                .unwrap_or_default();
+            Err(format!(
+                "the accelerometers read gravity {a:.1} deg away from where the pose puts it (board up expected {}, measured near {})",
+                crate::board::SignedAxis::nearest(&w.f_centre_b_mps2),
+                crate::board::SignedAxis::nearest(&m)
+            ))
+        }
+        _ => Ok(()),
+    }
 }
 
 /// Per chip, the mean gyro of a still window.

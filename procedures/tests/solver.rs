@@ -488,6 +488,44 @@ fn a_still_window_with_motion_names_the_step() {
     );
 }
 
+#[test]
+fn a_board_in_the_wrong_pose_names_the_step() {
+    let (r, _) = base();
+    let table = TableGeometry::rtc3(2);
+    // The record says +X up where the table actually held -X up.
+    let mut bad = r.clone();
+    let i = bad
+        .steps
+        .iter()
+        .position(|s| s.name.contains("+X up"))
+        .unwrap();
+    let other = bad
+        .steps
+        .iter()
+        .find(|s| s.name.contains("-X up"))
+        .unwrap()
+        .kind
+        .clone();
+    let samples = bad
+        .steps
+        .iter()
+        .find(|s| s.name.contains("-X up"))
+        .unwrap()
+        .samples
+        .clone();
+    bad.steps[i].kind = other;
+    bad.steps[i].samples = samples;
+    let e = build(&bad, &table).unwrap_err();
+    assert!(
+        matches!(&e, DatasetError::WrongPose { step, .. } if *step == bad.steps[i].index),
+        "{e}"
+    );
+    assert!(
+        e.to_string().contains("expected -X, measured near +X"),
+        "{e}"
+    );
+}
+
 fn assert_starts_with(text: &str, starts: &str) {
     assert!(text.starts_with(starts), "{text}");
 }
@@ -944,10 +982,18 @@ fn the_quick_plan_with_its_verification_builds_and_solves() {
     let table = TableGeometry::rtc3(2);
     let r = run(&Plan::quick(), &table, 21, &SynthOptions::default());
     let ds = build(&r, &table).unwrap();
-    assert_eq!(ds.still_for(Purpose::Verify).filter(|w| w.name.starts_with("verify pose")).count(), 3);
+    assert_eq!(
+        ds.still_for(Purpose::Verify)
+            .filter(|w| w.name.starts_with("verify pose"))
+            .count(),
+        3
+    );
     assert_eq!(ds.rotations_for(Purpose::Verify).count(), 1);
     let v = ds.rotations_for(Purpose::Verify).next().unwrap();
-    assert!((v.theta_true_deg - v.theta_earth_deg - nalgebra::Vector3::new(0.0, 0.0, 180.0)).norm() < 1e-3);
+    assert!(
+        (v.theta_true_deg - v.theta_earth_deg - nalgebra::Vector3::new(0.0, 0.0, 180.0)).norm()
+            < 1e-3
+    );
     let (_, rate, _) = v.constant_rate.map(|(a, b, w)| (a, w.z, b)).unwrap();
     assert!((rate - 90.0).abs() < 0.01, "{rate}");
     let worst = worst_z(&solve::solve_board(&ds), &r);
