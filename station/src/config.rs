@@ -206,7 +206,15 @@ fn suggestion(message: &str) -> Option<String> {
     let candidates: Vec<&str> = rest.split('`').skip(1).step_by(2).collect();
     candidates
         .iter()
-        .map(|c| (levenshtein(bad, c), *c))
+        .map(|c| {
+            // A known field with a suffix or prefix added counts as close.
+            let d = if bad.starts_with(c) || c.starts_with(bad) {
+                1
+            } else {
+                levenshtein(bad, c)
+            };
+            (d, *c)
+        })
         .filter(|(d, _)| *d <= 3)
         .min()
         .map(|(_, c)| format!(" (did you mean '{c}'?)"))

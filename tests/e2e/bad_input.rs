@@ -85,10 +85,7 @@ fn board_serial_that_would_escape_the_output_directory() {
         None
     });
     let e = run.error_text();
-    assert!(
-        e.contains("../../etc") && e.contains("cannot name its calibration files"),
-        "{e}"
-    );
+    assert!(e.contains("'../../etc'") && e.contains("serial"), "{e}");
     assert!(!run.out.path().join("calibrations").exists());
 }
 
@@ -131,8 +128,8 @@ fn calibration_file_tampered_future_or_nan_is_rejected() {
         std::fs::write(&p, t).unwrap();
         p
     };
-    // Change one digit of a bias.
-    let idx = text.find("bias_mps2").unwrap();
+    // Change one digit of a bias value.
+    let idx = text.find("bias_mps2 = [").unwrap() + "bias_mps2 = [".len();
     let digit = text[idx..].find(|c: char| c.is_ascii_digit()).unwrap() + idx;
     let mut tampered = text.clone();
     let d = tampered.as_bytes()[digit];
@@ -148,6 +145,15 @@ fn calibration_file_tampered_future_or_nan_is_rejected() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("schema_version"), "{e}");
-    let nan = text.replacen(&text[digit..digit + 1].to_string(), "nan", 0);
-    let _ = nan;
+    // A NaN where a number must be.
+    let end = text[idx..].find(',').unwrap() + idx;
+    let mut nan = text.clone();
+    nan.replace_range(idx..end, "nan");
+    let e = reports::calfile::load(&write("nan.toml", &nan))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("NaN") || e.contains("nan"), "{e}");
+    assert!(e.contains("bias_mps2"), "{e}");
+    // The original still loads: nothing was written over it.
+    reports::calfile::load(&latest).expect("the real file is untouched");
 }

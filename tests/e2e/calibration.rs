@@ -31,7 +31,15 @@ fn check_run(run: &SimRun) {
             .find(|r| r.ends_with(".html"))
             .expect("html report");
         let text = std::fs::read_to_string(html).unwrap();
-        assert!(text.contains("<svg") && !text.contains("http://") && !text.contains("https://"));
+        // Self-contained: inline SVG, nothing fetched (the SVG namespace URI is a name, not a fetch).
+        let fetched = text.replace("xmlns=\"http://www.w3.org/2000/svg\"", "");
+        assert!(text.contains("<svg"), "no inline plot in {html}");
+        for bad in ["http://", "https://", "src=", "href=", "<script", "url("] {
+            assert!(
+                !fetched.contains(bad),
+                "{html} refers to something outside it: {bad}"
+            );
+        }
     }
 }
 

@@ -164,23 +164,42 @@ pub fn worst_sigma(file: &CalibrationFile, truths: &[ChipTruth]) -> (f64, String
         if let Some(a) = &c.accel {
             for r in 0..3 {
                 for cc in 0..3 {
-                    check(a.k[r][cc], t.accel.k[(r, cc)], a.k_sigma[r][cc], format!("chip {i} accel K[{r}][{cc}]"));
+                    check(
+                        a.k[r][cc],
+                        t.accel.k[(r, cc)],
+                        a.k_sigma[r][cc],
+                        format!("chip {i} accel K[{r}][{cc}]"),
+                    );
                 }
-                check(a.bias_mps2[r], t.accel.b[r], a.bias_sigma_mps2[r], format!("chip {i} accel b[{r}]"));
+                check(
+                    a.bias_mps2[r],
+                    t.accel.b[r],
+                    a.bias_sigma_mps2[r],
+                    format!("chip {i} accel b[{r}]"),
+                );
             }
         }
         if let Some(g) = &c.gyro {
             for r in 0..3 {
                 for cc in 0..3 {
-                    check(g.k[r][cc], t.gyro.k[(r, cc)], g.k_sigma[r][cc], format!("chip {i} gyro K[{r}][{cc}]"));
+                    check(
+                        g.k[r][cc],
+                        t.gyro.k[(r, cc)],
+                        g.k_sigma[r][cc],
+                        format!("chip {i} gyro K[{r}][{cc}]"),
+                    );
                 }
-                check(g.bias_dps[r], t.gyro.b[r], g.bias_sigma_dps[r], format!("chip {i} gyro b[{r}]"));
+                check(
+                    g.bias_dps[r],
+                    t.gyro.b[r],
+                    g.bias_sigma_dps[r],
+                    format!("chip {i} gyro b[{r}]"),
+                );
             }
         }
     }
     worst
 }
-
 
 /// The `station` binary next to this test binary (cargo builds it for the
 /// station package's own integration tests).
