@@ -206,7 +206,7 @@ fn cmd_resume(args: crate::cli::ResumeArgs) -> i32 {
         Ok(RunRequest {
             cfg: m.config.clone(),
             out_dir: out,
-            sim: m.sim.clone(),
+            sim: m.sim.as_ref().map(SimSpec::for_resume),
             resume: Some(dir),
         })
     })();

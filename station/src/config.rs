@@ -137,10 +137,12 @@ pub struct BoardPort {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct QualityLimits {
-    /// Lost or corrupt frames allowed in a still window, fraction of its frames.
-    pub max_lost_fraction_still: f64,
-    /// Lost frames allowed in a rotation window (the angle integral needs every frame).
-    pub max_lost_rotation: u64,
+    /// Lost or corrupt frames allowed in a step, fraction of its frames (a
+    /// link at a byte error rate of 1e-4 loses about 2.5 % of 256-byte frames).
+    pub max_lost_fraction: f64,
+    /// Longest run of consecutive lost frames allowed in a step, s: a burst
+    /// means the link or the board stalled, so the step is repeated.
+    pub max_gap_s: f64,
     /// Largest gyro excursion (deg/s, 1 s means) from the window mean while still.
     pub still_motion_dps: f64,
     /// Largest temperature change within a step, degC.
@@ -152,8 +154,8 @@ pub struct QualityLimits {
 impl Default for QualityLimits {
     fn default() -> Self {
         QualityLimits {
-            max_lost_fraction_still: 0.01,
-            max_lost_rotation: 0,
+            max_lost_fraction: 0.05,
+            max_gap_s: 0.5,
             still_motion_dps: 0.2,
             max_temp_drift_c: 3.0,
             max_repeats: 2,
@@ -364,10 +366,16 @@ impl StationConfig {
             }
         }
         let q = &self.quality;
-        if !(0.0..=0.5).contains(&q.max_lost_fraction_still) {
+        if !(0.0..=0.5).contains(&q.max_lost_fraction) {
             return Err(format!(
-                "quality.max_lost_fraction_still = {} is outside 0..0.5",
-                q.max_lost_fraction_still
+                "quality.max_lost_fraction = {} is outside 0..0.5",
+                q.max_lost_fraction
+            ));
+        }
+        if !(q.max_gap_s > 0.0 && q.max_gap_s <= 10.0) {
+            return Err(format!(
+                "quality.max_gap_s = {} is outside 0..10 s",
+                q.max_gap_s
             ));
         }
         if !(q.still_motion_dps > 0.0) {

@@ -22,6 +22,15 @@ pub fn lost_in(frames: &[SampleFrame]) -> u64 {
         .sum()
 }
 
+/// Longest run of consecutive lost frames in a slice, frames.
+pub fn longest_gap(frames: &[SampleFrame]) -> u64 {
+    frames
+        .windows(2)
+        .map(|w| w[1].seq.wrapping_sub(w[0].seq).saturating_sub(1) as u64)
+        .max()
+        .unwrap_or(0)
+}
+
 /// Fit the session's mark-to-board-clock map.
 pub fn session_sync(
     session_records: &[StepRecord],
@@ -157,14 +166,23 @@ pub fn check_step(
             ));
         }
     }
+    let lost = expected.saturating_sub(got).max(lost_in(window));
+    if expected > 0 && lost as f64 > q.max_lost_fraction * expected as f64 {
+        return Err(format!(
+            "board {serial}: {lost} of {expected} frames lost during '{name}' (limit {:.1} %)",
+            q.max_lost_fraction * 100.0
+        ));
+    }
+    let gap = longest_gap(window);
+    let gap_s = gap as f64 / cfg.rate_hz.max(1) as f64;
+    if gap_s > q.max_gap_s {
+        return Err(format!(
+            "board {serial}: {gap} consecutive frames lost during '{name}' ({gap_s:.2} s, limit {} s)",
+            q.max_gap_s
+        ));
+    }
     match &record.kind {
         StepKind::Still { .. } => {
-            let lost = expected.saturating_sub(got).max(lost_in(window));
-            if expected > 0 && lost as f64 > q.max_lost_fraction_still * expected as f64 {
-                return Err(format!(
-                    "board {serial}: {lost} of {expected} frames lost during '{name}'"
-                ));
-            }
             let m = checker.motion_dps(window);
             if m > q.still_motion_dps {
                 return Err(format!(
@@ -174,12 +192,6 @@ pub fn check_step(
             }
         }
         StepKind::Rotation { .. } => {
-            let lost = expected.saturating_sub(got).max(lost_in(window));
-            if lost > q.max_lost_rotation {
-                return Err(format!(
-                    "board {serial}: {lost} frames lost during '{name}' (a rotation needs every frame for its angle)"
-                ));
-            }
             for (a, b, part) in [
                 (Some(t0), at(MarkLabel::MotionStart), "before"),
                 (at(MarkLabel::MotionEnd), Some(t1), "after"),

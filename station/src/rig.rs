@@ -22,6 +22,10 @@
 //! | `table-fault-after=DEG` | a DRIVE_FAULT latches on axis 1 once it has turned DEG degrees |
 //! | `estop@T` | the e-stop chain opens at T |
 //! | `table-unplug@T` | the table's link hangs up at T |
+//! | `watchdog@T` | the table's host watchdog trips at T (as if the station had gone silent) |
+//!
+//! Faults tied to a time happen once: a resumed run rebuilds the rig without
+//! them (see [`SimSpec::for_resume`]).
 
 use crate::cli::SimRigArgs;
 use crate::config::{BoardPort, StationConfig};
@@ -120,6 +124,39 @@ pub enum Fault {
     TableFaultAfter(f64),
     EStop(f64),
     TableUnplug(f64),
+    Watchdog(f64),
+}
+
+impl Fault {
+    /// Happens once, at a time (an unplug does not recur after a resume).
+    pub fn is_one_shot(&self) -> bool {
+        matches!(
+            self,
+            Fault::Drop { .. }
+                | Fault::Unplug { .. }
+                | Fault::TableFaultAt(_)
+                | Fault::TableFaultAfter(_)
+                | Fault::EStop(_)
+                | Fault::TableUnplug(_)
+                | Fault::Watchdog(_)
+        )
+    }
+}
+
+impl SimSpec {
+    /// The rig a resumed run reconnects to: the same boards, without the
+    /// one-shot faults that interrupted the run.
+    pub fn for_resume(&self) -> SimSpec {
+        SimSpec {
+            faults: self
+                .faults
+                .iter()
+                .filter(|f| parse_fault(f).map(|f| !f.is_one_shot()).unwrap_or(true))
+                .cloned()
+                .collect(),
+            ..self.clone()
+        }
+    }
 }
 
 fn num<T: std::str::FromStr>(s: &str, spec: &str, what: &str) -> Result<T> {
@@ -157,6 +194,9 @@ pub fn parse_fault(spec: &str) -> Result<Fault> {
     }
     if let Some(t) = spec.strip_prefix("estop@") {
         return Ok(Fault::EStop(num(t, spec, "time in s")?));
+    }
+    if let Some(t) = spec.strip_prefix("watchdog@") {
+        return Ok(Fault::Watchdog(num(t, spec, "time in s")?));
     }
     if let Some(t) = spec.strip_prefix("table-unplug@") {
         return Ok(Fault::TableUnplug(num(t, spec, "time in s")?));
@@ -292,6 +332,11 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
             }),
             Fault::EStop(t) => tcfg.faults.estop_at_ms.push(((t * 1000.0) as u64, true)),
             Fault::TableUnplug(t) => tcfg.faults.hang_up_at_ms = Some((t * 1000.0) as u64),
+            Fault::Watchdog(t) => tcfg.faults.faults.push(FaultPlan {
+                axis: 1,
+                bit: fault_bit::COMM_WATCHDOG,
+                when: FaultWhen::AtMs((t * 1000.0) as u64),
+            }),
             _ => {}
         }
     }

@@ -1,1 +1,273 @@
-//! Faults survived (written after the drivers land).
+//! Faults survived: each run either completes within tolerance, or stops with
+//! a clear reason, the table stopped and disarmed, and the run directory
+//! consistent so that `resume` finishes it.
+
+use crate::support::*;
+use procedures::exec::ExecEvent;
+use procedures::timeline::MarkLabel;
+use station::engine::UiEvent;
+
+fn assert_stopped_safely(run: &SimRun, expect: &[&str]) -> String {
+    let e = run.error_text();
+    for x in expect {
+        assert!(e.contains(x), "error should mention {x:?}: {e}");
+    }
+    assert!(run.table_safe, "table left moving or armed after: {e}");
+    assert!(e.contains("stopped and disarmed"), "{e}");
+    // The run directory is consistent: manifest and timeline read back.
+    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    dir.read_manifest().unwrap();
+    dir.read_timeline().unwrap();
+    e
+}
+
+#[test]
+fn byte_errors_at_1e4_are_counted_and_the_calibration_holds() {
+    let run = run_sim(base_config(false), spec(1, &["ber=1e-4"]), |_, _| None);
+    let res = run.results();
+    let b = &res.boards[0];
+    assert!(b.counters.crc_failures > 100, "{:?}", b.counters);
+    assert!(
+        b.counters.resyncs > 0 && b.counters.lost_frames > 0,
+        "{:?}",
+        b.counters
+    );
+    assert!(res.all_pass(), "{:?}", b.failures);
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    let (z, what) = worst_sigma(&file, &run.truths[0]);
+    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+}
+
+#[test]
+fn a_burst_of_lost_frames_repeats_the_step() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "accel 3/6", MarkLabel::StepStart);
+    let burst = format!("drop=1@{:.3}:300", t + 1.0);
+    let run = run_sim(cfg, spec(1, &[&burst]), |_, _| None);
+    let reps = run.repeated();
+    assert!(
+        reps.iter()
+            .any(|r| r.contains("frames lost") && r.contains("accel 3/6")),
+        "{reps:?}"
+    );
+    assert!(run.results().all_pass());
+    assert!(run.results().boards[0].counters.lost_frames >= 300);
+}
+
+#[test]
+fn a_dead_chip_fails_alone_with_its_reason() {
+    let run = run_sim(base_config(true), spec(1, &["dead-chip=1:5"]), |_, _| None);
+    let res = run.results();
+    let b = &res.boards[0];
+    let c5 = &b.chips[5];
+    assert!(!c5.pass);
+    let reason = c5.reason.clone().unwrap_or_default();
+    assert!(
+        reason.contains("dead") || reason.contains("no valid"),
+        "{reason}"
+    );
+    for c in b.chips.iter().filter(|c| c.index != 5) {
+        assert!(c.pass, "chip {} failed: {:?}", c.index, c.reason);
+    }
+    assert!(!b.pass, "a board with a dead chip is not a good board");
+    assert!(
+        b.failures.iter().any(|f| f.contains("chip 5")),
+        "{:?}",
+        b.failures
+    );
+    assert!(
+        run.warnings().iter().any(|w| w.contains("chip 5")),
+        "{:?}",
+        run.warnings()
+    );
+}
+
+#[test]
+fn array_unplugged_mid_step_stops_safely_and_resume_completes() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "rate +Y", MarkLabel::MotionStart);
+    let unplug = format!("unplug=1@{:.3}", t + 0.5);
+    let sp = spec(1, &[&unplug]);
+    let run = run_sim(cfg, sp.clone(), |_, _| None);
+    assert_stopped_safely(&run, &["link"]);
+    let res = resume_sim(&run.run_dir(), &sp).expect("resume");
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    let (z, what) = worst_sigma(&file, &run.truths[0]);
+    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+}
+
+#[test]
+fn a_refused_motion_command_stops_safely() {
+    let run = run_sim(base_config(true), spec(1, &["refuse=MOVRx1"]), |_, _| None);
+    assert_stopped_safely(&run, &["MOVR", "refused"]);
+}
+
+#[test]
+fn a_query_reply_that_never_comes_is_retried() {
+    let run = run_sim(
+        base_config(true),
+        spec(1, &["no-reply=STATUS?x2"]),
+        |_, _| None,
+    );
+    assert!(run.results().all_pass());
+}
+
+#[test]
+fn a_motion_reply_that_never_comes_stops_safely() {
+    let run = run_sim(base_config(true), spec(1, &["no-reply=MOVRx1"]), |_, _| {
+        None
+    });
+    assert_stopped_safely(&run, &["MOVR", "no reply"]);
+}
+
+#[test]
+fn a_late_reply_after_a_timeout_is_discarded() {
+    let run = run_sim(
+        base_config(true),
+        spec(1, &["late-reply=STATUS?:400x1"]),
+        |_, _| None,
+    );
+    assert!(run.results().all_pass());
+}
+
+#[test]
+fn a_fault_latched_mid_rotation_stops_the_step_at_once() {
+    let run = run_sim(
+        base_config(false),
+        spec(1, &["table-fault-after=900"]),
+        |_, _| None,
+    );
+    let e = assert_stopped_safely(&run, &["DRIVE_FAULT", "rate +Z"]);
+    insta::assert_snapshot!("fault_mid_rotation", e.lines().next().unwrap().to_string());
+    let res = resume_sim(&run.run_dir(), &spec(1, &["table-fault-after=900"])).expect("resume");
+    assert!(res.all_pass());
+}
+
+#[test]
+fn the_e_stop_stops_safely() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "rate +X", MarkLabel::MotionStart);
+    let run = run_sim(cfg, spec(1, &[&format!("estop@{:.3}", t + 0.3)]), |_, _| {
+        None
+    });
+    assert_stopped_safely(&run, &["e-stop"]);
+}
+
+#[test]
+fn a_watchdog_trip_stops_safely() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "accel 2/6", MarkLabel::StepStart);
+    let run = run_sim(
+        cfg,
+        spec(1, &[&format!("watchdog@{:.3}", t + 1.0)]),
+        |_, _| None,
+    );
+    assert_stopped_safely(&run, &["watchdog"]);
+}
+
+#[test]
+fn a_chip_saturating_during_rotations_stops_the_run_with_the_reason() {
+    // 20x gain: 120 deg/s reads as 2400 deg/s, beyond the 2000 dps rails.
+    let mut cfg = base_config(true);
+    cfg.plan.rate.rate_dps = 120.0;
+    cfg.plan.rate.angles_deg = vec![-360.0, 360.0];
+    let run = run_sim(cfg, spec(1, &["saturate=1:3"]), |_, _| None);
+    let e = assert_stopped_safely(&run, &["chip 3 saturated"]);
+    assert!(e.contains("quality check"), "{e}");
+    assert!(
+        run.repeated()
+            .iter()
+            .any(|r| r.contains("chip 3 saturated"))
+    );
+}
+
+#[test]
+fn operator_abort_mid_rotation_sends_the_abort_at_once() {
+    let cfg = base_config(false);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "rate +Z -1440", MarkLabel::MotionStart);
+    let run = run_sim(cfg, s, move |rig, stop| {
+        let table = rig.table.clone();
+        Some(tokio::spawn(async move {
+            let at = table.instant_of(t + 20.0);
+            tokio::time::sleep_until(at).await;
+            let before = table.status();
+            assert!(
+                before.axes[0].rate_dps.abs() > 29.0,
+                "not rotating: {before:?}"
+            );
+            stop.abort();
+            // The abort ramp stops 30 deg/s within 0.2 s: nothing waits for
+            // the executor's next poll.
+            tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+            let after = table.status();
+            assert!(
+                after.axes.iter().all(|a| a.rate_dps == 0.0),
+                "still turning: {after:?}"
+            );
+            assert!(
+                after.axes.iter().any(|a| a.stat & (1 << 8) != 0),
+                "ABORTED not latched: {after:?}"
+            );
+        }))
+    });
+    let e = assert_stopped_safely(&run, &["operator abort"]);
+    assert!(e.contains("rate +Z -1440"), "{e}");
+    assert!(!run.events.iter().any(|e| matches!(e, UiEvent::Exec(ExecEvent::StepFinished { record, .. }) if record.name.starts_with("rate +Z -1440"))));
+}
+
+#[test]
+fn station_killed_mid_step_resumes_to_completion() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(station_bin())
+        .args([
+            "run",
+            "--sim",
+            "--headless",
+            "--quick",
+            "--speed",
+            "4",
+            "--out",
+        ])
+        .arg(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut run_dir = None;
+    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
+        let line = line.unwrap();
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        if v["event"] == "setup" {
+            run_dir = Some(v["run_dir"].as_str().unwrap().to_string());
+        }
+        if v["event"] == "progress" && v["index"] == 4 && v["fraction"].as_f64().unwrap() > 0.3 {
+            break;
+        }
+    }
+    // SIGKILL: no clean-up at all.
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let run_dir = run_dir.expect("setup event");
+    let out = Command::new(station_bin())
+        .args(["resume", "--headless", &run_dir])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("resuming at step 5"), "{stdout}");
+    let verdict = stdout.lines().find(|l| l.contains("\"verdict\"")).unwrap();
+    assert!(verdict.contains("\"pass\":true"), "{verdict}");
+}

@@ -214,3 +214,64 @@ pub fn station_bin() -> PathBuf {
     );
     p
 }
+
+/// Resume a run directory in-process on a fresh rig of the same spec (one-shot
+/// faults removed, as `station resume` does).
+pub fn resume_sim(run_dir: &Path, spec: &SimSpec) -> Result<RunResults> {
+    let dir = station::rundir::RunDir::open(run_dir)?;
+    let m = dir.read_manifest()?;
+    let out = run_dir
+        .parent()
+        .and_then(Path::parent)
+        .unwrap()
+        .to_path_buf();
+    let spec = spec.for_resume();
+    let rt = runtime();
+    rt.block_on(async move {
+        let rig = SimRig::new(&spec, &m.config)?;
+        let (tx, mut rx) = mpsc::channel::<UiEvent>(4096);
+        let drain = tokio::spawn(async move { while rx.recv().await.is_some() {} });
+        let req = RunRequest {
+            cfg: m.config.clone(),
+            out_dir: out,
+            sim: Some(spec),
+            resume: Some(dir),
+        };
+        let r = run::run(
+            req,
+            rig.into_devices(),
+            tx,
+            StopControl::default(),
+            Confirm::Auto,
+        )
+        .await;
+        let _ = drain.await;
+        r
+    })
+}
+
+/// Controller time (s) of a mark of a step in a clean run of the same rig:
+/// the simulation is deterministic, so faults can be aimed at a step.
+pub fn clean_mark_s(
+    cfg: &StationConfig,
+    spec: &SimSpec,
+    step_name_prefix: &str,
+    label: procedures::timeline::MarkLabel,
+) -> f64 {
+    let run = run_sim(
+        cfg.clone(),
+        SimSpec {
+            faults: vec![],
+            ..spec.clone()
+        },
+        |_, _| None,
+    );
+    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    let lines = dir.read_timeline().unwrap();
+    let rec = lines
+        .iter()
+        .map(|l| &l.record)
+        .find(|r| r.name.starts_with(step_name_prefix))
+        .unwrap_or_else(|| panic!("no step named {step_name_prefix}*"));
+    rec.mark(label).expect("mark").t_ms as f64 / 1000.0
+}
