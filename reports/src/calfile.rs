@@ -780,16 +780,21 @@ pub fn parse(text: &str, path: &Path) -> Result<CalibrationFile> {
     Ok(file)
 }
 
-/// Load and check a calibration file; also requires its directory to be
-/// named after `board.serial`.
+/// Load and check a calibration file. Inside a station's calibration tree
+/// (`.../calibrations/<serial>/<file>.toml`) its directory must be named
+/// after `board.serial`, so a file copied under the wrong board is refused; a
+/// file elsewhere (written by `station solve --out`, or handed to firmware
+/// engineers) has no directory to agree with.
 pub fn load(path: &Path) -> Result<CalibrationFile> {
     let text = fs::read_to_string(path).map_err(io_err(path, "read"))?;
     let file = parse(&text, path)?;
-    let dir = path
-        .parent()
+    let parent = path.parent();
+    let dir = parent.and_then(|p| p.file_name()).and_then(|n| n.to_str());
+    let in_tree = parent
+        .and_then(|p| p.parent())
         .and_then(|p| p.file_name())
-        .and_then(|n| n.to_str());
-    if dir != Some(file.board.serial.as_str()) {
+        .is_some_and(|n| n == "calibrations");
+    if in_tree && dir != Some(file.board.serial.as_str()) {
         return Err(ReportError::Field {
             path: path.to_path_buf(),
             field: "board.serial".into(),

@@ -334,16 +334,3 @@ pub fn cmd_report(dir: &Path) -> Result<()> {
     }
     Ok(())
 }
-
-/// `station solve --import i2nav`.
-pub fn cmd_solve(args: &crate::cli::SolveArgs) -> Result<()> {
-    let _ = args;
-    anyhow::bail!("offline solving is wired in the next step")
-}
-
-/// `station verify <calibration>`.
-pub fn cmd_verify(args: &crate::cli::VerifyArgs) -> i32 {
-    let _ = args;
-    eprintln!("error: station verify is wired in the next step");
-    crate::app::EXIT_ERROR
-}

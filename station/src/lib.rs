@@ -11,6 +11,7 @@ pub mod config;
 pub mod engine;
 pub mod finish;
 pub mod headless;
+pub mod offline;
 pub mod quality;
 pub mod rig;
 pub mod run;

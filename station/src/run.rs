@@ -180,3 +180,100 @@ pub async fn run(
     run_dir.write_manifest(&manifest)?;
     Ok(results)
 }
+
+/// What a verification-only run found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VerifyOutcome {
+    pub serial: String,
+    pub pass: bool,
+    pub failures: Vec<String>,
+    pub report_files: Vec<String>,
+}
+
+/// `station verify`: only the verification plan, judged with an existing
+/// calibration file (which is not modified).
+pub async fn verify_only(
+    req: RunRequest,
+    devices: Devices,
+    ui: mpsc::Sender<UiEvent>,
+    stop: StopControl,
+    calibration: reports::calfile::CalibrationFile,
+) -> Result<VerifyOutcome> {
+    let cfg = &req.cfg;
+    let (mut table, info, mut links) = engine::connect(devices, cfg).await?;
+    *stop.abort_switch.lock().expect("abort switch") = Some(table.abort_switch());
+    let serial = calibration.board.serial.clone();
+    let Some(b) = links.iter().position(|l| l.identity.serial == serial) else {
+        let have: Vec<_> = links.iter().map(|l| l.identity.serial.clone()).collect();
+        bail!("the calibration is for board {serial}, but the table carries {have:?}");
+    };
+    let geometry = cfg.turntable.geometry();
+    let steps = engine::resolve_plan(cfg, &info, &links)?;
+    let split = engine::first_verify_step(&steps);
+    if split == steps.len() {
+        bail!("the plan has no verification steps ([plan.verify] poses and rotations)");
+    }
+    engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
+    let run_dir = RunDir::create(&req.out_dir, &format!("{}-verify", crate::utc_stamp()))?;
+    let mut manifest = engine::new_manifest(cfg, &info, &links, req.sim.clone());
+    run_dir.write_manifest(&manifest)?;
+    let boards = engine::start_captures(links, &run_dir, 1, &stop).await?;
+    manifest.sessions.push(engine::session_entry(1, &boards));
+    run_dir.write_manifest(&manifest)?;
+    let outcome = engine::execute(
+        table.as_mut(),
+        geometry.axis_count(),
+        &steps,
+        split,
+        1,
+        &boards,
+        &run_dir,
+        cfg,
+        &ui,
+        &stop,
+        Vec::new(),
+    )
+    .await;
+    for bd in boards {
+        let _ = bd.capture.stop().await;
+    }
+    outcome?;
+    let records = crate::rundir::accepted_records(&run_dir.read_timeline()?);
+    let data = finish::board_dataset(&run_dir, &manifest, &records, b)?;
+    let cals = crate::offline::calibrations_of(&calibration);
+    let verification = reports::verify::verify_board(&data.dataset, &cals, &cfg.limits);
+    let report = reports::report::RunReport {
+        calibration: calibration.clone(),
+        calibration_path: None,
+        started_utc: manifest.created_utc.clone(),
+        finished_utc: crate::utc_now(),
+        counters: data.dataset.counters,
+        verification: Some(verification.clone()),
+        allan: None,
+        notes: vec![format!(
+            "verification-only run of the calibration made {} (its own verdict then: {})",
+            calibration.station.time_utc,
+            if calibration.verdict.pass {
+                "PASS"
+            } else {
+                "FAIL"
+            }
+        )],
+    };
+    let paths = reports::report::write_report(
+        &crate::offline::verify_report_dir(&run_dir.path, &serial),
+        &report,
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    manifest.finished = true;
+    run_dir.write_manifest(&manifest)?;
+    Ok(VerifyOutcome {
+        serial,
+        pass: verification.verdict.pass,
+        failures: verification.verdict.failures,
+        report_files: vec![
+            paths.html.display().to_string(),
+            paths.markdown.display().to_string(),
+        ],
+    })
+}

@@ -6,6 +6,7 @@
 mod bad_input;
 mod calibration;
 mod faults;
+mod offline;
 mod pty;
 mod support;
 mod tui;

@@ -1,0 +1,269 @@
+//! `station solve` (offline data) and `station verify` (the verification
+//! drive with an existing calibration).
+
+use crate::cli::{SolveArgs, VerifyArgs};
+use anyhow::{Context, Result, anyhow, bail};
+use nalgebra::{Matrix3, Vector3};
+use procedures::earth::Site;
+use procedures::import::i2nav;
+use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration};
+use reports::calfile::{
+    AccelEntry, CalibrationFile, CalibrationMeta, CaptureSection, GyroEntry, StationSection,
+};
+use std::path::Path;
+
+fn m3(k: &[[f64; 3]; 3]) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| k[r][c])
+}
+
+fn sensor(
+    k: &[[f64; 3]; 3],
+    k_sigma: &[[f64; 3]; 3],
+    b: &[f64; 3],
+    b_sigma: &[f64; 3],
+    res: &[f64; 3],
+    raw: &[f64; 3],
+    condition: f64,
+    observations: usize,
+    dec: (&[f64; 3], &[f64; 3], &[f64; 3]),
+) -> SensorCalibration {
+    SensorCalibration {
+        k: m3(k),
+        b: Vector3::from(*b),
+        k_sigma: m3(k_sigma),
+        b_sigma: Vector3::from(*b_sigma),
+        residual_rms: Vector3::from(*res),
+        raw_residual_rms: Vector3::from(*raw),
+        condition,
+        observations,
+        decomposition: Decomposition {
+            scale_ppm: Vector3::from(*dec.0),
+            nonorthogonality_mrad: Vector3::from(*dec.1),
+            misalignment_mrad: Vector3::from(*dec.2),
+        },
+    }
+}
+
+fn accel(a: &AccelEntry) -> SensorCalibration {
+    sensor(
+        &a.k,
+        &a.k_sigma,
+        &a.bias_mps2,
+        &a.bias_sigma_mps2,
+        &a.residual_rms_mps2,
+        &a.raw_residual_rms_mps2,
+        a.condition,
+        a.observations,
+        (&a.scale_ppm, &a.nonorthogonality_mrad, &a.misalignment_mrad),
+    )
+}
+
+fn gyro(g: &GyroEntry) -> SensorCalibration {
+    sensor(
+        &g.k,
+        &g.k_sigma,
+        &g.bias_dps,
+        &g.bias_sigma_dps,
+        &g.residual_rms_dps,
+        &g.raw_residual_rms_dps,
+        g.condition,
+        g.observations,
+        (&g.scale_ppm, &g.nonorthogonality_mrad, &g.misalignment_mrad),
+    )
+}
+
+/// The chips of a calibration file as the solver's results (uncalibrated
+/// chips carry their recorded failure).
+pub fn calibrations_of(file: &CalibrationFile) -> Vec<Result<ChipCalibration, String>> {
+    let mut out: Vec<Result<ChipCalibration, String>> = Vec::new();
+    for c in &file.chip {
+        out.push(match (&c.accel, &c.gyro) {
+            (Some(a), Some(g)) if c.calibrated => Ok(ChipCalibration {
+                index: c.index,
+                accel: accel(a),
+                gyro: gyro(g),
+            }),
+            _ => Err(c.failure.clone().unwrap_or_else(|| "not calibrated".into())),
+        });
+    }
+    out
+}
+
+/// `station solve --import i2nav <dir> ... --out <calibration.toml>`
+pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
+    if args.out.exists() {
+        bail!(
+            "'{}' exists; a calibration is never overwritten (choose another --out)",
+            args.out.display()
+        );
+    }
+    let plan = match &args.plan {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read plan '{}'", p.display()))?;
+            Some(crate::config::parse_toml::<procedures::plan::Plan>(
+                &text,
+                &p.display().to_string(),
+            )?)
+        }
+        None => None,
+    };
+    let site = Site {
+        latitude_deg: args.site_lat,
+        height_m: 0.0,
+        gravity_mps2: args.gravity,
+    };
+    site.validate()
+        .map_err(|e| anyhow!("--site-lat/--gravity: {e}"))?;
+    let (ds, cals) = i2nav::solve_i2nav(&args.dir, plan.as_ref(), site, args.heading)
+        .map_err(|e| anyhow!("{e}"))
+        .with_context(|| format!("solving the i2Nav recording in '{}'", args.dir.display()))?;
+    // The recording's bytes, chip by chip, identify what was solved.
+    let mut bytes = Vec::new();
+    for i in 0..ds.geometry.len() {
+        let p = args.dir.join(i2nav::file_name(i));
+        bytes.extend(std::fs::read(&p).with_context(|| format!("cannot read '{}'", p.display()))?);
+    }
+    let serial = args
+        .dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .filter(|s| reports::calfile::validate_serial(s).is_ok())
+        .unwrap_or("i2nav")
+        .to_string();
+    let verification =
+        reports::verify::verify_board(&ds, &cals, &reports::verify::VerifyLimits::default());
+    let meta = CalibrationMeta {
+        board: reports::calfile::BoardSection {
+            model: "i2Nav IMU-Array (imported)".into(),
+            serial,
+            firmware: "unknown".into(),
+            part: "ICM20602".into(),
+            chips: ds.geometry.len(),
+        },
+        station: StationSection {
+            id: "offline".into(),
+            software_version: env!("CARGO_PKG_VERSION").into(),
+            operator: String::new(),
+            time_utc: crate::utc_now(),
+        },
+        site,
+        plan: plan.unwrap_or_else(procedures::plan::Plan::reference_i2nav),
+        capture: CaptureSection {
+            file: args.dir.display().to_string(),
+            sha256: reports::calfile::sha256_hex(&bytes),
+        },
+    };
+    let file = CalibrationFile::assemble(meta, &ds.geometry, &cals, &verification)
+        .map_err(|e| anyhow!("{e}"))?;
+    crate::rundir::write_atomic(
+        &args.out,
+        file.to_toml().map_err(|e| anyhow!("{e}"))?.as_bytes(),
+    )?;
+    let ok = cals.iter().filter(|c| c.is_ok()).count();
+    println!(
+        "solved {ok} of {} chips from '{}' -> {}",
+        cals.len(),
+        args.dir.display(),
+        args.out.display()
+    );
+    for (i, c) in cals.iter().enumerate() {
+        match c {
+            Ok(c) => println!(
+                "chip {i:2}: accel scale {:>7.0} {:>7.0} {:>7.0} ppm, gyro scale {:>7.0} {:>7.0} {:>7.0} ppm, gyro bias {:>8.4} {:>8.4} {:>8.4} deg/s",
+                c.accel.decomposition.scale_ppm.x,
+                c.accel.decomposition.scale_ppm.y,
+                c.accel.decomposition.scale_ppm.z,
+                c.gyro.decomposition.scale_ppm.x,
+                c.gyro.decomposition.scale_ppm.y,
+                c.gyro.decomposition.scale_ppm.z,
+                c.gyro.b.x,
+                c.gyro.b.y,
+                c.gyro.b.z
+            ),
+            Err(e) => println!("chip {i:2}: {e}"),
+        }
+    }
+    println!("(no verification drive in a recording: the file's verdict says so)");
+    Ok(())
+}
+
+/// `station verify <calibration>`: run the verification plan with it.
+pub fn cmd_verify(args: &VerifyArgs) -> i32 {
+    let r = (|| -> Result<i32> {
+        let file = reports::calfile::load(&args.calibration).map_err(|e| anyhow!("{e}"))?;
+        let run_args = crate::cli::RunArgs {
+            sim: args.sim,
+            speed: None,
+            quick: args.quick,
+            rig: args.rig.clone(),
+            headless: true,
+            config: args.config.clone(),
+            out: args.out.clone(),
+            operator: None,
+            yes: true,
+        };
+        let cfg = crate::app::run_config(&run_args)?;
+        let sim = args.sim.then(|| crate::rundir::SimSpec {
+            seed: args.rig.seed,
+            boards: args.rig.boards,
+            faults: args.rig.faults.clone(),
+        });
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .start_paused(args.sim)
+            .build()?;
+        rt.block_on(async move {
+            let devices = match &sim {
+                Some(s) => crate::rig::build(s, &cfg)?,
+                None => crate::rig::open_real(&cfg)?,
+            };
+            let (tx, rx) = tokio::sync::mpsc::channel(1024);
+            let printer = tokio::spawn(crate::headless::print_events(rx));
+            let req = crate::run::RunRequest {
+                out_dir: cfg.output.dir.clone(),
+                cfg,
+                sim,
+                resume: None,
+            };
+            let r = crate::run::verify_only(
+                req,
+                devices,
+                tx,
+                crate::engine::StopControl::default(),
+                file,
+            )
+            .await;
+            let _ = printer.await;
+            let v = r?;
+            println!(
+                "verification of board {}: {}",
+                v.serial,
+                if v.pass { "PASS" } else { "FAIL" }
+            );
+            for f in &v.failures {
+                println!("  failed: {f}");
+            }
+            for f in &v.report_files {
+                println!("  report {f}");
+            }
+            Ok(if v.pass {
+                crate::app::EXIT_PASS
+            } else {
+                crate::app::EXIT_FAIL
+            })
+        })
+    })();
+    match r {
+        Ok(c) => c,
+        Err(e) => {
+            crate::app::print_error(&e);
+            crate::app::EXIT_ERROR
+        }
+    }
+}
+
+/// Reports of a verification-only run go here.
+pub fn verify_report_dir(run_dir: &Path, serial: &str) -> std::path::PathBuf {
+    run_dir.join(format!("{serial}-verify"))
+}
