@@ -88,6 +88,189 @@ pub struct RotationWindow {
     pub constant_rate: Option<(u64, u64, Vector3<f64>)>,
     pub chips: Vec<ChipSeries>,
     pub lost_frames: u64,
+    /// The true motion of every output period of [t0, t1], received or not,
+    /// in time order: what [`RotationWindow::received_truth`] takes away for
+    /// each sample a series misses. Empty when the window only carries its
+    /// whole-window truth (an imported recording without gaps).
+    pub sample_truth: Vec<SampleTruth>,
+}
+
+/// The true motion during one output period of a rotation window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleTruth {
+    /// Board time of the period's end (the `t_us` its sample carries or
+    /// would have carried), us.
+    pub t_us: u64,
+    /// True integral of the board's inertial angular rate over the period,
+    /// board frame, deg (the Earth's part included).
+    pub theta_deg: Vector3<f64>,
+    /// The Earth's part of `theta_deg`, deg.
+    pub earth_deg: Vector3<f64>,
+}
+
+/// What the received samples of one series (a chip's, the fused array's) of
+/// a rotation window truly saw: the whole window's truth less the truth of
+/// every output period the series misses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReceivedTruth {
+    /// True integral of the board's inertial rate over the union of the
+    /// received samples' averaging periods, board frame, deg.
+    pub theta_true_deg: Vector3<f64>,
+    /// The Earth's part of `theta_true_deg`, deg.
+    pub theta_earth_deg: Vector3<f64>,
+    /// Samples received.
+    pub samples: usize,
+    /// Output periods of the window without a sample in the series.
+    pub missing: usize,
+    /// Longest run of consecutive missing periods, s (true time).
+    pub longest_gap_s: f64,
+}
+
+impl ReceivedTruth {
+    /// Output periods of the window, received or not.
+    pub fn window_samples(&self) -> usize {
+        self.samples + self.missing
+    }
+    /// Fraction of the window's periods missing.
+    pub fn missing_fraction(&self) -> f64 {
+        self.missing as f64 / self.window_samples().max(1) as f64
+    }
+}
+
+/// Why a series' truth cannot be formed from its window.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TruthError {
+    #[error(
+        "a sample at board time {t_us} us is not on the window's output grid ({t0_us}..{t1_us} us)"
+    )]
+    OffGrid { t_us: u64, t0_us: u64, t1_us: u64 },
+    #[error(
+        "{missing} samples are missing and the window carries no per-sample truth to take them out"
+    )]
+    NoSampleTruth { missing: usize },
+}
+
+/// How much of a rotation window a series may miss before its integral
+/// leans too hard on the reconstructed table trajectory (which supplies the
+/// angle of every missing period). Scattered single losses (a CRC failure
+/// now and then) are harmless; a long hole is not: the trajectory model's
+/// timing error then multiplies a large rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GapLimits {
+    /// Largest fraction of a window's output periods missing.
+    pub max_missing_fraction: f64,
+    /// Longest run of consecutive missing periods, s.
+    pub max_gap_s: f64,
+}
+
+impl Default for GapLimits {
+    fn default() -> Self {
+        GapLimits {
+            max_missing_fraction: 0.2,
+            max_gap_s: 0.5,
+        }
+    }
+}
+
+impl GapLimits {
+    /// `Err` says which limit the series breaks, with its numbers.
+    pub fn check(&self, t: &ReceivedTruth) -> Result<(), String> {
+        if t.missing_fraction() > self.max_missing_fraction {
+            return Err(format!(
+                "{} of the window's {} samples are missing ({:.1} %, limit {:.1} %)",
+                t.missing,
+                t.window_samples(),
+                100.0 * t.missing_fraction(),
+                100.0 * self.max_missing_fraction
+            ));
+        }
+        if t.longest_gap_s > self.max_gap_s {
+            return Err(format!(
+                "a gap of {:.3} s without samples (limit {} s)",
+                t.longest_gap_s, self.max_gap_s
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl RotationWindow {
+    /// The truth the received samples at `t_us` (sorted, board us, each the
+    /// end of its averaging period) saw: `theta_true_deg` less the
+    /// [`SampleTruth`] of every period without a sample. Nothing is
+    /// interpolated: a missing period's angle comes from the reconstructed
+    /// table trajectory, never from the neighbouring measurements.
+    pub fn received_truth(&self, t_us: &[u64]) -> Result<ReceivedTruth, TruthError> {
+        let off_grid = |t: u64| TruthError::OffGrid {
+            t_us: t,
+            t0_us: self.t0_us,
+            t1_us: self.t1_us,
+        };
+        if self.sample_truth.is_empty() {
+            // Whole-window truth only: usable when the series tiles the
+            // window (no step longer than 1.5 periods, ends included).
+            let per = self.dt_s * 1e6;
+            let mut missing = 0usize;
+            let mut prev = self.t0_us as f64;
+            for &t in t_us.iter() {
+                if t < self.t0_us || t > self.t1_us {
+                    return Err(off_grid(t));
+                }
+                missing += (((t as f64 - prev) / per).round() as usize).saturating_sub(1);
+                prev = t as f64;
+            }
+            let tail = ((self.t1_us as f64 - prev) / per).round() as usize;
+            missing += tail;
+            if missing > 0 {
+                return Err(TruthError::NoSampleTruth { missing });
+            }
+            return Ok(ReceivedTruth {
+                theta_true_deg: self.theta_true_deg,
+                theta_earth_deg: self.theta_earth_deg,
+                samples: t_us.len(),
+                missing: 0,
+                longest_gap_s: 0.0,
+            });
+        }
+        let mut theta = self.theta_true_deg;
+        let mut earth = self.theta_earth_deg;
+        let mut missing = 0usize;
+        let (mut run, mut longest) = (0usize, 0usize);
+        let mut received = t_us.iter().copied().peekable();
+        for s in &self.sample_truth {
+            if let Some(&t) = received.peek()
+                && t < s.t_us
+            {
+                return Err(off_grid(t));
+            }
+            if received.peek() == Some(&s.t_us) {
+                received.next();
+                run = 0;
+            } else {
+                theta -= s.theta_deg;
+                earth -= s.earth_deg;
+                missing += 1;
+                run += 1;
+                longest = longest.max(run);
+            }
+        }
+        if let Some(t) = received.next() {
+            return Err(off_grid(t));
+        }
+        Ok(ReceivedTruth {
+            theta_true_deg: theta,
+            theta_earth_deg: earth,
+            samples: t_us.len(),
+            missing,
+            longest_gap_s: longest as f64 * self.dt_s,
+        })
+    }
+
+    /// [`RotationWindow::received_truth`] of chip `chip`'s valid samples
+    /// (`None` if the window has no such chip).
+    pub fn chip_truth(&self, chip: usize) -> Option<Result<ReceivedTruth, TruthError>> {
+        self.chips.get(chip).map(|c| self.received_truth(&c.t_us))
+    }
 }
 
 /// Everything about one board's run the solvers and the verification need.
@@ -196,13 +379,15 @@ pub enum DatasetError {
         detail: String,
     },
     #[error(
-        "step {step} ('{name}'): {lost} frames of board '{serial}' were lost inside the rotation window; its integral is unusable (repeat the step)"
+        "step {step} ('{name}'): {lost} frames of board '{serial}' were lost inside the rotation window: {detail}; its integral is unusable (repeat the step)"
     )]
     LostFramesInRotation {
         serial: String,
         step: usize,
         name: String,
         lost: u64,
+        /// Which [`GapLimits`] limit the losses break.
+        detail: String,
     },
     #[error("step {step} ('{name}'): the board is not in the commanded pose: {detail}")]
     WrongPose {
@@ -248,6 +433,12 @@ struct Cut {
     t0_us: u64,
     t1_us: u64,
     lost: u64,
+    /// End time of every output period of [t0, t1] (board us), received or
+    /// lost: the received frames' own stamps, a lost frame's placed by
+    /// dividing the gap its seq numbers span evenly.
+    grid_us: Vec<u64>,
+    /// The received frames' stamps (a subset of `grid_us`).
+    frames_us: Vec<u64>,
 }
 
 struct Converter {
@@ -288,33 +479,38 @@ impl Converter {
                 c.temp_c.push(s.temp_c);
             }
         }
-        // Frames missing by seq inside the window, placed by interpolating
-        // the board time between the frames around each gap.
-        let mut lost = 0;
+        // Frames missing by seq inside the window, placed by dividing the
+        // board time between the frames around each gap.
         let a = lo.saturating_sub(1);
         let b = (hi + 1).min(frames.len());
+        let inside = |t: f64, dt: f64| t >= t0 + p - 0.5 * dt && t <= t1 + 0.5 * dt;
+        let mut grid_us: Vec<u64> = sel.iter().map(|f| f.t_us).collect();
         for w in frames[a..b].windows(2) {
             let gap = w[1].seq.wrapping_sub(w[0].seq);
             if gap > 1 {
                 let dt = (w[1].t_us as f64 - w[0].t_us as f64) / gap as f64;
                 for k in 1..gap {
                     let t = w[0].t_us as f64 + dt * k as f64;
-                    if t >= t0 + p - 0.5 * dt && t <= t1 + 0.5 * dt {
-                        lost += 1;
+                    if inside(t, dt) {
+                        grid_us.push(t.round() as u64);
                     }
                 }
             }
         }
-        let (t0_us, t1_us) = if sel.is_empty() {
-            (t0.max(0.0) as u64, t1.max(0.0) as u64)
-        } else {
-            (sel[0].t_us - self.period_us, sel[sel.len() - 1].t_us)
+        grid_us.sort_unstable();
+        grid_us.dedup();
+        let lost = (grid_us.len() - sel.len()) as u64;
+        let (t0_us, t1_us) = match (grid_us.first(), grid_us.last()) {
+            (Some(first), Some(last)) => (first.saturating_sub(self.period_us), *last),
+            _ => (t0.max(0.0) as u64, t1.max(0.0) as u64),
         };
         Cut {
             chips,
             t0_us,
             t1_us,
             lost,
+            grid_us,
+            frames_us: sel.iter().map(|f| f.t_us).collect(),
         }
     }
 }
@@ -462,6 +658,11 @@ impl RotationHistory {
         ]
     }
 
+    /// The table axis' displacement from `before` at `t_s` (controller s), deg.
+    fn displacement_deg(&self, t_s: f64) -> f64 {
+        self.profile.eval(t_s - self.start_s).0
+    }
+
     /// The Earth's rate integrated along the attitude history over [a, b]
     /// (controller s), board frame, rad.
     fn earth_integral(&self, table: &TableGeometry, site: &Site, a: f64, b: f64) -> Vector3<f64> {
@@ -496,8 +697,16 @@ fn last_attempts(steps: &[StepRecord]) -> Vec<&StepRecord> {
 /// Cut one board's run into still and rotation windows with their true
 /// inputs (see [`ROTATION_MARGIN_S`] for the rotation windows; the still
 /// parts of a rotation step outside its window become still windows of the
-/// step's purpose, named `<step> (still before|after)`).
+/// step's purpose, named `<step> (still before|after)`), with the default
+/// [`GapLimits`] on lost frames.
 pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
+    build_with(input, &GapLimits::default())
+}
+
+/// [`build`] with explicit limits on the frames a rotation window may lose
+/// (every chip misses a lost frame; a chip's own invalid samples are the
+/// solver's to judge, chip by chip).
+pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDataset, DatasetError> {
     let serial = input.serial.clone();
     let geometry = input.geometry;
     if geometry.len() > crate::device::MAX_CHIPS {
@@ -704,19 +913,29 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
                         name: rec.name.clone(),
                     });
                 }
-                if cut.lost > 0 {
-                    return Err(DatasetError::LostFramesInRotation {
-                        serial: serial.clone(),
-                        step: rec.index,
-                        name: rec.name.clone(),
-                        lost: cut.lost,
-                    });
-                }
                 let to_ctrl_s = |b_us: u64| (b_us as f64 - map.offset_us) / map.scale / 1000.0;
                 let (c0, c1) = (to_ctrl_s(cut.t0_us), to_ctrl_s(cut.t1_us));
                 let earth = history.earth_integral(input.table, &input.site, c0, c1);
                 let theta_earth_deg = earth.map(f64::to_degrees);
                 let theta_true_deg = board_axis.vector() * board_angle + theta_earth_deg;
+                // The truth of every output period, from the same trajectory:
+                // what a series that misses the period did not see.
+                let board_per_table = board_axis.vector() * sign;
+                let mut sample_truth = Vec::with_capacity(cut.grid_us.len());
+                let (mut prev_c, mut prev_d) = (c0, history.displacement_deg(c0));
+                for &t in &cut.grid_us {
+                    let c = to_ctrl_s(t);
+                    let d = history.displacement_deg(c);
+                    let e = history
+                        .earth_integral(input.table, &input.site, prev_c, c)
+                        .map(f64::to_degrees);
+                    sample_truth.push(SampleTruth {
+                        t_us: t,
+                        theta_deg: board_per_table * (d - prev_d) + e,
+                        earth_deg: e,
+                    });
+                    (prev_c, prev_d) = (c, d);
+                }
                 let bp = history.breakpoints();
                 let constant_rate = (profile.cruise_s > 0.0).then(|| {
                     let e = history.earth_integral(input.table, &input.site, bp[1], bp[2]);
@@ -736,24 +955,7 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
                         check_gyro_still(&w.chips).map_err(|d| at_rest(end, d))?;
                     }
                 }
-                check_rotation_ends(&cut.chips, &still_before, &still_after)
-                    .map_err(|(end, d)| at_rest(end, d))?;
-                check_rotation_angle(
-                    &cut.chips,
-                    &still_before,
-                    &still_after,
-                    dt_s,
-                    board_axis,
-                    board_angle,
-                )
-                .map_err(|detail| DatasetError::RotationMismatch {
-                    step: rec.index,
-                    name: rec.name.clone(),
-                    detail,
-                })?;
-                still.extend(still_before);
-                still.extend(still_after);
-                rotations.push(RotationWindow {
+                let window = RotationWindow {
                     step: rec.index,
                     name: rec.name.clone(),
                     purpose: rec.purpose,
@@ -768,7 +970,33 @@ pub fn build(input: &DatasetInput) -> Result<BoardDataset, DatasetError> {
                     constant_rate,
                     chips: cut.chips,
                     lost_frames: cut.lost,
-                });
+                    sample_truth,
+                };
+                if cut.lost > 0 {
+                    let frames = window
+                        .received_truth(&cut.frames_us)
+                        .map_err(|e| e.to_string());
+                    if let Err(detail) = frames.and_then(|t| limits.check(&t)) {
+                        return Err(DatasetError::LostFramesInRotation {
+                            serial: serial.clone(),
+                            step: rec.index,
+                            name: rec.name.clone(),
+                            lost: cut.lost,
+                            detail,
+                        });
+                    }
+                }
+                check_rotation_ends(&window.chips, &still_before, &still_after)
+                    .map_err(|(end, d)| at_rest(end, d))?;
+                check_rotation_angle(&window, &still_before, &still_after)
+                    .map_err(|detail| DatasetError::RotationMismatch {
+                        step: rec.index,
+                        name: rec.name.clone(),
+                        detail,
+                    })?;
+                still.extend(still_before);
+                still.extend(still_after);
+                rotations.push(window);
             }
             StepKind::Operator { .. } => {}
         }
@@ -873,37 +1101,44 @@ fn check_rotation_ends(
 }
 
 /// The gyros (bias from the still data removed) must have seen roughly the
-/// commanded rotation: catches a table that turned the wrong axis or way.
+/// commanded rotation over the samples they delivered: catches a table that
+/// turned the wrong axis or way. Chips whose truth cannot be formed are left
+/// to the solver.
 fn check_rotation_angle(
-    chips: &[ChipSeries],
+    w: &RotationWindow,
     before: &Option<StillWindow>,
     after: &Option<StillWindow>,
-    dt_s: f64,
-    axis: &crate::board::SignedAxis,
-    board_angle_deg: f64,
 ) -> Result<(), String> {
     let b = still_means(before);
     let a = still_means(after);
+    let axis = w.board_axis.vector();
     let mut seen = Vec::new();
-    for (i, c) in chips.iter().enumerate() {
+    let mut expected = Vec::new();
+    for (i, c) in w.chips.iter().enumerate() {
         if c.gyro_dps.is_empty() {
             continue;
         }
+        let Some(Ok(truth)) = w.chip_truth(i) else {
+            continue;
+        };
         let bias = match (b.get(i).copied().flatten(), a.get(i).copied().flatten()) {
             (Some(x), Some(y)) => (x + y) * 0.5,
             (Some(x), None) | (None, Some(x)) => x,
             (None, None) => Vector3::zeros(),
         };
-        let sum: Vector3<f64> = c.gyro_dps.iter().map(|g| g - bias).sum::<Vector3<f64>>() * dt_s;
-        seen.push(sum.dot(&axis.vector()));
+        let sum: Vector3<f64> =
+            c.gyro_dps.iter().map(|g| g - bias).sum::<Vector3<f64>>() * w.dt_s;
+        seen.push(sum.dot(&axis));
+        expected.push((truth.theta_true_deg - truth.theta_earth_deg).dot(&axis));
     }
-    let Some(angle) = median(seen) else {
+    let (Some(angle), Some(want)) = (median(seen), median(expected)) else {
         return Ok(());
     };
-    let tol = 0.05 * board_angle_deg.abs() + 2.0;
-    if (angle - board_angle_deg).abs() > tol {
+    let tol = 0.05 * w.board_angle_deg.abs() + 2.0;
+    if (angle - want).abs() > tol {
         return Err(format!(
-            "the gyros saw {angle:.1} deg about board {axis}, the table turned {board_angle_deg:.1} deg"
+            "the gyros saw {angle:.1} deg about board {}, the table turned {:.1} deg ({want:.1} deg over the samples received)",
+            w.board_axis, w.board_angle_deg
         ));
     }
     Ok(())

@@ -794,6 +794,8 @@ pub mod i2nav {
                 constant_rate: None,
                 chips: series(rec, w0, w1, t_origin),
                 lost_frames: 0,
+                // Gap-free (checked above): the whole-window truth serves.
+                sample_truth: Vec::new(),
             });
         }
         let config = ArrayConfig {

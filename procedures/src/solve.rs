@@ -8,11 +8,17 @@
 //!   purpose Accel against the true specific force at the chip (gravity in
 //!   the board frame plus the lever-arm terms, from the table's kinematics).
 //! - Gyro ([`gyro_design`]): each rotation window (purpose Gyro) gives
-//!   `sum(meas) * dt = K * theta_true + b * T`, `theta_true` the table's
-//!   rotation plus the Earth's exact contribution along the attitude
-//!   history, `dt` the sample period on the controller's clock (the board
-//!   clock's rate error would otherwise bias the scale); the row is scaled by
-//!   `1 / (dt sqrt(N))` so its noise equals one sample's. Stacked with every
+//!   `sum over received samples(meas) * dt = K * theta_true + b * T`,
+//!   `theta_true` the true integral of the board's inertial rate (the
+//!   table's rotation plus the Earth's exact contribution along the attitude
+//!   history) over the union of the received samples' averaging periods (the
+//!   window's total less the trajectory's angle over each period the chip
+//!   missed: [`crate::dataset::RotationWindow::received_truth`]), `T = N dt`
+//!   with N the received samples, `dt` the sample period on the controller's
+//!   clock (the board clock's rate error would otherwise bias the scale); the
+//!   row is scaled by `1 / (dt sqrt(N))` so its noise equals one sample's. A
+//!   chip missing too much of a window ([`SolveOptions::gap_limits`]) gets
+//!   [`SolveError::IncompleteRotation`] naming the step. Stacked with every
 //!   still sample (purpose Accel, and the still parts of the rotation steps)
 //!   against the Earth's rate in the board frame: `meas = K * w_ie_b + b`.
 //!   Verification windows are never used.
@@ -91,7 +97,7 @@ pub struct ChipCalibration {
 
 // ---------------------------------------------------------------- solving
 
-use crate::dataset::{BoardDataset, ChipSeries};
+use crate::dataset::{BoardDataset, ChipSeries, GapLimits};
 use crate::earth::STANDARD_GRAVITY_MPS2;
 use crate::timeline::Purpose;
 use faer::Mat;
@@ -137,13 +143,19 @@ pub enum SolveError {
         window: String,
     },
     #[error(
-        "chip {chip}: {invalid} samples of step {step} ('{name}') are flagged invalid; the rotation's integral is incomplete (repeat the step)"
+        "chip {chip}: step {step} ('{name}'): {detail} ({invalid} flagged invalid, {missing} missing in all); the rotation's integral is unusable (repeat the step)"
     )]
     IncompleteRotation {
         chip: usize,
         step: usize,
         name: String,
+        /// Samples of the window with the chip's `chip_ok` bit clear.
         invalid: usize,
+        /// Output periods of the window without a sample of the chip (lost
+        /// frames and invalid samples).
+        missing: usize,
+        /// Which limit of [`SolveOptions::gap_limits`] the chip breaks.
+        detail: String,
     },
     #[error("chip {chip} gyro: {detail}")]
     RotationsDoNotSpan { chip: usize, detail: String },
@@ -172,6 +184,9 @@ pub struct SolveOptions {
     pub max_condition: f64,
     /// Largest accepted |K - I| element (beyond it the axis map is wrong).
     pub max_k_deviation: f64,
+    /// How much of a rotation window a chip may miss (lost frames and its
+    /// own invalid samples) before that window is unusable for it.
+    pub gap_limits: GapLimits,
 }
 
 impl Default for SolveOptions {
@@ -180,6 +195,7 @@ impl Default for SolveOptions {
             earth_rate: true,
             max_condition: 1e6,
             max_k_deviation: 0.3,
+            gap_limits: GapLimits::default(),
         }
     }
 }
@@ -410,23 +426,32 @@ pub fn gyro_design(
     let mut n_rot = 0;
     for w in ds.rotations_for(Purpose::Gyro) {
         let Some(c) = w.chips.get(chip) else { continue };
-        if c.invalid > 0 {
-            return Err(SolveError::IncompleteRotation {
-                chip,
-                step: w.step,
-                name: w.name.clone(),
-                invalid: c.invalid,
-            });
-        }
         if c.is_empty() {
             continue;
         }
+        // The truth over the samples the chip delivered: its gaps (lost
+        // frames, its own invalid samples) taken out along the table's
+        // trajectory, never filled from the measurements.
+        let incomplete = |missing: usize, detail: String| SolveError::IncompleteRotation {
+            chip,
+            step: w.step,
+            name: w.name.clone(),
+            invalid: c.invalid,
+            missing,
+            detail,
+        };
+        let truth = w
+            .received_truth(&c.t_us)
+            .map_err(|e| incomplete(c.invalid, e.to_string()))?;
+        opts.gap_limits
+            .check(&truth)
+            .map_err(|d| incomplete(truth.missing, d))?;
         check_finite(c, sensor, chip, &w.name)?;
         check_saturation(ds, c, sensor, chip, &w.name)?;
         let theta = if opts.earth_rate {
-            w.theta_true_deg
+            truth.theta_true_deg
         } else {
-            w.theta_true_deg - w.theta_earth_deg
+            truth.theta_true_deg - truth.theta_earth_deg
         };
         if !(theta.iter().all(|x| x.is_finite()) && w.dt_s.is_finite() && w.dt_s > 0.0) {
             return Err(SolveError::NonFinite {

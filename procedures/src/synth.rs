@@ -60,6 +60,13 @@ pub struct SynthOptions {
     /// Delay between the MotionStart mark and the start of the motion
     /// (the MOVR command's turnaround), s.
     pub command_latency_s: f64,
+    /// Probability that a frame never reaches the host (a CRC failure on the
+    /// link), each frame independently; its `seq` is still used up, so the
+    /// receiver sees a gap. Drawn from the run's seed.
+    pub frame_loss_probability: f64,
+    /// Probability that a chip's `chip_ok` bit is clear in a frame (a failed
+    /// read: the sample is not data), each chip and frame independently.
+    pub chip_invalid_probability: f64,
 }
 
 impl Default for SynthOptions {
@@ -76,6 +83,8 @@ impl Default for SynthOptions {
             dead_chips: Vec::new(),
             gyro_gain_faults: Vec::new(),
             command_latency_s: 0.015,
+            frame_loss_probability: 0.0,
+            chip_invalid_probability: 0.0,
         }
     }
 }
@@ -487,6 +496,9 @@ pub fn simulate_with(
         n
     ];
     let mut last_state: Option<TableState> = None;
+    // Link losses and failed reads: a stream of their own, so turning them on
+    // leaves every chip's noise as it was.
+    let mut faults = SimRng::derive(seed, 0x004C_494E_4B00);
     while t_us <= end_us {
         for k in (0..per).rev() {
             let tb = t_us - k * 1000;
@@ -524,8 +536,17 @@ pub fn simulate_with(
         };
         for (i, c) in chips.iter_mut().enumerate() {
             f.chips[i] = c.output(&cfg);
+            if opts.chip_invalid_probability > 0.0
+                && faults.uniform() < opts.chip_invalid_probability
+            {
+                f.chip_ok &= !(1u16 << i);
+            }
         }
-        frames.push(f);
+        let lost =
+            opts.frame_loss_probability > 0.0 && faults.uniform() < opts.frame_loss_probability;
+        if !lost {
+            frames.push(f);
+        }
         seq = seq.wrapping_add(1);
         t_us += out_period_us;
     }

@@ -420,13 +420,121 @@ fn wrong_axis_map_is_implausible_and_invalid_rotation_samples_incomplete() {
     assert!(matches!(e, SolveError::Implausible { chip: 0, .. }), "{e}");
     assert!(e.to_string().contains("GEOM?"), "{e}");
 
+    // A burst of 0.6 s of invalid samples in the middle of a rotation: the
+    // trajectory would carry too much of that chip's integral.
     let mut ds = ds.clone();
-    ds.rotations[2].chips[1].invalid = 3;
+    invalidate(&mut ds.rotations[2].chips[1], |k, n| {
+        (n / 2..n / 2 + 120).contains(&k)
+    });
     let e = accel_err(&ds, 1);
     assert!(
-        matches!(&e, SolveError::IncompleteRotation { chip: 1, step, invalid: 3, .. } if *step == ds.rotations[2].step),
+        matches!(&e, SolveError::IncompleteRotation { chip: 1, step, invalid: 120, missing: 120, detail, .. }
+            if *step == ds.rotations[2].step && detail.contains("gap of 0.600 s")),
         "{e}"
     );
+    assert!(e.to_string().contains(&ds.rotations[2].name), "{e}");
+    // More than a fifth of a window missing, in short gaps: also unusable.
+    let mut ds2 = base().1.clone();
+    invalidate(&mut ds2.rotations[0].chips[4], |k, _| k % 4 == 0);
+    let e = accel_err(&ds2, 4);
+    assert!(
+        matches!(&e, SolveError::IncompleteRotation { chip: 4, detail, .. } if detail.contains("limit 20.0 %")),
+        "{e}"
+    );
+    // The other chips do not care.
+    assert!(solve::solve_chip(&ds, 0).is_ok());
+}
+
+/// Mark the samples `which(k, n)` of a series invalid (as a clear `chip_ok`
+/// bit does: the sample is not there).
+fn invalidate(c: &mut dataset::ChipSeries, which: impl Fn(usize, usize) -> bool) {
+    fn retain<T>(v: &mut Vec<T>, keep: &[bool]) {
+        let mut k = keep.iter();
+        v.retain(|_| *k.next().unwrap());
+    }
+    let n = c.len();
+    let keep: Vec<bool> = (0..n).map(|k| !which(k, n)).collect();
+    retain(&mut c.t_us, &keep);
+    retain(&mut c.accel_mps2, &keep);
+    retain(&mut c.gyro_dps, &keep);
+    retain(&mut c.temp_c, &keep);
+    c.invalid += keep.iter().filter(|k| !**k).count();
+}
+
+// ---------------------------------------------------------------- link losses
+
+/// Mean over chips and elements of (sigma with losses / sigma without), per
+/// sensor (accelerometer, gyro).
+fn sigma_ratio(
+    lossy: &[Result<solve::ChipCalibration, SolveError>],
+    clean: &[Result<solve::ChipCalibration, SolveError>],
+) -> (f64, f64) {
+    let mut sum = (0.0, 0.0);
+    let mut n = 0.0;
+    for (l, c) in lossy.iter().zip(clean) {
+        let (l, c) = (l.as_ref().unwrap(), c.as_ref().unwrap());
+        for (a, b) in l.accel.k_sigma.iter().zip(c.accel.k_sigma.iter()) {
+            sum.0 += a / b;
+        }
+        for (a, b) in l.gyro.k_sigma.iter().zip(c.gyro.k_sigma.iter()) {
+            sum.1 += a / b;
+        }
+        n += 9.0;
+    }
+    (sum.0 / n, sum.1 / n)
+}
+
+#[test]
+fn random_link_losses_and_failed_reads_still_calibrate_every_chip() {
+    let table = TableGeometry::rtc3(2);
+    let (_, ds0) = base();
+    let clean = solve::solve_board(ds0);
+    let cases = [
+        (
+            "2.5 % of frames lost",
+            SynthOptions {
+                frame_loss_probability: 0.025,
+                ..SynthOptions::default()
+            },
+        ),
+        (
+            "1 % of chip samples invalid",
+            SynthOptions {
+                chip_invalid_probability: 0.01,
+                ..SynthOptions::default()
+            },
+        ),
+    ];
+    for (what, opts) in cases {
+        // The same seed: the same chips and noise, only the losses differ.
+        let r = run(&short_plan(), &table, 11, &opts);
+        let ds = build(&r, &table).unwrap_or_else(|e| panic!("{what}: {e}"));
+        // Every chip misses samples of every rotation window.
+        let (mut missing, mut total) = (0, 0);
+        for w in &ds.rotations {
+            for i in 0..16 {
+                let t = w.chip_truth(i).unwrap().unwrap();
+                assert!(t.missing > 0, "{what}: chip {i} '{}'", w.name);
+                missing += t.missing;
+                total += t.window_samples();
+            }
+        }
+        let f = missing as f64 / total as f64;
+        let results = solve::solve_board(&ds);
+        let worst = worst_z(&results, &r);
+        assert!(worst < 4.5, "{what}: worst normalised error {worst}");
+        // Information falls with the samples received: sigma grows by
+        // 1/sqrt(1 - f), no more.
+        let predicted = 1.0 / (1.0 - f).sqrt();
+        let (ra, rg) = sigma_ratio(&results, &clean);
+        eprintln!("{what}: missing {f:.4}, sigma ratio accel {ra:.4} gyro {rg:.4}, predicted {predicted:.4}");
+        for (sensor, ratio) in [("accel", ra), ("gyro", rg)] {
+            assert!(
+                (ratio / predicted - 1.0).abs() < 0.01,
+                "{what}: {sensor} sigma grew {ratio:.4}, the losses predict {predicted:.4}"
+            );
+        }
+    }
 }
 
 // ---------------------------------------------------------------- dataset errors
@@ -570,12 +678,26 @@ fn lost_frames_inside_a_rotation_name_the_step() {
     let mid = 0.5
         * (t(procedures::timeline::MarkLabel::MotionStart)
             + t(procedures::timeline::MarkLabel::MotionEnd));
+    // A few lost frames mid-turn are taken out of the truth, not refused.
+    let mut few = r.clone();
+    let i = few.frames.partition_point(|f| (f.t_us as f64) < mid);
+    few.frames.drain(i..i + 3);
+    let ds = build(&few, &table).unwrap();
+    let w = ds.rotations.iter().find(|w| w.step == rot.index).unwrap();
+    assert_eq!(w.lost_frames, 3);
+    let truth = w.chip_truth(0).unwrap().unwrap();
+    assert_eq!((truth.missing, truth.samples), (3, w.chips[0].len()));
+    // The three periods at 60 deg/s took 0.9 deg with them.
+    let taken = (w.theta_true_deg - truth.theta_true_deg).dot(&w.board_axis.vector());
+    assert!((taken.abs() - 0.9).abs() < 1e-3, "{taken}");
+    assert!(solve::solve_chip(&ds, 0).is_ok());
+    // A hole of 0.6 s is refused, naming the step.
     let mut bad = r.clone();
-    let i = bad.frames.partition_point(|f| (f.t_us as f64) < mid);
-    bad.frames.drain(i..i + 3);
+    bad.frames.drain(i..i + 120);
     let e = build(&bad, &table).unwrap_err();
     assert!(
-        matches!(&e, DatasetError::LostFramesInRotation { step, lost: 3, .. } if *step == rot.index),
+        matches!(&e, DatasetError::LostFramesInRotation { step, lost: 120, detail, .. }
+            if *step == rot.index && detail.contains("gap of 0.600 s")),
         "{e}"
     );
     assert!(e.to_string().contains(&rot.name), "{e}");
@@ -950,16 +1072,15 @@ fn invalid_chip_samples_in_still_windows_are_excluded_and_counted() {
         f.chips[8].accel[2] = i16::MAX;
     }
     let ds = build(&bad, &table);
-    // Chip 5's rotation windows are incomplete now: the dataset still
-    // builds (the other chips are fine), the solver names the step.
+    // Chip 5 misses a tenth of every rotation window too, in single samples:
+    // its truth leaves those periods out and it still calibrates.
     let ds = ds.unwrap();
     let s = &ds.still[0].chips[5];
     assert!(s.invalid > 0 && s.len() + s.invalid == ds0.still[0].chips[5].len());
     assert_eq!(ds.still[0].chips[8].saturated, 4);
-    assert!(matches!(
-        solve::solve_chip(&ds, 5).unwrap_err(),
-        SolveError::IncompleteRotation { chip: 5, .. }
-    ));
+    let t = ds.rotations[0].chip_truth(5).unwrap().unwrap();
+    assert!((t.missing_fraction() - 0.1).abs() < 0.01, "{t:?}");
+    assert!(solve::solve_chip(&ds, 5).is_ok());
     let e = solve::solve_chip(&ds, 8).unwrap_err();
     assert!(
         matches!(

@@ -10,7 +10,11 @@
 //!   `f_hat - f_true` (mg) and the gyro bias re-estimated as
 //!   `mean(w_hat) - w_earth_b` (deg/h in the report, deg/s for the limit);
 //! - for each rotation, per chip: the angle error `|integral(w_hat) - theta_true|`
-//!   (mrad, the integral over the whole window, gaps held at the last rate) and
+//!   (mrad; the integral is the sum of the received samples times the sample
+//!   period, against the true angle over exactly those samples' periods,
+//!   [`RotationWindow::received_truth`]: a lost frame or invalid sample is
+//!   left out of both, never filled in; a series missing more than
+//!   [`GapLimits::default`] allows fails the check as uncheckable) and
 //!   the rate error in the constant-rate part, `(mean(w_hat) . u - |w|) / |w|`
 //!   (ppm of the rate);
 //! - the same metrics for the fused array (size-effect compensated, averaged:
@@ -25,7 +29,7 @@
 
 use crate::MG_MPS2;
 use nalgebra::Vector3;
-use procedures::dataset::{BoardDataset, ChipSeries, RotationWindow, StillWindow};
+use procedures::dataset::{BoardDataset, ChipSeries, GapLimits, RotationWindow, StillWindow};
 use procedures::fusion::{Compensator, FusedSeries};
 use procedures::solve::ChipCalibration;
 use procedures::timeline::Purpose;
@@ -267,17 +271,18 @@ fn pose_check(
     }
 }
 
-fn rotation_check(w: &RotationWindow, t_us: &[u64], gyro: &[Vector3<f64>]) -> RotationCheck {
-    // Each sample closes its averaging window: integrate w_k over
-    // (t_{k-1}, t_k]; a gap holds the rate of the sample that ends it.
-    let mut theta = Vector3::zeros();
-    let mut prev = w.t0_us;
-    for (t, g) in t_us.iter().zip(gyro) {
-        let dt_s = t.saturating_sub(prev) as f64 * 1e-6;
-        theta += g * dt_s;
-        prev = *t;
-    }
-    let err = (theta - w.theta_true_deg).map(f64::to_radians) * 1e3;
+fn rotation_check(
+    w: &RotationWindow,
+    t_us: &[u64],
+    gyro: &[Vector3<f64>],
+) -> Result<RotationCheck, String> {
+    // Each sample is the mean rate over the output period ending at its
+    // stamp: the received samples' integral is their sum times the period,
+    // and the truth is taken over the same periods.
+    let truth = w.received_truth(t_us).map_err(|e| e.to_string())?;
+    GapLimits::default().check(&truth)?;
+    let theta = gyro.iter().sum::<Vector3<f64>>() * w.dt_s;
+    let err = (theta - truth.theta_true_deg).map(f64::to_radians) * 1e3;
     let rate_error_ppm = w.constant_rate.and_then(|(c0, c1, rate)| {
         let inside: Vec<Vector3<f64>> = t_us
             .iter()
@@ -290,7 +295,7 @@ fn rotation_check(w: &RotationWindow, t_us: &[u64], gyro: &[Vector3<f64>]) -> Ro
             (mean(&inside).dot(&u) - rate.norm()) / rate.norm() * 1e6
         })
     });
-    RotationCheck {
+    Ok(RotationCheck {
         name: w.name.clone(),
         axis: w.board_axis.to_string(),
         angle_deg: w.board_angle_deg,
@@ -298,7 +303,7 @@ fn rotation_check(w: &RotationWindow, t_us: &[u64], gyro: &[Vector3<f64>]) -> Ro
         angle_error_vec_mrad: arr(err),
         angle_error_mrad: err.norm(),
         rate_error_ppm,
-    }
+    })
 }
 
 fn worst_of(poses: &[PoseCheck], rotations: &[RotationCheck]) -> Worst {
@@ -422,7 +427,13 @@ fn verify_series(
     let mut rots = Vec::new();
     for w in rotations {
         match series(Window::Rotation(w)) {
-            Some(s) if !s.t_us.is_empty() => rots.push(rotation_check(w, &s.t_us, &s.gyro)),
+            Some(s) if !s.t_us.is_empty() => match rotation_check(w, &s.t_us, &s.gyro) {
+                Ok(r) => rots.push(r),
+                Err(e) => failures.push(format!(
+                    "{who}: the angle on '{}' cannot be checked: {e}",
+                    w.name
+                )),
+            },
             _ => failures.push(format!("{who}: no valid samples on '{}'", w.name)),
         }
     }

@@ -6,7 +6,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 use procedures::board::{BoardGeometry, SignedAxis};
-use procedures::dataset::{BoardDataset, ChipSeries, RotationWindow, StillWindow};
+use procedures::dataset::{BoardDataset, ChipSeries, RotationWindow, SampleTruth, StillWindow};
 use procedures::device::{ArrayConfig, LinkCounters};
 use procedures::earth::Site;
 use procedures::kinematics::{TableGeometry, TableState};
@@ -99,7 +99,7 @@ impl Synth {
         ms: u64,
         chips: &mut [ChipSeries],
         state: &dyn Fn(f64) -> TableState,
-    ) -> Vector3<f64> {
+    ) -> (Vector3<f64>, Vec<(u64, Vector3<f64>)>) {
         let per = (1000 / self.cfg.rate_hz) as u64;
         // A still segment: one motion for all of it (and a faster test).
         let s0 = state(0.0);
@@ -107,6 +107,9 @@ impl Synth {
             (s0.rate_dps == [0.0; 3] && s0.acc_dps2 == [0.0; 3] && state(ms as f64 * 1e-3) == s0)
                 .then(|| self.table.motion(&s0, &self.site));
         let mut theta = Vector3::zeros();
+        // The true angle of each output period, (period end, deg).
+        let mut periods = Vec::new();
+        let mut period_start = theta;
         for k in 0..ms {
             // The chip samples mid-millisecond, so the 200 Hz output times dt
             // is the midpoint rule of the true rate.
@@ -133,6 +136,8 @@ impl Synth {
             }
             self.t_us += 1000;
             if (k + 1) % per == 0 {
+                periods.push((self.t_us, theta - period_start));
+                period_start = theta;
                 for (i, model) in self.models.iter_mut().enumerate() {
                     let dead = model.dead;
                     let raw = model.output(&self.cfg);
@@ -149,7 +154,7 @@ impl Synth {
                 }
             }
         }
-        theta
+        (theta, periods)
     }
 
     fn empty(&self) -> Vec<ChipSeries> {
@@ -239,7 +244,7 @@ impl Synth {
         };
         let mut chips = self.empty();
         let t0_us = self.t_us;
-        let theta = self.run((total * 1000.0).round() as u64, &mut chips, &profile);
+        let (theta, periods) = self.run((total * 1000.0).round() as u64, &mut chips, &profile);
         let c0 = (t0_us as f64 + (still + t_acc) * 1e6).ceil() as u64;
         let c1 = (t0_us as f64 + (still + t_acc + t_const) * 1e6).floor() as u64;
         let mid = profile(still + t_acc + 0.5 * t_const);
@@ -247,8 +252,17 @@ impl Synth {
         let earth = self
             .table
             .motion(&TableState::at_rest(angles), &self.site)
-            .omega_ib_b_dps()
-            * total;
+            .omega_ib_b_dps();
+        let period_s = self.cfg.period_s();
+        let sample_truth = periods
+            .iter()
+            .map(|(t_us, theta_deg)| SampleTruth {
+                t_us: *t_us,
+                theta_deg: *theta_deg,
+                earth_deg: earth * period_s,
+            })
+            .collect();
+        let earth = earth * total;
         RotationWindow {
             step: 0,
             name: name.into(),
@@ -264,6 +278,7 @@ impl Synth {
             constant_rate: Some((c0, c1, rate)),
             chips,
             lost_frames: 0,
+            sample_truth,
         }
     }
 
