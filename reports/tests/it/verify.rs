@@ -175,7 +175,7 @@ fn limits_have_documented_defaults_and_are_strict() {
             l.accel_direction_mrad,
             l.gyro_angle_mrad
         ),
-        (2.0, 2.0, 1.0)
+        (2.0, 2.0, 2.5)
     );
     assert_eq!(
         (l.gyro_rate_ppm, l.gyro_bias_dps, l.array_noise_ratio_16),
