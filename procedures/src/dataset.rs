@@ -988,12 +988,13 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 }
                 check_rotation_ends(&window.chips, &still_before, &still_after)
                     .map_err(|(end, d)| at_rest(end, d))?;
-                check_rotation_angle(&window, &still_before, &still_after)
-                    .map_err(|detail| DatasetError::RotationMismatch {
+                check_rotation_angle(&window, &still_before, &still_after).map_err(|detail| {
+                    DatasetError::RotationMismatch {
                         step: rec.index,
                         name: rec.name.clone(),
                         detail,
-                    })?;
+                    }
+                })?;
                 still.extend(still_before);
                 still.extend(still_after);
                 rotations.push(window);
@@ -1126,8 +1127,7 @@ fn check_rotation_angle(
             (Some(x), None) | (None, Some(x)) => x,
             (None, None) => Vector3::zeros(),
         };
-        let sum: Vector3<f64> =
-            c.gyro_dps.iter().map(|g| g - bias).sum::<Vector3<f64>>() * w.dt_s;
+        let sum: Vector3<f64> = c.gyro_dps.iter().map(|g| g - bias).sum::<Vector3<f64>>() * w.dt_s;
         seen.push(sum.dot(&axis));
         expected.push((truth.theta_true_deg - truth.theta_earth_deg).dot(&axis));
     }

@@ -617,4 +617,56 @@ mod tests {
                 .all(|w| w[1].seq == w[0].seq + 1 && w[1].t_us - w[0].t_us == 5000)
         );
     }
+
+    #[test]
+    fn link_losses_leave_seq_gaps_and_failed_reads_clear_chip_ok() {
+        let mut plan = Plan::quick();
+        plan.verify.poses.clear();
+        plan.verify.rotations.clear();
+        let geometry = BoardGeometry::reference16();
+        let sim = |opts: &SynthOptions| {
+            simulate_with(
+                &plan,
+                &TableGeometry::rtc3(2),
+                &Site::REFERENCE,
+                &geometry,
+                &draw_board(1),
+                1,
+                opts,
+            )
+            .unwrap()
+        };
+        let clean = sim(&SynthOptions::default());
+        let lossy = sim(&SynthOptions {
+            frame_loss_probability: 0.025,
+            chip_invalid_probability: 0.01,
+            ..SynthOptions::default()
+        });
+        let n = clean.frames.len() as f64;
+        let lost = clean.frames.len() - lossy.frames.len();
+        // Binomial: 2.5 % +- a few sigma.
+        let sigma = (n * 0.025 * 0.975).sqrt();
+        assert!(
+            (lost as f64 - 0.025 * n).abs() < 4.0 * sigma,
+            "{lost} of {n}"
+        );
+        // What arrives is what the clean run sent: seq gaps mark the rest.
+        let gaps: u32 = lossy
+            .frames
+            .windows(2)
+            .map(|w| w[1].seq - w[0].seq - 1)
+            .sum();
+        assert_eq!(gaps as usize + lossy.frames[0].seq as usize, lost);
+        for f in &lossy.frames {
+            let c = &clean.frames[f.seq as usize];
+            assert_eq!((f.t_us, f.chips[3].gyro), (c.t_us, c.chips[3].gyro));
+        }
+        let cleared: u32 = lossy.frames.iter().map(|f| f.chip_ok.count_zeros()).sum();
+        let m = lossy.frames.len() as f64 * 16.0;
+        let sigma = (m * 0.01 * 0.99).sqrt();
+        assert!(
+            (cleared as f64 - 0.01 * m).abs() < 4.0 * sigma,
+            "{cleared} of {m}"
+        );
+    }
 }

@@ -527,10 +527,12 @@ fn random_link_losses_and_failed_reads_still_calibrate_every_chip() {
         // 1/sqrt(1 - f), no more.
         let predicted = 1.0 / (1.0 - f).sqrt();
         let (ra, rg) = sigma_ratio(&results, &clean);
-        eprintln!("{what}: missing {f:.4}, sigma ratio accel {ra:.4} gyro {rg:.4}, predicted {predicted:.4}");
+        eprintln!(
+            "{what}: missing {f:.4}, sigma ratio accel {ra:.4} gyro {rg:.4}, predicted {predicted:.4}"
+        );
         for (sensor, ratio) in [("accel", ra), ("gyro", rg)] {
             assert!(
-                (ratio / predicted - 1.0).abs() < 0.01,
+                (ratio / predicted - 1.0).abs() < 0.005,
                 "{what}: {sensor} sigma grew {ratio:.4}, the losses predict {predicted:.4}"
             );
         }
@@ -690,6 +692,13 @@ fn lost_frames_inside_a_rotation_name_the_step() {
     // The three periods at 60 deg/s took 0.9 deg with them.
     let taken = (w.theta_true_deg - truth.theta_true_deg).dot(&w.board_axis.vector());
     assert!((taken.abs() - 0.9).abs() < 1e-3, "{taken}");
+    assert!(solve::solve_chip(&ds, 0).is_ok());
+    // A hole of 0.45 s (at constant rate) is still inside the limits.
+    let mut hole = r.clone();
+    hole.frames.drain(i..i + 90);
+    let ds = build(&hole, &table).unwrap();
+    let w = ds.rotations.iter().find(|w| w.step == rot.index).unwrap();
+    assert_eq!(w.lost_frames, 90);
     assert!(solve::solve_chip(&ds, 0).is_ok());
     // A hole of 0.6 s is refused, naming the step.
     let mut bad = r.clone();

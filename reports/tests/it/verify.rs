@@ -208,3 +208,70 @@ fn white_noise_estimate_ignores_drift() {
     let s = white_noise_per_sample(&v).unwrap();
     assert!((s - 0.5).abs() < 0.01, "{s}");
 }
+
+/// Drop the samples `which(k)` of one series (a lost frame or a clear
+/// `chip_ok` bit: the sample is simply not there).
+fn drop_samples(c: &mut procedures::dataset::ChipSeries, which: impl Fn(usize) -> bool) {
+    fn retain<T>(v: &mut Vec<T>, keep: &[bool]) {
+        let mut k = keep.iter();
+        v.retain(|_| *k.next().unwrap());
+    }
+    let keep: Vec<bool> = (0..c.len()).map(|k| !which(k)).collect();
+    retain(&mut c.t_us, &keep);
+    retain(&mut c.accel_mps2, &keep);
+    retain(&mut c.gyro_dps, &keep);
+    retain(&mut c.temp_c, &keep);
+    c.invalid += keep.iter().filter(|k| !**k).count();
+}
+
+#[test]
+fn rotation_angles_are_checked_over_the_samples_received() {
+    let f = fixture();
+    let clean = &f.verification;
+    let mut ds = f.ds.clone();
+    // Lost frames (every chip) every 37th period, and chip 2's own failed
+    // reads every 13th: 3 % and 10 % of the turn never measured.
+    for w in ds.rotations.iter_mut() {
+        for c in w.chips.iter_mut() {
+            drop_samples(c, |k| k % 37 == 36);
+        }
+        drop_samples(&mut w.chips[2], |k| k % 13 == 5);
+    }
+    let v = verify_board(&ds, &f.cals, &VerifyLimits::default());
+    for (c, c0) in v.chips.iter().zip(&clean.chips) {
+        if c.index == Some(DEAD) {
+            continue;
+        }
+        assert!(c.verdict.pass, "{:?}", c.verdict.failures);
+        // The truth leaves out exactly what the samples leave out: the
+        // angle error stays at the noise level (a 360 deg turn short by 3 %
+        // would be off by 190 mrad).
+        assert!(
+            c.worst.gyro_angle_mrad < 0.5,
+            "chip {:?}: {} mrad (clean {})",
+            c.index,
+            c.worst.gyro_angle_mrad,
+            c0.worst.gyro_angle_mrad
+        );
+        assert!(c.rotations[0].samples < c0.rotations[0].samples);
+    }
+    let a = v.array.as_ref().unwrap();
+    assert!(a.verdict.pass, "{:?}", a.verdict.failures);
+    assert!(a.worst.gyro_angle_mrad < 0.5, "{:?}", a.worst);
+
+    // A 0.6 s hole in chip 7's data mid-turn: the angle cannot be checked.
+    let mut ds = f.ds.clone();
+    let c = &mut ds.rotations[0].chips[7];
+    let mid = c.len() / 2;
+    drop_samples(c, |k| (mid..mid + 120).contains(&k));
+    let v = verify_board(&ds, &f.cals, &VerifyLimits::default());
+    let c7 = &v.chips[7];
+    assert!(!c7.verdict.pass);
+    assert_eq!(
+        c7.verdict.failures,
+        vec![
+            "chip 7: the angle on 'verify rotation +Z' cannot be checked: a gap of 0.600 s without samples (limit 0.5 s)"
+        ]
+    );
+    assert!(v.chips[6].verdict.pass, "{:?}", v.chips[6].verdict.failures);
+}
