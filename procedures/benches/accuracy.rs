@@ -3,8 +3,11 @@
 //! the solvers' errors against truth with the Cramer-Rao bound of the very
 //! design they solved (sigma^2 (A^T A)^-1, sigma from the noise model).
 //!
-//! `cargo bench -p procedures --bench accuracy -- [boards]` (or set
-//! `ACCURACY_BOARDS`); default 10 boards.
+//! `cargo bench -p procedures --bench accuracy -- [boards] [frame-loss=P]`
+//! (or set `ACCURACY_BOARDS`); default 10 boards, no losses. `frame-loss=P`
+//! drops each frame with probability P (0.025 is a 256-byte frame on a link
+//! with a byte error rate of 1e-4): the windows then miss frames at random
+//! and the solvers take them out of the truth.
 
 use procedures::board::BoardGeometry;
 use procedures::dataset::{self, DatasetInput, SessionFrames};
@@ -45,6 +48,14 @@ fn main() {
         .find_map(|a| a.parse().ok())
         .or_else(|| std::env::var("ACCURACY_BOARDS").ok()?.parse().ok())
         .unwrap_or(10);
+    let frame_loss: f64 = std::env::args()
+        .skip(1)
+        .find_map(|a| a.strip_prefix("frame-loss=")?.parse().ok())
+        .unwrap_or(0.0);
+    let synth_opts = synth::SynthOptions {
+        frame_loss_probability: frame_loss,
+        ..synth::SynthOptions::default()
+    };
     let site = Site {
         latitude_deg: 30.53,
         height_m: 0.0,
@@ -70,7 +81,7 @@ fn main() {
         let seed = 1000 + board as u64;
         let truths = synth::draw_board(seed);
         let t_sim = Instant::now();
-        let run = synth::simulate(&plan, &table, &site, &geometry, &truths, seed)
+        let run = synth::simulate_with(&plan, &table, &site, &geometry, &truths, seed, &synth_opts)
             .expect("the default plan runs on the standard table");
         let sim_s = t_sim.elapsed().as_secs_f64();
         let t_build = Instant::now();
@@ -144,7 +155,10 @@ fn main() {
     let ug = 1e6 / 9.806_65;
     let dph = 3600.0;
     println!();
-    println!("Accuracy over {boards} boards x 16 chips, default plan, 2-axis table, lat 30.53 deg");
+    println!(
+        "Accuracy over {boards} boards x 16 chips, default plan, 2-axis table, lat 30.53 deg, {:.1} % of frames lost",
+        100.0 * frame_loss
+    );
     println!(
         "per-sample noise: accel {:.5} m/s^2, gyro {:.5} deg/s (ICM20602, 200 Hz, int16)",
         sigma_a, sigma_g

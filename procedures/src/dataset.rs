@@ -69,9 +69,10 @@ pub struct RotationWindow {
     /// Commanded rotation about `board_axis`, deg.
     pub board_angle_deg: f64,
     pub rate_dps: f64,
-    /// True integral of the board's inertial angular rate over the window,
-    /// board frame, deg: the table's rotation plus the Earth's exact
-    /// contribution along the attitude history.
+    /// True integral of the board's inertial angular rate over the whole
+    /// window, board frame, deg: the table's rotation plus the Earth's exact
+    /// contribution along the attitude history. A series that misses samples
+    /// saw less: see [`RotationWindow::received_truth`].
     pub theta_true_deg: Vector3<f64>,
     /// The Earth's part of `theta_true_deg`, deg.
     pub theta_earth_deg: Vector3<f64>,
@@ -87,6 +88,8 @@ pub struct RotationWindow {
     /// with the true rate there (board frame, deg/s, Earth included).
     pub constant_rate: Option<(u64, u64, Vector3<f64>)>,
     pub chips: Vec<ChipSeries>,
+    /// Frames missing (seq gaps) inside the window: a gap in every chip's
+    /// series.
     pub lost_frames: u64,
     /// The true motion of every output period of [t0, t1], received or not,
     /// in time order: what [`RotationWindow::received_truth`] takes away for
