@@ -818,6 +818,31 @@ fn rotation_truth_includes_the_exact_earth_integral() {
             w.theta_true_deg
         );
         assert!(w.theta_earth_deg.norm() > 0.01);
+        // Every output period's truth, the same way: they tile the window
+        // and each is what the board turned in that period.
+        let periods: nalgebra::Vector3<f64> = w.sample_truth.iter().map(|p| p.theta_deg).sum();
+        assert!((periods - w.theta_true_deg).norm() < 1e-6, "{}", w.name);
+        let prof = p;
+        let mut prev = w.t0_us;
+        let mut worst: f64 = 0.0;
+        for p in &w.sample_truth {
+            let (a, b) = (r.controller_ms(prev as f64), r.controller_ms(p.t_us as f64));
+            let mut brute = nalgebra::Vector3::zeros();
+            for i in 0..20 {
+                let t = a + (i as f64 + 0.5) * (b - a) / 20.0;
+                let (d, rate, acc) = prof.eval((t - start_ms) / 1000.0);
+                let mut s = procedures::kinematics::TableState::at_rest(start_angles_deg);
+                s.pos_deg[table_axis as usize - 1] += d;
+                s.rate_dps[table_axis as usize - 1] = rate;
+                s.acc_dps2[table_axis as usize - 1] = acc;
+                brute += table.motion(&s, &Site::REFERENCE).omega_ib_b_dps() * (b - a) / 20e3;
+            }
+            worst = worst.max((brute - p.theta_deg).norm());
+            prev = p.t_us;
+        }
+        // Far below one sample's noise times the period (3e-4 deg); the
+        // trajectory anchored on the status samples is good to ~2e-7 deg.
+        assert!(worst < 2e-6, "{}: worst period {worst} deg", w.name);
     }
 }
 
