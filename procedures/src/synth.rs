@@ -60,6 +60,13 @@ pub struct SynthOptions {
     /// Delay between the MotionStart mark and the start of the motion
     /// (the MOVR command's turnaround), s.
     pub command_latency_s: f64,
+    /// Probability that a frame never reaches the host (a CRC failure on the
+    /// link), each frame independently; its `seq` is still used up, so the
+    /// receiver sees a gap. Drawn from the run's seed.
+    pub frame_loss_probability: f64,
+    /// Probability that a chip's `chip_ok` bit is clear in a frame (a failed
+    /// read: the sample is not data), each chip and frame independently.
+    pub chip_invalid_probability: f64,
 }
 
 impl Default for SynthOptions {
@@ -76,6 +83,8 @@ impl Default for SynthOptions {
             dead_chips: Vec::new(),
             gyro_gain_faults: Vec::new(),
             command_latency_s: 0.015,
+            frame_loss_probability: 0.0,
+            chip_invalid_probability: 0.0,
         }
     }
 }
@@ -487,6 +496,9 @@ pub fn simulate_with(
         n
     ];
     let mut last_state: Option<TableState> = None;
+    // Link losses and failed reads: a stream of their own, so turning them on
+    // leaves every chip's noise as it was.
+    let mut faults = SimRng::derive(seed, 0x004C_494E_4B00);
     while t_us <= end_us {
         for k in (0..per).rev() {
             let tb = t_us - k * 1000;
@@ -524,8 +536,17 @@ pub fn simulate_with(
         };
         for (i, c) in chips.iter_mut().enumerate() {
             f.chips[i] = c.output(&cfg);
+            if opts.chip_invalid_probability > 0.0
+                && faults.uniform() < opts.chip_invalid_probability
+            {
+                f.chip_ok &= !(1u16 << i);
+            }
         }
-        frames.push(f);
+        let lost =
+            opts.frame_loss_probability > 0.0 && faults.uniform() < opts.frame_loss_probability;
+        if !lost {
+            frames.push(f);
+        }
         seq = seq.wrapping_add(1);
         t_us += out_period_us;
     }
@@ -594,6 +615,58 @@ mod tests {
             run.frames
                 .windows(2)
                 .all(|w| w[1].seq == w[0].seq + 1 && w[1].t_us - w[0].t_us == 5000)
+        );
+    }
+
+    #[test]
+    fn link_losses_leave_seq_gaps_and_failed_reads_clear_chip_ok() {
+        let mut plan = Plan::quick();
+        plan.verify.poses.clear();
+        plan.verify.rotations.clear();
+        let geometry = BoardGeometry::reference16();
+        let sim = |opts: &SynthOptions| {
+            simulate_with(
+                &plan,
+                &TableGeometry::rtc3(2),
+                &Site::REFERENCE,
+                &geometry,
+                &draw_board(1),
+                1,
+                opts,
+            )
+            .unwrap()
+        };
+        let clean = sim(&SynthOptions::default());
+        let lossy = sim(&SynthOptions {
+            frame_loss_probability: 0.025,
+            chip_invalid_probability: 0.01,
+            ..SynthOptions::default()
+        });
+        let n = clean.frames.len() as f64;
+        let lost = clean.frames.len() - lossy.frames.len();
+        // Binomial: 2.5 % +- a few sigma.
+        let sigma = (n * 0.025 * 0.975).sqrt();
+        assert!(
+            (lost as f64 - 0.025 * n).abs() < 4.0 * sigma,
+            "{lost} of {n}"
+        );
+        // What arrives is what the clean run sent: seq gaps mark the rest.
+        let gaps: u32 = lossy
+            .frames
+            .windows(2)
+            .map(|w| w[1].seq - w[0].seq - 1)
+            .sum();
+        assert_eq!(gaps as usize + lossy.frames[0].seq as usize, lost);
+        for f in &lossy.frames {
+            let c = &clean.frames[f.seq as usize];
+            assert_eq!((f.t_us, f.chips[3].gyro), (c.t_us, c.chips[3].gyro));
+        }
+        let cleared: u32 = lossy.frames.iter().map(|f| f.chip_ok.count_zeros()).sum();
+        let m = lossy.frames.len() as f64 * 16.0;
+        let sigma = (m * 0.01 * 0.99).sqrt();
+        assert!(
+            (cleared as f64 - 0.01 * m).abs() < 4.0 * sigma,
+            "{cleared} of {m}"
         );
     }
 }
