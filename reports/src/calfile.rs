@@ -596,8 +596,9 @@ pub fn timestamp_stem(time_utc: &str) -> Result<String> {
 pub struct WrittenCalibration {
     /// The timestamped file.
     pub path: PathBuf,
-    /// `latest.toml` beside it (now a copy of `path`).
-    pub latest: PathBuf,
+    /// `latest.toml` beside it, now a copy of `path`: only when the board
+    /// passed (a failed calibration never replaces the latest good one).
+    pub latest: Option<PathBuf>,
 }
 
 fn write_temp(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
@@ -699,9 +700,16 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
             "999 calibrations in the same second",
         ),
     })?;
-    let latest = dir.join(LATEST);
-    let tmp = write_temp(&dir, LATEST, &text)?;
-    fs::rename(&tmp, &latest).map_err(io_err(&latest, "replace"))?;
+    // Firmware loads latest.toml: only a board that passed its verification
+    // becomes the latest; a failed calibration is kept for the record only.
+    let latest = if file.verdict.pass {
+        let latest = dir.join(LATEST);
+        let tmp = write_temp(&dir, LATEST, &text)?;
+        fs::rename(&tmp, &latest).map_err(io_err(&latest, "replace"))?;
+        Some(latest)
+    } else {
+        None
+    };
     sync_dir(&dir)?;
     Ok(WrittenCalibration { path, latest })
 }

@@ -37,7 +37,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt::Display;
 
 /// Pass/fail limits of the verification (station configuration
-/// `[verify.limits]`). The defaults are about five times what a correct
+/// `[limits]`). The defaults are about five times what a correct
 /// calibration of an ICM20602-class chip reaches on the default verification
 /// drive, and well inside what a wrong one (a swapped axis, a wrong scale,
 /// a stale bias) produces:
@@ -110,9 +110,7 @@ impl VerifyLimits {
         ];
         for (name, v) in fields {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!(
-                    "verify.limits.{name} = {v} must be a positive number"
-                ));
+                return Err(format!("limits.{name} = {v} must be a positive number"));
             }
         }
         Ok(())
@@ -405,6 +403,12 @@ fn verify_series(
         None => "array".to_string(),
     };
     let mut failures = Vec::new();
+    if still.is_empty() && rotations.is_empty() {
+        // Nothing was checked: never report a pass on no evidence.
+        failures.push(format!(
+            "{who}: not verified (no verification drive in the data)"
+        ));
+    }
     let mut poses = Vec::new();
     for w in still {
         match series(Window::Still(w)) {

@@ -107,6 +107,10 @@ pub fn run_config(args: &RunArgs) -> Result<StationConfig> {
     }
     if args.sim {
         crate::rig::sim_config(&mut cfg, &args.rig)?;
+    } else if !args.rig.faults.is_empty() || args.rig.boards != 1 || args.rig.seed != 1 {
+        bail!(
+            "--fault, --boards and --seed describe the simulated rig: add --sim (real boards come from station.toml's [[board]] entries)"
+        );
     }
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
@@ -114,7 +118,7 @@ pub fn run_config(args: &RunArgs) -> Result<StationConfig> {
 }
 
 /// Build the runtime a run needs: the simulated rig on tokio's paused clock
-/// (so a 30-minute plan takes seconds), real devices on the real clock.
+/// (so the 24-minute plan takes seconds), real devices on the real clock.
 fn runtime(sim: bool) -> Result<tokio::runtime::Runtime> {
     let rt = if sim {
         tokio::runtime::Builder::new_current_thread()
@@ -189,6 +193,12 @@ fn cmd_resume(args: crate::cli::ResumeArgs) -> i32 {
     let r = (|| -> Result<RunRequest> {
         let dir = RunDir::open(&args.run_dir)?;
         let m = dir.read_manifest()?;
+        if m.verify_only {
+            bail!(
+                "{} is a verification-only run (`station verify`); it cannot be resumed into a calibration: run `station verify <calibration>` again",
+                dir.path.display()
+            );
+        }
         if m.finished {
             bail!(
                 "run {} is already finished; rebuild its reports with `station report {}`",

@@ -59,7 +59,7 @@ pub struct RunArgs {
     /// Simulation speed relative to real time (default: as fast as possible).
     #[arg(long, requires = "sim")]
     pub speed: Option<f64>,
-    /// Use the short demonstration plan (seconds instead of the 30-minute reference plan).
+    /// Use the short demonstration plan (a minute of table time instead of the 24-minute reference plan).
     #[arg(long)]
     pub quick: bool,
     #[command(flatten)]

@@ -365,6 +365,7 @@ impl StationConfig {
                 ));
             }
         }
+        self.limits.validate()?;
         let q = &self.quality;
         if !(0.0..=0.5).contains(&q.max_lost_fraction) {
             return Err(format!(

@@ -134,7 +134,7 @@ pub async fn connect(
 
 fn device_err(e: DeviceError) -> anyhow::Error {
     let hint = e.hint();
-    anyhow::Error::new(e).context(format!("hint: {hint}"))
+    anyhow!("{e} (hint: {hint})")
 }
 
 /// A board's geometry must be a real layout: distinct positions on a board,
@@ -607,6 +607,7 @@ pub fn new_manifest(
         boards: board_entries(links),
         sessions: Vec::new(),
         finished: false,
+        verify_only: false,
         config: cfg.clone(),
     }
 }

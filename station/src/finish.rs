@@ -273,7 +273,7 @@ pub fn finish_run(
             serial,
             pass: verification.verdict.pass,
             failures: verification.verdict.failures.clone(),
-            calibration_file: written.map(|w| w.latest.display().to_string()),
+            calibration_file: written.map(|w| w.latest.unwrap_or(w.path).display().to_string()),
             report_files: vec![
                 paths.html.display().to_string(),
                 paths.markdown.display().to_string(),
@@ -312,9 +312,40 @@ fn allan_for(
     reports::allan::board_allan(w, &ds.geometry, &comps, ds.config.period_s()).ok()
 }
 
-/// `station report <run-dir>`: rebuild every board's reports.
+/// `station report <run-dir>`: rebuild every board's reports. A finished
+/// run's reports are redrawn from the `report.json` it left (same numbers,
+/// same files, same times); an unfinished one is solved from its captures
+/// (no calibration file is written).
 pub fn cmd_report(dir: &Path) -> Result<()> {
     let run_dir = RunDir::open(dir)?;
+    let manifest = run_dir.read_manifest()?;
+    let mut rebuilt = Vec::new();
+    for b in &manifest.boards {
+        let mut bdir = run_dir.board_dir(&b.serial);
+        if manifest.verify_only {
+            bdir = crate::offline::verify_report_dir(&run_dir.path, &b.serial);
+        }
+        if bdir.join(reports::report::REPORT_JSON).is_file() {
+            let p = reports::report::rebuild_report(&bdir).map_err(|e| anyhow!("{e}"))?;
+            rebuilt.push((b.serial.clone(), p));
+        }
+    }
+    if !rebuilt.is_empty() {
+        for (serial, p) in rebuilt {
+            println!(
+                "board {serial}: rebuilt {} and {}",
+                p.html.display(),
+                p.markdown.display()
+            );
+        }
+        return Ok(());
+    }
+    if manifest.verify_only {
+        anyhow::bail!(
+            "{}: the verification run did not finish; run `station verify` again",
+            dir.display()
+        );
+    }
     let (tx, _rx) = mpsc::channel(1024);
     let out = dir
         .parent()

@@ -15,7 +15,7 @@
 //! | `array-refuse=B:KEYWORD` | board B refuses a command |
 //! | `serial=B:TEXT` | board B reports serial TEXT |
 //! | `mount=upside-down` / `mount=on-side` | board 1 sits on the fixture upside down / on its side |
-//! | `refuse=KEYWORD[xN]` | the table refuses a command (ERR 7 FAULT_LATCHED style refusal, N times) |
+//! | `refuse=KEYWORD[xN]` | the table refuses a command with `ERR 5 WRONG_MODE` (every time, or N times) |
 //! | `no-reply=KEYWORD[xN]` | the table never answers a command |
 //! | `late-reply=KEYWORD:MS[xN]` | the table answers a command MS ms late |
 //! | `table-fault@T` | a DRIVE_FAULT latches on axis 1 at T |

@@ -76,6 +76,31 @@ pub async fn run(
         }
     };
     let start = engine::resume_point(&steps, &lines);
+    if req.resume.is_some() {
+        // Asking to resume says the cause of the stop is gone: clear what the
+        // controller latched (it refuses while the e-stop chain is open).
+        let st = table.status().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        use procedures::device::stat;
+        if st.any(stat::FAULT | stat::ABORTED | stat::WDOG_TRIPPED) {
+            let words: Vec<String> = st
+                .axes
+                .iter()
+                .map(|a| format!("0x{:04X}", a.fault))
+                .collect();
+            table.disarm_all().await.ok();
+            table.reset().await.map_err(|e| {
+                anyhow::anyhow!("{e}").context(
+                    "the table has a latched fault that RESET cannot clear; remove its cause first",
+                )
+            })?;
+            let _ = ui
+                .send(UiEvent::Warning(format!(
+                    "cleared the table's latched state (FAULT words {}) with RESET before resuming",
+                    words.join(", ")
+                )))
+                .await;
+        }
+    }
     let warnings = engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
     for w in &warnings {
         let _ = ui.send(UiEvent::Warning(w.clone())).await;
@@ -216,6 +241,7 @@ pub async fn verify_only(
     engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
     let run_dir = RunDir::create(&req.out_dir, &format!("{}-verify", crate::utc_stamp()))?;
     let mut manifest = engine::new_manifest(cfg, &info, &links, req.sim.clone());
+    manifest.verify_only = true;
     run_dir.write_manifest(&manifest)?;
     let boards = engine::start_captures(links, &run_dir, 1, &stop).await?;
     manifest.sessions.push(engine::session_entry(1, &boards));
@@ -237,7 +263,12 @@ pub async fn verify_only(
     for bd in boards {
         let _ = bd.capture.stop().await;
     }
-    outcome?;
+    outcome.with_context(|| {
+        format!(
+            "verification run {} stopped; start `station verify` again",
+            run_dir.path.display()
+        )
+    })?;
     let records = crate::rundir::accepted_records(&run_dir.read_timeline()?);
     let data = finish::board_dataset(&run_dir, &manifest, &records, b)?;
     let cals = crate::offline::calibrations_of(&calibration);

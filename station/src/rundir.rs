@@ -151,6 +151,10 @@ pub struct Manifest {
     /// Set once the run has finished (verdict given).
     #[serde(default)]
     pub finished: bool,
+    /// A `station verify` run: the verification drive only, judged with an
+    /// existing calibration file (never resumed into a calibration).
+    #[serde(default)]
+    pub verify_only: bool,
     pub config: StationConfig,
 }
 

@@ -141,7 +141,12 @@ fn a_fault_latched_mid_rotation_stops_the_step_at_once() {
         |_, _| None,
     );
     let e = assert_stopped_safely(&run, &["DRIVE_FAULT", "rate +Z"]);
-    insta::assert_snapshot!("fault_mid_rotation", e.lines().next().unwrap().to_string());
+    insta::with_settings!({filters => vec![
+        (r"/tmp/\.tmp\w+", "<tmp>"),
+        (r"\d{8}T\d{6}Z(-\d+)?", "<time>"),
+    ]}, {
+        insta::assert_snapshot!("fault_mid_rotation", e.lines().next().unwrap().to_string());
+    });
     let res = resume_sim(&run.run_dir(), &spec(1, &["table-fault-after=900"])).expect("resume");
     assert!(res.all_pass());
 }

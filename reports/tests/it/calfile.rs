@@ -8,6 +8,15 @@ fn written(dir: &Path) -> std::path::PathBuf {
     write(dir, &fixture().file).unwrap().path
 }
 
+/// The fixture as a board that passed (the fixture itself has a dead chip).
+fn passing() -> CalibrationFile {
+    let mut f = fixture().file.clone();
+    f.verdict.pass = true;
+    f.verdict.failures.clear();
+    f.seal().unwrap();
+    f
+}
+
 /// Error text with the temporary directory replaced, for snapshots.
 fn msg(e: &ReportError, dir: &Path) -> String {
     e.to_string().replace(&dir.display().to_string(), "<out>")
@@ -16,20 +25,24 @@ fn msg(e: &ReportError, dir: &Path) -> String {
 #[test]
 fn write_then_load_round_trips_and_latest_is_a_copy() {
     let out = tempfile::tempdir().unwrap();
-    let w = write(out.path(), &fixture().file).unwrap();
+    let w = write(out.path(), &passing()).unwrap();
+    let latest = w
+        .latest
+        .clone()
+        .expect("a passing board becomes the latest");
     assert_eq!(
         w.path,
         out.path()
             .join("calibrations/A16-000123/20261213T093553Z.toml")
     );
     assert_eq!(
-        w.latest,
+        latest,
         out.path().join("calibrations/A16-000123").join(LATEST)
     );
     let back = load(&w.path).unwrap();
-    assert_eq!(back, fixture().file);
-    assert_eq!(load(&w.latest).unwrap(), back);
-    assert_eq!(fs::read(&w.path).unwrap(), fs::read(&w.latest).unwrap());
+    assert_eq!(back, passing());
+    assert_eq!(load(&latest).unwrap(), back);
+    assert_eq!(fs::read(&w.path).unwrap(), fs::read(&latest).unwrap());
     // No temporary file is left behind.
     let names: Vec<String> = fs::read_dir(w.path.parent().unwrap())
         .unwrap()
@@ -40,20 +53,37 @@ fn write_then_load_round_trips_and_latest_is_a_copy() {
     let dead = back.chip(DEAD).unwrap();
     assert!(!dead.calibrated && dead.accel.is_none());
     assert!(dead.failure.as_deref().unwrap().contains("no valid sample"));
-    assert!(!back.verdict.pass);
+}
+
+#[test]
+fn a_failed_board_never_replaces_the_latest_good_calibration() {
+    let out = tempfile::tempdir().unwrap();
+    let good = write(out.path(), &passing()).unwrap();
+    let latest = good.latest.unwrap();
+    let before = fs::read(&latest).unwrap();
+    let failed = write(out.path(), &fixture().file).unwrap();
+    assert!(!fixture().file.verdict.pass);
+    assert!(failed.latest.is_none());
+    assert!(
+        failed.path.is_file(),
+        "the failed calibration is kept for the record"
+    );
+    assert_eq!(fs::read(&latest).unwrap(), before);
 }
 
 #[test]
 fn a_calibration_is_never_overwritten() {
     let out = tempfile::tempdir().unwrap();
-    let first = write(out.path(), &fixture().file).unwrap();
+    let first = write(out.path(), &passing()).unwrap();
     let before = fs::read(&first.path).unwrap();
     // A second run in the same second, with a different operator.
     let mut m = meta("2026-12-13T09:35:53Z");
     m.station.operator = "second operator".into();
     let f = &fixture();
-    let second_file =
+    let mut second_file =
         CalibrationFile::assemble(m, &f.ds.geometry, &f.cals, &f.verification).unwrap();
+    second_file.verdict.pass = true;
+    second_file.seal().unwrap();
     let second = write(out.path(), &second_file).unwrap();
     assert_eq!(second.path.file_name().unwrap(), "20261213T093553Z-2.toml");
     assert_eq!(
@@ -62,7 +92,10 @@ fn a_calibration_is_never_overwritten() {
         "first file untouched"
     );
     assert_eq!(
-        load(&second.latest).unwrap().station.operator,
+        load(second.latest.as_ref().unwrap())
+            .unwrap()
+            .station
+            .operator,
         "second operator"
     );
     let third = write(out.path(), &second_file).unwrap();
@@ -224,7 +257,7 @@ fn serials_are_validated_before_they_become_paths() {
 fn dump_calibration_file() {
     let out = std::env::var("REPORT_DUMP_DIR").unwrap_or_else(|_| "/tmp/report-dump".into());
     let p = write(Path::new(&out), &fixture().file).unwrap();
-    assert!(p.latest.exists());
+    assert!(p.path.exists());
 }
 
 proptest::proptest! {
