@@ -357,8 +357,23 @@ pub fn describe_exec_error(
     } else {
         "THE TABLE COULD NOT BE CONFIRMED STOPPED: check it before approaching"
     };
+    // The operator's abort may reach the executor as the table's own
+    // `! ABORTED` before the cancellation does: either way it was the operator.
+    if stop.operator.is_cancelled() {
+        let step = match e {
+            ExecError::Device { step, .. }
+            | ExecError::Aborted { step }
+            | ExecError::MoveTimeout { step, .. }
+            | ExecError::Quality { step, .. }
+            | ExecError::Sink { step, .. } => step.clone(),
+        };
+        return anyhow!("step '{step}': operator abort: the abort byte went out at once").context(
+            format!(
+                "run stopped; {state} (hint: resume with `station resume <run-dir>` when ready)"
+            ),
+        );
+    }
     if let ExecError::Aborted { step } = e
-        && !stop.operator.is_cancelled()
         && stop.link_failed.is_cancelled()
     {
         for b in boards {

@@ -192,7 +192,7 @@ fn limits_have_documented_defaults_and_are_strict() {
     };
     assert_eq!(
         bad.validate().unwrap_err(),
-        "verify.limits.gyro_bias_dps = -1 must be a positive number"
+        "limits.gyro_bias_dps = -1 must be a positive number"
     );
 }
 
