@@ -373,13 +373,13 @@ impl StationConfig {
                 q.max_lost_fraction
             ));
         }
-        if !(q.max_gap_s > 0.0 && q.max_gap_s <= 10.0) {
+        if q.max_gap_s.is_nan() || q.max_gap_s <= 0.0 || q.max_gap_s > 10.0 {
             return Err(format!(
                 "quality.max_gap_s = {} is outside 0..10 s",
                 q.max_gap_s
             ));
         }
-        if !(q.still_motion_dps > 0.0) {
+        if q.still_motion_dps.is_nan() || q.still_motion_dps <= 0.0 {
             return Err("quality.still_motion_dps must be positive".into());
         }
         if q.max_repeats > 10 {

@@ -415,7 +415,7 @@ pub async fn execute(
         while let Some(ev) = erx.recv().await {
             n += 1;
             // Health with every table update (4-5 Hz of run time).
-            if matches!(ev, ExecEvent::Table { .. }) && n % 2 == 0 {
+            if matches!(ev, ExecEvent::Table { .. }) && n.is_multiple_of(2) {
                 let _ = ui2.try_send(UiEvent::Health(health_snapshot(&health_boards)));
             }
             if ui2.send(UiEvent::Exec(ev)).await.is_err() {

@@ -16,59 +16,46 @@ fn m3(k: &[[f64; 3]; 3]) -> Matrix3<f64> {
     Matrix3::from_fn(|r, c| k[r][c])
 }
 
-fn sensor(
-    k: &[[f64; 3]; 3],
-    k_sigma: &[[f64; 3]; 3],
-    b: &[f64; 3],
-    b_sigma: &[f64; 3],
-    res: &[f64; 3],
-    raw: &[f64; 3],
-    condition: f64,
-    observations: usize,
-    dec: (&[f64; 3], &[f64; 3], &[f64; 3]),
-) -> SensorCalibration {
-    SensorCalibration {
-        k: m3(k),
-        b: Vector3::from(*b),
-        k_sigma: m3(k_sigma),
-        b_sigma: Vector3::from(*b_sigma),
-        residual_rms: Vector3::from(*res),
-        raw_residual_rms: Vector3::from(*raw),
-        condition,
-        observations,
-        decomposition: Decomposition {
-            scale_ppm: Vector3::from(*dec.0),
-            nonorthogonality_mrad: Vector3::from(*dec.1),
-            misalignment_mrad: Vector3::from(*dec.2),
-        },
-    }
+/// A sensor entry of a calibration file back into the solver's type (the
+/// accelerometer and gyro entries differ only in their units' field names).
+macro_rules! sensor_calibration {
+    ($e:expr, $bias:ident, $bias_sigma:ident, $res:ident, $raw:ident) => {{
+        let e = $e;
+        SensorCalibration {
+            k: m3(&e.k),
+            b: Vector3::from(e.$bias),
+            k_sigma: m3(&e.k_sigma),
+            b_sigma: Vector3::from(e.$bias_sigma),
+            residual_rms: Vector3::from(e.$res),
+            raw_residual_rms: Vector3::from(e.$raw),
+            condition: e.condition,
+            observations: e.observations,
+            decomposition: Decomposition {
+                scale_ppm: Vector3::from(e.scale_ppm),
+                nonorthogonality_mrad: Vector3::from(e.nonorthogonality_mrad),
+                misalignment_mrad: Vector3::from(e.misalignment_mrad),
+            },
+        }
+    }};
 }
 
 fn accel(a: &AccelEntry) -> SensorCalibration {
-    sensor(
-        &a.k,
-        &a.k_sigma,
-        &a.bias_mps2,
-        &a.bias_sigma_mps2,
-        &a.residual_rms_mps2,
-        &a.raw_residual_rms_mps2,
-        a.condition,
-        a.observations,
-        (&a.scale_ppm, &a.nonorthogonality_mrad, &a.misalignment_mrad),
+    sensor_calibration!(
+        a,
+        bias_mps2,
+        bias_sigma_mps2,
+        residual_rms_mps2,
+        raw_residual_rms_mps2
     )
 }
 
 fn gyro(g: &GyroEntry) -> SensorCalibration {
-    sensor(
-        &g.k,
-        &g.k_sigma,
-        &g.bias_dps,
-        &g.bias_sigma_dps,
-        &g.residual_rms_dps,
-        &g.raw_residual_rms_dps,
-        g.condition,
-        g.observations,
-        (&g.scale_ppm, &g.nonorthogonality_mrad, &g.misalignment_mrad),
+    sensor_calibration!(
+        g,
+        bias_dps,
+        bias_sigma_dps,
+        residual_rms_dps,
+        raw_residual_rms_dps
     )
 }
 

@@ -379,7 +379,7 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
                     })
                 }
                 Fault::Serial { board, serial } if *board == i => bc.serial = serial.clone(),
-                Fault::Mount(r) if i == 0 => bc.table.fixture = bc.table.fixture * r,
+                Fault::Mount(r) if i == 0 => bc.table.fixture *= r,
                 _ => {}
             }
         }

@@ -60,11 +60,7 @@ fn plan_file_unknown_field_and_bad_rate() {
     let plan = dir.path().join("plan.toml");
     std::fs::write(&plan, "[rate]\nrate_dps = 30\nrotations = 4\n").unwrap();
     let cfg = dir.path().join("station.toml");
-    std::fs::write(
-        &cfg,
-        format!("config_version = 1\nplan_file = \"plan.toml\"\n"),
-    )
-    .unwrap();
+    std::fs::write(&cfg, "config_version = 1\nplan_file = \"plan.toml\"\n").unwrap();
     let e = format!("{:#}", StationConfig::load(&cfg).unwrap_err());
     assert!(e.contains("plan.toml") && e.contains("rotations"), "{e}");
     // A rate above the gyro range is refused before any motion.
