@@ -236,6 +236,31 @@ fn report_error(headless: bool, e: &anyhow::Error) {
     print_error(e);
 }
 
+/// Run or resume printing JSON lines; returns the exit code.
+pub async fn run_headless(
+    req: RunRequest,
+    devices: crate::engine::Devices,
+    ui_tx: mpsc::Sender<UiEvent>,
+    ui_rx: mpsc::Receiver<UiEvent>,
+    stop: StopControl,
+) -> i32 {
+    let printer = tokio::spawn(crate::headless::print_events(ui_rx));
+    let r = run::run(req, devices, ui_tx.clone(), stop, Confirm::Auto).await;
+    let code = match &r {
+        Ok(res) => {
+            let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
+            if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
+        }
+        Err(_) => EXIT_ERROR,
+    };
+    drop(ui_tx);
+    let _ = printer.await;
+    if let Err(e) = r {
+        report_error(true, &e);
+    }
+    code
+}
+
 /// Run or resume with the chosen UI; returns the exit code.
 fn drive(req: RunRequest, headless: bool, speed: Option<f64>, yes: bool) -> i32 {
     let rt = match runtime(req.sim.is_some()) {
@@ -264,21 +289,7 @@ fn drive(req: RunRequest, headless: bool, speed: Option<f64>, yes: bool) -> i32 
         };
         let (ui_tx, ui_rx) = mpsc::channel::<UiEvent>(1024);
         if headless {
-            let printer = tokio::spawn(crate::headless::print_events(ui_rx));
-            let r = run::run(req, devices, ui_tx.clone(), stop, Confirm::Auto).await;
-            let code = match &r {
-                Ok(res) => {
-                    let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
-                    if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
-                }
-                Err(_) => EXIT_ERROR,
-            };
-            drop(ui_tx);
-            let _ = printer.await;
-            if let Err(e) = r {
-                report_error(true, &e);
-            }
-            code
+            run_headless(req, devices, ui_tx, ui_rx, stop).await
         } else {
             crate::tui_drive::run_with_tui(req, devices, ui_tx, ui_rx, stop, yes).await
         }

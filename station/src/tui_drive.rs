@@ -167,21 +167,7 @@ pub async fn run_with_tui(
     use crate::app::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS};
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         eprintln!("station: no terminal: running headless (JSON lines on standard output)");
-        let printer = tokio::spawn(crate::headless::print_events(ui_rx));
-        let r = run::run(req, devices, ui_tx.clone(), stop, Confirm::Auto).await;
-        let code = match &r {
-            Ok(res) => {
-                let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
-                if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
-            }
-            Err(_) => EXIT_ERROR,
-        };
-        drop(ui_tx);
-        let _ = printer.await;
-        if let Err(e) = r {
-            crate::app::print_error(&e);
-        }
-        return code;
+        return crate::app::run_headless(req, devices, ui_tx, ui_rx, stop).await;
     }
     let rate_hz = req.cfg.array.rate_hz as f64;
     let (confirm_tx, confirm_rx) = oneshot::channel();
