@@ -48,6 +48,7 @@ use crate::kinematics::wrap180;
 use crate::plan::{MoveProfile, Step, StepAction, profile_duration_s};
 use crate::timeline::{MarkLabel, TableSample};
 use async_trait::async_trait;
+use futures::FutureExt;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc};
 use tokio::time::Instant;
@@ -256,7 +257,18 @@ impl<'a> Executor<'a> {
         session: u32,
         sink: &mut dyn StepSink,
     ) -> Result<(), ExecError> {
-        let result = self.run_inner(steps, start, session, sink).await;
+        // A crash of a step (a panic in a driver or in the sink's checks)
+        // must not leave the table turning: make it safe, then let the panic go on.
+        let result = match std::panic::AssertUnwindSafe(self.run_inner(steps, start, session, sink))
+            .catch_unwind()
+            .await
+        {
+            Ok(r) => r,
+            Err(panic) => {
+                let _ = self.table.make_safe(true).await;
+                std::panic::resume_unwind(panic);
+            }
+        };
         let operator = matches!(result, Err(ExecError::Aborted { .. }));
         let safe = self.table.make_safe(operator).await;
         self.safe = Some(safe.is_ok());

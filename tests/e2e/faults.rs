@@ -3,6 +3,7 @@
 //! consistent so that `resume` finishes it.
 
 use crate::support::*;
+use futures::FutureExt;
 use procedures::exec::ExecEvent;
 use procedures::timeline::MarkLabel;
 use station::engine::UiEvent;
@@ -196,7 +197,7 @@ fn operator_abort_mid_rotation_sends_the_abort_at_once() {
     let cfg = base_config(false);
     let s = spec(1, &[]);
     let t = clean_mark_s(&cfg, &s, "rate +Z -1440", MarkLabel::MotionStart);
-    let run = run_sim(cfg, s, move |rig, stop| {
+    let run = run_sim(cfg, s.clone(), move |rig, stop| {
         let table = rig.table.clone();
         Some(tokio::spawn(async move {
             let at = table.instant_of(t + 20.0);
@@ -224,6 +225,12 @@ fn operator_abort_mid_rotation_sends_the_abort_at_once() {
     let e = assert_stopped_safely(&run, &["operator abort"]);
     assert!(e.contains("rate +Z -1440"), "{e}");
     assert!(!run.events.iter().any(|e| matches!(e, UiEvent::Exec(ExecEvent::StepFinished { record, .. }) if record.name.starts_with("rate +Z -1440"))));
+    // The interrupted rotation is done again from its start on resume.
+    let res = resume_sim(&run.run_dir(), &s).expect("resume");
+    assert!(res.all_pass());
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    let (z, what) = worst_sigma(&file, &run.truths[0]);
+    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
 }
 
 #[test]
@@ -275,4 +282,149 @@ fn station_killed_mid_step_resumes_to_completion() {
     assert!(stdout.contains("resuming at step 5"), "{stdout}");
     let verdict = stdout.lines().find(|l| l.contains("\"verdict\"")).unwrap();
     assert!(verdict.contains("\"pass\":true"), "{verdict}");
+}
+
+/// A table whose driver crashes (panics) once, during a rotation.
+struct CrashingTable {
+    inner: Box<dyn procedures::device::Turntable>,
+    polls_while_moving: u32,
+    crashed: bool,
+}
+
+#[async_trait::async_trait]
+impl procedures::device::Turntable for CrashingTable {
+    fn port(&self) -> &str {
+        self.inner.port()
+    }
+    async fn connect(&mut self) -> procedures::device::DeviceResult<procedures::device::TableInfo> {
+        self.inner.connect().await
+    }
+    async fn status(
+        &mut self,
+    ) -> procedures::device::DeviceResult<procedures::device::TableStatus> {
+        let s = self.inner.status().await?;
+        if !self.crashed && s.axes.iter().any(|a| a.rate_dps.abs() > 10.0) {
+            self.polls_while_moving += 1;
+            if self.polls_while_moving > 20 {
+                self.crashed = true;
+                panic!("simulated crash inside a step");
+            }
+        }
+        Ok(s)
+    }
+    async fn arm_all(&mut self) -> procedures::device::DeviceResult<()> {
+        self.inner.arm_all().await
+    }
+    async fn set_mode(
+        &mut self,
+        axis: u8,
+        mode: procedures::device::AxisMode,
+    ) -> procedures::device::DeviceResult<()> {
+        self.inner.set_mode(axis, mode).await
+    }
+    async fn set_profile(
+        &mut self,
+        axis: u8,
+        v: f64,
+        a: f64,
+    ) -> procedures::device::DeviceResult<()> {
+        self.inner.set_profile(axis, v, a).await
+    }
+    async fn move_abs(&mut self, axis: u8, deg: f64) -> procedures::device::DeviceResult<()> {
+        self.inner.move_abs(axis, deg).await
+    }
+    async fn move_rel(&mut self, axis: u8, deg: f64) -> procedures::device::DeviceResult<()> {
+        self.inner.move_rel(axis, deg).await
+    }
+    async fn set_rate(&mut self, axis: u8, dps: f64) -> procedures::device::DeviceResult<()> {
+        self.inner.set_rate(axis, dps).await
+    }
+    async fn stop_all(&mut self) -> procedures::device::DeviceResult<()> {
+        self.inner.stop_all().await
+    }
+    async fn disarm_all(&mut self) -> procedures::device::DeviceResult<()> {
+        self.inner.disarm_all().await
+    }
+    async fn reset(&mut self) -> procedures::device::DeviceResult<()> {
+        self.inner.reset().await
+    }
+    async fn mark(&mut self) -> procedures::device::DeviceResult<procedures::device::Mark> {
+        self.inner.mark().await
+    }
+    fn subscribe(&self) -> tokio::sync::broadcast::Receiver<procedures::device::TableEvent> {
+        self.inner.subscribe()
+    }
+    fn abort_switch(&self) -> std::sync::Arc<dyn procedures::device::AbortSwitch> {
+        self.inner.abort_switch()
+    }
+}
+
+#[test]
+fn a_crash_inside_a_rotation_leaves_the_table_stopped() {
+    let cfg = base_config(true);
+    let mut cfg2 = cfg.clone();
+    let s = spec(1, &[]);
+    station::rig::sim_config_spec(&mut cfg2, &s).unwrap();
+    let rt = runtime();
+    rt.block_on(async move {
+        let rig = station::rig::SimRig::new(&s, &cfg2).unwrap();
+        let handle = rig.table.clone();
+        let devices = rig.into_devices();
+        let mut table = CrashingTable {
+            inner: devices.table,
+            polls_while_moving: 0,
+            crashed: false,
+        };
+        use procedures::device::Turntable;
+        let info = table.connect().await.unwrap();
+        let steps = cfg2
+            .plan
+            .resolve(
+                &cfg2.turntable.geometry(),
+                &procedures::plan::PlanLimits {
+                    table: Some(info),
+                    gyro_fs_dps: 2000.0,
+                },
+            )
+            .unwrap();
+        struct Accept;
+        #[async_trait::async_trait]
+        impl procedures::exec::StepSink for Accept {
+            async fn step_done(
+                &mut self,
+                _: &procedures::timeline::StepRecord,
+            ) -> Result<procedures::exec::Quality, procedures::exec::ExecError> {
+                Ok(procedures::exec::Quality::Accept)
+            }
+        }
+        let (tx, _rx) = tokio::sync::mpsc::channel(1 << 16);
+        let first_rate = steps
+            .iter()
+            .position(|s| s.name.starts_with("rate"))
+            .unwrap();
+        let crash = {
+            let mut exec = procedures::exec::Executor::new(
+                &mut table,
+                2,
+                tx,
+                tokio_util::sync::CancellationToken::new(),
+                procedures::exec::ExecOptions::default(),
+            );
+            let mut sink = Accept;
+            std::panic::AssertUnwindSafe(exec.run(&steps, first_rate, 1, &mut sink))
+                .catch_unwind()
+                .await
+        };
+        assert!(
+            crash.is_err(),
+            "the crash propagates after the table is made safe"
+        );
+        let st = handle.status();
+        assert!(
+            st.axes
+                .iter()
+                .all(|a| a.rate_dps == 0.0 && a.stat & 0b11 == 0),
+            "{st:?}"
+        );
+    });
 }
