@@ -41,19 +41,20 @@ fn cpu_s() -> f64 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn handshake_and_a_short_rotation() {
+async fn handshake_and_a_1440_deg_rotation() {
     let mut r = pty_rig(ClientOptions::default());
     let info = r.client.connect().await.unwrap();
     assert_eq!(info.axes.len(), 2);
     assert!(info.identity.starts_with("RTC,RTC-3,"));
     r.client.arm_all().await.unwrap();
     r.client.set_mode(1, AxisMode::Pos).await.unwrap();
-    r.client.set_profile(1, 90.0, 200.0).await.unwrap();
-    r.client.move_rel(1, 180.0).await.unwrap();
-    // 0.45 s of ramps + 1.55 s at 90 deg/s.
-    r.client.wait_done(1, Duration::from_secs(5)).await.unwrap();
+    // Four turns at the table's top rate, in real time: 2 s of ramps and
+    // 2.6 s at 400 deg/s, with the keep-alive feeding the watchdog throughout.
+    r.client.set_profile(1, 400.0, 200.0).await.unwrap();
+    r.client.move_rel(1, 1440.0).await.unwrap();
+    r.client.wait_done(1, Duration::from_secs(10)).await.unwrap();
     let s = r.client.status().await.unwrap();
-    assert_eq!(s.axes[0].pos_deg, 180.0);
+    assert_eq!(s.axes[0].pos_deg, 1440.0);
     assert!(s.axes[0].stat & stat::IN_POSITION != 0 && !s.any(stat::WDOG_TRIPPED));
     let m = r.client.mark().await.unwrap();
     assert_eq!(m.no, 1);
