@@ -86,11 +86,13 @@ pub struct RunArgs {
 pub struct ResumeArgs {
     /// The run directory `station run` printed.
     pub run_dir: PathBuf,
+    /// Print one JSON object per line instead of the terminal UI.
     #[arg(long)]
     pub headless: bool,
     /// Simulation speed for a simulated run (default: as fast as possible).
     #[arg(long)]
     pub speed: Option<f64>,
+    /// Continue without the set-up confirmation (terminal UI only).
     #[arg(long)]
     pub yes: bool,
 }
@@ -136,22 +138,27 @@ pub struct SolveArgs {
 
 #[derive(Debug, Args)]
 pub struct VerifyArgs {
-    /// The calibration file to verify.
+    /// The calibration file to verify (it is not modified).
     pub calibration: PathBuf,
+    /// Use the built-in simulated rig instead of real devices.
     #[arg(long)]
     pub sim: bool,
     #[command(flatten)]
     pub rig: SimRigArgs,
+    /// Station configuration (default: the built-in one with --sim, else ./station.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Output directory: the verification run goes under <out>/runs/.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Use the short demonstration plan's verification drive.
     #[arg(long)]
     pub quick: bool,
 }
 
 #[derive(Debug, Args)]
 pub struct ReportArgs {
+    /// The run directory (`<out>/runs/<time>`).
     pub run_dir: PathBuf,
 }
 
@@ -175,8 +182,10 @@ pub enum ExportFormat {
 
 #[derive(Debug, Args)]
 pub struct ExportArgs {
+    /// What to write.
     #[arg(long, value_enum)]
     pub format: ExportFormat,
+    /// The calibration file to export.
     pub calibration: PathBuf,
     /// Output file (default: standard output).
     #[arg(short, long)]

@@ -21,7 +21,7 @@ fn calibration_over_pseudo_terminals_in_real_time() {
         Command::new(station_bin())
             .args(["sim", "--seed", "3"])
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(Stdio::null())
             .spawn()
             .expect("start station sim"),
     );
