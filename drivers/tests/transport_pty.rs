@@ -52,7 +52,10 @@ async fn handshake_and_a_1440_deg_rotation() {
     // 2.6 s at 400 deg/s, with the keep-alive feeding the watchdog throughout.
     r.client.set_profile(1, 400.0, 200.0).await.unwrap();
     r.client.move_rel(1, 1440.0).await.unwrap();
-    r.client.wait_done(1, Duration::from_secs(10)).await.unwrap();
+    r.client
+        .wait_done(1, Duration::from_secs(10))
+        .await
+        .unwrap();
     let s = r.client.status().await.unwrap();
     assert_eq!(s.axes[0].pos_deg, 1440.0);
     assert!(s.axes[0].stat & stat::IN_POSITION != 0 && !s.any(stat::WDOG_TRIPPED));

@@ -277,6 +277,7 @@ pub fn finish_run(
             report_files: vec![
                 paths.html.display().to_string(),
                 paths.markdown.display().to_string(),
+                paths.json.display().to_string(),
             ],
             chips,
             counters: data.dataset.counters,

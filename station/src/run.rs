@@ -102,9 +102,6 @@ pub async fn run(
         }
     }
     let warnings = engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
-    for w in &warnings {
-        let _ = ui.send(UiEvent::Warning(w.clone())).await;
-    }
     let _ = ui
         .send(UiEvent::Setup(SetupInfo {
             run_dir: run_dir.path.display().to_string(),
@@ -120,6 +117,9 @@ pub async fn run(
             warnings: warnings.clone(),
         }))
         .await;
+    for w in &warnings {
+        let _ = ui.send(UiEvent::Warning(w.clone())).await;
+    }
     if start > 0 {
         let _ = ui
             .send(UiEvent::Log(format!(
