@@ -769,6 +769,22 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
         if matches!(rec.kind, StepKind::Operator { .. }) {
             continue;
         }
+        // After an operator remount the board sits on another fixture.
+        let remounted;
+        let table: &TableGeometry = match rec.fixture_rpy_deg() {
+            Some([r, p, y]) => {
+                remounted = TableGeometry {
+                    fixture: nalgebra::Rotation3::from_euler_angles(
+                        r.to_radians(),
+                        p.to_radians(),
+                        y.to_radians(),
+                    ),
+                    ..input.table.clone()
+                };
+                &remounted
+            }
+            None => input.table,
+        };
         let (map, frames) = *maps.get(&rec.session).ok_or(DatasetError::NoFrames {
             serial: serial.clone(),
             session: rec.session,
@@ -796,9 +812,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
             if cut.chips.iter().all(|c| c.is_empty() && c.invalid == 0) {
                 return Ok(None);
             }
-            let m = input
-                .table
-                .motion(&TableState::at_rest(angles), &input.site);
+            let m = table.motion(&TableState::at_rest(angles), &input.site);
             Ok(Some(StillWindow {
                 step: rec.index,
                 name,
@@ -843,6 +857,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 rate_dps,
                 acc_dps2,
                 start_angles_deg,
+                ..
             } => {
                 let s0 = mark(MarkLabel::StepStart)?;
                 let m0 = mark(MarkLabel::MotionStart)?;
@@ -918,7 +933,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 }
                 let to_ctrl_s = |b_us: u64| (b_us as f64 - map.offset_us) / map.scale / 1000.0;
                 let (c0, c1) = (to_ctrl_s(cut.t0_us), to_ctrl_s(cut.t1_us));
-                let earth = history.earth_integral(input.table, &input.site, c0, c1);
+                let earth = history.earth_integral(table, &input.site, c0, c1);
                 let theta_earth_deg = earth.map(f64::to_degrees);
                 let theta_true_deg = board_axis.vector() * board_angle + theta_earth_deg;
                 // The truth of every output period, from the same trajectory:
@@ -930,7 +945,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                     let c = to_ctrl_s(t);
                     let d = history.displacement_deg(c);
                     let e = history
-                        .earth_integral(input.table, &input.site, prev_c, c)
+                        .earth_integral(table, &input.site, prev_c, c)
                         .map(f64::to_degrees);
                     sample_truth.push(SampleTruth {
                         t_us: t,
@@ -941,7 +956,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 }
                 let bp = history.breakpoints();
                 let constant_rate = (profile.cruise_s > 0.0).then(|| {
-                    let e = history.earth_integral(input.table, &input.site, bp[1], bp[2]);
+                    let e = history.earth_integral(table, &input.site, bp[1], bp[2]);
                     let rate = board_axis.vector() * profile.peak_dps * delta.signum() * sign
                         + e.map(f64::to_degrees) / profile.cruise_s;
                     let b = |t_s: f64| map.board_us(t_s * 1000.0).round().max(0.0) as u64;

@@ -92,6 +92,24 @@ pub trait StepSink: Send {
     /// Called once a step's last mark is out. Persist the record, check the
     /// captured data, say whether to keep it.
     async fn step_done(&mut self, record: &StepRecord) -> Result<Quality, ExecError>;
+
+    /// An operator step (remount the board): the table is stopped and
+    /// disarmed; return once the operator has done it. Without an operator
+    /// (the default) the step cannot be done.
+    async fn operator_step(
+        &mut self,
+        step: &Step,
+        instruction: &str,
+        fixture_rpy_deg: [f64; 3],
+    ) -> Result<(), ExecError> {
+        let _ = fixture_rpy_deg;
+        Err(ExecError::Sink {
+            step: step.name.clone(),
+            detail: format!(
+                "needs an operator ({instruction}); run with the terminal UI to be asked"
+            ),
+        })
+    }
 }
 
 /// Why a run of steps stopped early. The table has been made safe before any
@@ -316,6 +334,29 @@ impl<'a> Executor<'a> {
         for step in &steps[start..] {
             let mut attempt = 1;
             loop {
+                if let StepAction::Operator {
+                    instruction,
+                    fixture_rpy_deg,
+                } = &step.action
+                {
+                    // Nobody touches a board on an armed table.
+                    self.table
+                        .make_safe(false)
+                        .await
+                        .map_err(Self::dev(&step.name))?;
+                    self.emit(ExecEvent::StepStarted {
+                        index: step.index,
+                        name: step.name.clone(),
+                        attempt,
+                    });
+                    sink.operator_step(step, instruction, *fixture_rpy_deg)
+                        .await?;
+                    let e = Self::dev(&step.name);
+                    self.table.arm_all().await.map_err(&e)?;
+                    for axis in 1..=self.axes as u8 {
+                        self.table.set_mode(axis, AxisMode::Pos).await.map_err(&e)?;
+                    }
+                }
                 let record = self.run_step(step, session, attempt).await?;
                 self.emit(ExecEvent::StepFinished {
                     index: step.index,
@@ -648,8 +689,8 @@ impl<'a> Executor<'a> {
                     .await?;
                 // Restore the move profile for the next pose change.
             }
-            StepAction::Operator { instruction } => {
-                self.emit(ExecEvent::Warning(format!("operator step: {instruction}")));
+            StepAction::Operator { instruction, .. } => {
+                self.emit(ExecEvent::Log(format!("operator: {instruction} (done)")));
             }
         }
         self.emit(ExecEvent::StepProgress {

@@ -10,7 +10,7 @@ use crate::board::SignedAxis;
 use crate::device::{AxisKind, TableInfo};
 use crate::kinematics::{PoseError, TableGeometry};
 use crate::timeline::{Purpose, StepKind};
-use nalgebra::{Matrix4, Vector3};
+use nalgebra::{Matrix3, Matrix4, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// A board direction: a signed axis (`"+X"`) or a vector (`[1, 0, 1]`).
@@ -317,6 +317,9 @@ pub enum StepAction {
         angles_deg: [f64; 3],
         settle_s: f64,
         dwell_s: f64,
+        /// The fixture (board to platform, roll/pitch/yaw deg) after an
+        /// operator remount; None while the configured fixture holds.
+        fixture_rpy_deg: Option<[f64; 3]>,
     },
     /// Move to `start_angles_deg`, still `still_before_s`, turn table axis
     /// `table_axis` by `table_angle_deg`, still `still_after_s`.
@@ -330,9 +333,16 @@ pub enum StepAction {
         start_angles_deg: [f64; 3],
         still_before_s: f64,
         still_after_s: f64,
+        /// As for `Still`.
+        fixture_rpy_deg: Option<[f64; 3]>,
     },
-    /// Ask the operator to do something (remount on a one-axis table).
-    Operator { instruction: String },
+    /// The operator remounts the board (a one-axis table cannot reach the
+    /// next pose): the table is stopped and disarmed first.
+    Operator {
+        instruction: String,
+        /// The fixture after the remount (board to platform, roll/pitch/yaw deg).
+        fixture_rpy_deg: [f64; 3],
+    },
 }
 
 impl Step {
@@ -362,10 +372,14 @@ impl Step {
     pub fn record_kind(&self) -> StepKind {
         match &self.action {
             StepAction::Still {
-                pose, angles_deg, ..
+                pose,
+                angles_deg,
+                fixture_rpy_deg,
+                ..
             } => StepKind::Still {
                 pose: pose.clone(),
                 angles_deg: *angles_deg,
+                fixture_rpy_deg: *fixture_rpy_deg,
             },
             StepAction::Rotation {
                 board_axis,
@@ -375,6 +389,7 @@ impl Step {
                 rate_dps,
                 acc_dps2,
                 start_angles_deg,
+                fixture_rpy_deg,
                 ..
             } => StepKind::Rotation {
                 board_axis: *board_axis,
@@ -384,9 +399,14 @@ impl Step {
                 rate_dps: *rate_dps,
                 acc_dps2: *acc_dps2,
                 start_angles_deg: *start_angles_deg,
+                fixture_rpy_deg: *fixture_rpy_deg,
             },
-            StepAction::Operator { instruction } => StepKind::Operator {
+            StepAction::Operator {
+                instruction,
+                fixture_rpy_deg,
+            } => StepKind::Operator {
                 instruction: instruction.clone(),
+                fixture_rpy_deg: Some(*fixture_rpy_deg),
             },
         }
     }
@@ -561,37 +581,16 @@ impl Plan {
                 action,
             });
         };
-        let resolve_pose = |p: &PoseSpec, field: &str| -> Result<[f64; 3], PlanError> {
-            if let Some(ang) = &p.angles_deg {
-                if ang.len() != table.axis_count() {
-                    return Err(invalid(
-                        field,
-                        format!(
-                            "angles_deg has {} values but the table has {} axes",
-                            ang.len(),
-                            table.axis_count()
-                        ),
-                    ));
-                }
-                let mut out = [0.0; 3];
-                out[..ang.len()].copy_from_slice(ang);
-                return Ok(out);
-            }
-            let Some(up) = &p.up else {
-                return Err(invalid(field, "a pose needs `up` or `angles_deg`"));
-            };
-            let up_v = up.vector();
-            if up_v.norm().is_nan() || up_v.norm() <= 1e-6 {
-                return Err(invalid(field, "`up` is not a direction"));
-            }
-            let ref_v = p.reference.as_ref().map(|d| d.vector());
-            Ok(table.pose_angles(&up_v, ref_v.as_ref(), &p.label())?)
+        // The fixture in force; a one-axis table changes it by operator remounts.
+        let configured_fixture = table.fixture;
+        let fixture_field = |t: &TableGeometry| {
+            (t.fixture != configured_fixture).then(|| fixture_rpy_deg(&t.fixture))
         };
         let n_accel = a.poses.len();
         for rep in 0..a.repeat {
             for (i, p) in a.poses.iter().enumerate() {
                 let field = format!("accel.poses[{i}]");
-                let angles = resolve_pose(p, &field)?;
+                let angles = resolve_pose_or_remount(&mut table, p, &field, &mut steps)?;
                 let up_b = table.c_t_b(&angles).inverse() * Vector3::z();
                 let v = nalgebra::Vector4::new(up_b.x, up_b.y, up_b.z, 1.0);
                 m += v * v.transpose();
@@ -615,6 +614,7 @@ impl Plan {
                         angles_deg: angles,
                         settle_s: a.settle_s + if i > 0 { a.between_s } else { 0.0 },
                         dwell_s: a.dwell_s,
+                        fixture_rpy_deg: fixture_field(&table),
                     },
                 );
             }
@@ -650,7 +650,8 @@ impl Plan {
         }
         for rep in 0..r.repeat {
             for ax in &r.axes {
-                let (start, table_axis, sign) = table.rotation_setup(*ax)?;
+                let (start, table_axis, sign) =
+                    rotation_setup_or_remount(&mut table, *ax, &mut steps, Purpose::Gyro)?;
                 check_motion("rate", r.rate_dps, r.acc_dps2, table_axis, limits)?;
                 for ang in &r.angles_deg {
                     let name = if r.repeat > 1 {
@@ -672,6 +673,7 @@ impl Plan {
                             start_angles_deg: start,
                             still_before_s: r.still_s,
                             still_after_s: r.still_s,
+                            fixture_rpy_deg: fixture_field(&table),
                         },
                     );
                 }
@@ -682,7 +684,7 @@ impl Plan {
         for (i, p) in v.poses.iter().enumerate() {
             let field = format!("verify.poses[{i}]");
             check_positive("verify.dwell_s", v.dwell_s)?;
-            let angles = resolve_pose(p, &field)?;
+            let angles = resolve_pose_or_remount(&mut table, p, &field, &mut steps)?;
             push(
                 &mut steps,
                 format!("verify pose {}: {}", i + 1, p.label()),
@@ -692,12 +694,14 @@ impl Plan {
                     angles_deg: angles,
                     settle_s: v.settle_s,
                     dwell_s: v.dwell_s,
+                    fixture_rpy_deg: fixture_field(&table),
                 },
             );
         }
         for (i, rot) in v.rotations.iter().enumerate() {
             let field = format!("verify.rotations[{i}]");
-            let (start, table_axis, sign) = table.rotation_setup(rot.axis)?;
+            let (start, table_axis, sign) =
+                rotation_setup_or_remount(&mut table, rot.axis, &mut steps, Purpose::Verify)?;
             check_motion(&field, rot.rate_dps, rot.acc_dps2, table_axis, limits)?;
             if !(rot.angle_deg.is_finite() && rot.angle_deg.abs() >= 10.0) {
                 return Err(invalid(
@@ -722,6 +726,7 @@ impl Plan {
                     start_angles_deg: start,
                     still_before_s: v.still_s.max(1.0),
                     still_after_s: v.still_s.max(1.0),
+                    fixture_rpy_deg: fixture_field(&table),
                 },
             );
         }
@@ -736,6 +741,155 @@ impl Plan {
             )?;
         }
         Ok(steps)
+    }
+}
+
+/// Roll, pitch, yaw (deg) of a fixture rotation, as `turntable.fixture_rpy_deg`.
+pub fn fixture_rpy_deg(r: &Rotation3<f64>) -> [f64; 3] {
+    let (roll, pitch, yaw) = r.euler_angles();
+    [roll, pitch, yaw].map(|v| {
+        let d = v.to_degrees();
+        let q = (d * 1e6).round() / 1e6;
+        if q == 0.0 { 0.0 } else { q }
+    })
+}
+
+/// The fixture that puts board direction `up_b` along the platform's z and
+/// `ref_b` (or a board axis across `up_b`) along its x.
+fn remount_fixture(up_b: &Vector3<f64>, ref_b: Option<&Vector3<f64>>) -> Rotation3<f64> {
+    let z = up_b.normalize();
+    let r = match ref_b {
+        Some(r) => *r,
+        None => {
+            // The board axis most across the up direction.
+            let mut best = Vector3::x();
+            for c in [Vector3::x(), Vector3::y(), Vector3::z()] {
+                if c.dot(&z).abs() < best.dot(&z).abs() - 1e-9 {
+                    best = c;
+                }
+            }
+            best
+        }
+    };
+    let x = (r - z * r.dot(&z)).normalize();
+    let y = z.cross(&x);
+    // Rows: the board coordinates of the platform axes, so F * x_b = e_x etc.
+    Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]))
+}
+
+fn push_remount(
+    steps: &mut Vec<Step>,
+    table: &mut TableGeometry,
+    fixture: Rotation3<f64>,
+    what: &str,
+    purpose: Purpose,
+) {
+    table.fixture = fixture;
+    let up = fixture.inverse() * Vector3::z();
+    let x = fixture.inverse() * Vector3::x();
+    let dir = |v: Vector3<f64>| {
+        let a = SignedAxis::nearest(&v);
+        if (a.vector() - v).norm() < 1e-9 {
+            a.to_string()
+        } else {
+            format!("[{:.3}, {:.3}, {:.3}]", v.x, v.y, v.z)
+        }
+    };
+    let rpy = fixture_rpy_deg(&fixture);
+    let index = steps.len();
+    steps.push(Step {
+        index,
+        name: format!("remount for {what}"),
+        purpose,
+        action: StepAction::Operator {
+            instruction: format!(
+                "remount the board with board {} up and board {} along the platform's reference (0 deg) mark; then confirm",
+                dir(up),
+                dir(x)
+            ),
+            fixture_rpy_deg: rpy,
+        },
+    });
+}
+
+/// Axis angles for a pose; on a one-axis table that cannot reach it, an
+/// operator remount step first (the table only turns about the vertical).
+fn resolve_pose_or_remount(
+    table: &mut TableGeometry,
+    p: &PoseSpec,
+    field: &str,
+    steps: &mut Vec<Step>,
+) -> Result<[f64; 3], PlanError> {
+    if let Some(ang) = &p.angles_deg {
+        if ang.len() != table.axis_count() {
+            return Err(invalid(
+                field,
+                format!(
+                    "angles_deg has {} values but the table has {} axes",
+                    ang.len(),
+                    table.axis_count()
+                ),
+            ));
+        }
+        let mut out = [0.0; 3];
+        out[..ang.len()].copy_from_slice(ang);
+        return Ok(out);
+    }
+    let Some(up) = &p.up else {
+        return Err(invalid(field, "a pose needs `up` or `angles_deg`"));
+    };
+    let up_v = up.vector();
+    if up_v.norm().is_nan() || up_v.norm() <= 1e-6 {
+        return Err(invalid(field, "`up` is not a direction"));
+    }
+    let ref_v = p.reference.as_ref().map(|d| d.vector());
+    match table.pose_angles(&up_v, ref_v.as_ref(), &p.label()) {
+        Ok(a) => Ok(a),
+        Err(e) if table.axis_count() == 1 => {
+            let _ = e;
+            let purpose = if field.starts_with("verify") {
+                Purpose::Verify
+            } else {
+                Purpose::Accel
+            };
+            push_remount(
+                steps,
+                table,
+                remount_fixture(&up_v, ref_v.as_ref()),
+                &p.label(),
+                purpose,
+            );
+            Ok(table.pose_angles(&up_v, ref_v.as_ref(), &p.label())?)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// As [`TableGeometry::rotation_setup`], with an operator remount on a
+/// one-axis table (the rotated axis goes up, onto the table's axis).
+fn rotation_setup_or_remount(
+    table: &mut TableGeometry,
+    axis: SignedAxis,
+    steps: &mut Vec<Step>,
+    purpose: Purpose,
+) -> Result<([f64; 3], u8, f64), PlanError> {
+    match table.rotation_setup(axis) {
+        Ok(r) => Ok(r),
+        Err(_) if table.axis_count() == 1 => {
+            push_remount(
+                steps,
+                table,
+                remount_fixture(&axis.vector(), None),
+                &format!("rotations about {}", axis.letter()),
+                purpose,
+            );
+            Ok(table.rotation_setup(axis)?)
+        }
+        Err(e) => Err(e.into()),
     }
 }
 
@@ -818,6 +972,46 @@ mod tests {
                 .to_string()
                 .contains("rate.axes")
         );
+    }
+
+    #[test]
+    fn a_one_axis_table_gets_operator_remounts() {
+        let g = TableGeometry::rtc3(1);
+        let steps = Plan::default().resolve(&g, &limits()).unwrap();
+        let ops: Vec<&Step> = steps
+            .iter()
+            .filter(|s| matches!(s.action, StepAction::Operator { .. }))
+            .collect();
+        // +Z up needs none; -Y, -Z, +Y, +X, -X each one; X and Y rotations one
+        // each (Z rotations follow the +Z-up remount before them); verify poses.
+        assert!(ops.len() >= 7, "{}", ops.len());
+        let StepAction::Operator { instruction, .. } = &ops[0].action else {
+            unreachable!()
+        };
+        assert!(instruction.contains("board -Y up"), "{instruction}");
+        // Every pose after a remount is reached at angle 0 with that fixture.
+        for s in &steps {
+            if let StepAction::Still {
+                angles_deg,
+                fixture_rpy_deg,
+                pose,
+                ..
+            } = &s.action
+                && s.purpose == Purpose::Accel
+            {
+                let mut t = g.clone();
+                if let Some([r, p, y]) = fixture_rpy_deg {
+                    t.fixture = Rotation3::from_euler_angles(
+                        r.to_radians(),
+                        p.to_radians(),
+                        y.to_radians(),
+                    );
+                }
+                let up = t.c_t_b(angles_deg).inverse() * Vector3::z();
+                let want: SignedAxis = pose.split(' ').next().unwrap().parse().unwrap();
+                assert!((up - want.vector()).norm() < 1e-9, "{pose}: {up:?}");
+            }
+        }
     }
 
     #[test]

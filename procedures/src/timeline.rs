@@ -28,6 +28,10 @@ pub enum StepKind {
         pose: String,
         /// Commanded axis angles, deg, indexed by axis number - 1.
         angles_deg: [f64; 3],
+        /// The fixture after an operator remount (board to platform,
+        /// roll/pitch/yaw deg); absent while the configured one holds.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fixture_rpy_deg: Option<[f64; 3]>,
     },
     /// Turn about a board axis. Still before `MotionStart`, still after
     /// `MotionEnd`; the rotation happens between them.
@@ -44,9 +48,16 @@ pub enum StepKind {
         acc_dps2: f64,
         /// Axis angles before the rotation, deg.
         start_angles_deg: [f64; 3],
+        /// As for `Still`.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fixture_rpy_deg: Option<[f64; 3]>,
     },
     /// An operator action (remount on a one-axis table), no data.
-    Operator { instruction: String },
+    Operator {
+        instruction: String,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        fixture_rpy_deg: Option<[f64; 3]>,
+    },
 }
 
 /// Which boundary a mark sits on.
@@ -86,6 +97,19 @@ pub struct StepRecord {
 }
 
 impl StepRecord {
+    /// The fixture in force during this step, if a remount changed it.
+    pub fn fixture_rpy_deg(&self) -> Option<[f64; 3]> {
+        match &self.kind {
+            StepKind::Still {
+                fixture_rpy_deg, ..
+            }
+            | StepKind::Rotation {
+                fixture_rpy_deg, ..
+            } => *fixture_rpy_deg,
+            StepKind::Operator { .. } => None,
+        }
+    }
+
     pub fn mark(&self, label: MarkLabel) -> Option<Mark> {
         self.marks
             .iter()

@@ -277,7 +277,10 @@ fn drive(req: RunRequest, headless: bool, speed: Option<f64>, yes: bool) -> i32 
         let stop = StopControl::default();
         spawn_signals(stop.clone());
         let devices = match &req.sim {
-            Some(spec) => crate::rig::build(spec, &req.cfg),
+            Some(spec) => crate::rig::build(spec, &req.cfg).map(|(d, op)| {
+                *stop.operator_hook.lock().expect("operator hook") = Some(op);
+                d
+            }),
             None => crate::rig::open_real(&req.cfg),
         };
         let devices = match devices {

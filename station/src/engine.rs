@@ -41,6 +41,9 @@ pub enum UiEvent {
     Warning(String),
     Log(String),
     Results(Box<crate::finish::RunResults>),
+    /// The operator must do something by hand (the table is disarmed);
+    /// the run waits for the confirmation.
+    OperatorPrompt(String),
 }
 
 /// The set-up as found, before any motion.
@@ -254,10 +257,40 @@ pub struct EngineSink<'a> {
     pub session_records: Vec<StepRecord>,
     pub cfg: &'a StationConfig,
     pub ui: mpsc::Sender<UiEvent>,
+    pub operator: Option<OperatorHook>,
 }
 
 #[async_trait]
 impl StepSink for EngineSink<'_> {
+    async fn operator_step(
+        &mut self,
+        step: &procedures::plan::Step,
+        instruction: &str,
+        fixture_rpy_deg: [f64; 3],
+    ) -> Result<(), ExecError> {
+        let Some(hook) = self.operator.clone() else {
+            return Err(ExecError::Sink {
+                step: step.name.clone(),
+                detail: format!(
+                    "needs an operator ({instruction}); run with the terminal UI to be asked"
+                ),
+            });
+        };
+        let _ = self
+            .ui
+            .send(UiEvent::Log(format!(
+                "operator step '{}': {instruction}",
+                step.name
+            )))
+            .await;
+        hook(instruction.to_string(), fixture_rpy_deg)
+            .await
+            .map_err(|detail| ExecError::Sink {
+                step: step.name.clone(),
+                detail,
+            })
+    }
+
     async fn step_done(&mut self, record: &StepRecord) -> Result<Quality, ExecError> {
         let sink_err = |detail: String| ExecError::Sink {
             step: record.name.clone(),
@@ -315,6 +348,15 @@ impl StepSink for EngineSink<'_> {
     }
 }
 
+/// How an operator step gets done: the simulated rig remounts its boards
+/// itself; with the terminal UI the operator does it and confirms. Gets the
+/// instruction and the new fixture (roll, pitch, yaw deg); returns when done.
+pub type OperatorHook = Arc<
+    dyn Fn(String, [f64; 3]) -> futures::future::BoxFuture<'static, Result<(), String>>
+        + Send
+        + Sync,
+>;
+
 /// Operator abort and other stop requests, shared with the UI and signals.
 #[derive(Clone)]
 pub struct StopControl {
@@ -323,6 +365,8 @@ pub struct StopControl {
     /// Cancelled when a board's link dies.
     pub link_failed: CancellationToken,
     pub abort_switch: Arc<Mutex<Option<Arc<dyn procedures::device::AbortSwitch>>>>,
+    /// Who does operator steps (none: such a step stops the run).
+    pub operator_hook: Arc<Mutex<Option<OperatorHook>>>,
 }
 
 impl Default for StopControl {
@@ -331,6 +375,7 @@ impl Default for StopControl {
             operator: CancellationToken::new(),
             link_failed: CancellationToken::new(),
             abort_switch: Arc::new(Mutex::new(None)),
+            operator_hook: Arc::new(Mutex::new(None)),
         }
     }
 }
@@ -450,6 +495,7 @@ pub async fn execute(
         session_records: prior_session_records,
         cfg,
         ui: ui.clone(),
+        operator: stop.operator_hook.lock().expect("operator hook").clone(),
     };
     let (result, safe) = {
         let mut exec = Executor::new(table, axes, etx, cancel.clone(), opts);

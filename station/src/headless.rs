@@ -66,6 +66,7 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
                 "report": b.report_files,
             })).collect::<Vec<_>>(),
         }),
+        UiEvent::OperatorPrompt(text) => json!({"event": "operator", "message": text}),
         UiEvent::Exec(ExecEvent::Table { .. }) | UiEvent::Health(_) => return None,
     })
 }

@@ -202,7 +202,7 @@ pub fn cmd_verify(args: &VerifyArgs) -> i32 {
             .build()?;
         rt.block_on(async move {
             let devices = match &sim {
-                Some(s) => crate::rig::build(s, &cfg)?,
+                Some(s) => crate::rig::build(s, &cfg)?.0,
                 None => crate::rig::open_real(&cfg)?,
             };
             let (tx, rx) = tokio::sync::mpsc::channel(1024);

@@ -298,6 +298,13 @@ pub struct SimRig {
     devices: Devices,
 }
 
+impl SimRig {
+    /// Install the simulated operator (remounts for one-axis tables).
+    pub fn operator(&self) -> crate::engine::OperatorHook {
+        sim_operator(self.boards.clone())
+    }
+}
+
 /// The simulators of a rig, before they are connected to anything.
 pub struct SimParts {
     pub table: SimTable,
@@ -392,6 +399,22 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
     })
 }
 
+/// The simulated operator: remounts every simulated board on the new fixture
+/// (as a technician would) and confirms.
+pub fn sim_operator(boards: Vec<SimBoardHandle>) -> crate::engine::OperatorHook {
+    std::sync::Arc::new(move |_instruction: String, [r, p, y]: [f64; 3]| {
+        let f = Rotation3::from_euler_angles(r.to_radians(), p.to_radians(), y.to_radians());
+        for b in &boards {
+            b.remount(f);
+        }
+        Box::pin(async move {
+            // A remount takes the technician a while; the boards keep streaming.
+            tokio::time::sleep(Duration::from_secs(20)).await;
+            Ok(())
+        })
+    })
+}
+
 impl SimRig {
     /// Build and start the rig in the current tokio runtime.
     pub fn new(spec: &SimSpec, cfg: &StationConfig) -> Result<SimRig> {
@@ -442,9 +465,14 @@ impl SimRig {
     }
 }
 
-/// The simulated rig's devices (in-process).
-pub fn build(spec: &SimSpec, cfg: &StationConfig) -> Result<Devices> {
-    Ok(SimRig::new(spec, cfg)?.into_devices())
+/// The simulated rig's devices (in-process) and its simulated operator.
+pub fn build(
+    spec: &SimSpec,
+    cfg: &StationConfig,
+) -> Result<(Devices, crate::engine::OperatorHook)> {
+    let rig = SimRig::new(spec, cfg)?;
+    let op = rig.operator();
+    Ok((rig.into_devices(), op))
 }
 
 /// Real devices on the configured serial ports.

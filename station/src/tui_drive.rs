@@ -129,6 +129,7 @@ fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
             Action::Health(health_view(&h, rate_hz))
         }
         UiEvent::Results(r) => Action::Results(results_view(&r)),
+        UiEvent::OperatorPrompt(p) => Action::OperatorPrompt(p),
         UiEvent::Setup(_) => return None,
     })
 }
@@ -170,6 +171,29 @@ pub async fn run_with_tui(
         return crate::app::run_headless(req, devices, ui_tx, ui_rx, stop).await;
     }
     let rate_hz = req.cfg.array.rate_hz as f64;
+    // Operator steps (remounts): the prompt shows on screen, Enter confirms.
+    let (op_tx, op_rx) = mpsc::channel::<()>(1);
+    {
+        let mut hook = stop.operator_hook.lock().expect("operator hook");
+        if hook.is_none() {
+            let prompt_ui = ui_tx.clone();
+            let op_rx = std::sync::Arc::new(tokio::sync::Mutex::new(op_rx));
+            *hook = Some(std::sync::Arc::new(
+                move |instruction: String, _fixture: [f64; 3]| {
+                    let ui = prompt_ui.clone();
+                    let rx = op_rx.clone();
+                    Box::pin(async move {
+                        let _ = ui.send(UiEvent::OperatorPrompt(instruction)).await;
+                        rx.lock()
+                            .await
+                            .recv()
+                            .await
+                            .ok_or_else(|| "the operator left before confirming".to_string())
+                    })
+                },
+            ));
+        }
+    }
     let (confirm_tx, confirm_rx) = oneshot::channel();
     let confirm = if yes {
         Confirm::Auto
@@ -238,8 +262,16 @@ pub async fn run_with_tui(
                             Action::Failed(FailureView::new(causes, true).with_run_dir(run_dir.clone()))
                         }
                     };
+                    // Everything the engine said before it ended goes first.
+                    while let Ok(ev) = ui_rx.try_recv() {
+                        if let Some(a) = to_action(ev, rate_hz) {
+                            let _ = fwd_tx.send(a).await;
+                        }
+                    }
                     let _ = fwd_tx.send(action).await;
                     result = Some(r);
+                    // Other senders (the operator prompt) may live on: stop here.
+                    break;
                 }
             }
         }
@@ -256,6 +288,8 @@ pub async fn run_with_tui(
                 Command::Confirm => {
                     if let Some(tx) = confirm_tx.take() {
                         let _ = tx.send(true);
+                    } else {
+                        let _ = op_tx.try_send(());
                     }
                 }
                 Command::Abort => cmd_stop.abort(),

@@ -76,6 +76,7 @@ fn record(index: usize, name: &str) -> Box<StepRecord> {
         kind: StepKind::Still {
             pose: name.to_string(),
             angles_deg: [0.0; 3],
+            fixture_rpy_deg: None,
         },
         session: 1,
         attempt: 1,

@@ -59,3 +59,17 @@ fn four_boards_default_plan_match_truth() {
     assert_eq!(run.serials.len(), 4);
     check_run(&run);
 }
+
+#[test]
+fn one_axis_table_with_operator_remounts_matches_truth() {
+    let mut cfg = base_config(true);
+    cfg.turntable.axes = procedures::kinematics::TableGeometry::rtc3(1).chain;
+    let run = run_sim(cfg, spec(1, &[]), |_, _| None);
+    check_run(&run);
+    let remounts = run
+        .events
+        .iter()
+        .filter(|e| matches!(e, station::engine::UiEvent::Log(l) if l.starts_with("operator step")))
+        .count();
+    assert!(remounts >= 5, "{remounts} remounts");
+}

@@ -102,6 +102,7 @@ pub fn run_sim(
         let truths: Vec<Vec<ChipTruth>> = rig.boards.iter().map(|b| b.truths().to_vec()).collect();
         let serials: Vec<String> = rig.board_serials.clone();
         let stop = StopControl::default();
+        *stop.operator_hook.lock().unwrap() = Some(rig.operator());
         let helper = during(&rig, stop.clone());
         let table = rig.table.clone();
         let (tx, mut rx) = mpsc::channel::<UiEvent>(4096);

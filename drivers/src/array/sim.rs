@@ -195,6 +195,8 @@ struct HandleInner {
     power_on: Instant,
     clock_offset_us: u64,
     clock_drift_ppm: f64,
+    /// A remount waiting to take effect (board to platform).
+    remount: Mutex<Option<nalgebra::Rotation3<f64>>>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -242,6 +244,11 @@ impl SimBoardHandle {
     }
     pub fn stats(&self) -> SimBoardStats {
         *lock(&self.inner.stats)
+    }
+    /// The operator remounts the board on the fixture `fixture` (board to
+    /// platform): it sits that way from the next output period on.
+    pub fn remount(&self, fixture: nalgebra::Rotation3<f64>) {
+        *lock(&self.inner.remount) = Some(fixture);
     }
 }
 
@@ -313,6 +320,7 @@ impl SimBoard {
                 power_on,
                 clock_offset_us: cfg.clock_offset_us,
                 clock_drift_ppm: cfg.clock_drift_ppm,
+                remount: Mutex::new(None),
             }),
         };
         SimBoard {
@@ -476,6 +484,9 @@ impl SimBoard {
         out: &mut Vec<u8>,
     ) {
         let power_on = self.handle.power_on();
+        if let Some(f) = lock(&self.handle.inner.remount).take() {
+            self.cfg.table.fixture = f;
+        }
         let conf = self.conf;
         let n = self.chips.len().min(MAX_CHIPS);
         let per = (1000 / conf.rate_hz.max(1)).max(1) as usize;
