@@ -18,7 +18,7 @@
 use crate::allan::BoardAllan;
 use crate::calfile::{CalibrationFile, ChipEntry};
 use crate::plot::{self, GREY, Mark, PALETTE, PlotSpec, Series};
-use crate::verify::BoardVerification;
+use crate::verify::{BoardVerification, ChipVerification};
 use crate::{MG_MPS2, ReportError, Result, io_err};
 use plotters::prelude::SeriesLabelPosition;
 use procedures::device::LinkCounters;
@@ -690,112 +690,88 @@ fn residual_plot(r: &RunReport, accel: bool) -> PlotSpec {
     }
 }
 
-fn pose_plot(v: &BoardVerification) -> PlotSpec {
-    let mut series: Vec<Series> = Vec::new();
-    let chips: Vec<(f64, f64)> = v
-        .chips
-        .iter()
-        .flat_map(|c| {
-            c.poses
-                .iter()
-                .enumerate()
-                .map(|(i, p)| ((i + 1) as f64, p.accel_magnitude_error_mg))
-        })
-        .collect();
-    series.push(Series {
+/// Per-check values of every chip against the fused array, with limit lines:
+/// the shape of both verification plots.
+struct CheckPlot<'a> {
+    title: &'a str,
+    x_label: &'a str,
+    y_label: &'a str,
+    legend: SeriesLabelPosition,
+    /// The metric of each check (pose or rotation) of a verification.
+    values: fn(&ChipVerification) -> Vec<f64>,
+    /// Horizontal limit lines and their legend name.
+    limits: Vec<(f64, Option<&'a str>)>,
+}
+
+fn check_plot(v: &BoardVerification, p: CheckPlot<'_>) -> PlotSpec {
+    let numbered = |vals: Vec<f64>| -> Vec<(f64, f64)> {
+        vals.into_iter()
+            .enumerate()
+            .map(|(i, y)| ((i + 1) as f64, y))
+            .collect()
+    };
+    let mut series = vec![Series {
         name: Some("single chips".into()),
-        points: chips,
+        points: v.chips.iter().flat_map(|c| numbered((p.values)(c))).collect(),
         color: GREY,
         mark: Mark::Points,
-    });
+    }];
     if let Some(a) = &v.array {
-        let pts = a
-            .poses
-            .iter()
-            .enumerate()
-            .map(|(i, p)| ((i + 1) as f64, p.accel_magnitude_error_mg))
-            .collect();
         series.push(Series {
             name: Some("fused array".into()),
-            points: pts,
+            points: numbered((p.values)(a)),
             color: PALETTE[1],
             mark: Mark::Line { width: 2 },
         });
     }
-    let lim = v.limits.accel_magnitude_mg;
-    let n = v.chips.iter().map(|c| c.poses.len()).max().unwrap_or(1) as f64;
-    for l in [lim, -lim] {
+    let n = v.chips.iter().map(|c| (p.values)(c).len()).max().unwrap_or(1) as f64;
+    for (l, name) in p.limits {
         series.push(Series {
-            name: None,
+            name: name.map(String::from),
             points: vec![(1.0, l), (n.max(2.0), l)],
             color: PALETTE[4],
             mark: Mark::Line { width: 1 },
         });
     }
     PlotSpec {
-        title: "Accelerometer magnitude error per verification pose".into(),
-        x_label: "verification pose".into(),
-        y_label: "|f| - g (mg)".into(),
+        title: p.title.into(),
+        x_label: p.x_label.into(),
+        y_label: p.y_label.into(),
         log_x: false,
         log_y: false,
         integer_x: true,
-        legend: SeriesLabelPosition::UpperRight,
+        legend: p.legend,
         series,
     }
 }
 
+fn pose_plot(v: &BoardVerification) -> PlotSpec {
+    let lim = v.limits.accel_magnitude_mg;
+    check_plot(
+        v,
+        CheckPlot {
+            title: "Accelerometer magnitude error per verification pose",
+            x_label: "verification pose",
+            y_label: "|f| - g (mg)",
+            legend: SeriesLabelPosition::UpperRight,
+            values: |c| c.poses.iter().map(|p| p.accel_magnitude_error_mg).collect(),
+            limits: vec![(lim, None), (-lim, None)],
+        },
+    )
+}
+
 fn rotation_plot(v: &BoardVerification) -> PlotSpec {
-    let mut series: Vec<Series> = Vec::new();
-    let chips: Vec<(f64, f64)> = v
-        .chips
-        .iter()
-        .flat_map(|c| {
-            c.rotations
-                .iter()
-                .enumerate()
-                .map(|(i, r)| ((i + 1) as f64, r.angle_error_mrad))
-        })
-        .collect();
-    series.push(Series {
-        name: Some("single chips".into()),
-        points: chips,
-        color: GREY,
-        mark: Mark::Points,
-    });
-    if let Some(a) = &v.array {
-        let pts = a
-            .rotations
-            .iter()
-            .enumerate()
-            .map(|(i, r)| ((i + 1) as f64, r.angle_error_mrad))
-            .collect();
-        series.push(Series {
-            name: Some("fused array".into()),
-            points: pts,
-            color: PALETTE[1],
-            mark: Mark::Line { width: 2 },
-        });
-    }
-    let n = v.chips.iter().map(|c| c.rotations.len()).max().unwrap_or(1) as f64;
-    series.push(Series {
-        name: Some("limit".into()),
-        points: vec![
-            (1.0, v.limits.gyro_angle_mrad),
-            (n.max(2.0), v.limits.gyro_angle_mrad),
-        ],
-        color: PALETTE[4],
-        mark: Mark::Line { width: 1 },
-    });
-    PlotSpec {
-        title: "Gyro angle error per verification rotation".into(),
-        x_label: "verification rotation".into(),
-        y_label: "angle error (mrad)".into(),
-        log_x: false,
-        log_y: false,
-        integer_x: true,
-        legend: SeriesLabelPosition::MiddleRight,
-        series,
-    }
+    check_plot(
+        v,
+        CheckPlot {
+            title: "Gyro angle error per verification rotation",
+            x_label: "verification rotation",
+            y_label: "angle error (mrad)",
+            legend: SeriesLabelPosition::MiddleRight,
+            values: |c| c.rotations.iter().map(|r| r.angle_error_mrad).collect(),
+            limits: vec![(v.limits.gyro_angle_mrad, Some("limit"))],
+        },
+    )
 }
 
 fn allan_plot(a: &BoardAllan, gyro: bool) -> PlotSpec {
