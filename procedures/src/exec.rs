@@ -687,7 +687,6 @@ impl<'a> Executor<'a> {
                 .await?;
                 self.mark(&step.name, MarkLabel::StepEnd, &mut marks)
                     .await?;
-                // Restore the move profile for the next pose change.
             }
             StepAction::Operator { instruction, .. } => {
                 self.emit(ExecEvent::Log(format!("operator: {instruction} (done)")));

@@ -712,7 +712,11 @@ fn check_plot(v: &BoardVerification, p: CheckPlot<'_>) -> PlotSpec {
     };
     let mut series = vec![Series {
         name: Some("single chips".into()),
-        points: v.chips.iter().flat_map(|c| numbered((p.values)(c))).collect(),
+        points: v
+            .chips
+            .iter()
+            .flat_map(|c| numbered((p.values)(c)))
+            .collect(),
         color: GREY,
         mark: Mark::Points,
     }];
@@ -724,7 +728,12 @@ fn check_plot(v: &BoardVerification, p: CheckPlot<'_>) -> PlotSpec {
             mark: Mark::Line { width: 2 },
         });
     }
-    let n = v.chips.iter().map(|c| (p.values)(c).len()).max().unwrap_or(1) as f64;
+    let n = v
+        .chips
+        .iter()
+        .map(|c| (p.values)(c).len())
+        .max()
+        .unwrap_or(1) as f64;
     for (l, name) in p.limits {
         series.push(Series {
             name: name.map(String::from),

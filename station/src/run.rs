@@ -35,6 +35,24 @@ pub struct RunRequest {
     pub resume: Option<RunDir>,
 }
 
+/// Handshake with the devices, arm the operator abort, and resolve the plan
+/// for this table and these boards (before anything moves).
+async fn connect_and_plan(
+    devices: Devices,
+    cfg: &StationConfig,
+    stop: &StopControl,
+) -> Result<(
+    Box<dyn procedures::device::Turntable>,
+    procedures::device::TableInfo,
+    Vec<engine::BoardLink>,
+    Vec<procedures::plan::Step>,
+)> {
+    let (table, info, links) = engine::connect(devices, cfg).await?;
+    *stop.abort_switch.lock().expect("abort switch") = Some(table.abort_switch());
+    let steps = engine::resolve_plan(cfg, &info, &links)?;
+    Ok((table, info, links, steps))
+}
+
 /// Run (or resume) a calibration. The table is stopped and disarmed on every
 /// way out; the run directory stays consistent.
 pub async fn run(
@@ -45,10 +63,8 @@ pub async fn run(
     confirm: Confirm,
 ) -> Result<RunResults> {
     let cfg = &req.cfg;
-    let (mut table, info, mut links) = engine::connect(devices, cfg).await?;
-    *stop.abort_switch.lock().expect("abort switch") = Some(table.abort_switch());
+    let (mut table, info, mut links, steps) = connect_and_plan(devices, cfg, &stop).await?;
     let geometry = cfg.turntable.geometry();
-    let steps = engine::resolve_plan(cfg, &info, &links)?;
     let (run_dir, mut manifest, lines) = match &req.resume {
         Some(dir) => {
             let manifest = dir.read_manifest()?;
@@ -225,15 +241,13 @@ pub async fn verify_only(
     calibration: reports::calfile::CalibrationFile,
 ) -> Result<VerifyOutcome> {
     let cfg = &req.cfg;
-    let (mut table, info, mut links) = engine::connect(devices, cfg).await?;
-    *stop.abort_switch.lock().expect("abort switch") = Some(table.abort_switch());
+    let (mut table, info, mut links, steps) = connect_and_plan(devices, cfg, &stop).await?;
     let serial = calibration.board.serial.clone();
     let Some(b) = links.iter().position(|l| l.identity.serial == serial) else {
         let have: Vec<_> = links.iter().map(|l| l.identity.serial.clone()).collect();
         bail!("the calibration is for board {serial}, but the table carries {have:?}");
     };
     let geometry = cfg.turntable.geometry();
-    let steps = engine::resolve_plan(cfg, &info, &links)?;
     let split = engine::first_verify_step(&steps);
     if split == steps.len() {
         bail!("the plan has no verification steps ([plan.verify] poses and rotations)");
