@@ -203,6 +203,32 @@ fn fewer_chips_decode_with_the_rest_empty() {
     assert!(g.chip_valid(0) && !g.chip_valid(1) && g.chip_valid(2) && !g.chip_valid(3));
 }
 
+/// The link's limit, not the decoder's: CRC-16/IBM-3740 has Hamming distance
+/// 4, so some four-bit error patterns keep the CRC valid. This one (found by
+/// the property test below with four flips allowed) turns a 15-chip frame into
+/// another valid 15-chip frame. At a byte error rate of 1e-4 a 256-byte frame
+/// takes four or more flips with probability ~7e-5 and 2^-16 of those pass:
+/// about one wrong sample in 10^9 frames.
+#[test]
+fn four_flips_can_pass_the_crc() {
+    let mut f = literal_frame();
+    f.n_chips = 15;
+    f.chips[15] = ChipRaw::default();
+    let mut s = Vec::new();
+    encode_sample(&f, &mut s).unwrap();
+    for (at, bit) in [(63, 5), (130, 3), (207, 4), (188, 6)] {
+        s[at] ^= 1u8 << bit;
+    }
+    let (out, d) = decode_pieces(&[&s]);
+    assert_eq!(out.len(), 1, "the damaged frame passes the CRC");
+    assert_ne!(
+        out[0],
+        Out::Sample(f),
+        "and it is not the frame that was sent"
+    );
+    assert_eq!(d.counters().crc_failures, 0);
+}
+
 // ---------------------------------------------------------------- properties
 
 fn arb_frame() -> impl Strategy<Value = Out> {
@@ -321,12 +347,14 @@ proptest! {
         prop_assert_eq!(&o, &whole);
     }
 
-    /// Flipped bits cost the frames they hit (counted as CRC failures or
-    /// resyncs) and never produce a wrong frame.
+    /// Up to three flipped bits cost the frames they hit (counted as CRC
+    /// failures or resyncs) and never produce a wrong frame: CRC-16/IBM-3740
+    /// has Hamming distance 4 at these lengths (four flips can pass, see
+    /// `four_flips_can_pass_the_crc`).
     #[test]
     fn bit_flips_are_counted_and_never_make_a_wrong_frame(
         frames in proptest::collection::vec(arb_frame(), 1..10),
-        flips in proptest::collection::vec((any::<prop::sample::Index>(), 0u8..8), 1..6),
+        flips in proptest::collection::vec((any::<prop::sample::Index>(), 0u8..8), 1..4),
     ) {
         let mut stream = Vec::new();
         let mut bounds = Vec::new();
@@ -335,16 +363,14 @@ proptest! {
             encode(f, &mut stream);
             bounds.push(start..stream.len());
         }
-        let mut hit = vec![false; frames.len()];
+        let clean = stream.clone();
         for (idx, bit) in &flips {
             let at = idx.index(stream.len());
             stream[at] ^= 1 << bit;
-            for (k, r) in bounds.iter().enumerate() {
-                if r.contains(&at) {
-                    hit[k] = true;
-                }
-            }
         }
+        // A frame is damaged when its bytes differ in the end: two flips of
+        // the same bit cancel and leave the frame intact.
+        let hit: Vec<bool> = bounds.iter().map(|r| stream[r.clone()] != clean[r.clone()]).collect();
         let (out, d) = decode_pieces(&[&stream]);
         let mut k = 0;
         for o in &out {
@@ -362,14 +388,9 @@ proptest! {
         let decoded = out.len() + rest;
         let intact = hit.iter().filter(|h| !**h).count();
         let c = d.counters();
-        // Two flips of the same bit cancel; otherwise the damage is seen.
-        let distinct: std::collections::HashSet<_> =
-            flips.iter().map(|(i, b)| (i.index(stream.len()), *b)).collect();
-        if distinct.len() == flips.len() {
-            prop_assert_eq!(decoded, intact);
+        prop_assert_eq!(decoded, intact);
+        if hit.iter().any(|h| *h) {
             prop_assert!(c.crc_failures + c.resyncs >= 1);
-        } else {
-            prop_assert!(decoded >= intact);
         }
     }
 }
