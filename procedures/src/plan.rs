@@ -31,9 +31,17 @@ impl Direction {
     fn label(&self) -> String {
         match self {
             Direction::Axis(a) => a.to_string(),
-            Direction::Vector(v) => format!("[{}, {}, {}]", v[0], v[1], v[2]),
+            Direction::Vector(v) => format!("[{}, {}, {}]", short(v[0]), short(v[1]), short(v[2])),
         }
     }
+}
+
+/// A number for a step name: at most three decimals, no trailing zeros
+/// (`0.7071067811865476` reads `0.707`, `1.0` reads `1`).
+fn short(v: f64) -> String {
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" { "0".into() } else { s.into() }
 }
 
 /// A pose: which board direction points up (and optionally which points
@@ -74,7 +82,7 @@ impl PoseSpec {
     }
     pub fn label(&self) -> String {
         if let Some(a) = &self.angles_deg {
-            let s: Vec<String> = a.iter().map(|v| format!("{v}")).collect();
+            let s: Vec<String> = a.iter().map(|v| short(*v)).collect();
             return format!("angles [{}]", s.join(", "));
         }
         let mut s = match &self.up {

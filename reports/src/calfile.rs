@@ -40,7 +40,7 @@ use procedures::board::{AxisMap, BoardGeometry};
 use procedures::device::BoardIdentity;
 use procedures::earth::Site;
 use procedures::plan::Plan;
-use procedures::solve::{ChipCalibration, SensorCalibration};
+use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::fmt::Display;
@@ -173,6 +173,25 @@ macro_rules! sensor_entry {
                     scale_ppm: arr(&c.decomposition.scale_ppm),
                     nonorthogonality_mrad: arr(&c.decomposition.nonorthogonality_mrad),
                     misalignment_mrad: arr(&c.decomposition.misalignment_mrad),
+                }
+            }
+
+            /// Back into the solver's type (exactly: TOML keeps every f64).
+            pub fn to_calibration(&self) -> SensorCalibration {
+                SensorCalibration {
+                    k: matrix(&self.k),
+                    b: Vector3::from(self.$bias),
+                    k_sigma: matrix(&self.k_sigma),
+                    b_sigma: Vector3::from(self.$bias_sigma),
+                    residual_rms: Vector3::from(self.$res),
+                    raw_residual_rms: Vector3::from(self.$raw),
+                    condition: self.condition,
+                    observations: self.observations,
+                    decomposition: Decomposition {
+                        scale_ppm: Vector3::from(self.scale_ppm),
+                        nonorthogonality_mrad: Vector3::from(self.nonorthogonality_mrad),
+                        misalignment_mrad: Vector3::from(self.misalignment_mrad),
+                    },
                 }
             }
 
@@ -435,6 +454,22 @@ impl CalibrationFile {
     /// The chip entry with index `i`.
     pub fn chip(&self, i: usize) -> Option<&ChipEntry> {
         self.chip.iter().find(|c| c.index == i)
+    }
+
+    /// The chips as the solver's results, in file order; an uncalibrated
+    /// chip carries its recorded failure.
+    pub fn chip_calibrations(&self) -> Vec<std::result::Result<ChipCalibration, String>> {
+        self.chip
+            .iter()
+            .map(|c| match (&c.accel, &c.gyro) {
+                (Some(a), Some(g)) if c.calibrated => Ok(ChipCalibration {
+                    index: c.index,
+                    accel: a.to_calibration(),
+                    gyro: g.to_calibration(),
+                }),
+                _ => Err(c.failure.clone().unwrap_or_else(|| "not calibrated".into())),
+            })
+            .collect()
     }
 
     /// Everything about the values that the types cannot say: schema

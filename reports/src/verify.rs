@@ -241,6 +241,20 @@ pub struct BoardVerification {
     pub verdict: Verdict,
 }
 
+impl BoardVerification {
+    /// A calibration that has been solved but not yet verified: it fails,
+    /// saying why, until the verification drive has judged it.
+    pub fn pending(limits: &VerifyLimits, why: &str) -> Self {
+        BoardVerification {
+            limits: *limits,
+            chips: Vec::new(),
+            array: None,
+            noise: None,
+            verdict: Verdict::from_failures(vec![format!("board: not verified yet ({why})")]),
+        }
+    }
+}
+
 fn mean(v: &[Vector3<f64>]) -> Vector3<f64> {
     v.iter().sum::<Vector3<f64>>() / v.len().max(1) as f64
 }

@@ -40,6 +40,9 @@ pub enum UiEvent {
     Health(Vec<BoardHealth>),
     Warning(String),
     Log(String),
+    /// A board's calibration is solved and written; the verification drive
+    /// that applies it follows.
+    Solved(crate::finish::SolvedBoard),
     Results(Box<crate::finish::RunResults>),
     /// The operator must do something by hand (the table is disarmed);
     /// the run waits for the confirmation.

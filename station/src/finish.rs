@@ -1,17 +1,21 @@
-//! After the steps: cut every board's capture into windows, solve every
-//! chip, verify on the verification drive, write the calibration files and
-//! the reports. Everything here works from the run directory alone, so
-//! `station report` and `station resume` reach the same results.
+//! After the steps: cut every board's capture into windows and solve every
+//! chip once the calibration steps are done ([`solve_stage`], which writes
+//! each board's solved calibration into the run directory before the
+//! verification drive); then apply that file to the verification drive and
+//! write the calibration files and the reports ([`finish_run`]). Everything
+//! here works from the run directory alone, so `station report` and `station
+//! resume` reach the same results.
 
 use crate::engine::UiEvent;
 use crate::rundir::{BoardEntry, Manifest, RunDir, accepted_records};
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use drivers::array::codec::{Decoded, FrameDecoder};
 use procedures::dataset::{self, BoardDataset, DatasetInput, SessionFrames};
 use procedures::device::{BoardIdentity, LinkCounters, SampleFrame};
-use procedures::solve::{self, ChipCalibration, SolveError};
+use procedures::solve::{self, ChipCalibration};
 use procedures::timeline::{Purpose, StepRecord};
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
+use reports::verify::BoardVerification;
 use std::path::{Path, PathBuf};
 use tokio::sync::mpsc;
 
@@ -154,8 +158,150 @@ pub fn board_dataset(
     })
 }
 
+/// A chip's calibration, or why it has none.
+type ChipCal = std::result::Result<ChipCalibration, String>;
+
+/// Each board's solved calibration waits in its directory of the run for the
+/// verification drive that applies it.
+pub const SOLVED_FILE: &str = "solved.toml";
+
+/// A board's solve, written before the verification drive.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolvedBoard {
+    pub serial: String,
+    /// `<run>/<serial>/solved.toml`.
+    pub file: String,
+    pub chips: usize,
+    pub solved: usize,
+    /// One line per chip that could not be calibrated.
+    pub failures: Vec<String>,
+}
+
+/// One line for people: how many chips solved and where the file went.
+pub fn solved_line(b: &SolvedBoard) -> String {
+    format!(
+        "board {}: {} of {} chips calibrated, written to {}; the verification drive applies it next",
+        b.serial, b.solved, b.chips, b.file
+    )
+}
+
+fn solved_path(run_dir: &RunDir, serial: &str) -> PathBuf {
+    run_dir.board_dir(serial).join(SOLVED_FILE)
+}
+
+/// The board's solved calibration, if the solve stage wrote one.
+fn load_solved(run_dir: &RunDir, serial: &str) -> Result<Option<CalibrationFile>> {
+    let path = solved_path(run_dir, serial);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let file = reports::calfile::load(&path).map_err(|e| {
+        anyhow!("{e}").context(format!(
+            "the solved calibration of board {serial} is damaged; delete '{}' to solve again from the captures",
+            path.display()
+        ))
+    })?;
+    if file.board.serial != serial {
+        bail!(
+            "'{}' is for board {}, not {serial}; delete it to solve again",
+            path.display(),
+            file.board.serial
+        );
+    }
+    Ok(Some(file))
+}
+
+fn calibration_meta(manifest: &Manifest, data: &BoardData, time_utc: &str) -> CalibrationMeta {
+    let identity = BoardIdentity {
+        model: data.entry.model.clone(),
+        serial: data.entry.serial.clone(),
+        firmware: data.entry.firmware.clone(),
+        chips: data.dataset.geometry.len(),
+        part: data.entry.part.clone(),
+    };
+    CalibrationMeta {
+        board: (&identity).into(),
+        station: StationSection {
+            id: manifest.station_id.clone(),
+            software_version: manifest.software_version.clone(),
+            operator: manifest.operator.clone(),
+            time_utc: time_utc.to_string(),
+        },
+        site: manifest.config.site,
+        plan: manifest.config.plan.clone(),
+        capture: CaptureSection {
+            file: data.capture_files.join(", "),
+            sha256: data.capture_sha256.clone(),
+        },
+    }
+}
+
+/// Once every calibration step is accepted: solve every board from its
+/// captures and write `<run>/<serial>/solved.toml` (a sealed calibration
+/// file whose verdict says it is not verified yet), which the verification
+/// drive then applies. A board already solved in this run (a resume after the
+/// solve) keeps its file.
+pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<SolvedBoard>> {
+    let manifest = run_dir.read_manifest()?;
+    let records = accepted_records(&run_dir.read_timeline()?);
+    let mut out = Vec::new();
+    for (b, entry) in manifest.boards.iter().enumerate() {
+        let serial = &entry.serial;
+        let path = solved_path(run_dir, serial);
+        let file = match load_solved(run_dir, serial)? {
+            Some(f) => f,
+            None => {
+                let data = board_dataset(run_dir, &manifest, &records, b)?;
+                let _ = ui.try_send(UiEvent::Log(format!(
+                    "board {serial}: solving {} chips",
+                    data.dataset.geometry.len()
+                )));
+                let cals: Vec<ChipCal> = solve::solve_board(&data.dataset)
+                    .into_iter()
+                    .map(|c| c.map_err(|e| e.to_string()))
+                    .collect();
+                let pending = BoardVerification::pending(
+                    &manifest.config.limits,
+                    "the verification drive applies this file next",
+                );
+                let meta = calibration_meta(&manifest, &data, &crate::utc_now());
+                let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &pending)
+                    .map_err(|e| anyhow!("board {serial}: {e}"))?;
+                std::fs::create_dir_all(run_dir.board_dir(serial)).with_context(|| {
+                    format!("cannot create '{}'", run_dir.board_dir(serial).display())
+                })?;
+                crate::rundir::write_atomic(
+                    &path,
+                    file.to_toml().map_err(|e| anyhow!("{e}"))?.as_bytes(),
+                )?;
+                file
+            }
+        };
+        let failures: Vec<String> = file
+            .chip
+            .iter()
+            .filter(|c| !c.calibrated)
+            .map(|c| {
+                format!(
+                    "board {serial}: chip {} not calibrated: {}",
+                    c.index,
+                    c.failure.as_deref().unwrap_or("no reason recorded")
+                )
+            })
+            .collect();
+        out.push(SolvedBoard {
+            serial: serial.clone(),
+            file: path.display().to_string(),
+            chips: file.chip.len(),
+            solved: file.chip.len() - failures.len(),
+            failures,
+        });
+    }
+    Ok(out)
+}
+
 fn chip_result(
-    c: &Result<ChipCalibration, SolveError>,
+    c: &ChipCal,
     v: Option<&reports::verify::ChipVerification>,
     index: usize,
 ) -> ChipResult {
@@ -214,35 +360,24 @@ pub fn finish_run(
     for b in 0..manifest.boards.len() {
         let data = board_dataset(run_dir, &manifest, &records, b)?;
         let serial = data.entry.serial.clone();
-        let _ = ui.try_send(UiEvent::Log(format!(
-            "board {serial}: solving {} chips",
-            data.dataset.geometry.len()
-        )));
-        let cals = solve::solve_board(&data.dataset);
+        // The verification applies the calibration as it was written before
+        // the drive; a run that never reached the solve stage is solved now.
+        let cals: Vec<ChipCal> = match load_solved(run_dir, &serial)? {
+            Some(f) => f.chip_calibrations(),
+            None => {
+                let _ = ui.try_send(UiEvent::Log(format!(
+                    "board {serial}: solving {} chips",
+                    data.dataset.geometry.len()
+                )));
+                solve::solve_board(&data.dataset)
+                    .into_iter()
+                    .map(|c| c.map_err(|e| e.to_string()))
+                    .collect()
+            }
+        };
         let verification =
             reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);
-        let identity = BoardIdentity {
-            model: data.entry.model.clone(),
-            serial: serial.clone(),
-            firmware: data.entry.firmware.clone(),
-            chips: data.dataset.geometry.len(),
-            part: data.entry.part.clone(),
-        };
-        let meta = CalibrationMeta {
-            board: (&identity).into(),
-            station: StationSection {
-                id: manifest.station_id.clone(),
-                software_version: manifest.software_version.clone(),
-                operator: manifest.operator.clone(),
-                time_utc: finished_utc.clone(),
-            },
-            site: manifest.config.site,
-            plan: manifest.config.plan.clone(),
-            capture: CaptureSection {
-                file: data.capture_files.join(", "),
-                sha256: data.capture_sha256.clone(),
-            },
-        };
+        let meta = calibration_meta(&manifest, &data, &finished_utc);
         let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &verification)
             .map_err(|e| anyhow!("board {serial}: {e}"))?;
         let written = if write_calibrations {
@@ -290,10 +425,7 @@ pub fn finish_run(
 }
 
 /// Allan analysis of the longest still calibration window, when long enough.
-fn allan_for(
-    ds: &BoardDataset,
-    cals: &[Result<ChipCalibration, SolveError>],
-) -> Option<reports::allan::BoardAllan> {
+fn allan_for(ds: &BoardDataset, cals: &[ChipCal]) -> Option<reports::allan::BoardAllan> {
     let w = ds
         .still
         .iter()

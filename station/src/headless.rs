@@ -66,6 +66,14 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
                 "report": b.report_files,
             })).collect::<Vec<_>>(),
         }),
+        UiEvent::Solved(b) => json!({
+            "event": "solved",
+            "serial": b.serial,
+            "chips": b.chips,
+            "solved": b.solved,
+            "failures": b.failures,
+            "file": b.file,
+        }),
         UiEvent::OperatorPrompt(text) => json!({"event": "operator", "message": text}),
         UiEvent::Exec(ExecEvent::Table { .. }) | UiEvent::Health(_) => return None,
     })

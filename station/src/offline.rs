@@ -3,78 +3,10 @@
 
 use crate::cli::{SolveArgs, VerifyArgs};
 use anyhow::{Context, Result, anyhow, bail};
-use nalgebra::{Matrix3, Vector3};
 use procedures::earth::Site;
 use procedures::import::i2nav;
-use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration};
-use reports::calfile::{
-    AccelEntry, CalibrationFile, CalibrationMeta, CaptureSection, GyroEntry, StationSection,
-};
+use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
 use std::path::Path;
-
-fn m3(k: &[[f64; 3]; 3]) -> Matrix3<f64> {
-    Matrix3::from_fn(|r, c| k[r][c])
-}
-
-/// A sensor entry of a calibration file back into the solver's type (the
-/// accelerometer and gyro entries differ only in their units' field names).
-macro_rules! sensor_calibration {
-    ($e:expr, $bias:ident, $bias_sigma:ident, $res:ident, $raw:ident) => {{
-        let e = $e;
-        SensorCalibration {
-            k: m3(&e.k),
-            b: Vector3::from(e.$bias),
-            k_sigma: m3(&e.k_sigma),
-            b_sigma: Vector3::from(e.$bias_sigma),
-            residual_rms: Vector3::from(e.$res),
-            raw_residual_rms: Vector3::from(e.$raw),
-            condition: e.condition,
-            observations: e.observations,
-            decomposition: Decomposition {
-                scale_ppm: Vector3::from(e.scale_ppm),
-                nonorthogonality_mrad: Vector3::from(e.nonorthogonality_mrad),
-                misalignment_mrad: Vector3::from(e.misalignment_mrad),
-            },
-        }
-    }};
-}
-
-fn accel(a: &AccelEntry) -> SensorCalibration {
-    sensor_calibration!(
-        a,
-        bias_mps2,
-        bias_sigma_mps2,
-        residual_rms_mps2,
-        raw_residual_rms_mps2
-    )
-}
-
-fn gyro(g: &GyroEntry) -> SensorCalibration {
-    sensor_calibration!(
-        g,
-        bias_dps,
-        bias_sigma_dps,
-        residual_rms_dps,
-        raw_residual_rms_dps
-    )
-}
-
-/// The chips of a calibration file as the solver's results (uncalibrated
-/// chips carry their recorded failure).
-pub fn calibrations_of(file: &CalibrationFile) -> Vec<Result<ChipCalibration, String>> {
-    let mut out: Vec<Result<ChipCalibration, String>> = Vec::new();
-    for c in &file.chip {
-        out.push(match (&c.accel, &c.gyro) {
-            (Some(a), Some(g)) if c.calibrated => Ok(ChipCalibration {
-                index: c.index,
-                accel: accel(a),
-                gyro: gyro(g),
-            }),
-            _ => Err(c.failure.clone().unwrap_or_else(|| "not calibrated".into())),
-        });
-    }
-    out
-}
 
 /// `station solve --import i2nav <dir> ... --out <calibration.toml>`
 pub fn cmd_solve(args: &SolveArgs) -> Result<()> {

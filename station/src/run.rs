@@ -53,6 +53,23 @@ async fn connect_and_plan(
     Ok((table, info, links, steps))
 }
 
+/// The solve stage, off the runtime's threads (the boards keep streaming; on
+/// the simulated clock no time passes meanwhile): every board's solved
+/// calibration is written before the verification drive that applies it.
+async fn solve_before_verification(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<()> {
+    let (dir, tx) = (run_dir.clone(), ui.clone());
+    let solved = tokio::task::spawn_blocking(move || finish::solve_stage(&dir, &tx))
+        .await
+        .map_err(|e| anyhow::anyhow!("the solve stage crashed: {e}"))??;
+    for b in solved {
+        for f in &b.failures {
+            let _ = ui.send(UiEvent::Warning(f.clone())).await;
+        }
+        let _ = ui.send(UiEvent::Solved(b)).await;
+    }
+    Ok(())
+}
+
 /// Run (or resume) a calibration. The table is stopped and disarmed on every
 /// way out; the run directory stays consistent.
 pub async fn run(
@@ -183,6 +200,9 @@ pub async fn run(
         )
         .await;
     }
+    if outcome.is_ok() {
+        outcome = solve_before_verification(&run_dir, &ui).await;
+    }
     if outcome.is_ok() && start.max(split) < steps.len() {
         let session_records: Vec<_> = crate::rundir::accepted_records(&run_dir.read_timeline()?)
             .into_iter()
@@ -285,7 +305,7 @@ pub async fn verify_only(
     })?;
     let records = crate::rundir::accepted_records(&run_dir.read_timeline()?);
     let data = finish::board_dataset(&run_dir, &manifest, &records, b)?;
-    let cals = crate::offline::calibrations_of(&calibration);
+    let cals = calibration.chip_calibrations();
     let verification = reports::verify::verify_board(&data.dataset, &cals, &cfg.limits);
     let report = reports::report::RunReport {
         calibration: calibration.clone(),

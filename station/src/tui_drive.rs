@@ -122,6 +122,7 @@ fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
         UiEvent::Exec(e) => Action::Exec(e),
         UiEvent::Warning(w) => Action::Exec(ExecEvent::Warning(w)),
         UiEvent::Log(l) => Action::Exec(ExecEvent::Log(l)),
+        UiEvent::Solved(b) => Action::Exec(ExecEvent::Log(crate::finish::solved_line(&b))),
         UiEvent::Health(hs) => {
             // The UI takes one board per action; send the first, the others
             // follow through `health_actions`.

@@ -17,6 +17,32 @@ fn check_run(run: &SimRun) {
         let file = load_latest(run.out.path(), serial);
         let (z, what) = worst_sigma(&file, &run.truths[b]);
         assert!(z < 4.0, "board {serial}: {what} is {z:.2} sigma from truth");
+        // The solve was written before the verification drive, which applied
+        // exactly that calibration.
+        let solved = reports::calfile::load(
+            &run.run_dir()
+                .join(serial)
+                .join(station::finish::SOLVED_FILE),
+        )
+        .expect("solved calibration in the run directory");
+        assert!(!solved.verdict.pass, "an unverified solve never passes");
+        assert_eq!(solved.chip_calibrations(), file.chip_calibrations());
+        let solved_at = run
+            .events
+            .iter()
+            .position(|e| matches!(e, station::engine::UiEvent::Solved(s) if &s.serial == serial))
+            .expect("a solved event");
+        let first_verify = run
+            .events
+            .iter()
+            .position(|e| {
+                matches!(e, station::engine::UiEvent::Exec(procedures::exec::ExecEvent::StepStarted { name, .. }) if name.starts_with("verify"))
+            })
+            .expect("the verification drive started");
+        assert!(
+            solved_at < first_verify,
+            "solved after the verification drive began"
+        );
         let board = res
             .boards
             .iter()

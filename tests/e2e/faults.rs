@@ -428,3 +428,32 @@ fn a_crash_inside_a_rotation_leaves_the_table_stopped() {
         );
     });
 }
+
+#[test]
+fn a_stop_in_the_verification_drive_resumes_with_the_calibration_solved_before_it() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "verify rate", MarkLabel::MotionStart);
+    let sp = spec(1, &[&format!("unplug=1@{:.3}", t + 1.0)]);
+    let run = run_sim(cfg, sp.clone(), |_, _| None);
+    assert_stopped_safely(&run, &["link"]);
+    let serial = &run.serials[0];
+    // The solve was written before the drive; no calibration file yet.
+    let solved = run
+        .run_dir()
+        .join(serial)
+        .join(station::finish::SOLVED_FILE);
+    let before = std::fs::read(&solved).expect("solved calibration written before the drive");
+    assert!(
+        !run.out.path().join("calibrations").join(serial).exists(),
+        "a calibration file before its verification"
+    );
+    let res = resume_sim(&run.run_dir(), &sp).expect("resume");
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+    // The resume applied the same file, untouched, and the final calibration
+    // carries exactly its values.
+    assert_eq!(std::fs::read(&solved).unwrap(), before);
+    let file = load_latest(run.out.path(), serial);
+    let solved = reports::calfile::load(&solved).unwrap();
+    assert_eq!(solved.chip_calibrations(), file.chip_calibrations());
+}
