@@ -44,6 +44,10 @@ pub struct RunReport {
     /// Run start and end, UTC, RFC 3339.
     pub started_utc: String,
     pub finished_utc: String,
+    /// Time the table spent in the steps (every attempt), by the controller's
+    /// clock: on the simulated rig the run itself takes far less.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub table_time_s: Option<f64>,
     /// The board link's counters over the run.
     pub counters: LinkCounters,
     pub verification: Option<BoardVerification>,
@@ -60,14 +64,22 @@ pub struct ReportPaths {
     pub json: PathBuf,
 }
 
-fn duration_text(start: &str, end: &str) -> String {
+fn hms(s: i64) -> String {
+    format!("{} h {:02} min {:02} s", s / 3600, (s / 60) % 60, s % 60)
+}
+
+fn duration_text(start: &str, end: &str, table_time_s: Option<f64>) -> String {
     let p = |s: &str| chrono::DateTime::parse_from_rfc3339(s).ok();
-    match (p(start), p(end)) {
-        (Some(a), Some(b)) if b >= a => {
-            let s = (b - a).num_seconds();
-            format!("{} h {:02} min {:02} s", s / 3600, (s / 60) % 60, s % 60)
-        }
+    let wall = match (p(start), p(end)) {
+        (Some(a), Some(b)) if b >= a => hms((b - a).num_seconds()),
         _ => "unknown".into(),
+    };
+    match table_time_s {
+        Some(t) => format!(
+            "{wall} ({} in the steps by the table's clock)",
+            hms(t.round() as i64)
+        ),
+        None => wall,
     }
 }
 
@@ -193,14 +205,20 @@ fn summary(r: &RunReport) -> Vec<Block> {
         "Station".into(),
         format!(
             "{} (software {}), operator {}",
-            c.station.id, c.station.software_version, c.station.operator
+            c.station.id,
+            c.station.software_version,
+            if c.station.operator.is_empty() {
+                "(not set)"
+            } else {
+                c.station.operator.as_str()
+            }
         ),
     ]);
     t.row(vec!["Started (UTC)".into(), r.started_utc.clone()]);
     t.row(vec!["Finished (UTC)".into(), r.finished_utc.clone()]);
     t.row(vec![
         "Duration".into(),
-        duration_text(&r.started_utc, &r.finished_utc),
+        duration_text(&r.started_utc, &r.finished_utc, r.table_time_s),
     ]);
     let lost_pct = if k.sample_frames + k.lost_frames > 0 {
         100.0 * k.lost_frames as f64 / (k.sample_frames + k.lost_frames) as f64

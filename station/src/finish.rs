@@ -391,6 +391,7 @@ pub fn finish_run(
             calibration_path: written.as_ref().map(|w| w.path.display().to_string()),
             started_utc: manifest.created_utc.clone(),
             finished_utc: finished_utc.clone(),
+            table_time_s: Some(table_time_s(&lines)),
             counters: data.dataset.counters,
             verification: Some(verification.clone()),
             allan,
@@ -422,6 +423,17 @@ pub fn finish_run(
         run_dir: run_dir.path.display().to_string(),
         boards,
     })
+}
+
+/// Controller time spent in the steps, every attempt counted, s.
+pub fn table_time_s(lines: &[crate::rundir::TimelineLine]) -> f64 {
+    lines
+        .iter()
+        .filter_map(|l| {
+            let t = l.record.marks.iter().map(|(_, m)| m.t_ms);
+            Some(t.clone().max()?.saturating_sub(t.min()?) as f64 / 1000.0)
+        })
+        .sum()
 }
 
 /// Allan analysis of the longest still calibration window, when long enough.

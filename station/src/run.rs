@@ -312,6 +312,7 @@ pub async fn verify_only(
         calibration_path: None,
         started_utc: manifest.created_utc.clone(),
         finished_utc: crate::utc_now(),
+        table_time_s: Some(finish::table_time_s(&run_dir.read_timeline()?)),
         counters: data.dataset.counters,
         verification: Some(verification.clone()),
         allan: None,

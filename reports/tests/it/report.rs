@@ -27,6 +27,7 @@ fn run_report(with_allan: bool) -> RunReport {
         calibration_path: Some("calibrations/A16-000123/20261213T093553Z.toml".into()),
         started_utc: "2026-12-13T08:31:02Z".into(),
         finished_utc: "2026-12-13T09:35:53Z".into(),
+        table_time_s: Some(3601.2),
         counters: LinkCounters {
             frames: 778_812,
             sample_frames: 778_800,
