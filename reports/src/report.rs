@@ -83,6 +83,20 @@ fn duration_text(start: &str, end: &str, table_time_s: Option<f64>) -> String {
     }
 }
 
+/// Mean over the chips that have the item (NaN if none has).
+fn chips_mean<'a, T: 'a>(
+    v: &'a BoardVerification,
+    item: impl Fn(&'a ChipVerification) -> Option<&'a T>,
+    f: &dyn Fn(&T) -> f64,
+) -> f64 {
+    let vals: Vec<f64> = v.chips.iter().filter_map(item).map(f).collect();
+    if vals.is_empty() {
+        f64::NAN
+    } else {
+        vals.iter().sum::<f64>() / vals.len() as f64
+    }
+}
+
 fn v3(v: &[f64; 3], prec: usize) -> String {
     format!("{:.p$} / {:.p$} / {:.p$}", v[0], v[1], v[2], p = prec)
 }
@@ -381,19 +395,9 @@ fn verification_section(v: &BoardVerification) -> Vec<Block> {
         ));
         return b;
     };
-    // Mean of the single chips per pose, for comparison with the array.
+    // Mean of the single chips per pose or rotation, beside the array.
     let single = |pose: usize, f: &dyn Fn(&crate::verify::PoseCheck) -> f64| {
-        let vals: Vec<f64> = v
-            .chips
-            .iter()
-            .filter_map(|c| c.poses.get(pose))
-            .map(f)
-            .collect();
-        if vals.is_empty() {
-            f64::NAN
-        } else {
-            vals.iter().sum::<f64>() / vals.len() as f64
-        }
+        chips_mean(v, |c| c.poses.get(pose), f)
     };
     let mut t = Table::new(&[
         "Pose",
@@ -417,17 +421,7 @@ fn verification_section(v: &BoardVerification) -> Vec<Block> {
     }
     b.push(Block::Table(t));
     let single_rot = |k: usize, f: &dyn Fn(&crate::verify::RotationCheck) -> f64| {
-        let vals: Vec<f64> = v
-            .chips
-            .iter()
-            .filter_map(|c| c.rotations.get(k))
-            .map(f)
-            .collect();
-        if vals.is_empty() {
-            f64::NAN
-        } else {
-            vals.iter().sum::<f64>() / vals.len() as f64
-        }
+        chips_mean(v, |c| c.rotations.get(k), f)
     };
     let mut t = Table::new(&[
         "Rotation",
