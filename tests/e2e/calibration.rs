@@ -99,3 +99,27 @@ fn one_axis_table_with_operator_remounts_matches_truth() {
         .count();
     assert!(remounts >= 5, "{remounts} remounts");
 }
+
+/// The `--headless` lines of a whole quick run, as automation reads them
+/// (progress lines left out; output paths and times filtered).
+#[test]
+fn headless_lines_of_a_quick_run() {
+    let run = run_sim(base_config(true), spec(1, &[]), |_, _| None);
+    let mut events = run.events.clone();
+    events.push(station::engine::UiEvent::Results(Box::new(
+        run.results().clone(),
+    )));
+    let mut last = (usize::MAX, -1);
+    let lines: Vec<String> = events
+        .iter()
+        .filter_map(|e| station::headless::event_json(e, &mut last))
+        .filter(|v| v["event"] != "progress")
+        .map(|v| {
+            v.to_string()
+                .replace(&run.out.path().display().to_string(), "[OUT]")
+        })
+        .collect();
+    insta::with_settings!({filters => vec![(r"\d{8}T\d{6}Z", "[UTC]")]}, {
+        insta::assert_snapshot!(lines.join("\n"));
+    });
+}
