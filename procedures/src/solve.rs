@@ -93,6 +93,52 @@ pub struct ChipCalibration {
     pub index: usize,
     pub accel: SensorCalibration,
     pub gyro: SensorCalibration,
+    /// The chip's temperature over the data the calibration was solved from
+    /// (MEMS errors drift with temperature: the calibration holds near it);
+    /// `None` when the data carry no temperature (an imported recording).
+    pub temperature: Option<TempRange>,
+}
+
+/// A chip's temperature over a set of windows, degC.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TempRange {
+    pub mean_c: f64,
+    pub min_c: f64,
+    pub max_c: f64,
+}
+
+impl TempRange {
+    /// Over every finite temperature sample of `chip` in the calibration
+    /// windows (still and rotation, not the verification drive).
+    pub fn of_calibration(ds: &BoardDataset, chip: usize) -> Option<TempRange> {
+        let still = ds
+            .still
+            .iter()
+            .filter(|w| w.purpose != Purpose::Verify)
+            .filter_map(|w| w.chips.get(chip));
+        let rot = ds
+            .rotations
+            .iter()
+            .filter(|w| w.purpose != Purpose::Verify)
+            .filter_map(|w| w.chips.get(chip));
+        let (mut n, mut sum, mut lo, mut hi) = (0usize, 0.0, f64::INFINITY, f64::NEG_INFINITY);
+        for t in still
+            .chain(rot)
+            .flat_map(|c| c.temp_c.iter())
+            .filter(|t| t.is_finite())
+        {
+            n += 1;
+            sum += t;
+            lo = lo.min(*t);
+            hi = hi.max(*t);
+        }
+        (n > 0).then(|| TempRange {
+            // The rounding of a long sum must not put the mean outside.
+            mean_c: (sum / n as f64).clamp(lo, hi),
+            min_c: lo,
+            max_c: hi,
+        })
+    }
 }
 
 // ---------------------------------------------------------------- solving
@@ -696,6 +742,7 @@ pub fn solve_chip_with(
         index: chip,
         accel,
         gyro,
+        temperature: TempRange::of_calibration(ds, chip),
     })
 }
 

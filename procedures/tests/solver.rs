@@ -1154,3 +1154,47 @@ fn the_quick_plan_with_its_verification_builds_and_solves() {
     let worst = worst_z(&solve::solve_board(&ds), &r);
     assert!(worst < 4.5, "{worst}");
 }
+
+#[test]
+fn the_calibration_temperature_covers_the_calibration_windows_only() {
+    let (_, ds) = base();
+    let mut ds = ds.clone();
+    // A constant temperature over many samples: the mean stays inside.
+    for w in &mut ds.still {
+        for c in &mut w.chips {
+            c.temp_c.iter_mut().for_each(|t| *t = 32.971_236_230_110_16);
+        }
+    }
+    for w in &mut ds.rotations {
+        for c in &mut w.chips {
+            c.temp_c.iter_mut().for_each(|t| *t = 31.0);
+        }
+    }
+    // The verification drive's temperature is not the calibration's.
+    let mut verify = ds.still[0].clone();
+    verify.purpose = Purpose::Verify;
+    verify.chips[0].temp_c.iter_mut().for_each(|t| *t = 45.0);
+    ds.still.push(verify);
+    let t = solve::TempRange::of_calibration(&ds, 0).unwrap();
+    assert_eq!((t.min_c, t.max_c), (31.0, 32.971_236_230_110_16));
+    assert!(t.min_c <= t.mean_c && t.mean_c <= t.max_c);
+    let c = solve::solve_chip(&ds, 0).unwrap();
+    assert_eq!(c.temperature, Some(t));
+    // Every sample alike (a short run quantises to one count): exactly it.
+    for w in &mut ds.rotations {
+        w.chips[2]
+            .temp_c
+            .iter_mut()
+            .for_each(|t| *t = 32.971_236_230_110_16);
+    }
+    let t = solve::TempRange::of_calibration(&ds, 2).unwrap();
+    assert_eq!((t.min_c, t.mean_c, t.max_c), (t.min_c, t.min_c, t.min_c));
+    // No temperature at all (an imported recording): none recorded.
+    for w in &mut ds.still {
+        w.chips[1].temp_c.clear();
+    }
+    for w in &mut ds.rotations {
+        w.chips[1].temp_c.clear();
+    }
+    assert_eq!(solve::TempRange::of_calibration(&ds, 1), None);
+}

@@ -40,7 +40,7 @@ use procedures::board::{AxisMap, BoardGeometry};
 use procedures::device::BoardIdentity;
 use procedures::earth::Site;
 use procedures::plan::Plan;
-use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration};
+use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration, TempRange};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::fmt::Display;
@@ -276,7 +276,40 @@ pub struct ChipEntry {
     pub accel: Option<AccelEntry>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gyro: Option<GyroEntry>,
+    /// The chip's temperature over the calibration data (absent when the
+    /// data had none, e.g. an imported recording).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temperature: Option<TemperatureEntry>,
     pub verification: ChipVerificationEntry,
+}
+
+/// A chip's temperature over the data its calibration was solved from, degC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TemperatureEntry {
+    pub mean_c: f64,
+    pub min_c: f64,
+    pub max_c: f64,
+}
+
+impl From<&TempRange> for TemperatureEntry {
+    fn from(t: &TempRange) -> Self {
+        TemperatureEntry {
+            mean_c: t.mean_c,
+            min_c: t.min_c,
+            max_c: t.max_c,
+        }
+    }
+}
+
+impl From<&TemperatureEntry> for TempRange {
+    fn from(t: &TemperatureEntry) -> Self {
+        TempRange {
+            mean_c: t.mean_c,
+            min_c: t.min_c,
+            max_c: t.max_c,
+        }
+    }
 }
 
 impl ChipEntry {
@@ -395,6 +428,11 @@ impl CalibrationFile {
                 failure,
                 accel,
                 gyro,
+                temperature: cal
+                    .as_ref()
+                    .ok()
+                    .and_then(|c| c.temperature.as_ref())
+                    .map(TemperatureEntry::from),
                 verification,
             });
         }
@@ -466,6 +504,7 @@ impl CalibrationFile {
                     index: c.index,
                     accel: a.to_calibration(),
                     gyro: g.to_calibration(),
+                    temperature: c.temperature.as_ref().map(TempRange::from),
                 }),
                 _ => Err(c.failure.clone().unwrap_or_else(|| "not calibrated".into())),
             })
@@ -557,6 +596,21 @@ impl CalibrationFile {
                     ));
                 }
                 (false, None, None, Some(_)) => {}
+            }
+            if let Some(t) = &c.temperature {
+                // (a micro-degree of slack for the rounding of a mean)
+                let ordered = t.min_c <= t.mean_c + 1e-6 && t.mean_c <= t.max_c + 1e-6;
+                // Beyond any MEMS chip's operating range: not a temperature.
+                let plausible = t.min_c >= -80.0 && t.max_c <= 150.0;
+                if !(ordered && plausible) {
+                    return Err(field(
+                        at("temperature"),
+                        format!(
+                            "min {} / mean {} / max {} degC is not an ordered range within -80..150",
+                            t.min_c, t.mean_c, t.max_c
+                        ),
+                    ));
+                }
             }
         }
         Ok(())

@@ -280,6 +280,19 @@ fn summary(r: &RunReport) -> Vec<Block> {
         "Chips calibrated / passed".into(),
         format!("{calibrated} / {passed} of {}", c.chip.len()),
     ]);
+    let temps: Vec<_> = c.chip.iter().filter_map(|x| x.temperature).collect();
+    if !temps.is_empty() {
+        let lo = temps.iter().map(|t| t.min_c).fold(f64::INFINITY, f64::min);
+        let hi = temps
+            .iter()
+            .map(|t| t.max_c)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let mean = temps.iter().map(|t| t.mean_c).sum::<f64>() / temps.len() as f64;
+        t.row(vec![
+            "Chip temperature during calibration".into(),
+            format!("{lo:.1} to {hi:.1} degC (mean {mean:.1}); the calibration holds near it"),
+        ]);
+    }
     let mut b = vec![Block::Table(t)];
     if !c.verdict.failures.is_empty() {
         b.push(Block::Heading("Failed limits".into()));

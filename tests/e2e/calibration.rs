@@ -77,6 +77,18 @@ fn one_board_default_plan_matches_truth() {
     let res = run.results();
     assert_eq!(res.boards[0].counters.crc_failures, 0);
     assert_eq!(res.boards[0].counters.lost_frames, 0);
+    // The simulated board warms from 30 degC towards 32.5 (time constant
+    // 20 min, chips spread by 0.4): the file keeps each chip's range over
+    // the 22 minutes of calibration steps.
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    for c in &file.chip {
+        let t = c.temperature.expect("temperature recorded");
+        assert!(
+            29.0 < t.min_c && t.max_c < 34.0 && t.max_c - t.min_c > 1.0,
+            "chip {}: {t:?}",
+            c.index
+        );
+    }
 }
 
 #[test]

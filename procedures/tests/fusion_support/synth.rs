@@ -81,6 +81,7 @@ impl Synth {
             index: i,
             accel: sensor_cal(t.accel.k, t.accel.b, 1e-5),
             gyro: sensor_cal(t.gyro.k, t.gyro.b, 2e-5),
+            temperature: None,
         }
     }
 

@@ -274,3 +274,26 @@ proptest::proptest! {
         }
     }
 }
+
+#[test]
+fn the_calibration_temperature_is_kept_and_checked() {
+    let f = fixture().file.clone();
+    let t = f
+        .chip(2)
+        .unwrap()
+        .temperature
+        .expect("temperature recorded");
+    assert_eq!((t.min_c, t.mean_c, t.max_c), (30.8, 31.2, 31.7));
+    assert!(f.chip(DEAD).unwrap().temperature.is_none());
+    let out = tempfile::tempdir().unwrap();
+    let path = written(out.path());
+    let mut bad = f.clone();
+    bad.chip[3].temperature.as_mut().unwrap().min_c = 40.0;
+    bad.seal().unwrap();
+    fs::write(&path, bad.to_toml().unwrap()).unwrap();
+    let e = msg(&load(&path).unwrap_err(), out.path());
+    assert!(
+        e.contains("chip[3].temperature") && e.contains("not an ordered range"),
+        "{e}"
+    );
+}

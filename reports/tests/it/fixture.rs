@@ -6,7 +6,7 @@ use procedures::dataset::BoardDataset;
 use procedures::device::BoardIdentity;
 use procedures::plan::Plan;
 use procedures::signal::NoiseDensity;
-use procedures::solve::ChipCalibration;
+use procedures::solve::{ChipCalibration, TempRange};
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
 use reports::verify::{BoardVerification, VerifyLimits, verify_board};
 use std::sync::OnceLock;
@@ -57,6 +57,17 @@ pub fn fixture() -> &'static Fixture {
         let (still, rotations) = s.verify_drive(4.0);
         let ds = s.dataset("A16-000123", still, rotations);
         let mut cals = s.truth_cals();
+        // As the solve records it: each chip's temperature over the data.
+        for (i, c) in cals.iter_mut().enumerate() {
+            if let Ok(c) = c {
+                let mean_c = 31.0 + 0.1 * i as f64;
+                c.temperature = Some(TempRange {
+                    mean_c,
+                    min_c: mean_c - 0.4,
+                    max_c: mean_c + 0.5,
+                });
+            }
+        }
         cals[DEAD] =
             Err("chip 4 delivered no valid sample (chip_ok clear in every frame)".to_string());
         let verification = verify_board(&ds, &cals, &VerifyLimits::default());
