@@ -37,6 +37,8 @@ pub const LATE_REPLY_GRACE: Duration = Duration::from_millis(500);
 pub const MAX_HELD_BYTES: usize = 64 << 20;
 /// How many unexpected reply texts are kept for the operator.
 const RECENT_UNEXPECTED: usize = 8;
+/// How many of the first bytes from the port are kept for a diagnosis.
+const HEAD_BYTES: usize = 64;
 
 /// What the client noticed beyond the link counters.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -63,6 +65,9 @@ struct ReaderState {
     lost: Option<String>,
     stats: ClientStats,
     recent: VecDeque<String>,
+    /// The first bytes the port ever sent, to tell what is behind a port
+    /// that never answers.
+    head: Vec<u8>,
 }
 
 struct Shared {
@@ -110,6 +115,7 @@ impl ArrayClient {
                 lost: None,
                 stats: ClientStats::default(),
                 recent: VecDeque::new(),
+                head: Vec::new(),
             }),
             data_ready: Notify::new(),
             restart: AtomicBool::new(false),
@@ -231,6 +237,20 @@ impl ArrayClient {
             return self.link_lost(reason);
         }
         self.quiet_until = Some(Instant::now() + LATE_REPLY_GRACE);
+        let (frames, head) = {
+            let st = self.shared.lock();
+            (st.counters.frames, st.head.clone())
+        };
+        // Bytes, but never one frame: another kind of device on this port.
+        if frames == 0
+            && let Some(detail) = procedures::device::diagnose_other_device(&head, false)
+        {
+            return DeviceError::WrongDevice {
+                port: self.port.clone(),
+                command: cmd.into(),
+                detail,
+            };
+        }
         DeviceError::Timeout {
             port: self.port.clone(),
             command: cmd.into(),
@@ -327,6 +347,10 @@ async fn run_reader<R: AsyncRead + Unpin>(mut rd: R, shared: Arc<Shared>) {
             if st.held.bytes.len() + n > MAX_HELD_BYTES {
                 st.stats.host_dropped_frames += st.held.frames.len() as u64;
                 st.held.clear();
+            }
+            if st.head.len() < HEAD_BYTES {
+                let take = n.min(HEAD_BYTES - st.head.len());
+                st.head.extend_from_slice(&buf[..take]);
             }
             st.held.bytes.extend_from_slice(&buf[..n]);
             st.held.frames.append(&mut frames);

@@ -78,7 +78,13 @@ struct LinkState {
     late_replies: u64,
     /// Controller lines that could not be parsed.
     bad_lines: u64,
+    /// The first bytes the port ever sent, to tell what is behind a port
+    /// that never answers.
+    head: Vec<u8>,
 }
+
+/// How many of the first bytes from the port are kept for a diagnosis.
+const HEAD_BYTES: usize = 64;
 
 /// The out-of-band abort: a `Notify` the actor waits on first.
 struct AbortByte {
@@ -308,7 +314,22 @@ impl Turntable for Rtc3Client {
     }
 
     async fn connect(&mut self) -> DeviceResult<TableInfo> {
-        let hello = self.command("HELLO 1").await?;
+        let hello = match self.command("HELLO 1").await {
+            Err(DeviceError::Timeout { command, .. })
+                if let Some(detail) = self
+                    .state
+                    .lock()
+                    .ok()
+                    .and_then(|s| procedures::device::diagnose_other_device(&s.head, true)) =>
+            {
+                return Err(DeviceError::WrongDevice {
+                    port: self.port.clone(),
+                    command,
+                    detail,
+                });
+            }
+            r => r?,
+        };
         let (proto, n) =
             protocol::parse_hello(&hello).map_err(|e| self.data_error("HELLO 1", e))?;
         if proto != 1 {
@@ -588,6 +609,12 @@ impl Actor {
                 r = rd.read(&mut buf) => match r {
                     Ok(0) => Step::Lost("end of stream (the device or cable went away)".into()),
                     Ok(n) => {
+                        if let Ok(mut s) = self.state.lock()
+                            && s.head.len() < HEAD_BYTES
+                        {
+                            let take = n.min(HEAD_BYTES - s.head.len());
+                            s.head.extend_from_slice(&buf[..take]);
+                        }
                         splitter.push(&buf[..n], &mut frames);
                         let mut step = Step::Continue;
                         for f in std::mem::take(&mut frames) {
