@@ -93,6 +93,7 @@ fn main() {
         let ds = dataset::build(&DatasetInput {
             serial: format!("MC-{board:03}"),
             steps: &run.steps,
+            rejected: &[],
             sessions: &sessions,
             geometry: &geometry,
             config: cfg,

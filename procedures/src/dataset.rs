@@ -302,7 +302,10 @@ impl BoardDataset {
 use crate::device::SampleFrame;
 use crate::kinematics::{TableGeometry, TableState};
 use crate::synth::Trapezoid;
-use crate::timeline::{MarkLabel, StepKind, StepRecord, SyncMap, TableSample, sync_pulses};
+use crate::timeline::{
+    ClockSegment, MarkLabel, StepKind, StepRecord, TableSample, clock_segments, segment_of,
+    sync_pulses,
+};
 
 /// One connection session's frames of one board.
 #[derive(Debug, Clone, Copy)]
@@ -320,9 +323,12 @@ pub struct SessionFrames<'a> {
 #[derive(Debug, Clone)]
 pub struct DatasetInput<'a> {
     pub serial: String,
-    /// Every step record of the run, repeats included (the last attempt of
-    /// each step index counts).
+    /// Every accepted step record of the run (the last attempt of each step
+    /// index counts).
     pub steps: &'a [StepRecord],
+    /// Attempts that failed their checks: never cut into windows, but their
+    /// marks count in numbering a session's SYNC pulses.
+    pub rejected: &'a [StepRecord],
     pub sessions: &'a [SessionFrames<'a>],
     pub geometry: &'a BoardGeometry,
     pub config: ArrayConfig,
@@ -354,6 +360,14 @@ pub enum DatasetError {
         session: u32,
         worst_us: f64,
         pairs: usize,
+    },
+    #[error(
+        "step {step} ('{name}'): board '{serial}' resynchronised its clock during the step (status bit 3), so its data cannot be placed; repeat the step"
+    )]
+    ClockResync {
+        serial: String,
+        step: usize,
+        name: String,
     },
     #[error("step {step} ('{name}'): the {label:?} mark is missing")]
     MissingMark {
@@ -683,6 +697,30 @@ impl RotationHistory {
     }
 }
 
+/// The clock segment of a step: the one that saw its marks, all of them;
+/// `None` when they fall in different segments (the board clock was
+/// resynchronised during the step). With one segment (no resync), that one,
+/// even for a step none of whose pulses were seen.
+pub fn step_segment<'a>(
+    segments: &'a [ClockSegment],
+    rec: &StepRecord,
+) -> Option<&'a ClockSegment> {
+    let mut found: Option<&ClockSegment> = None;
+    for (_, m) in &rec.marks {
+        if let Some(s) = segment_of(segments, m.no) {
+            match found {
+                Some(f) if f.range != s.range => return None,
+                _ => found = Some(s),
+            }
+        }
+    }
+    match (found, segments) {
+        (Some(s), _) => Some(s),
+        (None, [only]) => Some(only),
+        _ => None,
+    }
+}
+
 fn last_attempts(steps: &[StepRecord]) -> Vec<&StepRecord> {
     let mut best: std::collections::BTreeMap<usize, &StepRecord> = Default::default();
     for r in steps {
@@ -730,12 +768,15 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
         config: cfg,
         period_us: per * 1000,
     };
-    // One clock map per session, from every mark issued in it (repeats too).
-    let mut maps = std::collections::BTreeMap::new();
+    // One clock map per session and board-clock segment (a board that
+    // resynchronises its clock starts a new one), from every mark issued in
+    // it (repeats too).
+    let mut clocks = std::collections::BTreeMap::new();
     for sf in input.sessions {
         let mut marks: Vec<crate::device::Mark> = input
             .steps
             .iter()
+            .chain(input.rejected)
             .filter(|r| r.session == sf.session)
             .flat_map(|r| r.marks.iter().map(|m| m.1))
             .collect();
@@ -744,23 +785,24 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
         }
         marks.sort_by_key(|m| m.no);
         marks.dedup();
-        let pulses = sync_pulses(sf.frames);
-        let map =
-            SyncMap::fit(&marks, &pulses, sf.sync_count_before).ok_or(DatasetError::NoSync {
+        let segments = clock_segments(&marks, sf.frames, sf.sync_count_before);
+        if segments.is_empty() {
+            return Err(DatasetError::NoSync {
                 serial: serial.clone(),
                 session: sf.session,
                 marks: marks.len(),
-                pulses: pulses.len(),
-            })?;
-        if map.worst_residual_us > 2000.0 {
+                pulses: sync_pulses(sf.frames).len(),
+            });
+        }
+        if let Some(bad) = segments.iter().find(|s| s.map.worst_residual_us > 2000.0) {
             return Err(DatasetError::SyncResidual {
                 serial: serial.clone(),
                 session: sf.session,
-                worst_us: map.worst_residual_us,
-                pairs: map.pairs,
+                worst_us: bad.map.worst_residual_us,
+                pairs: bad.map.pairs,
             });
         }
-        maps.insert(sf.session, (map, sf.frames));
+        clocks.insert(sf.session, (segments, sf.frames));
     }
     let mut still = Vec::new();
     let mut rotations = Vec::new();
@@ -785,10 +827,18 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
             }
             None => input.table,
         };
-        let (map, frames) = *maps.get(&rec.session).ok_or(DatasetError::NoFrames {
+        let (segments, session_frames) =
+            clocks.get(&rec.session).ok_or(DatasetError::NoFrames {
+                serial: serial.clone(),
+                session: rec.session,
+            })?;
+        let segment = step_segment(segments, rec).ok_or_else(|| DatasetError::ClockResync {
             serial: serial.clone(),
-            session: rec.session,
+            step: rec.index,
+            name: rec.name.clone(),
         })?;
+        let map = segment.map;
+        let frames = &session_frames[segment.range.clone()];
         let mark = |label| {
             rec.mark(label)
                 .map(|m| m.t_ms as f64)

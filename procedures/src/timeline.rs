@@ -146,6 +146,76 @@ pub fn sync_pulses(frames: &[SampleFrame]) -> Vec<(u32, u64)> {
     out
 }
 
+/// A stretch of one session's frames on one board clock, fitted to the
+/// marks whose pulses it saw.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClockSegment {
+    /// Frame indices of the session.
+    pub range: std::ops::Range<usize>,
+    pub map: SyncMap,
+    /// The marks (by number) whose pulses fall in this segment.
+    pub mark_nos: Vec<u32>,
+}
+
+/// Where a board's clock breaks within a session: a frame with status bit 3
+/// (clock resynchronised) starts a new segment, and so does a clock that
+/// steps back (a board that resynchronised without saying so).
+pub fn clock_breaks(frames: &[SampleFrame]) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..frames.len() {
+        let f = &frames[i];
+        if f.status & crate::device::frame_status::CLOCK_RESYNC != 0 || f.t_us < frames[i - 1].t_us
+        {
+            out.push(start..i);
+            start = i;
+        }
+    }
+    if !frames.is_empty() {
+        out.push(start..frames.len());
+    }
+    out
+}
+
+/// Fit every clock segment of a session that saw at least one of its marks
+/// (`marks`: every mark of the session; `count_before` as for
+/// [`SyncMap::fit`]). Mark pulses are counted across segments, so each
+/// segment's fit takes exactly the marks issued while it ran.
+pub fn clock_segments(
+    marks: &[Mark],
+    frames: &[SampleFrame],
+    count_before: u32,
+) -> Vec<ClockSegment> {
+    let Some(first_no) = marks.iter().map(|m| m.no).min() else {
+        return Vec::new();
+    };
+    clock_breaks(frames)
+        .into_iter()
+        .filter_map(|range| {
+            let pulses = sync_pulses(&frames[range.clone()]);
+            let map = SyncMap::fit(marks, &pulses, count_before)?;
+            let mark_nos = marks
+                .iter()
+                .filter(|m| {
+                    let want = count_before.wrapping_add(m.no - first_no + 1);
+                    pulses.iter().any(|(c, _)| *c == want)
+                })
+                .map(|m| m.no)
+                .collect();
+            Some(ClockSegment {
+                range,
+                map,
+                mark_nos,
+            })
+        })
+        .collect()
+}
+
+/// The segment that saw mark `no`.
+pub fn segment_of(segments: &[ClockSegment], no: u32) -> Option<&ClockSegment> {
+    segments.iter().find(|s| s.mark_nos.contains(&no))
+}
+
 impl SyncMap {
     /// Fit from marks (in issue order) and the board's pulses. `count_before`
     /// is the board's `sync_count` before the first mark of the session: mark

@@ -52,6 +52,7 @@ fn build(run: &SynthRun, table: &TableGeometry) -> Result<BoardDataset, DatasetE
     dataset::build(&DatasetInput {
         serial: "SIM-0001".into(),
         steps: &run.steps,
+        rejected: &[],
         sessions: &sessions,
         geometry: &geometry,
         config: ArrayConfig::DEFAULT,
@@ -408,6 +409,7 @@ fn wrong_axis_map_is_implausible_and_invalid_rotation_samples_incomplete() {
     let wrong = dataset::build(&DatasetInput {
         serial: "SIM-0001".into(),
         steps: &r.steps,
+        rejected: &[],
         sessions: &sessions,
         geometry: &geometry,
         config: ArrayConfig::DEFAULT,
@@ -1052,6 +1054,7 @@ fn a_resumed_run_in_two_sessions_gives_the_same_windows() {
     let ds = dataset::build(&DatasetInput {
         serial: "SIM-0001".into(),
         steps: &steps,
+        rejected: &[],
         sessions: &sessions,
         geometry: &geometry,
         config: ArrayConfig::DEFAULT,
@@ -1076,6 +1079,7 @@ fn a_resumed_run_in_two_sessions_gives_the_same_windows() {
     let e = dataset::build(&DatasetInput {
         serial: "SIM-0001".into(),
         steps: &steps,
+        rejected: &[],
         sessions: &sessions[..1],
         geometry: &geometry,
         config: ArrayConfig::DEFAULT,

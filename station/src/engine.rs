@@ -257,6 +257,8 @@ pub struct EngineSink<'a> {
     pub run_dir: &'a RunDir,
     pub boards: &'a [BoardRun],
     pub session: u32,
+    /// Every step run in this session so far, repeated attempts too: their
+    /// marks number the session's SYNC pulses.
     pub session_records: Vec<StepRecord>,
     pub cfg: &'a StationConfig,
     pub ui: mpsc::Sender<UiEvent>,
@@ -315,12 +317,15 @@ impl StepSink for EngineSink<'_> {
         let mut reasons = Vec::new();
         for b in self.boards {
             let state = b.capture.state.lock().expect("capture");
-            let sync =
-                quality::session_sync(&self.session_records, &state.frames, b.sync_count_before);
+            let clock = quality::step_clock(
+                record,
+                &self.session_records,
+                &state.frames,
+                b.sync_count_before,
+            );
             if let Err(r) = quality::check_step(
                 record,
-                sync.as_ref(),
-                &state.frames,
+                clock,
                 &b.config,
                 &b.geometry,
                 &self.cfg.quality,
@@ -339,7 +344,6 @@ impl StepSink for EngineSink<'_> {
             })
             .map_err(|e| sink_err(format!("{e:#}")))?;
         if !accepted {
-            self.session_records.pop();
             let _ = self.ui.try_send(UiEvent::Warning(format!(
                 "step '{}' repeated: {}",
                 record.name,

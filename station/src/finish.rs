@@ -102,13 +102,25 @@ pub struct BoardData {
     pub capture_files: Vec<String>,
 }
 
-/// Cut one board's captures into windows.
+/// Cut one board's captures into windows: the accepted steps of the
+/// timeline `lines` (every other attempt's marks still number the pulses).
 pub fn board_dataset(
     run_dir: &RunDir,
     manifest: &Manifest,
-    records: &[StepRecord],
+    lines: &[crate::rundir::TimelineLine],
     b: usize,
 ) -> Result<BoardData> {
+    let records = accepted_records(lines);
+    let rejected: Vec<StepRecord> = lines
+        .iter()
+        .map(|l| &l.record)
+        .filter(|r| {
+            !records
+                .iter()
+                .any(|a| (a.index, a.session, a.attempt) == (r.index, r.session, r.attempt))
+        })
+        .cloned()
+        .collect();
     let entry = manifest.boards[b].clone();
     let mut frames_by_session = Vec::new();
     let mut counters = LinkCounters::default();
@@ -141,7 +153,8 @@ pub fn board_dataset(
     let cfg = &manifest.config;
     let input = DatasetInput {
         serial: entry.serial.clone(),
-        steps: records,
+        steps: &records,
+        rejected: &rejected,
         sessions: &sessions,
         geometry: &geometry,
         config: entry.config.to_config(),
@@ -243,7 +256,7 @@ fn calibration_meta(manifest: &Manifest, data: &BoardData, time_utc: &str) -> Ca
 /// solve) keeps its file.
 pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<SolvedBoard>> {
     let manifest = run_dir.read_manifest()?;
-    let records = accepted_records(&run_dir.read_timeline()?);
+    let lines = run_dir.read_timeline()?;
     let mut out = Vec::new();
     for (b, entry) in manifest.boards.iter().enumerate() {
         let serial = &entry.serial;
@@ -251,7 +264,7 @@ pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<S
         let file = match load_solved(run_dir, serial)? {
             Some(f) => f,
             None => {
-                let data = board_dataset(run_dir, &manifest, &records, b)?;
+                let data = board_dataset(run_dir, &manifest, &lines, b)?;
                 let _ = ui.try_send(UiEvent::Log(format!(
                     "board {serial}: solving {} chips",
                     data.dataset.geometry.len()
@@ -342,7 +355,6 @@ pub fn finish_run(
 ) -> Result<RunResults> {
     let manifest = run_dir.read_manifest()?;
     let lines = run_dir.read_timeline()?;
-    let records = accepted_records(&lines);
     let notes: Vec<String> = lines
         .iter()
         .filter(|l| !l.accepted)
@@ -358,7 +370,7 @@ pub fn finish_run(
     let finished_utc = crate::utc_now();
     let mut boards = Vec::new();
     for b in 0..manifest.boards.len() {
-        let data = board_dataset(run_dir, &manifest, &records, b)?;
+        let data = board_dataset(run_dir, &manifest, &lines, b)?;
         let serial = data.entry.serial.clone();
         // The verification applies the calibration as it was written before
         // the drive; a run that never reached the solve stage is solved now.

@@ -4,8 +4,9 @@
 use crate::config::QualityLimits;
 use nalgebra::{Matrix3, Vector3};
 use procedures::board::BoardGeometry;
+use procedures::dataset::step_segment;
 use procedures::device::{ArrayConfig, SampleFrame};
-use procedures::timeline::{MarkLabel, StepKind, StepRecord, SyncMap, sync_pulses};
+use procedures::timeline::{MarkLabel, StepKind, StepRecord, SyncMap, clock_segments};
 
 /// Frames whose board time lies in [t0, t1] (frames are in time order).
 pub fn frames_between(frames: &[SampleFrame], t0_us: f64, t1_us: f64) -> &[SampleFrame] {
@@ -31,19 +32,39 @@ pub fn longest_gap(frames: &[SampleFrame]) -> u64 {
         .unwrap_or(0)
 }
 
-/// Fit the session's mark-to-board-clock map.
-pub fn session_sync(
+/// A step's place on one board's clock.
+pub enum StepClock<'a> {
+    /// The board saw none of the session's MARK pulses.
+    NoPulses,
+    /// The board resynchronised its clock during the step (status bit 3).
+    Resynced,
+    /// The fit of the clock segment the step ran in, and its frames.
+    Fitted(SyncMap, &'a [SampleFrame]),
+}
+
+/// Fit the board clock of `record`'s step: the session's clock segment that
+/// saw the step's marks (`session_records` holds every step of the session so
+/// far, this one included).
+pub fn step_clock<'a>(
+    record: &StepRecord,
     session_records: &[StepRecord],
-    frames: &[SampleFrame],
+    frames: &'a [SampleFrame],
     sync_count_before: u32,
-) -> Option<SyncMap> {
+) -> StepClock<'a> {
     let mut marks: Vec<_> = session_records
         .iter()
         .flat_map(|r| r.marks.iter().map(|(_, m)| *m))
         .collect();
     marks.sort_by_key(|m| m.no);
     marks.dedup();
-    SyncMap::fit(&marks, &sync_pulses(frames), sync_count_before)
+    let segments = clock_segments(&marks, frames, sync_count_before);
+    if segments.is_empty() {
+        return StepClock::NoPulses;
+    }
+    match step_segment(&segments, record) {
+        Some(s) => StepClock::Fitted(s.map, &frames[s.range.clone()]),
+        None => StepClock::Resynced,
+    }
 }
 
 struct Checker<'a> {
@@ -98,18 +119,27 @@ impl Checker<'_> {
 /// Check one board's data for one step. `Err` carries the reason to repeat.
 pub fn check_step(
     record: &StepRecord,
-    sync: Option<&SyncMap>,
-    frames: &[SampleFrame],
+    clock: StepClock<'_>,
     cfg: &ArrayConfig,
     geometry: &BoardGeometry,
     q: &QualityLimits,
     serial: &str,
 ) -> Result<(), String> {
-    let Some(sync) = sync else {
-        return Err(format!(
-            "board {serial} saw none of the table's MARK pulses: check the SYNC cable between the table's SYNC OUT and the board's SYNC IN"
-        ));
+    let name = &record.name;
+    let (sync, frames) = match clock {
+        StepClock::NoPulses => {
+            return Err(format!(
+                "board {serial} saw none of the table's MARK pulses: check the SYNC cable between the table's SYNC OUT and the board's SYNC IN"
+            ));
+        }
+        StepClock::Resynced => {
+            return Err(format!(
+                "board {serial} resynchronised its clock during '{name}' (status bit 3): its data cannot be placed"
+            ));
+        }
+        StepClock::Fitted(map, frames) => (map, frames),
     };
+    let sync = &sync;
     if sync.worst_residual_us > 2000.0 {
         return Err(format!(
             "board {serial}: MARK pulses do not line up with the board clock (worst {:.0} us)",
@@ -131,7 +161,6 @@ pub fn check_step(
     let window = frames_between(frames, t0, t1);
     let expected = ((t1 - t0) * 1e-6 * cfg.rate_hz as f64).round() as u64;
     let got = window.len() as u64;
-    let name = &record.name;
     // Saturation of any valid chip.
     let n_chips = geometry.chips.len().min(16);
     for i in 0..n_chips {

@@ -12,6 +12,7 @@
 //! | `dead-chip=B:C` | chip C of board B stops answering |
 //! | `saturate=B:C` | chip C of board B has a 20x gyro gain (saturates above ~100 deg/s) |
 //! | `unplug=B@T` | board B's link hangs up at T |
+//! | `clock-resync=B@T:MS` | board B resynchronises its clock at T: `t_us` jumps by MS ms (may be negative), status bit 3 |
 //! | `array-refuse=B:KEYWORD` | board B refuses a command |
 //! | `serial=B:TEXT` | board B reports serial TEXT |
 //! | `mount=upside-down` / `mount=on-side` | board 1 sits on the fixture upside down / on its side |
@@ -34,7 +35,7 @@ use crate::rundir::SimSpec;
 use anyhow::{Context, Result, anyhow, bail};
 use drivers::array::client::ArrayClient;
 use drivers::array::sim::{
-    DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle,
+    ClockResync, DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle,
 };
 use drivers::sim::SyncLine;
 use drivers::turntable::client::{ClientOptions, Rtc3Client};
@@ -98,6 +99,11 @@ pub enum Fault {
         board: usize,
         at_s: f64,
     },
+    ClockResync {
+        board: usize,
+        at_s: f64,
+        jump_ms: f64,
+    },
     ArrayRefuse {
         board: usize,
         keyword: String,
@@ -134,6 +140,7 @@ impl Fault {
             self,
             Fault::Drop { .. }
                 | Fault::Unplug { .. }
+                | Fault::ClockResync { .. }
                 | Fault::TableFaultAt(_)
                 | Fault::TableFaultAfter(_)
                 | Fault::EStop(_)
@@ -237,6 +244,15 @@ pub fn parse_fault(spec: &str) -> Result<Fault> {
             Fault::Unplug {
                 board: board_of(b, spec)?,
                 at_s: num(t, spec, "time in s")?,
+            }
+        }
+        "clock-resync" => {
+            let (b, rest) = val.split_once('@').ok_or_else(bad)?;
+            let (t, ms) = rest.split_once(':').ok_or_else(bad)?;
+            Fault::ClockResync {
+                board: board_of(b, spec)?,
+                at_s: num(t, spec, "time in s")?,
+                jump_ms: num(ms, spec, "clock jump in ms")?,
             }
         }
         "array-refuse" => {
@@ -378,6 +394,14 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
                 Fault::Unplug { board, at_s } if *board == i => {
                     bc.faults.hang_up_at = Some(Duration::from_secs_f64(*at_s))
                 }
+                Fault::ClockResync {
+                    board,
+                    at_s,
+                    jump_ms,
+                } if *board == i => bc.faults.clock_resyncs.push(ClockResync {
+                    at: Duration::from_secs_f64(*at_s),
+                    jump_us: (*jump_ms * 1000.0).round() as i64,
+                }),
                 Fault::ArrayRefuse { board, keyword } if *board == i => {
                     bc.faults.refuse = Some(RefuseCommand {
                         keyword: keyword.clone(),

@@ -204,8 +204,11 @@ pub async fn run(
         outcome = solve_before_verification(&run_dir, &ui).await;
     }
     if outcome.is_ok() && start.max(split) < steps.len() {
-        let session_records: Vec<_> = crate::rundir::accepted_records(&run_dir.read_timeline()?)
+        // Every step of this session, repeats too (their marks count).
+        let session_records: Vec<_> = run_dir
+            .read_timeline()?
             .into_iter()
+            .map(|l| l.record)
             .filter(|r| r.session == session)
             .collect();
         outcome = engine::execute(
@@ -303,8 +306,7 @@ pub async fn verify_only(
             run_dir.path.display()
         )
     })?;
-    let records = crate::rundir::accepted_records(&run_dir.read_timeline()?);
-    let data = finish::board_dataset(&run_dir, &manifest, &records, b)?;
+    let data = finish::board_dataset(&run_dir, &manifest, &run_dir.read_timeline()?, b)?;
     let cals = calibration.chip_calibrations();
     let verification = reports::verify::verify_board(&data.dataset, &cals, &cfg.limits);
     let report = reports::report::RunReport {

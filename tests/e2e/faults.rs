@@ -457,3 +457,55 @@ fn a_stop_in_the_verification_drive_resumes_with_the_calibration_solved_before_i
     let solved = reports::calfile::load(&solved).unwrap();
     assert_eq!(solved.chip_calibrations(), file.chip_calibrations());
 }
+
+/// The first step of a session numbers its SYNC pulses: when it is repeated,
+/// the repeat is still placed on the board clock (its marks count from the
+/// rejected attempt's).
+#[test]
+fn a_burst_in_the_first_step_repeats_it_and_the_run_completes() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "accel 1/6", MarkLabel::StepStart);
+    let burst = format!("drop=1@{:.3}:300", t + 1.0);
+    let run = run_sim(cfg, spec(1, &[&burst]), |_, _| None);
+    let reps = run.repeated();
+    assert_eq!(reps.len(), 1, "{reps:?}");
+    assert!(reps[0].contains("accel 1/6"), "{reps:?}");
+    assert!(
+        run.results().all_pass(),
+        "{:?}",
+        run.results().boards[0].failures
+    );
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    let (z, what) = worst_sigma(&file, &run.truths[0]);
+    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+}
+
+/// A board that resynchronises its clock (status bit 3) in the middle of a
+/// rotation: that step cannot be placed on the board's clock and is
+/// repeated; the steps after it are placed on the new clock, and the
+/// calibration holds. A jump back in time between steps needs no repeat.
+#[test]
+fn a_board_clock_resync_repeats_the_step_it_falls_in() {
+    let cfg = base_config(true);
+    let s = spec(1, &[]);
+    let t = clean_mark_s(&cfg, &s, "rate +Y -90", MarkLabel::MotionStart);
+    let t_between = clean_mark_s(&cfg, &s, "accel 3/6", MarkLabel::StepStart) - 0.3;
+    let forward = format!("clock-resync=1@{:.3}:7.5", t + 0.5);
+    let back = format!("clock-resync=1@{t_between:.3}:-40");
+    let run = run_sim(cfg, spec(1, &[&forward, &back]), |_, _| None);
+    let reps = run.repeated();
+    assert_eq!(reps.len(), 1, "{reps:?}");
+    assert!(
+        reps[0].contains("resynchronised its clock during 'rate +Y -90 deg'"),
+        "{reps:?}"
+    );
+    assert!(
+        run.results().all_pass(),
+        "{:?}",
+        run.results().boards[0].failures
+    );
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    let (z, what) = worst_sigma(&file, &run.truths[0]);
+    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+}

@@ -38,6 +38,15 @@ pub struct DropBurst {
     pub frames: u32,
 }
 
+/// The board resynchronises its clock: from the first output period that
+/// ends at or after `at` (time since power-on) `t_us` is `jump_us` off what it
+/// was (sync ages stay true intervals) and that frame has status bit 3.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClockResync {
+    pub at: Duration,
+    pub jump_us: i64,
+}
+
 /// A chip whose gyro has `gyro_gain` times its true gain, so that it hits the
 /// int16 rails during fast rotations (x20 saturates a 2000 dps chip above
 /// about 100 deg/s).
@@ -86,6 +95,7 @@ pub struct SimBoardFaults {
     pub missing_reply: Option<String>,
     /// Close the stream at this time (once: the knob clears itself).
     pub hang_up_at: Option<Duration>,
+    pub clock_resyncs: Vec<ClockResync>,
 }
 
 /// Everything that makes one simulated board.
@@ -276,6 +286,9 @@ pub struct SimBoard {
     drop_remaining: u32,
     bursts_done: Vec<DropBurst>,
     overflows_done: Vec<Duration>,
+    /// Sum of the clock jumps so far, us, and how many were applied.
+    clock_jump_us: i64,
+    resyncs_done: usize,
     link_rng: SimRng,
     /// Replies waiting for their (late) time.
     delayed: Vec<(Instant, String)>,
@@ -338,6 +351,8 @@ impl SimBoard {
             link_drop_flag: false,
             drop_remaining: 0,
             bursts_done: Vec::new(),
+            clock_jump_us: 0,
+            resyncs_done: 0,
             overflows_done: Vec::new(),
             delayed: Vec::new(),
         }
@@ -557,15 +572,25 @@ impl SimBoard {
             .checked_sub(Duration::from_secs_f64(period_true))
             .unwrap_or(t_end);
         let sync_in_period = pulses.iter().any(|p| *p > period_start);
-        let t_us = self.handle.board_time_us(t_end);
+        let mut status = 0;
+        let power_on = self.handle.power_on();
+        for r in faults.clock_resyncs.iter().skip(self.resyncs_done) {
+            if power_on + r.at > t_end {
+                break;
+            }
+            self.resyncs_done += 1;
+            self.clock_jump_us += r.jump_us;
+            status |= frame_status::CLOCK_RESYNC;
+        }
+        let t_raw = self.handle.board_time_us(t_end);
+        let t_us = t_raw.saturating_add_signed(self.clock_jump_us);
         let sync_age_us = match self.last_pulse {
             None => u32::MAX,
-            Some(p) => t_us
+            Some(p) => t_raw
                 .saturating_sub(self.handle.board_time_us(p))
                 .min(u32::MAX as u64) as u32,
         };
 
-        let mut status = 0;
         if self.overflow_flag {
             status |= frame_status::FIFO_OVERFLOW;
         }
