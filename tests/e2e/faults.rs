@@ -22,6 +22,15 @@ fn assert_stopped_safely(run: &SimRun, expect: &[&str]) -> String {
     e
 }
 
+/// The run passed and board 1's calibration is within 4.5 sigma of truth.
+fn passes_near_truth(run: &SimRun) {
+    let res = run.results();
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    let (z, what) = worst_sigma(&file, &run.truths[0]);
+    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+}
+
 #[test]
 fn byte_errors_at_1e4_are_counted_and_the_calibration_holds() {
     let run = run_sim(base_config(false), spec(1, &["ber=1e-4"]), |_, _| None);
@@ -33,10 +42,7 @@ fn byte_errors_at_1e4_are_counted_and_the_calibration_holds() {
         "{:?}",
         b.counters
     );
-    assert!(res.all_pass(), "{:?}", b.failures);
-    let file = load_latest(run.out.path(), &run.serials[0]);
-    let (z, what) = worst_sigma(&file, &run.truths[0]);
-    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+    passes_near_truth(&run);
 }
 
 #[test]
@@ -471,14 +477,7 @@ fn a_burst_in_the_first_step_repeats_it_and_the_run_completes() {
     let reps = run.repeated();
     assert_eq!(reps.len(), 1, "{reps:?}");
     assert!(reps[0].contains("accel 1/6"), "{reps:?}");
-    assert!(
-        run.results().all_pass(),
-        "{:?}",
-        run.results().boards[0].failures
-    );
-    let file = load_latest(run.out.path(), &run.serials[0]);
-    let (z, what) = worst_sigma(&file, &run.truths[0]);
-    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+    passes_near_truth(&run);
 }
 
 /// A board that resynchronises its clock (status bit 3) in the middle of a
@@ -500,12 +499,5 @@ fn a_board_clock_resync_repeats_the_step_it_falls_in() {
         reps[0].contains("resynchronised its clock during 'rate +Y -90 deg'"),
         "{reps:?}"
     );
-    assert!(
-        run.results().all_pass(),
-        "{:?}",
-        run.results().boards[0].failures
-    );
-    let file = load_latest(run.out.path(), &run.serials[0]);
-    let (z, what) = worst_sigma(&file, &run.truths[0]);
-    assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
+    passes_near_truth(&run);
 }
