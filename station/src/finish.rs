@@ -13,7 +13,7 @@ use drivers::array::codec::{Decoded, FrameDecoder};
 use procedures::dataset::{self, BoardDataset, DatasetInput, SessionFrames};
 use procedures::device::{BoardIdentity, LinkCounters, SampleFrame};
 use procedures::solve::{self, ChipCalibration};
-use procedures::timeline::{Purpose, StepRecord};
+use procedures::timeline::{Purpose, StepKind, StepRecord};
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
 use reports::verify::BoardVerification;
 use std::path::{Path, PathBuf};
@@ -355,6 +355,7 @@ pub fn finish_run(
 ) -> Result<RunResults> {
     let manifest = run_dir.read_manifest()?;
     let lines = run_dir.read_timeline()?;
+    let records = accepted_records(&lines);
     let notes: Vec<String> = lines
         .iter()
         .filter(|l| !l.accepted)
@@ -387,8 +388,24 @@ pub fn finish_run(
                     .collect()
             }
         };
-        let verification =
+        let mut verification =
             reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);
+        // A report rebuilt from a run that stopped in its verification drive
+        // judges only what was driven: never a pass on part of the drive.
+        let v = &manifest.config.plan.verify;
+        let planned = v.poses.len() + v.rotations.len();
+        let driven = records
+            .iter()
+            .filter(|r| {
+                r.purpose == Purpose::Verify && !matches!(r.kind, StepKind::Operator { .. })
+            })
+            .count();
+        if driven < planned {
+            verification.verdict.pass = false;
+            verification.verdict.failures.push(format!(
+                "board: the verification drive is incomplete ({driven} of {planned} steps driven); resume the run to finish it"
+            ));
+        }
         let meta = calibration_meta(&manifest, &data, &finished_utc);
         let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &verification)
             .map_err(|e| anyhow!("board {serial}: {e}"))?;

@@ -454,6 +454,13 @@ fn a_stop_in_the_verification_drive_resumes_with_the_calibration_solved_before_i
         !run.out.path().join("calibrations").join(serial).exists(),
         "a calibration file before its verification"
     );
+    // A report of the stopped run judges only what was driven: no pass.
+    station::finish::cmd_report(&run.run_dir()).unwrap();
+    let md = std::fs::read_to_string(run.run_dir().join(serial).join("report.md")).unwrap();
+    assert!(
+        md.contains("| Verdict | FAIL |") && md.contains("the verification drive is incomplete"),
+        "{md}"
+    );
     let res = resume_sim(&run.run_dir(), &sp).expect("resume");
     assert!(res.all_pass(), "{:?}", res.boards[0].failures);
     // The resume applied the same file, untouched, and the final calibration
