@@ -9,9 +9,12 @@ use crate::timeline::StepRecord;
 /// Progress and state the executor reports (on a bounded channel).
 #[derive(Debug, Clone, PartialEq)]
 pub enum ExecEvent {
-    /// The plan is about to run: every step's name and nominal duration, s.
+    /// The plan is about to run: every step's name and nominal duration, s;
+    /// the steps before `start` were done before (an earlier part of the
+    /// run, or the session a resume continues).
     PlanStarted {
         steps: Vec<(String, f64)>,
+        start: usize,
     },
     StepStarted {
         index: usize,
@@ -317,6 +320,7 @@ impl<'a> Executor<'a> {
                 .iter()
                 .map(|s| (s.name.clone(), s.nominal_s()))
                 .collect(),
+            start,
         });
         let first = steps.get(start).map(|s| s.name.clone()).unwrap_or_default();
         {

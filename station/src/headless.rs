@@ -51,8 +51,8 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
             json!({"event": "warning", "message": w})
         }
         UiEvent::Exec(ExecEvent::Log(l)) | UiEvent::Log(l) => json!({"event": "log", "message": l}),
-        UiEvent::Exec(ExecEvent::PlanStarted { steps }) => {
-            json!({"event": "plan_started", "steps": steps.iter().map(|(n, d)| json!({"name": n, "nominal_s": d})).collect::<Vec<_>>()})
+        UiEvent::Exec(ExecEvent::PlanStarted { steps, start }) => {
+            json!({"event": "plan_started", "start": start, "steps": steps.iter().map(|(n, d)| json!({"name": n, "nominal_s": d})).collect::<Vec<_>>()})
         }
         UiEvent::Results(r) => json!({
             "event": "verdict",

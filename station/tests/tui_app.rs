@@ -146,6 +146,7 @@ fn running(boards: usize) -> App {
     let steps = plan_steps();
     app.update(Action::Exec(ExecEvent::PlanStarted {
         steps: steps.clone(),
+        start: 0,
     }));
     app.update(Action::Exec(ExecEvent::Log(
         "table homed, all axes armed".into(),
@@ -405,6 +406,7 @@ fn progress_and_eta_follow_nominal_then_actual_time() {
             ("b".into(), 100.0),
             ("c".into(), 200.0),
         ],
+        start: 0,
     }));
     assert_eq!(app.run_fraction(), 0.0);
     assert!((app.run_remaining_s() - 400.0).abs() < 1e-9);
@@ -455,6 +457,7 @@ fn a_repeated_step_keeps_its_time_and_is_not_counted_done() {
     app.update(key(KeyCode::Enter));
     app.update(Action::Exec(ExecEvent::PlanStarted {
         steps: vec![("a".into(), 100.0), ("b".into(), 100.0)],
+        start: 0,
     }));
     app.update(Action::Exec(ExecEvent::StepStarted {
         index: 0,
@@ -592,6 +595,7 @@ async fn run_tui_confirm_abort_quit_round_trip() {
         engine_tx
             .unbounded_send(Action::Exec(ExecEvent::PlanStarted {
                 steps: steps.clone(),
+                start: 0,
             }))
             .unwrap();
         engine_tx
@@ -637,6 +641,7 @@ async fn run_tui_takes_a_fast_engine_and_draws_the_last_state() {
     let steps = plan_steps();
     let mut events = vec![Action::Exec(ExecEvent::PlanStarted {
         steps: steps.clone(),
+        start: 0,
     })];
     for (i, (name, nominal)) in steps.iter().enumerate() {
         events.push(Action::Exec(ExecEvent::StepStarted {
@@ -745,4 +750,57 @@ fn panic_hook_chains_to_the_previous_hook() {
     let r = std::panic::catch_unwind(|| panic!("tui hook test"));
     assert!(r.is_err());
     assert!(ran.load(Ordering::SeqCst), "the previous hook ran");
+}
+
+/// The verification drive lists the whole plan again (`start` past the
+/// calibration steps): the steps done stay done, with their times, and the
+/// run's progress goes on from there. A resume's first listing marks the
+/// steps of earlier sessions done.
+#[test]
+fn a_second_plan_listing_keeps_the_steps_done() {
+    let mut app = App::new(setup(1));
+    app.update(key(KeyCode::Enter));
+    let plan: Vec<(String, f64)> = vec![("a".into(), 100.0), ("b".into(), 100.0)];
+    app.update(Action::Exec(ExecEvent::PlanStarted {
+        steps: plan.clone(),
+        start: 0,
+    }));
+    app.update(Action::Exec(ExecEvent::StepStarted {
+        index: 0,
+        name: "a".into(),
+        attempt: 1,
+    }));
+    app.update(Action::Exec(ExecEvent::StepProgress {
+        index: 0,
+        fraction: 1.0,
+        elapsed_s: 90.0,
+    }));
+    app.update(Action::Exec(ExecEvent::StepFinished {
+        index: 0,
+        record: record(0, "a"),
+    }));
+    let before = app.run_fraction();
+    let mut whole = plan.clone();
+    whole.push(("verify c".into(), 200.0));
+    app.update(Action::Exec(ExecEvent::PlanStarted {
+        steps: whole.clone(),
+        start: 1,
+    }));
+    assert_eq!(app.steps.len(), 3);
+    assert_eq!(app.steps[0].state, StepState::Done);
+    assert_eq!(app.steps[0].elapsed_s, 90.0);
+    assert_eq!(app.steps[1].state, StepState::Pending);
+    assert!(app.run_fraction() > 0.0 && app.run_fraction() <= before);
+    // A resume: steps before `start` were done in an earlier session.
+    let mut resumed = App::new(setup(1));
+    resumed.update(key(KeyCode::Enter));
+    resumed.update(Action::Exec(ExecEvent::PlanStarted {
+        steps: whole,
+        start: 2,
+    }));
+    let states: Vec<_> = resumed.steps.iter().map(|s| s.state).collect();
+    assert_eq!(
+        states,
+        [StepState::Done, StepState::Done, StepState::Pending]
+    );
 }

@@ -367,16 +367,33 @@ impl App {
 
     fn on_exec(&mut self, ev: ExecEvent) {
         match ev {
-            ExecEvent::PlanStarted { steps } => {
+            ExecEvent::PlanStarted { steps, start } => {
+                // A later part of the run (the verification drive) lists the
+                // whole plan again: what was done stays done, with its times.
+                let before = std::mem::take(&mut self.steps);
                 self.steps = steps
                     .into_iter()
-                    .map(|(name, nominal_s)| StepView {
-                        name,
-                        nominal_s,
-                        state: StepState::Pending,
-                        attempt: 0,
-                        elapsed_s: 0.0,
-                        repeated_s: 0.0,
+                    .enumerate()
+                    .map(|(i, (name, nominal_s))| {
+                        let done = i < start;
+                        match before.get(i) {
+                            Some(v) if v.name == name && done => StepView {
+                                state: StepState::Done,
+                                ..v.clone()
+                            },
+                            _ => StepView {
+                                name,
+                                nominal_s,
+                                state: if done {
+                                    StepState::Done
+                                } else {
+                                    StepState::Pending
+                                },
+                                attempt: 0,
+                                elapsed_s: 0.0,
+                                repeated_s: 0.0,
+                            },
+                        }
                     })
                     .collect();
                 self.current = None;
