@@ -336,6 +336,47 @@ fn block_on<F: Future>(f: F) -> F::Output {
     }
 }
 
+/// What the first bytes from a port say about the device behind it, when
+/// it never answered a command as expected: `None` for a silent port, or one
+/// whose text lines are what the caller speaks (`text_protocol`: the
+/// turntable's client; the array link is binary).
+pub fn diagnose_other_device(head: &[u8], text_protocol: bool) -> Option<String> {
+    if head.is_empty() {
+        return None;
+    }
+    let shown: String = head
+        .iter()
+        .take(24)
+        .map(|b| format!("{b:02X}"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    if head.windows(2).any(|w| w == [0xA5, 0x5A]) {
+        return Some(format!(
+            "it sends binary frames starting A5 5A, as an IMU array board does (first bytes {shown}): this looks like a board's port"
+        ));
+    }
+    let text = head
+        .iter()
+        .all(|b| b.is_ascii_graphic() || matches!(b, b' ' | b'\r' | b'\n' | b'\t'));
+    if text && text_protocol {
+        return None;
+    }
+    if text && head.contains(&b'\n') {
+        let line = String::from_utf8_lossy(head);
+        let line = line
+            .lines()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("")
+            .trim();
+        return Some(format!(
+            "it answers in text lines ('{line}'), as the RTC-3 turntable does: this looks like the turntable's port"
+        ));
+    }
+    Some(format!(
+        "it sends bytes this protocol does not use (first bytes {shown}): check the baud rate"
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

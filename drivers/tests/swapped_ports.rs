@@ -4,8 +4,9 @@
 use drivers::array::client::ArrayClient;
 use drivers::array::sim::{SimBoard, SimBoardConfig};
 use drivers::sim::{StaticMotion, SyncLine};
+use drivers::transport::diagnose_other_device;
 use drivers::turntable::{ClientOptions, Rtc3Client, SimConfig, SimTable};
-use procedures::device::{ArraySource, DeviceError, Turntable, diagnose_other_device};
+use procedures::device::{ArraySource, DeviceError, Turntable};
 use procedures::kinematics::TableState;
 use std::sync::Arc;
 

@@ -303,8 +303,7 @@ use crate::device::SampleFrame;
 use crate::kinematics::{TableGeometry, TableState};
 use crate::synth::Trapezoid;
 use crate::timeline::{
-    ClockSegment, MarkLabel, StepKind, StepRecord, TableSample, clock_segments, segment_of,
-    sync_pulses,
+    MarkLabel, StepKind, StepRecord, TableSample, clock_segments, step_segment, sync_pulses,
 };
 
 /// One connection session's frames of one board.
@@ -694,30 +693,6 @@ impl RotationHistory {
         );
         cuts.push(b);
         cuts.windows(2).map(|w| simpson(w[0], w[1], 0.01, &f)).sum()
-    }
-}
-
-/// The clock segment of a step: the one that saw its marks, all of them;
-/// `None` when they fall in different segments (the board clock was
-/// resynchronised during the step). With one segment (no resync), that one,
-/// even for a step none of whose pulses were seen.
-pub fn step_segment<'a>(
-    segments: &'a [ClockSegment],
-    rec: &StepRecord,
-) -> Option<&'a ClockSegment> {
-    let mut found: Option<&ClockSegment> = None;
-    for (_, m) in &rec.marks {
-        if let Some(s) = segment_of(segments, m.no) {
-            match found {
-                Some(f) if f.range != s.range => return None,
-                _ => found = Some(s),
-            }
-        }
-    }
-    match (found, segments) {
-        (Some(s), _) => Some(s),
-        (None, [only]) => Some(only),
-        _ => None,
     }
 }
 

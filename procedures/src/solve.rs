@@ -99,8 +99,10 @@ pub struct ChipCalibration {
     pub temperature: Option<TempRange>,
 }
 
-/// A chip's temperature over a set of windows, degC.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// A chip's temperature over a set of windows, degC (as the calibration
+/// file keeps it).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TempRange {
     pub mean_c: f64,
     pub min_c: f64,

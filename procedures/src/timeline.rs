@@ -211,9 +211,28 @@ pub fn clock_segments(
         .collect()
 }
 
-/// The segment that saw mark `no`.
-pub fn segment_of(segments: &[ClockSegment], no: u32) -> Option<&ClockSegment> {
-    segments.iter().find(|s| s.mark_nos.contains(&no))
+/// The clock segment of a step: the one that saw its marks, all of them;
+/// `None` when they fall in different segments (the board clock was
+/// resynchronised during the step). With one segment (no resync), that one,
+/// even for a step none of whose pulses were seen.
+pub fn step_segment<'a>(
+    segments: &'a [ClockSegment],
+    rec: &StepRecord,
+) -> Option<&'a ClockSegment> {
+    let mut found: Option<&ClockSegment> = None;
+    for (_, m) in &rec.marks {
+        if let Some(s) = segments.iter().find(|s| s.mark_nos.contains(&m.no)) {
+            match found {
+                Some(f) if f.range != s.range => return None,
+                _ => found = Some(s),
+            }
+        }
+    }
+    match (found, segments) {
+        (Some(s), _) => Some(s),
+        (None, [only]) => Some(only),
+        _ => None,
+    }
 }
 
 impl SyncMap {

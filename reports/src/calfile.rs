@@ -279,37 +279,8 @@ pub struct ChipEntry {
     /// The chip's temperature over the calibration data (absent when the
     /// data had none, e.g. an imported recording).
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub temperature: Option<TemperatureEntry>,
+    pub temperature: Option<TempRange>,
     pub verification: ChipVerificationEntry,
-}
-
-/// A chip's temperature over the data its calibration was solved from, degC.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TemperatureEntry {
-    pub mean_c: f64,
-    pub min_c: f64,
-    pub max_c: f64,
-}
-
-impl From<&TempRange> for TemperatureEntry {
-    fn from(t: &TempRange) -> Self {
-        TemperatureEntry {
-            mean_c: t.mean_c,
-            min_c: t.min_c,
-            max_c: t.max_c,
-        }
-    }
-}
-
-impl From<&TemperatureEntry> for TempRange {
-    fn from(t: &TemperatureEntry) -> Self {
-        TempRange {
-            mean_c: t.mean_c,
-            min_c: t.min_c,
-            max_c: t.max_c,
-        }
-    }
 }
 
 impl ChipEntry {
@@ -428,11 +399,7 @@ impl CalibrationFile {
                 failure,
                 accel,
                 gyro,
-                temperature: cal
-                    .as_ref()
-                    .ok()
-                    .and_then(|c| c.temperature.as_ref())
-                    .map(TemperatureEntry::from),
+                temperature: cal.as_ref().ok().and_then(|c| c.temperature),
                 verification,
             });
         }
@@ -504,7 +471,7 @@ impl CalibrationFile {
                     index: c.index,
                     accel: a.to_calibration(),
                     gyro: g.to_calibration(),
-                    temperature: c.temperature.as_ref().map(TempRange::from),
+                    temperature: c.temperature,
                 }),
                 _ => Err(c.failure.clone().unwrap_or_else(|| "not calibrated".into())),
             })

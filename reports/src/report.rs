@@ -334,20 +334,21 @@ fn accel_section(r: &RunReport) -> Vec<Block> {
                     format!("{:.3}", c.verification.worst.accel_direction_mrad),
                 ]);
             }
-            None => t.row(vec![
-                c.index.to_string(),
-                chip_status(c),
-                c.failure.clone().unwrap_or_default(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-            ]),
+            None => t.row(uncalibrated_row(c, t.header.len())),
         }
     }
     vec![Block::Heading("Accelerometers".into()), Block::Table(t)]
+}
+
+/// A chip without a calibration: its index, status and why, then blanks.
+fn uncalibrated_row(c: &ChipEntry, columns: usize) -> Vec<String> {
+    let mut row = vec![
+        c.index.to_string(),
+        chip_status(c),
+        c.failure.clone().unwrap_or_default(),
+    ];
+    row.resize(columns, String::new());
+    row
 }
 
 fn gyro_section(r: &RunReport) -> Vec<Block> {
@@ -379,17 +380,7 @@ fn gyro_section(r: &RunReport) -> Vec<Block> {
                 format!("{:.0}", c.verification.worst.gyro_rate_ppm),
                 format!("{:.1}", c.verification.worst.gyro_bias_dps * 3600.0),
             ]),
-            None => t.row(vec![
-                c.index.to_string(),
-                chip_status(c),
-                c.failure.clone().unwrap_or_default(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-                String::new(),
-            ]),
+            None => t.row(uncalibrated_row(c, t.header.len())),
         }
     }
     vec![Block::Heading("Gyros".into()), Block::Table(t)]

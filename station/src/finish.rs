@@ -198,6 +198,19 @@ pub fn solved_line(b: &SolvedBoard) -> String {
     )
 }
 
+/// Solve every chip of a board, saying so.
+fn solve_board(data: &BoardData, ui: &mpsc::Sender<UiEvent>) -> Vec<ChipCal> {
+    let _ = ui.try_send(UiEvent::Log(format!(
+        "board {}: solving {} chips",
+        data.entry.serial,
+        data.dataset.geometry.len()
+    )));
+    solve::solve_board(&data.dataset)
+        .into_iter()
+        .map(|c| c.map_err(|e| e.to_string()))
+        .collect()
+}
+
 fn solved_path(run_dir: &RunDir, serial: &str) -> PathBuf {
     run_dir.board_dir(serial).join(SOLVED_FILE)
 }
@@ -265,14 +278,7 @@ pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<S
             Some(f) => f,
             None => {
                 let data = board_dataset(run_dir, &manifest, &lines, b)?;
-                let _ = ui.try_send(UiEvent::Log(format!(
-                    "board {serial}: solving {} chips",
-                    data.dataset.geometry.len()
-                )));
-                let cals: Vec<ChipCal> = solve::solve_board(&data.dataset)
-                    .into_iter()
-                    .map(|c| c.map_err(|e| e.to_string()))
-                    .collect();
+                let cals = solve_board(&data, ui);
                 let pending = BoardVerification::pending(
                     &manifest.config.limits,
                     "the verification drive applies this file next",
@@ -377,16 +383,7 @@ pub fn finish_run(
         // the drive; a run that never reached the solve stage is solved now.
         let cals: Vec<ChipCal> = match load_solved(run_dir, &serial)? {
             Some(f) => f.chip_calibrations(),
-            None => {
-                let _ = ui.try_send(UiEvent::Log(format!(
-                    "board {serial}: solving {} chips",
-                    data.dataset.geometry.len()
-                )));
-                solve::solve_board(&data.dataset)
-                    .into_iter()
-                    .map(|c| c.map_err(|e| e.to_string()))
-                    .collect()
-            }
+            None => solve_board(&data, ui),
         };
         let mut verification =
             reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);

@@ -4,9 +4,10 @@
 use crate::config::QualityLimits;
 use nalgebra::{Matrix3, Vector3};
 use procedures::board::BoardGeometry;
-use procedures::dataset::step_segment;
 use procedures::device::{ArrayConfig, SampleFrame};
-use procedures::timeline::{MarkLabel, StepKind, StepRecord, SyncMap, clock_segments};
+use procedures::timeline::{
+    MarkLabel, StepKind, StepRecord, SyncMap, clock_segments, step_segment,
+};
 
 /// Frames whose board time lies in [t0, t1] (frames are in time order).
 pub fn frames_between(frames: &[SampleFrame], t0_us: f64, t1_us: f64) -> &[SampleFrame] {

@@ -243,7 +243,7 @@ impl ArrayClient {
         };
         // Bytes, but never one frame: another kind of device on this port.
         if frames == 0
-            && let Some(detail) = procedures::device::diagnose_other_device(&head, false)
+            && let Some(detail) = crate::transport::diagnose_other_device(&head, false)
         {
             return DeviceError::WrongDevice {
                 port: self.port.clone(),

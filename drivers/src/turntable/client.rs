@@ -320,7 +320,7 @@ impl Turntable for Rtc3Client {
                     .state
                     .lock()
                     .ok()
-                    .and_then(|s| procedures::device::diagnose_other_device(&s.head, true)) =>
+                    .and_then(|s| crate::transport::diagnose_other_device(&s.head, true)) =>
             {
                 return Err(DeviceError::WrongDevice {
                     port: self.port.clone(),
@@ -587,6 +587,8 @@ impl Actor {
         let mut frames = Vec::new();
         let mut buf = [0u8; 1024];
         let mut inflight: Option<InFlight> = None;
+        // Bytes already kept in `LinkState::head` (no lock once it is full).
+        let mut head_kept = 0;
         let reason = loop {
             let keepalive = if inflight.is_none() {
                 self.keepalive_due()
@@ -609,11 +611,12 @@ impl Actor {
                 r = rd.read(&mut buf) => match r {
                     Ok(0) => Step::Lost("end of stream (the device or cable went away)".into()),
                     Ok(n) => {
-                        if let Ok(mut s) = self.state.lock()
-                            && s.head.len() < HEAD_BYTES
+                        if head_kept < HEAD_BYTES
+                            && let Ok(mut s) = self.state.lock()
                         {
-                            let take = n.min(HEAD_BYTES - s.head.len());
+                            let take = n.min(HEAD_BYTES - head_kept);
                             s.head.extend_from_slice(&buf[..take]);
+                            head_kept += take;
                         }
                         splitter.push(&buf[..n], &mut frames);
                         let mut step = Step::Continue;
