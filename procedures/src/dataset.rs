@@ -436,6 +436,27 @@ pub const STILL_GYRO_MEAN_DPS: f64 = 8.0;
 /// Largest table rate a status sample may show in a still window, deg/s
 /// (well above encoder jitter, well below any real motion).
 const STILL_TABLE_RATE_DPS: f64 = 0.05;
+/// How far from a motion mark (MotionStart, MotionEnd) a status sample is at
+/// the motion's edge, ms. The manual does not say when a motion command takes
+/// effect relative to the MARK sent just before it, nor how the servo settles
+/// after DONE: a real controller may start the ramp a servo tick (1 ms) before
+/// the mark's pulse and jitters for some ms around the target after it. Within
+/// this much of the mark a sample may show up to [`edge_rate_limit_dps`]; the
+/// position spread limit holds as everywhere (motion that could change a
+/// window's angle or the turned angle is still refused), and the rotation
+/// window reaches [`ROTATION_MARGIN_S`] beyond the marks, so the motion's true
+/// start is inside it either way.
+pub const MOTION_EDGE_MS: f64 = 50.0;
+
+/// The rate a status sample within [`MOTION_EDGE_MS`] of a motion mark may
+/// show, deg/s: what the step's ramp (`acc_dps2`) reaches in that time, plus
+/// the at-rest limit (in 50 ms at 90 deg/s^2 the table turns 0.11 deg, well
+/// beyond the position limit, so anything the position check lets through
+/// changed the angles by less than 0.01 deg).
+pub fn edge_rate_limit_dps(acc_dps2: f64) -> f64 {
+    STILL_TABLE_RATE_DPS + acc_dps2.abs() * MOTION_EDGE_MS / 1000.0
+}
+
 /// Largest spread of the reported positions in a still window, deg
 /// (ten times the controller's IN_POSITION band).
 const STILL_TABLE_POS_DEG: f64 = 0.01;
@@ -589,11 +610,14 @@ fn check_gyro_still(chips: &[ChipSeries]) -> Result<(), String> {
 }
 
 /// Table samples in [t0, t1] (controller ms) must show the table at rest;
-/// returns their median position.
+/// returns their median position. `edge`: the time of a motion mark (ms) and
+/// the motion's acceleration (deg/s^2): samples within [`MOTION_EDGE_MS`] of
+/// it may show up to [`edge_rate_limit_dps`].
 fn check_table_still(
     samples: &[TableSample],
     t0: f64,
     t1: f64,
+    edge: Option<(f64, f64)>,
 ) -> Result<Option<[f64; 3]>, String> {
     let inside: Vec<&TableSample> = samples
         .iter()
@@ -613,15 +637,24 @@ fn check_table_still(
                 k + 1
             ));
         }
-        if let Some(s) = inside
-            .iter()
-            .find(|s| s.rate_dps[k].abs() > STILL_TABLE_RATE_DPS)
-        {
+        let limit = |s: &TableSample| match edge {
+            Some((mark_ms, acc)) if ((s.t_ms as f64) - mark_ms).abs() <= MOTION_EDGE_MS => {
+                edge_rate_limit_dps(acc)
+            }
+            _ => STILL_TABLE_RATE_DPS,
+        };
+        if let Some(s) = inside.iter().find(|s| s.rate_dps[k].abs() > limit(s)) {
             return Err(format!(
-                "table axis {} reported {:.4} deg/s at T={} ms",
+                "table axis {} reported {:.4} deg/s at T={} ms (limit {:.2} deg/s{})",
                 k + 1,
                 s.rate_dps[k],
-                s.t_ms
+                s.t_ms,
+                limit(s),
+                if limit(s) > STILL_TABLE_RATE_DPS {
+                    " at a motion's edge"
+                } else {
+                    ""
+                }
             ));
         }
         *p = median(v).unwrap_or(0.0);
@@ -856,7 +889,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
         match &rec.kind {
             StepKind::Still { angles_deg, .. } => {
                 let (t0, t1) = (mark(MarkLabel::StepStart)?, mark(MarkLabel::StepEnd)?);
-                let angles = check_table_still(&rec.samples, t0, t1)
+                let angles = check_table_still(&rec.samples, t0, t1, None)
                     .map_err(not_still)?
                     .unwrap_or(*angles_deg);
                 let w = still_window(rec.name.clone(), angles, t0, t1)?.ok_or_else(|| {
@@ -897,13 +930,13 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                     end,
                     detail,
                 };
-                let before = check_table_still(&rec.samples, s0, m0)
+                let before = check_table_still(&rec.samples, s0, m0, Some((m0, *acc_dps2)))
                     .map_err(|d| at_rest("start", d))?
                     .unwrap_or(*start_angles_deg);
                 let k = *table_axis as usize - 1;
                 let mut after_cmd = before;
                 after_cmd[k] += table_angle_deg;
-                let after = check_table_still(&rec.samples, m1, s1)
+                let after = check_table_still(&rec.samples, m1, s1, Some((m1, *acc_dps2)))
                     .map_err(|d| at_rest("end", d))?
                     .unwrap_or(after_cmd);
                 let delta = after[k] - before[k];
@@ -939,7 +972,8 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                             .then(|| s.t_ms as f64 / 1000.0 - profile.time_at(covered))
                     })
                     .collect();
-                let earliest = m0 / 1000.0;
+                // The motion may start at its edge before the mark.
+                let earliest = (m0 - MOTION_EDGE_MS) / 1000.0;
                 let latest = (m1 / 1000.0 - profile.duration_s()).max(earliest);
                 let start_s = median(starts).unwrap_or(earliest).clamp(earliest, latest);
                 let history = RotationHistory {

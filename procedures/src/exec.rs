@@ -57,6 +57,21 @@ use tokio::sync::{broadcast, mpsc};
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
+/// How long the executor keeps trying to confirm the stop of a table that
+/// stopped answering before it gives up and says so.
+pub const SILENT_GIVE_UP: Duration = Duration::from_secs(3);
+/// Bound on bringing an answering table to rest and disarming it (the abort
+/// ramp from the fastest rate takes about 2 s).
+pub const SAFE_OUT_LIMIT: Duration = Duration::from_secs(30);
+
+/// The table did not answer (as opposed to answering with a refusal or a fault).
+fn is_silence(e: &DeviceError) -> bool {
+    matches!(
+        e,
+        DeviceError::Timeout { .. } | DeviceError::LinkLost { .. } | DeviceError::Io { .. }
+    )
+}
+
 /// How the executor paces itself.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExecOptions {
@@ -278,20 +293,50 @@ impl<'a> Executor<'a> {
         session: u32,
         sink: &mut dyn StepSink,
     ) -> Result<(), ExecError> {
+        let todo: Vec<usize> = (start..steps.len()).collect();
+        self.run_steps(steps, &todo, session, sink).await
+    }
+
+    /// Run the steps at positions `todo` (ascending) of `steps`, in order: a
+    /// resume that repeats steps whose data the solve refused runs them and
+    /// the steps never run, nothing else. Leaves the table stopped and
+    /// disarmed at the end, on error and on cancellation.
+    pub async fn run_steps(
+        &mut self,
+        steps: &[Step],
+        todo: &[usize],
+        session: u32,
+        sink: &mut dyn StepSink,
+    ) -> Result<(), ExecError> {
         // A crash of a step (a panic in a driver or in the sink's checks)
         // must not leave the table turning: make it safe, then let the panic go on.
-        let result = match std::panic::AssertUnwindSafe(self.run_inner(steps, start, session, sink))
+        let result = match std::panic::AssertUnwindSafe(self.run_inner(steps, todo, session, sink))
             .catch_unwind()
             .await
         {
             Ok(r) => r,
             Err(panic) => {
-                let _ = self.table.make_safe(true).await;
+                let _ = self.safe_out(true, false).await;
                 std::panic::resume_unwind(panic);
             }
         };
         let operator = matches!(result, Err(ExecError::Aborted { .. }));
-        let safe = self.table.make_safe(operator).await;
+        let silent = matches!(&result, Err(ExecError::Device { source, .. }) if is_silence(source));
+        if silent {
+            // The table stopped answering while it may be moving: the abort
+            // byte needs no protocol state, so it goes out now, before any
+            // attempt to talk to the table, and the operator hears of it now.
+            self.table.abort_switch().abort_now();
+            let cause = match &result {
+                Err(e) => e.to_string(),
+                Ok(()) => String::new(),
+            };
+            self.emit(ExecEvent::Warning(format!(
+                "the table is not answering ({cause}): abort byte 0x18 sent; giving up on it within {:.0} s",
+                SILENT_GIVE_UP.as_secs_f64()
+            )));
+        }
+        let safe = self.safe_out(operator, silent).await;
         self.safe = Some(safe.is_ok());
         match (result, safe) {
             (Ok(()), Err(e)) => Err(ExecError::Device {
@@ -308,13 +353,70 @@ impl<'a> Executor<'a> {
         }
     }
 
+    /// Stop and disarm the table, bounded: a table that answers is brought
+    /// to rest and disarmed (the abort ramp of a real table takes seconds);
+    /// one that does not answer twice in a row, or not within
+    /// [`SILENT_GIVE_UP`] once it was found silent, is given up on (its own
+    /// host watchdog stops it) and the error says it could not be confirmed
+    /// stopped.
+    async fn safe_out(&mut self, operator: bool, silent: bool) -> Result<(), DeviceError> {
+        if operator {
+            self.table.abort_switch().abort_now();
+        }
+        let limit = if silent {
+            SILENT_GIVE_UP
+        } else {
+            SAFE_OUT_LIMIT
+        };
+        let port = self.table.port().to_string();
+        let table = &mut *self.table;
+        let work = async move {
+            let mut first_err = None;
+            if let Err(e) = table.stop_all().await {
+                first_err.get_or_insert(e);
+            }
+            let mut unanswered = 0;
+            loop {
+                match table.status().await {
+                    Ok(s) if !s.any(stat::MOVING) => break,
+                    Ok(_) => unanswered = 0,
+                    Err(e) => {
+                        let give_up = e.is_link_lost() || is_silence(&e) && unanswered >= 1;
+                        unanswered += 1;
+                        first_err.get_or_insert(e);
+                        if give_up {
+                            return Err(first_err.expect("set"));
+                        }
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            if let Err(e) = table.disarm_all().await {
+                first_err.get_or_insert(e);
+            }
+            match first_err {
+                None => Ok(()),
+                Some(e) => Err(e),
+            }
+        };
+        match tokio::time::timeout(limit, work).await {
+            Ok(r) => r,
+            Err(_) => Err(DeviceError::Timeout {
+                port,
+                command: "STOP ALL / STATUS? ALL (confirming the stop)".into(),
+                timeout_ms: limit.as_millis() as u64,
+            }),
+        }
+    }
+
     async fn run_inner(
         &mut self,
         steps: &[Step],
-        start: usize,
+        todo: &[usize],
         session: u32,
         sink: &mut dyn StepSink,
     ) -> Result<(), ExecError> {
+        let start = todo.first().copied().unwrap_or(steps.len());
         self.emit(ExecEvent::PlanStarted {
             steps: steps
                 .iter()
@@ -335,7 +437,7 @@ impl<'a> Executor<'a> {
                 self.table.set_mode(axis, AxisMode::Pos).await.map_err(&e)?;
             }
         }
-        for step in &steps[start..] {
+        for step in todo.iter().filter_map(|&k| steps.get(k)) {
             let mut attempt = 1;
             loop {
                 if let StepAction::Operator {

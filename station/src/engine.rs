@@ -323,14 +323,27 @@ impl StepSink for EngineSink<'_> {
                 &state.frames,
                 b.sync_count_before,
             );
-            if let Err(r) = quality::check_step(
+            let checked = quality::check_step(
                 record,
                 clock,
                 &b.config,
                 &b.geometry,
                 &self.cfg.quality,
                 &b.serial,
-            ) {
+            )
+            .and_then(|()| {
+                quality::solve_check(
+                    record,
+                    &self.session_records,
+                    &state.frames,
+                    b.sync_count_before,
+                    &b.config,
+                    &b.geometry,
+                    self.cfg,
+                    &b.serial,
+                )
+            });
+            if let Err(r) = checked {
                 reasons.push(r);
             }
         }
@@ -374,7 +387,15 @@ pub struct StopControl {
     pub abort_switch: Arc<Mutex<Option<Arc<dyn procedures::device::AbortSwitch>>>>,
     /// Who does operator steps (none: such a step stops the run).
     pub operator_hook: Arc<Mutex<Option<OperatorHook>>>,
+    /// Who may clear a latched table fault before a resume (none: nobody,
+    /// the resume stops and says how to clear it).
+    pub fault_clear: Arc<Mutex<Option<FaultClearHook>>>,
 }
+
+/// Asked with the latched faults in words; answers who cleared them
+/// (`"the operator (--clear-faults)"`), or `None` when the operator declines.
+pub type FaultClearHook =
+    Arc<dyn Fn(String) -> futures::future::BoxFuture<'static, Option<String>> + Send + Sync>;
 
 impl Default for StopControl {
     fn default() -> Self {
@@ -383,6 +404,7 @@ impl Default for StopControl {
             link_failed: CancellationToken::new(),
             abort_switch: Arc::new(Mutex::new(None)),
             operator_hook: Arc::new(Mutex::new(None)),
+            fault_clear: Arc::new(Mutex::new(None)),
         }
     }
 }
@@ -447,7 +469,7 @@ pub async fn execute(
     table: &mut dyn Turntable,
     axes: usize,
     steps: &[Step],
-    start: usize,
+    todo: &[usize],
     session: u32,
     boards: &[BoardRun],
     run_dir: &RunDir,
@@ -506,7 +528,7 @@ pub async fn execute(
     };
     let (result, safe) = {
         let mut exec = Executor::new(table, axes, etx, cancel.clone(), opts);
-        let r = exec.run(steps, start, session, &mut sink).await;
+        let r = exec.run_steps(steps, todo, session, &mut sink).await;
         (r, exec.table_made_safe().unwrap_or(false))
     };
     watcher.abort();
@@ -555,6 +577,14 @@ pub fn resume_point(steps: &[Step], lines: &[TimelineLine]) -> usize {
         .iter()
         .position(|s| !done.iter().any(|r| r.index == s.index))
         .unwrap_or(steps.len())
+}
+
+/// Positions in `steps` of the steps without an accepted record, in order.
+pub fn steps_to_run(steps: &[Step], lines: &[TimelineLine]) -> Vec<usize> {
+    let done = accepted_records(lines);
+    (0..steps.len())
+        .filter(|&k| !done.iter().any(|r| r.index == steps[k].index))
+        .collect()
 }
 
 /// The calibration part of the plan ends where the verification begins.
@@ -676,6 +706,7 @@ pub fn new_manifest(
         sessions: Vec::new(),
         finished: false,
         verify_only: false,
+        fault_clears: Vec::new(),
         config: cfg.clone(),
     }
 }

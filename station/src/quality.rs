@@ -240,3 +240,125 @@ pub fn check_step(
     }
     Ok(())
 }
+
+/// Everything the solve will check of one step's data, checked when the step
+/// ends: the step is cut from `frames` (the board's frames of session
+/// `session` so far) exactly as the solve cuts it, so a step whose data the
+/// solve would refuse is repeated while the boards are on the table.
+/// `session_records` holds every step of the session so far (repeats too,
+/// this one included): their marks number the SYNC pulses.
+#[allow(clippy::too_many_arguments)]
+pub fn solve_check(
+    record: &StepRecord,
+    session_records: &[StepRecord],
+    frames: &[SampleFrame],
+    sync_count_before: u32,
+    config: &ArrayConfig,
+    geometry: &BoardGeometry,
+    station: &crate::config::StationConfig,
+    serial: &str,
+) -> Result<(), String> {
+    if matches!(record.kind, StepKind::Operator { .. }) {
+        return Ok(());
+    }
+    let rejected: Vec<StepRecord> = session_records
+        .iter()
+        .filter(|r| {
+            r.session == record.session && (r.index, r.attempt) != (record.index, record.attempt)
+        })
+        .cloned()
+        .collect();
+    let sessions = [procedures::dataset::SessionFrames {
+        session: record.session,
+        frames,
+        sync_count_before,
+    }];
+    let input = procedures::dataset::DatasetInput {
+        serial: serial.to_string(),
+        steps: std::slice::from_ref(record),
+        rejected: &rejected,
+        sessions: &sessions,
+        geometry,
+        config: *config,
+        table: &station.turntable.geometry(),
+        site: station.site,
+        counters: Default::default(),
+    };
+    procedures::dataset::build(&input)
+        .map(drop)
+        .map_err(|e| format!("board {serial}: {e}"))
+}
+
+/// The accepted steps of a run whose data the solve refuses, each with the
+/// reasons (one per board that refuses it), checked step by step over the
+/// run's captures, in step order.
+pub fn solve_refusals(
+    run_dir: &crate::rundir::RunDir,
+    manifest: &crate::rundir::Manifest,
+    lines: &[crate::rundir::TimelineLine],
+) -> anyhow::Result<Vec<(StepRecord, String)>> {
+    let records = crate::rundir::accepted_records(lines);
+    let all: Vec<&StepRecord> = lines.iter().map(|l| &l.record).collect();
+    let mut refused: std::collections::BTreeMap<usize, (StepRecord, Vec<String>)> =
+        Default::default();
+    let cfg = &manifest.config;
+    let table = cfg.turntable.geometry();
+    for (b, entry) in manifest.boards.iter().enumerate() {
+        let mut frames = Vec::new();
+        for s in &manifest.sessions {
+            let (f, _) =
+                crate::finish::decode_capture(&run_dir.capture_path(&entry.serial, s.session))?;
+            frames.push((
+                s.session,
+                f,
+                s.sync_count_before.get(b).copied().unwrap_or(0),
+            ));
+        }
+        let sessions: Vec<procedures::dataset::SessionFrames> = frames
+            .iter()
+            .filter(|(_, f, _)| !f.is_empty())
+            .map(
+                |(session, frames, before)| procedures::dataset::SessionFrames {
+                    session: *session,
+                    frames,
+                    sync_count_before: *before,
+                },
+            )
+            .collect();
+        let geometry = entry.geometry()?;
+        for rec in records
+            .iter()
+            .filter(|r| !matches!(r.kind, StepKind::Operator { .. }))
+        {
+            let rejected: Vec<StepRecord> = all
+                .iter()
+                .filter(|r| {
+                    (r.index, r.session, r.attempt) != (rec.index, rec.session, rec.attempt)
+                })
+                .map(|r| (*r).clone())
+                .collect();
+            let input = procedures::dataset::DatasetInput {
+                serial: entry.serial.clone(),
+                steps: std::slice::from_ref(rec),
+                rejected: &rejected,
+                sessions: &sessions,
+                geometry: &geometry,
+                config: entry.config.to_config(),
+                table: &table,
+                site: cfg.site,
+                counters: Default::default(),
+            };
+            if let Err(e) = procedures::dataset::build(&input) {
+                refused
+                    .entry(rec.index)
+                    .or_insert_with(|| (rec.clone(), Vec::new()))
+                    .1
+                    .push(format!("board {}: {e}", entry.serial));
+            }
+        }
+    }
+    Ok(refused
+        .into_values()
+        .map(|(r, why)| (r, why.join("; ")))
+        .collect())
+}

@@ -70,6 +70,86 @@ async fn solve_before_verification(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>)
     Ok(())
 }
 
+/// What the controller latched, in words (`None`: nothing latched). The
+/// ABORTED state alone is not here: the station's own abort byte leaves it.
+pub fn latched_faults(st: &procedures::device::TableStatus) -> Option<String> {
+    use procedures::device::stat;
+    let mut parts = Vec::new();
+    if st.any(stat::ESTOP) {
+        parts.push("the e-stop chain is open".to_string());
+    }
+    if st.any(stat::WDOG_TRIPPED) {
+        parts.push("the host watchdog tripped".to_string());
+    }
+    for (k, a) in st.axes.iter().enumerate() {
+        if a.fault != 0 || a.stat & stat::FAULT != 0 {
+            parts.push(format!(
+                "axis {}: FAULT=0x{:04X} ({})",
+                k + 1,
+                a.fault,
+                procedures::device::fault_bit_names(a.fault).join(", ")
+            ));
+        }
+    }
+    (!parts.is_empty()).then(|| parts.join("; "))
+}
+
+/// Before a resume moves the table: a latched fault (drive fault, e-stop,
+/// watchdog, over-speed, limit) is cleared only when the operator says so
+/// (the terminal UI asks; headless needs `--clear-faults`), and the run
+/// record notes who cleared what and when. The ABORTED state the station's
+/// own abort left is cleared with a note.
+async fn clear_latched_state(
+    table: &mut dyn procedures::device::Turntable,
+    run_dir: &RunDir,
+    manifest: &mut crate::rundir::Manifest,
+    ui: &mpsc::Sender<UiEvent>,
+    stop: &StopControl,
+) -> Result<()> {
+    use procedures::device::stat;
+    let st = table.status().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let latched = latched_faults(&st);
+    if latched.is_none() && !st.any(stat::ABORTED) {
+        return Ok(());
+    }
+    let by = match &latched {
+        None => "the station (ABORTED after its own abort)".to_string(),
+        Some(words) => {
+            let hook = stop.fault_clear.lock().expect("fault clear").clone();
+            let answer = match hook {
+                Some(h) => h(words.clone()).await,
+                None => None,
+            };
+            match answer {
+                Some(who) => who,
+                None => bail!(
+                    "the table has latched faults: {words}; nothing was cleared and nothing moved (hint: inspect the table for the cause, then resume with `station resume {} --clear-faults`, or in the terminal UI confirm the clear when asked)",
+                    run_dir.path.display()
+                ),
+            }
+        }
+    };
+    table.disarm_all().await.ok();
+    table.reset().await.map_err(|e| {
+        anyhow::anyhow!("{e}").context(
+            "the table has a latched fault that RESET cannot clear; remove its cause first",
+        )
+    })?;
+    let what = latched.unwrap_or_else(|| "ABORTED".into());
+    manifest.fault_clears.push(crate::rundir::FaultClear {
+        time_utc: crate::utc_now(),
+        by: by.clone(),
+        cleared: what.clone(),
+    });
+    run_dir.write_manifest(manifest)?;
+    let _ = ui
+        .send(UiEvent::Warning(format!(
+            "cleared the table's latched state ({what}) with RESET before resuming; cleared by {by}"
+        )))
+        .await;
+    Ok(())
+}
+
 /// Run (or resume) a calibration. The table is stopped and disarmed on every
 /// way out; the run directory stays consistent.
 pub async fn run(
@@ -108,32 +188,53 @@ pub async fn run(
             (dir, manifest, Vec::new())
         }
     };
-    let start = engine::resume_point(&steps, &lines);
     if req.resume.is_some() {
-        // Asking to resume says the cause of the stop is gone: clear what the
-        // controller latched (it refuses while the e-stop chain is open).
-        let st = table.status().await.map_err(|e| anyhow::anyhow!("{e}"))?;
-        use procedures::device::stat;
-        if st.any(stat::FAULT | stat::ABORTED | stat::WDOG_TRIPPED) {
-            let words: Vec<String> = st
-                .axes
+        clear_latched_state(table.as_mut(), &run_dir, &mut manifest, &ui, &stop).await?;
+    }
+    // A resume repeats the steps whose data the solve refuses (a run that
+    // stopped at the solve, or one recorded before the checks moved to the
+    // end of each step): their acceptance is revoked in the timeline.
+    let lines = if req.resume.is_some() && !lines.is_empty() {
+        let (dir, m, l) = (run_dir.clone(), manifest.clone(), lines.clone());
+        let refused =
+            tokio::task::spawn_blocking(move || crate::quality::solve_refusals(&dir, &m, &l))
+                .await
+                .map_err(|e| anyhow::anyhow!("the step checks crashed: {e}"))??;
+        if refused.is_empty() {
+            lines
+        } else {
+            let names: Vec<String> = refused
                 .iter()
-                .map(|a| format!("0x{:04X}", a.fault))
+                .map(|(r, _)| format!("'{}'", r.name))
                 .collect();
-            table.disarm_all().await.ok();
-            table.reset().await.map_err(|e| {
-                anyhow::anyhow!("{e}").context(
-                    "the table has a latched fault that RESET cannot clear; remove its cause first",
-                )
-            })?;
+            for (record, reason) in &refused {
+                run_dir.append_step(&crate::rundir::TimelineLine {
+                    record: record.clone(),
+                    accepted: false,
+                    reason: Some(format!(
+                        "the solve refused its data ({reason}); repeated on resume"
+                    )),
+                })?;
+            }
             let _ = ui
                 .send(UiEvent::Warning(format!(
-                    "cleared the table's latched state (FAULT words {}) with RESET before resuming",
-                    words.join(", ")
+                    "repeating {} step(s) whose data the solve refused: {}; {}",
+                    refused.len(),
+                    names.join(", "),
+                    refused
+                        .iter()
+                        .map(|(_, r)| r.as_str())
+                        .collect::<Vec<_>>()
+                        .join("; ")
                 )))
                 .await;
+            run_dir.read_timeline()?
         }
-    }
+    } else {
+        lines
+    };
+    let todo = engine::steps_to_run(&steps, &lines);
+    let start = todo.first().copied().unwrap_or(steps.len());
     let warnings = engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
     let _ = ui
         .send(UiEvent::Setup(SetupInfo {
@@ -183,13 +284,14 @@ pub async fn run(
     run_dir.write_manifest(&manifest)?;
     let axes = geometry.axis_count();
     let split = engine::first_verify_step(&steps);
+    let (calibrate, verify): (Vec<usize>, Vec<usize>) = todo.iter().partition(|&&k| k < split);
     let mut outcome: Result<()> = Ok(());
-    if start < split {
+    if !calibrate.is_empty() {
         outcome = engine::execute(
             table.as_mut(),
             axes,
             &steps[..split],
-            start,
+            &calibrate,
             session,
             &boards,
             &run_dir,
@@ -203,7 +305,7 @@ pub async fn run(
     if outcome.is_ok() {
         outcome = solve_before_verification(&run_dir, &ui).await;
     }
-    if outcome.is_ok() && start.max(split) < steps.len() {
+    if outcome.is_ok() && !verify.is_empty() {
         // Every step of this session, repeats too (their marks count).
         let session_records: Vec<_> = run_dir
             .read_timeline()?
@@ -215,7 +317,7 @@ pub async fn run(
             table.as_mut(),
             axes,
             &steps,
-            start.max(split),
+            &verify,
             session,
             &boards,
             &run_dir,
@@ -283,11 +385,12 @@ pub async fn verify_only(
     let boards = engine::start_captures(links, &run_dir, 1, &stop).await?;
     manifest.sessions.push(engine::session_entry(1, &boards));
     run_dir.write_manifest(&manifest)?;
+    let verify: Vec<usize> = (split..steps.len()).collect();
     let outcome = engine::execute(
         table.as_mut(),
         geometry.axis_count(),
         &steps,
-        split,
+        &verify,
         1,
         &boards,
         &run_dir,

@@ -155,7 +155,22 @@ pub struct Manifest {
     /// existing calibration file (never resumed into a calibration).
     #[serde(default)]
     pub verify_only: bool,
+    /// Latched table faults cleared before a resume: who, what, when.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fault_clears: Vec<FaultClear>,
     pub config: StationConfig,
+}
+
+/// One clearing of the table's latched state (RESET) before a resume.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultClear {
+    pub time_utc: String,
+    /// Who said so: the operator at the terminal UI, `--clear-faults`, or
+    /// the station for its own abort.
+    pub by: String,
+    /// What was latched, in words.
+    pub cleared: String,
 }
 
 /// A line of timeline.jsonl.
@@ -300,8 +315,18 @@ impl RunDir {
 /// The accepted records, last attempt of each step index.
 pub fn accepted_records(lines: &[TimelineLine]) -> Vec<StepRecord> {
     let mut by_index: std::collections::BTreeMap<usize, StepRecord> = Default::default();
-    for l in lines.iter().filter(|l| l.accepted) {
-        by_index.insert(l.record.index, l.record.clone());
+    for l in lines {
+        let r = &l.record;
+        if l.accepted {
+            by_index.insert(r.index, r.clone());
+        } else if by_index
+            .get(&r.index)
+            .is_some_and(|a| (a.session, a.attempt) == (r.session, r.attempt))
+        {
+            // A later line refusing an accepted attempt revokes it (a resume
+            // found the solve refusing its data).
+            by_index.remove(&r.index);
+        }
     }
     by_index.into_values().collect()
 }
