@@ -186,7 +186,83 @@ fn cmd_run(args: RunArgs) -> i32 {
         sim,
         resume: None,
     };
-    drive(req, args.headless, args.speed, args.yes)
+    drive(req, args.headless, args.speed, args.yes, false)
+}
+
+/// The ports `new` changes from `run` (`turntable.port`, `board[i].port`);
+/// `Err` names the first other field that differs, with both values.
+pub fn new_ports_only(
+    run: &crate::config::StationConfig,
+    new: &crate::config::StationConfig,
+) -> std::result::Result<Vec<String>, String> {
+    if run.boards.len() != new.boards.len() {
+        return Err(format!(
+            "the number of boards ({} in the run, {} in the file)",
+            run.boards.len(),
+            new.boards.len()
+        ));
+    }
+    let mut changed = Vec::new();
+    let mut same = new.clone();
+    if same.turntable.port != run.turntable.port {
+        changed.push(format!(
+            "turntable.port {} -> {}",
+            run.turntable.port, same.turntable.port
+        ));
+        same.turntable.port = run.turntable.port.clone();
+    }
+    for (i, (a, b)) in run.boards.iter().zip(same.boards.iter_mut()).enumerate() {
+        if a.port != b.port {
+            changed.push(format!("board[{i}].port {} -> {}", a.port, b.port));
+            b.port = a.port.clone();
+        }
+    }
+    if same == *run {
+        return Ok(changed);
+    }
+    let (a, b) = (
+        toml::Value::try_from(run).map_err(|e| e.to_string())?,
+        toml::Value::try_from(&same).map_err(|e| e.to_string())?,
+    );
+    Err(first_difference(&a, &b, "").unwrap_or_else(|| "a value".into()))
+}
+
+/// The dotted path of the first value that differs, with both values.
+fn first_difference(a: &toml::Value, b: &toml::Value, at: &str) -> Option<String> {
+    use toml::Value;
+    let join = |k: &str| {
+        if at.is_empty() {
+            k.to_string()
+        } else {
+            format!("{at}.{k}")
+        }
+    };
+    match (a, b) {
+        (Value::Table(x), Value::Table(y)) => {
+            for k in x.keys().chain(y.keys()) {
+                match (x.get(k), y.get(k)) {
+                    (Some(p), Some(q)) => {
+                        if let Some(d) = first_difference(p, q, &join(k)) {
+                            return Some(d);
+                        }
+                    }
+                    (p, q) => {
+                        let show =
+                            |v: Option<&Value>| v.map_or("(unset)".into(), |v| v.to_string());
+                        return Some(format!("{} (run: {}, file: {})", join(k), show(p), show(q)));
+                    }
+                }
+            }
+            None
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+            .iter()
+            .zip(y)
+            .enumerate()
+            .find_map(|(i, (p, q))| first_difference(p, q, &format!("{at}[{i}]"))),
+        _ if a == b => None,
+        _ => Some(format!("{at} (run: {a}, file: {b})")),
+    }
 }
 
 fn cmd_resume(args: crate::cli::ResumeArgs) -> i32 {
@@ -206,6 +282,35 @@ fn cmd_resume(args: crate::cli::ResumeArgs) -> i32 {
                 dir.path.display()
             );
         }
+        let mut m = m;
+        if let Some(file) = &args.config {
+            if m.sim.is_some() {
+                bail!(
+                    "{} is a run on the simulated rig: its ports are the simulator's, --config cannot change them",
+                    dir.path.display()
+                );
+            }
+            let new = crate::config::StationConfig::load(file)?;
+            let changed = new_ports_only(&m.config, &new).map_err(|e| {
+                anyhow::anyhow!(
+                    "'{}' differs from the configuration of run {} in {e}; a resume takes new ports only (turntable.port, [[board]] port): fix the file, or start a new run",
+                    file.display(),
+                    dir.path.display()
+                )
+            })?;
+            if !changed.is_empty() {
+                m.config = new;
+                for (b, port) in m.boards.iter_mut().zip(&m.config.boards) {
+                    b.port = port.port.clone();
+                }
+                dir.write_manifest(&m)?;
+                eprintln!(
+                    "station: resuming on new ports ({}), recorded in {}",
+                    changed.join(", "),
+                    dir.manifest_path().display()
+                );
+            }
+        }
         // The output directory is the one holding runs/<this run>.
         let out = dir
             .path
@@ -221,7 +326,7 @@ fn cmd_resume(args: crate::cli::ResumeArgs) -> i32 {
         })
     })();
     match r {
-        Ok(req) => drive(req, args.headless, args.speed, args.yes),
+        Ok(req) => drive(req, args.headless, args.speed, args.yes, args.clear_faults),
         Err(e) => {
             report_error(args.headless, &e);
             EXIT_ERROR
@@ -234,6 +339,15 @@ fn report_error(headless: bool, e: &anyhow::Error) {
         println!("{}", crate::headless::error_json(e));
     }
     print_error(e);
+}
+
+/// Who the run record names for an operator's decision.
+pub fn operator_name(cfg: &crate::config::StationConfig) -> String {
+    if cfg.operator.is_empty() {
+        "the operator".into()
+    } else {
+        format!("operator {}", cfg.operator)
+    }
 }
 
 /// Run or resume printing JSON lines; returns the exit code.
@@ -262,7 +376,13 @@ pub async fn run_headless(
 }
 
 /// Run or resume with the chosen UI; returns the exit code.
-fn drive(req: RunRequest, headless: bool, speed: Option<f64>, yes: bool) -> i32 {
+fn drive(
+    req: RunRequest,
+    headless: bool,
+    speed: Option<f64>,
+    yes: bool,
+    clear_faults: bool,
+) -> i32 {
     let rt = match runtime(req.sim.is_some()) {
         Ok(rt) => rt,
         Err(e) => {
@@ -275,6 +395,14 @@ fn drive(req: RunRequest, headless: bool, speed: Option<f64>, yes: bool) -> i32 
             spawn_pacer(s);
         }
         let stop = StopControl::default();
+        if clear_faults {
+            let who = format!("{} (--clear-faults)", operator_name(&req.cfg));
+            *stop.fault_clear.lock().expect("fault clear") =
+                Some(std::sync::Arc::new(move |_words: String| {
+                    let who = who.clone();
+                    Box::pin(async move { Some(who) })
+                }));
+        }
         spawn_signals(stop.clone());
         let devices = match &req.sim {
             Some(spec) => crate::rig::build(spec, &req.cfg).map(|(d, op)| {

@@ -95,6 +95,17 @@ pub struct ResumeArgs {
     /// Continue without the set-up confirmation (terminal UI only).
     #[arg(long)]
     pub yes: bool,
+    /// Clear the table's latched faults (drive fault, e-stop, watchdog,
+    /// over-speed, limit) with RESET before moving: say so only once the
+    /// cause is found and removed. The run record notes it. Without it a
+    /// headless resume stops at a latched fault; the terminal UI asks.
+    #[arg(long)]
+    pub clear_faults: bool,
+    /// A configuration with new ports (a replugged adapter came back as
+    /// another /dev/ttyACM*): only `turntable.port` and the boards' `port`
+    /// may differ from the run's configuration.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

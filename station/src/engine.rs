@@ -47,6 +47,9 @@ pub enum UiEvent {
     /// The operator must do something by hand (the table is disarmed);
     /// the run waits for the confirmation.
     OperatorPrompt(String),
+    /// The table has latched faults (in words): the operator says whether
+    /// to clear them (RESET) before the resume moves it.
+    FaultClearPrompt(String),
 }
 
 /// The set-up as found, before any motion.

@@ -24,6 +24,10 @@
 //! | `estop@T` | the e-stop chain opens at T |
 //! | `table-unplug@T` | the table's link hangs up at T |
 //! | `watchdog@T` | the table's host watchdog trips at T (as if the station had gone silent) |
+//! | `table-dead@T` | the table's link goes dead at T: nothing crosses it either way, the port stays open |
+//! | `latched-fault` | the table powers up with a DRIVE_FAULT latched on axis 1 (as a faulted table is found on a resume) |
+//! | `table-lead=N` | a motion command starts N servo ticks (ms) before the tick it arrives on (before a MARK's pulse sent just before it) |
+//! | `table-jitter=DPS:MS` | STATUS? reports servo jitter of DPS deg/s, decaying over MS ms, after every motion's end |
 //!
 //! Faults tied to a time happen once: a resumed run rebuilds the rig without
 //! them (see [`SimSpec::for_resume`]).
@@ -39,7 +43,9 @@ use drivers::array::sim::{
 };
 use drivers::sim::SyncLine;
 use drivers::turntable::client::{ClientOptions, Rtc3Client};
-use drivers::turntable::controller::{CommandKnob, FaultPlan, FaultWhen, SimConfig, fault_bit};
+use drivers::turntable::controller::{
+    CommandKnob, EdgeJitter, FaultPlan, FaultWhen, SimConfig, fault_bit,
+};
 use drivers::turntable::sim::{SimHandle, SimTable};
 use nalgebra::Rotation3;
 use std::time::Duration;
@@ -131,6 +137,13 @@ pub enum Fault {
     EStop(f64),
     TableUnplug(f64),
     Watchdog(f64),
+    TableDead(f64),
+    LatchedFault,
+    TableLead(u32),
+    TableJitter {
+        rate_dps: f64,
+        ms: u64,
+    },
 }
 
 impl Fault {
@@ -146,6 +159,7 @@ impl Fault {
                 | Fault::EStop(_)
                 | Fault::TableUnplug(_)
                 | Fault::Watchdog(_)
+                | Fault::TableDead(_)
         )
     }
 }
@@ -207,6 +221,12 @@ pub fn parse_fault(spec: &str) -> Result<Fault> {
     }
     if let Some(t) = spec.strip_prefix("table-unplug@") {
         return Ok(Fault::TableUnplug(num(t, spec, "time in s")?));
+    }
+    if let Some(t) = spec.strip_prefix("table-dead@") {
+        return Ok(Fault::TableDead(num(t, spec, "time in s")?));
+    }
+    if spec == "latched-fault" {
+        return Ok(Fault::LatchedFault);
     }
     let (key, val) = spec.split_once('=').ok_or_else(bad)?;
     Ok(match key {
@@ -295,6 +315,14 @@ pub fn parse_fault(spec: &str) -> Result<Fault> {
             }
         }
         "table-fault-after" => Fault::TableFaultAfter(num(val, spec, "angle in deg")?),
+        "table-lead" => Fault::TableLead(num(val, spec, "number of servo ticks")?),
+        "table-jitter" => {
+            let (r, ms) = val.split_once(':').ok_or_else(bad)?;
+            Fault::TableJitter {
+                rate_dps: num(r, spec, "rate in deg/s")?,
+                ms: num(ms, spec, "duration in ms")?,
+            }
+        }
         _ => return Err(bad()),
     })
 }
@@ -360,6 +388,19 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
                 bit: fault_bit::COMM_WATCHDOG,
                 when: FaultWhen::AtMs((t * 1000.0) as u64),
             }),
+            Fault::TableDead(t) => tcfg.faults.dead_link_at_ms = Some((t * 1000.0) as u64),
+            Fault::LatchedFault => tcfg.faults.faults.push(FaultPlan {
+                axis: 1,
+                bit: fault_bit::DRIVE_FAULT,
+                when: FaultWhen::AtMs(0),
+            }),
+            Fault::TableLead(n) => tcfg.faults.motion_lead_ticks = *n,
+            Fault::TableJitter { rate_dps, ms } => {
+                tcfg.faults.edge_jitter = Some(EdgeJitter {
+                    rate_dps: *rate_dps,
+                    ms: *ms,
+                })
+            }
             _ => {}
         }
     }

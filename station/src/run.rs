@@ -188,9 +188,6 @@ pub async fn run(
             (dir, manifest, Vec::new())
         }
     };
-    if req.resume.is_some() {
-        clear_latched_state(table.as_mut(), &run_dir, &mut manifest, &ui, &stop).await?;
-    }
     // A resume repeats the steps whose data the solve refuses (a run that
     // stopped at the solve, or one recorded before the checks moved to the
     // end of each step): their acceptance is revoked in the timeline.
@@ -269,6 +266,9 @@ pub async fn run(
     }
     if !confirm.wait().await {
         bail!("the operator declined the set-up; nothing moved");
+    }
+    if req.resume.is_some() {
+        clear_latched_state(table.as_mut(), &run_dir, &mut manifest, &ui, &stop).await?;
     }
     let session = manifest
         .sessions

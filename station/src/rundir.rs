@@ -234,8 +234,9 @@ impl RunDir {
                 path.display()
             );
         }
+        // `runs/X/` and `runs/X` are the same run: echo it without the slash.
         Ok(RunDir {
-            path: path.to_path_buf(),
+            path: path.components().collect(),
         })
     }
 

@@ -131,6 +131,7 @@ fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
         }
         UiEvent::Results(r) => Action::Results(results_view(&r)),
         UiEvent::OperatorPrompt(p) => Action::OperatorPrompt(p),
+        UiEvent::FaultClearPrompt(p) => Action::FaultPrompt(p),
         UiEvent::Setup(_) => return None,
     })
 }
@@ -193,6 +194,26 @@ pub async fn run_with_tui(
                     })
                 },
             ));
+        }
+    }
+    // Latched table faults before a resume: the prompt shows, y/n answers.
+    let (fault_tx, fault_rx) = mpsc::channel::<bool>(1);
+    {
+        let mut hook = stop.fault_clear.lock().expect("fault clear");
+        if hook.is_none() {
+            let prompt_ui = ui_tx.clone();
+            let fault_rx = std::sync::Arc::new(tokio::sync::Mutex::new(fault_rx));
+            let who = format!("{} at the terminal UI", crate::app::operator_name(&req.cfg));
+            *hook = Some(std::sync::Arc::new(move |words: String| {
+                let (ui, rx, who) = (prompt_ui.clone(), fault_rx.clone(), who.clone());
+                Box::pin(async move {
+                    let _ = ui.send(UiEvent::FaultClearPrompt(words)).await;
+                    match rx.lock().await.recv().await {
+                        Some(true) => Some(who),
+                        _ => None,
+                    }
+                })
+            }));
         }
     }
     let (confirm_tx, confirm_rx) = oneshot::channel();
@@ -294,6 +315,12 @@ pub async fn run_with_tui(
                     }
                 }
                 Command::Abort => cmd_stop.abort(),
+                Command::ClearFaults => {
+                    let _ = fault_tx.try_send(true);
+                }
+                Command::KeepFaults => {
+                    let _ = fault_tx.try_send(false);
+                }
                 Command::Quit => {
                     if let Some(tx) = confirm_tx.take() {
                         let _ = tx.send(false);

@@ -128,6 +128,27 @@ pub struct SimFaults {
     pub drop_reply: Vec<CommandKnob>,
     /// Close the stream at controller time T, ms.
     pub hang_up_at_ms: Option<u64>,
+    /// The link goes dead at controller time T, ms: from then on nothing
+    /// crosses it either way (the stream stays open, as with a hung adapter);
+    /// the controller runs on, and its host watchdog stops an armed table.
+    pub dead_link_at_ms: Option<u64>,
+    /// Where the manual is silent on when a motion command takes effect: a
+    /// `MOVE`/`MOVR`/`RATE` starts its profile this many 1 ms servo ticks
+    /// before the tick it arrives on (never before the axis came to rest),
+    /// so one that follows a `MARK` in the same millisecond starts before
+    /// the mark's pulse.
+    pub motion_lead_ticks: u32,
+    /// Servo jitter at a motion's end: for `ms` after an axis comes to rest
+    /// `STATUS?` reports a rate ringing at 100 Hz with amplitude `rate_dps`,
+    /// decaying to 0 (the true motion, which the boards sense, is at rest).
+    pub edge_jitter: Option<EdgeJitter>,
+}
+
+/// See [`SimFaults::edge_jitter`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeJitter {
+    pub rate_dps: f64,
+    pub ms: u64,
 }
 
 /// What the simulated RTC-3 is built like.
@@ -464,6 +485,35 @@ impl SimController {
         self.faults.hang_up_at_ms.is_some_and(|h| ms_of(t_s) >= h)
     }
 
+    /// When a motion command arriving at `t` starts on axis `k` (see
+    /// [`SimFaults::motion_lead_ticks`]).
+    fn motion_start(&self, k: usize, t: f64) -> f64 {
+        let lead = self.faults.motion_lead_ticks;
+        if lead == 0 {
+            return t;
+        }
+        let a = &self.axes[k];
+        match a.track.rest_from() {
+            Some(rest) if rest <= t && !a.track.moving_at(t) => {
+                let tick = ms_of(t) as f64 / 1000.0;
+                (tick - lead as f64 / 1000.0).max(rest).min(t)
+            }
+            _ => t,
+        }
+    }
+
+    /// Set the dead-link knob (see [`SimFaults::dead_link_at_ms`]).
+    pub fn kill_link_at_ms(&mut self, t_ms: u64) {
+        self.faults.dead_link_at_ms = Some(t_ms);
+    }
+
+    /// Whether the dead-link knob has fired by `t_s`.
+    pub fn link_dead(&self, t_s: f64) -> bool {
+        self.faults
+            .dead_link_at_ms
+            .is_some_and(|ms| t_s * 1000.0 >= ms as f64)
+    }
+
     fn pos_of(&self, axis: u8, t: f64) -> f64 {
         self.axes
             .get((axis as usize).wrapping_sub(1))
@@ -509,8 +559,20 @@ impl SimController {
 
     fn axis_status(&self, k: usize, t: f64) -> AxisStatus {
         let a = &self.axes[k];
-        let (p, v, _) = a.track.at(t);
+        let (mut p, mut v, _) = a.track.at(t);
         let moving = a.track.moving_at(t);
+        if let (Some(j), Some(rest)) = (self.faults.edge_jitter, a.track.rest_from())
+            && !moving
+            && rest > 0.0
+            && t >= rest
+            && t - rest < j.ms as f64 / 1000.0
+        {
+            let dt = t - rest;
+            let w = 2.0 * std::f64::consts::PI * 100.0;
+            let decay = 1.0 - dt / (j.ms as f64 / 1000.0);
+            v = j.rate_dps * decay * (w * dt).cos();
+            p += j.rate_dps / w * decay * (w * dt).sin();
+        }
         let mut st = 0u16;
         if a.armed {
             st |= stat::ARMED;
@@ -1345,6 +1407,7 @@ impl SimController {
                 } else {
                     target
                 };
+                let t = self.motion_start(k, t);
                 let a = &mut self.axes[k];
                 let (p, v, _) = a.track.at(t);
                 let plan = plan_move(t, p, v, target, a.vel_dps, a.acc_dps2);
@@ -1368,6 +1431,7 @@ impl SimController {
             }
             Cmd::Rate(k, r) => {
                 self.check_motion(k, AxisMode::Rate, false)?;
+                let t = self.motion_start(k, t);
                 let a = &mut self.axes[k];
                 let (p, v, _) = a.track.at(t);
                 a.rate_demand = r;

@@ -26,6 +26,8 @@ struct Shared {
     base: Instant,
     wake: Notify,
     sync: SyncLine,
+    /// Abort bytes (0x18) the host put on the wire, dead link or not.
+    abort_bytes: std::sync::atomic::AtomicU32,
 }
 
 /// Shared handle to one simulated controller: ground truth, knobs, clock.
@@ -122,6 +124,17 @@ impl SimHandle {
     pub fn set_faults(&self, faults: SimFaults) {
         self.with(|c, _| c.set_faults(faults));
     }
+    /// Abort bytes (0x18) the host has sent, counted on the wire (also those
+    /// a dead link lost).
+    pub fn abort_bytes_sent(&self) -> u32 {
+        self.inner
+            .abort_bytes
+            .load(std::sync::atomic::Ordering::Relaxed)
+    }
+    /// Kill the link at controller time T, ms (see [`SimFaults::dead_link_at_ms`]).
+    pub fn dead_link_at_ms(&self, t_ms: u64) {
+        self.with(|c, _| c.kill_link_at_ms(t_ms));
+    }
     /// Close the stream now (the serving task returns [`ServeEnd::HungUp`]).
     pub fn hang_up(&self) {
         self.with(|c, t| c.hang_up_at_ms(Some((t * 1000.0) as u64)));
@@ -186,6 +199,7 @@ impl SimTable {
                     base: Instant::now(),
                     wake: Notify::new(),
                     sync,
+                    abort_bytes: Default::default(),
                 }),
             },
         }
@@ -247,12 +261,18 @@ impl SimTable {
         loop {
             let now = Instant::now();
             let t = h.t_of(now);
-            let (lines, next_s, hang, evt_on) = {
+            let (lines, next_s, hang, evt_on, dead) = {
                 let mut c = h.lock();
                 c.advance_to(t);
+                let dead = c.link_dead(t);
+                if dead {
+                    // Nothing the host sent arrives, nothing gets back.
+                    queue.clear();
+                    pending = None;
+                }
                 if c.hang_up_due(t) {
                     c.hang_up_at_ms(None);
-                    (Vec::new(), None, true, false)
+                    (Vec::new(), None, true, false, dead)
                 } else {
                     while pending.is_none() {
                         let Some(frame) = queue.pop_front() else {
@@ -273,11 +293,15 @@ impl SimTable {
                     }
                     let next = c.next_event_s();
                     let hang = c.hang_up_s();
-                    let next = match (next, hang) {
-                        (Some(a), Some(b)) => Some(a.min(b)),
-                        (a, b) => a.or(b),
-                    };
-                    (c.take_output(), next, false, evt_on)
+                    let dies = (!dead)
+                        .then(|| c.faults().dead_link_at_ms.map(|ms| ms as f64 / 1000.0))
+                        .flatten();
+                    let next = [next, hang, dies].into_iter().flatten().reduce(f64::min);
+                    let mut out = c.take_output();
+                    if dead {
+                        out.clear();
+                    }
+                    (out, next, false, evt_on, dead)
                 }
             };
             if hang {
@@ -320,6 +344,12 @@ impl SimTable {
                     }
                     splitter.push(&buf[..n], &mut frames);
                     for f in frames.drain(..) {
+                        if f == Frame::Abort {
+                            h.inner.abort_bytes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        if dead {
+                            continue;
+                        }
                         if f == Frame::Abort {
                             // Out of band: acted on at once, even with lines queued.
                             h.lock().abort_byte(h.now_s());

@@ -23,6 +23,9 @@ pub enum Action {
     /// The engine asks the operator to do something by hand (e.g. remount the
     /// board on a one-axis table); Enter answers with [`Command::Confirm`].
     OperatorPrompt(String),
+    /// The table has latched faults (in words): `y` clears them
+    /// ([`Command::ClearFaults`]), `n` keeps them ([`Command::KeepFaults`]).
+    FaultPrompt(String),
     /// The engine is busy after the steps (solving, writing reports): a
     /// one-line status shown on the run screen.
     Status(String),
@@ -45,6 +48,10 @@ pub enum Command {
     Abort,
     /// The operator left the UI.
     Quit,
+    /// The operator says the latched faults' cause is removed: clear them.
+    ClearFaults,
+    /// The operator keeps the latched faults: the resume stops.
+    KeepFaults,
 }
 
 /// Which screen is showing.
@@ -130,6 +137,8 @@ pub struct App {
     pub log: VecDeque<LogLine>,
     pub prompt: Option<Prompt>,
     pub operator_prompt: Option<String>,
+    /// Latched table faults waiting for the operator's clear, in words.
+    pub fault_prompt: Option<String>,
     pub status: Option<String>,
     pub results: Option<ResultsView>,
     pub failure: Option<FailureView>,
@@ -156,6 +165,7 @@ impl App {
             log: VecDeque::new(),
             prompt: None,
             operator_prompt: None,
+            fault_prompt: None,
             status: None,
             results: None,
             failure: None,
@@ -198,6 +208,11 @@ impl App {
             Action::OperatorPrompt(text) => {
                 self.push_log(LogLevel::Info, format!("operator action: {text}"));
                 self.operator_prompt = Some(text);
+                None
+            }
+            Action::FaultPrompt(text) => {
+                self.push_log(LogLevel::Warn, format!("latched table faults: {text}"));
+                self.fault_prompt = Some(text);
                 None
             }
             Action::Status(text) => {
@@ -279,6 +294,30 @@ impl App {
                 if ctrl_c || matches!(key.code, KeyCode::Char('a') | KeyCode::Char('A')) {
                     self.prompt = None;
                     return self.abort();
+                }
+                if let Some(text) = self.fault_prompt.clone() {
+                    return match key.code {
+                        KeyCode::Char('y') | KeyCode::Char('Y') => {
+                            self.fault_prompt = None;
+                            self.push_log(
+                                LogLevel::Warn,
+                                format!(
+                                    "latched faults cleared by {}: {text}",
+                                    self.setup.operator
+                                ),
+                            );
+                            Some(Command::ClearFaults)
+                        }
+                        KeyCode::Char('n') | KeyCode::Char('N') | KeyCode::Esc => {
+                            self.fault_prompt = None;
+                            self.push_log(
+                                LogLevel::Warn,
+                                "latched faults kept: the resume stops".into(),
+                            );
+                            Some(Command::KeepFaults)
+                        }
+                        _ => None,
+                    };
                 }
                 if let Some(prompt) = self.prompt {
                     return match key.code {

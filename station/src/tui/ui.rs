@@ -343,7 +343,13 @@ fn render_run(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Re
     render_boards(app, frame, boards_area);
     render_log(app, frame, log_area);
 
-    let keys: &[(&str, &str)] = if app.prompt.is_some() {
+    let keys: &[(&str, &str)] = if app.fault_prompt.is_some() {
+        &[
+            ("y", "clear (RESET)"),
+            ("n/Esc", "keep, stop"),
+            ("a", "abort"),
+        ]
+    } else if app.prompt.is_some() {
         &[("y", "yes"), ("n/Esc", "no"), ("a", "abort")]
     } else if app.operator_prompt.is_some() {
         &[
@@ -377,6 +383,23 @@ fn render_run(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Re
             ],
             WARN,
         );
+    }
+    if let Some(text) = &app.fault_prompt {
+        let mut lines = vec![Line::raw("The table has latched faults:")];
+        lines.extend(text.split("; ").map(|t| Line::raw(format!("  {t}"))));
+        lines.extend([
+            Line::raw(""),
+            Line::raw("Clear them only once the cause is found and removed."),
+            Line::raw("The run record notes who cleared what and when."),
+            Line::raw(""),
+            Line::from(vec![
+                Span::styled("y", KEY),
+                Span::raw(": clear (RESET) and resume · "),
+                Span::styled("n/Esc", KEY),
+                Span::raw(": keep them, stop"),
+            ]),
+        ]);
+        popup(frame, top, "latched table faults", lines, BAD);
     }
     match app.prompt {
         Some(Prompt::AbortBeforeQuit) => popup(
