@@ -448,13 +448,17 @@ const STILL_TABLE_RATE_DPS: f64 = 0.05;
 /// start is inside it either way.
 pub const MOTION_EDGE_MS: f64 = 50.0;
 
-/// The rate a status sample within [`MOTION_EDGE_MS`] of a motion mark may
-/// show, deg/s: what the step's ramp (`acc_dps2`) reaches in that time, plus
-/// the at-rest limit (in 50 ms at 90 deg/s^2 the table turns 0.11 deg, well
-/// beyond the position limit, so anything the position check lets through
-/// changed the angles by less than 0.01 deg).
+/// Servo jitter tolerated at a motion's edge whatever the ramp, deg/s
+/// (ringing of this amplitude at 100 Hz moves the axis by 0.0008 deg).
+pub const EDGE_JITTER_DPS: f64 = 0.5;
+
+/// The rate a status sample within [`MOTION_EDGE_MS`] of a motion's edge may
+/// show, deg/s: what the step's ramp (`acc_dps2`) reaches in that time plus
+/// the at-rest limit, at least [`EDGE_JITTER_DPS`]. In 50 ms at 90 deg/s^2
+/// the table turns 0.11 deg, well beyond the position limit, so anything the
+/// position check lets through changed the angles by less than 0.01 deg.
 pub fn edge_rate_limit_dps(acc_dps2: f64) -> f64 {
-    STILL_TABLE_RATE_DPS + acc_dps2.abs() * MOTION_EDGE_MS / 1000.0
+    (STILL_TABLE_RATE_DPS + acc_dps2.abs() * MOTION_EDGE_MS / 1000.0).max(EDGE_JITTER_DPS)
 }
 
 /// Largest spread of the reported positions in a still window, deg
@@ -610,14 +614,16 @@ fn check_gyro_still(chips: &[ChipSeries]) -> Result<(), String> {
 }
 
 /// Table samples in [t0, t1] (controller ms) must show the table at rest;
-/// returns their median position. `edge`: the time of a motion mark (ms) and
-/// the motion's acceleration (deg/s^2): samples within [`MOTION_EDGE_MS`] of
-/// it may show up to [`edge_rate_limit_dps`].
+/// returns their median position. `edges`: the times (ms) where a motion
+/// starts or has just ended (a motion mark; the start of a rotation step,
+/// which follows the move into its start pose) and the motion's acceleration
+/// (deg/s^2): samples within [`MOTION_EDGE_MS`] of one may show up to
+/// [`edge_rate_limit_dps`].
 fn check_table_still(
     samples: &[TableSample],
     t0: f64,
     t1: f64,
-    edge: Option<(f64, f64)>,
+    edges: (&[f64], f64),
 ) -> Result<Option<[f64; 3]>, String> {
     let inside: Vec<&TableSample> = samples
         .iter()
@@ -637,11 +643,16 @@ fn check_table_still(
                 k + 1
             ));
         }
-        let limit = |s: &TableSample| match edge {
-            Some((mark_ms, acc)) if ((s.t_ms as f64) - mark_ms).abs() <= MOTION_EDGE_MS => {
+        let (marks, acc) = edges;
+        let limit = |s: &TableSample| {
+            if marks
+                .iter()
+                .any(|m| ((s.t_ms as f64) - m).abs() <= MOTION_EDGE_MS)
+            {
                 edge_rate_limit_dps(acc)
+            } else {
+                STILL_TABLE_RATE_DPS
             }
-            _ => STILL_TABLE_RATE_DPS,
         };
         if let Some(s) = inside.iter().find(|s| s.rate_dps[k].abs() > limit(s)) {
             return Err(format!(
@@ -889,7 +900,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
         match &rec.kind {
             StepKind::Still { angles_deg, .. } => {
                 let (t0, t1) = (mark(MarkLabel::StepStart)?, mark(MarkLabel::StepEnd)?);
-                let angles = check_table_still(&rec.samples, t0, t1, None)
+                let angles = check_table_still(&rec.samples, t0, t1, (&[], 0.0))
                     .map_err(not_still)?
                     .unwrap_or(*angles_deg);
                 let w = still_window(rec.name.clone(), angles, t0, t1)?.ok_or_else(|| {
@@ -930,13 +941,13 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                     end,
                     detail,
                 };
-                let before = check_table_still(&rec.samples, s0, m0, Some((m0, *acc_dps2)))
+                let before = check_table_still(&rec.samples, s0, m0, (&[s0, m0], *acc_dps2))
                     .map_err(|d| at_rest("start", d))?
                     .unwrap_or(*start_angles_deg);
                 let k = *table_axis as usize - 1;
                 let mut after_cmd = before;
                 after_cmd[k] += table_angle_deg;
-                let after = check_table_still(&rec.samples, m1, s1, Some((m1, *acc_dps2)))
+                let after = check_table_still(&rec.samples, m1, s1, (&[m1], *acc_dps2))
                     .map_err(|d| at_rest("end", d))?
                     .unwrap_or(after_cmd);
                 let delta = after[k] - before[k];
@@ -1219,4 +1230,54 @@ fn check_rotation_angle(
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod edge_tests {
+    use super::*;
+
+    fn sample(t_ms: u64, pos: f64, rate: f64) -> TableSample {
+        TableSample {
+            t_ms,
+            pos_deg: [pos, 0.0, 0.0],
+            rate_dps: [rate, 0.0, 0.0],
+        }
+    }
+
+    /// The trace: the MOVR after a MARK starts one 1 ms servo tick
+    /// before the mark's pulse, at 90 deg/s^2; the status taken on the
+    /// mark's tick shows 0.09 deg/s.
+    #[test]
+    fn a_tick_of_motion_at_the_mark_is_at_rest() {
+        let s = [sample(54_000, 0.0, 0.0), sample(54_646, 0.0, -0.09)];
+        let p = check_table_still(&s, 53_000.0, 54_646.0, (&[54_646.0], 90.0)).unwrap();
+        assert_eq!(p, Some([0.0, 0.0, 0.0]));
+        // Without the edge rule (a still step) it is motion.
+        let e = check_table_still(&s, 53_000.0, 54_646.0, (&[], 0.0)).unwrap_err();
+        assert!(e.contains("0.0900 deg/s at T=54646"), "{e}");
+    }
+
+    /// Away from the edge the at-rest limit holds, and at the edge a rate
+    /// the ramp cannot reach in the edge time is refused.
+    #[test]
+    fn motion_away_from_the_edge_or_faster_than_the_ramp_is_refused() {
+        let s = [sample(54_000, 0.0, 0.09), sample(54_646, 0.0, 0.0)];
+        assert!(check_table_still(&s, 53_000.0, 54_646.0, (&[54_646.0], 90.0)).is_err());
+        let fast = [sample(54_640, 0.0, 6.0)];
+        let e = check_table_still(&fast, 53_000.0, 54_646.0, (&[54_646.0], 90.0)).unwrap_err();
+        assert!(e.contains("at a motion's edge"), "{e}");
+        assert!((edge_rate_limit_dps(90.0) - 4.55).abs() < 1e-9);
+        assert_eq!(edge_rate_limit_dps(5.0), EDGE_JITTER_DPS);
+    }
+
+    /// Jitter at the edge is tolerated only while the angle holds: a sample
+    /// that moved beyond the position limit is refused whatever its rate.
+    #[test]
+    fn the_position_limit_holds_at_the_edge() {
+        let s = [sample(60_000, 90.0, 0.0), sample(60_010, 90.02, 0.3)];
+        let e = check_table_still(&s, 60_000.0, 70_000.0, (&[60_000.0], 90.0)).unwrap_err();
+        assert!(e.contains("moved from"), "{e}");
+        let ok = [sample(60_002, 90.0003, 0.3), sample(61_000, 90.0, 0.0)];
+        assert!(check_table_still(&ok, 60_000.0, 70_000.0, (&[60_000.0], 90.0)).is_ok());
+    }
 }

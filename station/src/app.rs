@@ -204,6 +204,9 @@ pub fn new_ports_only(
     }
     let mut changed = Vec::new();
     let mut same = new.clone();
+    // Where the output goes follows from the run directory itself (`--out`
+    // when the run started): not a difference.
+    same.output.dir = run.output.dir.clone();
     if same.turntable.port != run.turntable.port {
         changed.push(format!(
             "turntable.port {} -> {}",
@@ -299,9 +302,12 @@ fn cmd_resume(args: crate::cli::ResumeArgs) -> i32 {
                 )
             })?;
             if !changed.is_empty() {
-                m.config = new;
-                for (b, port) in m.boards.iter_mut().zip(&m.config.boards) {
-                    b.port = port.port.clone();
+                m.config.turntable.port = new.turntable.port.clone();
+                for (i, port) in new.boards.iter().enumerate() {
+                    m.config.boards[i].port = port.port.clone();
+                    if let Some(b) = m.boards.get_mut(i) {
+                        b.port = port.port.clone();
+                    }
                 }
                 dir.write_manifest(&m)?;
                 eprintln!(

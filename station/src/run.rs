@@ -204,6 +204,20 @@ pub async fn run(
                 .iter()
                 .map(|(r, _)| format!("'{}'", r.name))
                 .collect();
+            // A calibration step repeated makes any solve written before
+            // it stale: the solve runs again once the steps are done.
+            if refused
+                .iter()
+                .any(|(r, _)| r.purpose != procedures::timeline::Purpose::Verify)
+            {
+                for entry in &manifest.boards {
+                    let f = run_dir.board_dir(&entry.serial).join(finish::SOLVED_FILE);
+                    if f.exists() {
+                        std::fs::remove_file(&f)
+                            .with_context(|| format!("cannot remove '{}'", f.display()))?;
+                    }
+                }
+            }
             for (record, reason) in &refused {
                 run_dir.append_step(&crate::rundir::TimelineLine {
                     record: record.clone(),

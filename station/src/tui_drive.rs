@@ -314,7 +314,11 @@ pub async fn run_with_tui(
                         let _ = op_tx.try_send(());
                     }
                 }
-                Command::Abort => cmd_stop.abort(),
+                Command::Abort => {
+                    // A latched-fault prompt waiting is answered: keep them.
+                    let _ = fault_tx.try_send(false);
+                    cmd_stop.abort()
+                }
                 Command::ClearFaults => {
                     let _ = fault_tx.try_send(true);
                 }
@@ -322,6 +326,7 @@ pub async fn run_with_tui(
                     let _ = fault_tx.try_send(false);
                 }
                 Command::Quit => {
+                    let _ = fault_tx.try_send(false);
                     if let Some(tx) = confirm_tx.take() {
                         let _ = tx.send(false);
                     } else {

@@ -804,3 +804,32 @@ fn a_second_plan_listing_keeps_the_steps_done() {
         [StepState::Done, StepState::Done, StepState::Pending]
     );
 }
+
+/// A resume that finds latched table faults asks the operator: the faults
+/// in words, `y` clears, `n` keeps them; abort still wins.
+#[test]
+fn latched_faults_are_cleared_only_when_the_operator_says_so() {
+    let faults = "axis 1: FAULT=0x0002 (DRIVE_FAULT); the host watchdog tripped";
+    let mut app = running(1);
+    app.update(Action::FaultPrompt(faults.into()));
+    assert_eq!(app.update(key(KeyCode::Enter)), None, "Enter is no answer");
+    assert_eq!(app.update(ch('y')), Some(Command::ClearFaults));
+    assert_eq!(app.fault_prompt, None);
+
+    let mut app = running(1);
+    app.update(Action::FaultPrompt(faults.into()));
+    assert_eq!(app.update(ch('n')), Some(Command::KeepFaults));
+
+    let mut app = running(1);
+    app.update(Action::FaultPrompt(faults.into()));
+    assert_eq!(app.update(ch('a')), Some(Command::Abort));
+}
+
+#[test]
+fn snapshot_run_latched_fault_prompt_80x24() {
+    let mut app = running(1);
+    app.update(Action::FaultPrompt(
+        "axis 1: FAULT=0x0002 (DRIVE_FAULT); the host watchdog tripped".into(),
+    ));
+    insta::assert_snapshot!(screen(&app, 80, 24));
+}

@@ -508,3 +508,310 @@ fn a_board_clock_resync_repeats_the_step_it_falls_in() {
     );
     passes_near_truth(&run);
 }
+
+// ------------------------------------------------------------ fault campaign
+//
+// One test per fault: the fault hits a quick run at a known point, the run
+// either reaches a verdict or stops safely with its reason, and a resume on
+// the rig as it is then (the one-shot fault gone) reaches a verdict.
+
+use procedures::timeline::StepRecord;
+use std::sync::OnceLock;
+
+/// The step records of a clean quick run of `spec(1, &[])` (deterministic:
+/// faults are aimed at its marks).
+fn clean_quick() -> &'static [StepRecord] {
+    static CLEAN: OnceLock<Vec<StepRecord>> = OnceLock::new();
+    CLEAN.get_or_init(|| {
+        let run = run_sim(base_config(true), spec(1, &[]), |_, _| None);
+        let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+        dir.read_timeline()
+            .unwrap()
+            .into_iter()
+            .map(|l| l.record)
+            .collect()
+    })
+}
+
+/// Controller time (s) of a mark of the first step named `prefix*` in the
+/// clean quick run.
+fn quick_mark_s(prefix: &str, label: MarkLabel) -> f64 {
+    let rec = clean_quick()
+        .iter()
+        .find(|r| r.name.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no step named {prefix}*"));
+    rec.mark(label).expect("mark").t_ms as f64 / 1000.0
+}
+
+/// What the first run of a case must do.
+enum First {
+    /// Reach a verdict (the fault is survived).
+    Verdict,
+    /// Stop with an error naming all of these, table made safe.
+    Stops(&'static [&'static str]),
+    /// Stop because the table went silent: the error says it could not be
+    /// confirmed stopped.
+    StopsUnconfirmed,
+}
+
+/// Run one fault case; returns the first run and the resume's results (the
+/// first run's results when it reached a verdict).
+fn fault_case(faults: &[String], first: First) -> (SimRun, station::finish::RunResults) {
+    let f: Vec<&str> = faults.iter().map(String::as_str).collect();
+    let sp = spec(1, &f);
+    let run = run_sim(base_config(true), sp.clone(), |_, _| None);
+    match first {
+        First::Verdict => {
+            let res = run.results().clone();
+            (run, res)
+        }
+        First::Stops(expect) => {
+            assert_stopped_safely(&run, expect);
+            let res = resume_sim(&run.run_dir(), &sp).expect("resume to a verdict");
+            (run, res)
+        }
+        First::StopsUnconfirmed => {
+            let e = run.error_text();
+            assert!(e.contains("COULD NOT BE CONFIRMED STOPPED"), "{e}");
+            let res = resume_sim(&run.run_dir(), &sp).expect("resume to a verdict");
+            (run, res)
+        }
+    }
+}
+
+#[test]
+fn campaign_link_noise() {
+    let (run, res) = fault_case(&["ber=1e-4".into()], First::Verdict);
+    assert!(
+        res.boards[0].counters.crc_failures > 0,
+        "{:?}",
+        res.boards[0].counters
+    );
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+    drop(run);
+}
+
+#[test]
+fn campaign_frame_drops() {
+    let t = quick_mark_s("accel 3/6", MarkLabel::StepStart);
+    let (run, res) = fault_case(&[format!("drop=1@{:.3}:300", t + 1.0)], First::Verdict);
+    assert!(
+        run.repeated().iter().any(|r| r.contains("accel 3/6")),
+        "{:?}",
+        run.repeated()
+    );
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+}
+
+#[test]
+fn campaign_dead_chip() {
+    let (_run, res) = fault_case(&["dead-chip=1:5".into()], First::Verdict);
+    let b = &res.boards[0];
+    assert!(!b.chips[5].pass && !b.pass);
+    assert!(b.chips.iter().filter(|c| c.index != 5).all(|c| c.pass));
+}
+
+/// The drive faults mid-rotation; the resume finds the table still faulted:
+/// nobody clears it but the operator, and the run record says who did.
+#[test]
+fn campaign_drive_fault_mid_rotation_is_cleared_only_by_the_operator() {
+    let t = quick_mark_s("rate +Z", MarkLabel::MotionStart);
+    let sp = spec(1, &[&format!("table-fault@{:.3}", t + 0.3)]);
+    let run = run_sim(base_config(true), sp.clone(), |_, _| None);
+    assert_stopped_safely(&run, &["DRIVE_FAULT", "rate +Z"]);
+    let dir = run.run_dir();
+    let lines_before = station::rundir::RunDir::open(&dir)
+        .unwrap()
+        .read_timeline()
+        .unwrap()
+        .len();
+    // The table as found: the drive fault still latched.
+    let faulted = spec(1, &["latched-fault"]);
+    let (r, events) = resume_on(&dir, &faulted, None);
+    let e = format!(
+        "{:#}",
+        r.err().expect("a resume that clears nothing by itself")
+    );
+    assert!(
+        e.contains("latched faults") && e.contains("DRIVE_FAULT") && e.contains("--clear-faults"),
+        "{e}"
+    );
+    assert!(
+        !warnings_of(&events).iter().any(|w| w.contains("RESET")),
+        "{:?}",
+        warnings_of(&events)
+    );
+    let d = station::rundir::RunDir::open(&dir).unwrap();
+    assert_eq!(
+        d.read_timeline().unwrap().len(),
+        lines_before,
+        "nothing ran"
+    );
+    assert!(d.read_manifest().unwrap().fault_clears.is_empty());
+    // The operator says so.
+    let (r, _) = resume_on(&dir, &faulted, Some("operator T. Tester (--clear-faults)"));
+    let res = r.expect("resume after the operator's clear");
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+    let m = d.read_manifest().unwrap();
+    assert_eq!(m.fault_clears.len(), 1, "{:?}", m.fault_clears);
+    let c = &m.fault_clears[0];
+    assert!(
+        c.by.contains("T. Tester") && c.by.contains("--clear-faults"),
+        "{c:?}"
+    );
+    assert!(
+        c.cleared.contains("axis 1") && c.cleared.contains("DRIVE_FAULT"),
+        "{c:?}"
+    );
+    assert!(!c.time_utc.is_empty());
+}
+
+#[test]
+fn campaign_board_hang_up() {
+    let t = quick_mark_s("rate +Y", MarkLabel::MotionStart);
+    let (_run, res) = fault_case(
+        &[format!("unplug=1@{:.3}", t + 0.5)],
+        First::Stops(&["link"]),
+    );
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+}
+
+#[test]
+fn campaign_e_stop() {
+    let t = quick_mark_s("rate +X", MarkLabel::MotionStart);
+    let (_run, res) = fault_case(
+        &[format!("estop@{:.3}", t + 0.3)],
+        First::Stops(&["e-stop"]),
+    );
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+}
+
+#[test]
+fn campaign_watchdog() {
+    let t = quick_mark_s("accel 2/6", MarkLabel::StepStart);
+    let (_run, res) = fault_case(
+        &[format!("watchdog@{:.3}", t + 1.0)],
+        First::Stops(&["watchdog"]),
+    );
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+}
+
+/// The table's link dies at `t_s`: the abort byte goes out at once, the
+/// operator is told at once, the station gives up within a few seconds with
+/// the error that the table could not be confirmed stopped, and a resume
+/// finishes the run.
+fn table_link_dead_at(t_s: f64) {
+    let (run, res) = fault_case(&[format!("table-dead@{t_s:.3}")], First::StopsUnconfirmed);
+    assert!(run.table.abort_bytes_sent() >= 1, "no abort byte sent");
+    let w = run.warnings();
+    assert!(
+        w.iter()
+            .any(|w| w.contains("not answering") && w.contains("abort byte 0x18 sent")),
+        "{w:?}"
+    );
+    // Simulated controller time, not wall-clock: the give-up is bounded.
+    let took = run.ended_s - t_s;
+    assert!(took < 8.0, "gave up {took:.1} s after the link died");
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+}
+
+#[test]
+fn campaign_table_link_dead_during_a_move() {
+    // Right after 'accel 2/6' ends the table moves to the next pose.
+    table_link_dead_at(quick_mark_s("accel 2/6", MarkLabel::StepEnd) + 0.3);
+}
+
+#[test]
+fn campaign_table_link_dead_during_a_rotation() {
+    table_link_dead_at(quick_mark_s("rate +Y", MarkLabel::MotionStart) + 0.5);
+}
+
+#[test]
+fn campaign_table_link_dead_while_still() {
+    table_link_dead_at(quick_mark_s("accel 3/6", MarkLabel::StepStart) + 1.0);
+}
+
+/// Where the manual leaves room: a motion that starts a servo tick before
+/// the MARK sent just before it, and servo jitter after every motion's end,
+/// cost no repeat and no accuracy.
+#[test]
+fn motion_edges_a_tick_early_and_servo_jitter_are_tolerated() {
+    let run = run_sim(
+        base_config(true),
+        spec(1, &["table-lead=1", "table-jitter=0.4:40"]),
+        |_, _| None,
+    );
+    assert!(run.repeated().is_empty(), "{:?}", run.repeated());
+    passes_near_truth(&run);
+    // The knobs did act: status samples right after a rotation's end show
+    // the jitter, beyond the at-rest limit.
+    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    let jitter = dir.read_timeline().unwrap().iter().any(|l| {
+        let Some(m1) = l.record.mark(MarkLabel::MotionEnd) else {
+            return false;
+        };
+        l.record
+            .samples
+            .iter()
+            .filter(|s| s.t_ms >= m1.t_ms && s.t_ms <= m1.t_ms + 40)
+            .any(|s| s.rate_dps.iter().any(|r| r.abs() > 0.05))
+    });
+    assert!(jitter, "no jitter seen after any MotionEnd");
+}
+
+/// A run recorded with a step the solve refuses (checked only at the solve
+/// by older stations, or data refused there for any reason) is not lost: a
+/// resume repeats that step, says which, and finishes.
+#[test]
+fn a_resume_repeats_a_step_whose_data_the_solve_refuses() {
+    let t = quick_mark_s("rate +X", MarkLabel::MotionStart);
+    let sp = spec(1, &[&format!("estop@{:.3}", t + 0.3)]);
+    let run = run_sim(base_config(true), sp.clone(), |_, _| None);
+    assert_stopped_safely(&run, &["e-stop"]);
+    // The accepted 'accel 2/6' now shows the table turning inside its window.
+    let dir = run.run_dir();
+    let path = dir.join("timeline.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut out = String::new();
+    for line in text.lines() {
+        let mut l: station::rundir::TimelineLine = serde_json::from_str(line).unwrap();
+        if l.record.name.starts_with("accel 2/6") && l.accepted {
+            for s in &mut l.record.samples {
+                s.rate_dps[0] = 0.2;
+            }
+        }
+        out.push_str(&serde_json::to_string(&l).unwrap());
+        out.push('\n');
+    }
+    std::fs::write(&path, out).unwrap();
+    let (r, events) = resume_on(&dir, &sp.for_resume(), None);
+    let res = r.expect("the resume finishes the run");
+    assert!(res.all_pass(), "{:?}", res.boards[0].failures);
+    let w = warnings_of(&events);
+    assert!(
+        w.iter()
+            .any(|w| w.contains("repeating 1 step(s) whose data the solve refused: 'accel 2/6")),
+        "{w:?}"
+    );
+    let lines = station::rundir::RunDir::open(&dir)
+        .unwrap()
+        .read_timeline()
+        .unwrap();
+    let a2: Vec<_> = lines
+        .iter()
+        .filter(|l| l.record.name.starts_with("accel 2/6"))
+        .collect();
+    assert!(
+        a2.iter().any(|l| !l.accepted
+            && l.record.session == 1
+            && l.reason
+                .as_deref()
+                .unwrap_or("")
+                .contains("the solve refused")),
+        "{a2:?}"
+    );
+    assert!(
+        a2.iter().any(|l| l.accepted && l.record.session == 2),
+        "{a2:?}"
+    );
+}

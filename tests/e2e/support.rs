@@ -21,6 +21,10 @@ pub struct SimRun {
     pub serials: Vec<String>,
     pub out: tempfile::TempDir,
     pub table_safe: bool,
+    /// The simulated table (its knobs, counters and clock).
+    pub table: drivers::turntable::sim::SimHandle,
+    /// Controller time when the run returned, s.
+    pub ended_s: f64,
 }
 
 impl SimRun {
@@ -120,6 +124,7 @@ pub fn run_sim(
             resume: None,
         };
         let result = run::run(req, rig.into_devices(), tx, stop, Confirm::Auto).await;
+        let ended_s = table.now_s();
         if let Some(h) = helper {
             h.abort();
         }
@@ -134,6 +139,8 @@ pub fn run_sim(
             serials,
             out,
             table_safe,
+            table,
+            ended_s,
         }
     })
 }
@@ -249,6 +256,67 @@ pub fn resume_sim(run_dir: &Path, spec: &SimSpec) -> Result<RunResults> {
         let _ = drain.await;
         r
     })
+}
+
+/// A resume on a rig built from `spec` as given (no one-shot faults removed:
+/// the caller says what the rig is like now). `clear_faults`: who clears
+/// latched table faults (as `--clear-faults` does), or nobody. Returns the
+/// outcome and every event.
+pub fn resume_on(
+    run_dir: &Path,
+    spec: &SimSpec,
+    clear_faults: Option<&str>,
+) -> (Result<RunResults>, Vec<UiEvent>) {
+    let dir = station::rundir::RunDir::open(run_dir).expect("run dir");
+    let m = dir.read_manifest().expect("manifest");
+    let out = run_dir
+        .parent()
+        .and_then(Path::parent)
+        .unwrap()
+        .to_path_buf();
+    let spec = spec.clone();
+    let who = clear_faults.map(str::to_string);
+    let rt = runtime();
+    rt.block_on(async move {
+        let rig = SimRig::new(&spec, &m.config).expect("rig");
+        let (tx, mut rx) = mpsc::channel::<UiEvent>(4096);
+        let collect = tokio::spawn(async move {
+            let mut v = Vec::new();
+            while let Some(e) = rx.recv().await {
+                v.push(e);
+            }
+            v
+        });
+        let stop = StopControl::default();
+        if let Some(who) = who {
+            *stop.fault_clear.lock().unwrap() = Some(Arc::new(move |_words: String| {
+                let who = who.clone();
+                Box::pin(async move { Some(who) })
+            }));
+        }
+        let req = RunRequest {
+            cfg: m.config.clone(),
+            out_dir: out,
+            sim: Some(spec),
+            resume: Some(dir),
+        };
+        let r = run::run(req, rig.into_devices(), tx, stop, Confirm::Auto).await;
+        let events = collect.await.unwrap();
+        (r, events)
+    })
+}
+
+/// The warnings among `events`.
+pub fn warnings_of(events: &[UiEvent]) -> Vec<String> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            UiEvent::Warning(w) | UiEvent::Exec(procedures::exec::ExecEvent::Warning(w)) => {
+                Some(w.clone())
+            }
+            _ => None,
+        })
+        .collect()
 }
 
 /// Controller time (s) of a mark of a step in a clean run of the same rig:

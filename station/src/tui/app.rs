@@ -263,6 +263,7 @@ impl App {
         }
         self.abort_sent = true;
         self.operator_prompt = None;
+        self.fault_prompt = None;
         Some(Command::Abort)
     }
 
