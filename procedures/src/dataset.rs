@@ -96,6 +96,11 @@ pub struct RotationWindow {
     /// each sample a series misses. Empty when the window only carries its
     /// whole-window truth (an imported recording without gaps).
     pub sample_truth: Vec<SampleTruth>,
+    /// Per chip, the true specific force at the chip integrated over the
+    /// window, board frame, m/s (what the gyro's g-sensitivity sees over
+    /// the rotation integral). Empty when unknown (an imported recording):
+    /// the solver then cannot estimate G.
+    pub f_integral_chip_b: Vec<Vector3<f64>>,
 }
 
 /// The true motion during one output period of a rotation window.
@@ -644,6 +649,50 @@ fn simpson(a: f64, b: f64, h: f64, f: &dyn Fn(f64) -> Vector3<f64>) -> Vector3<f
     s * dx / 3.0
 }
 
+/// Per position, the specific force at `positions` integrated along the
+/// rotation's history over [a, b] (controller s), board frame, m/s.
+fn force_integrals(
+    history: &RotationHistory,
+    table: &TableGeometry,
+    site: &Site,
+    positions: &[Vector3<f64>],
+    a: f64,
+    b: f64,
+) -> Vec<Vector3<f64>> {
+    let mut cuts = vec![a];
+    cuts.extend(
+        history
+            .breakpoints()
+            .iter()
+            .copied()
+            .filter(|t| *t > a && *t < b),
+    );
+    cuts.push(b);
+    let mut out = vec![Vector3::zeros(); positions.len()];
+    for w in cuts.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        if b <= a {
+            continue;
+        }
+        let n = (((b - a) / 0.01).ceil() as usize).max(1) * 2;
+        let dx = (b - a) / n as f64;
+        for i in 0..=n {
+            let wt = if i == 0 || i == n {
+                1.0
+            } else if i % 2 == 1 {
+                4.0
+            } else {
+                2.0
+            };
+            let m = table.motion(&history.state(a + dx * i as f64), site);
+            for (o, r) in out.iter_mut().zip(positions) {
+                *o += m.specific_force_at(r) * (wt * dx / 3.0);
+            }
+        }
+    }
+    out
+}
+
 /// The table axis' angle history through a rotation: a trapezoid of `dist`
 /// starting at `start_s` (controller s) from `before` (all axes).
 struct RotationHistory {
@@ -959,6 +1008,8 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 let to_ctrl_s = |b_us: u64| (b_us as f64 - map.offset_us) / map.scale / 1000.0;
                 let (c0, c1) = (to_ctrl_s(cut.t0_us), to_ctrl_s(cut.t1_us));
                 let earth = history.earth_integral(table, &input.site, c0, c1);
+                let f_integral_chip_b =
+                    force_integrals(&history, table, &input.site, &positions, c0, c1);
                 let theta_earth_deg = earth.map(f64::to_degrees);
                 let theta_true_deg = board_axis.vector() * board_angle + theta_earth_deg;
                 // The truth of every output period, from the same trajectory:
@@ -1014,6 +1065,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                     chips: cut.chips,
                     lost_frames: cut.lost,
                     sample_truth,
+                    f_integral_chip_b,
                 };
                 if cut.lost > 0 {
                     let frames = window

@@ -1,7 +1,10 @@
 //! Compensation, size effect and averaging of the array (paper section III.C).
 //!
 //! Each chip's samples (board axes, physical units) are first corrected for
-//! its calibration, `true = K^-1 (meas - b)` ([`Compensator`]); the
+//! its calibration: the inverse of its [`crate::sensor::SensorModel`] at
+//! each sample's temperature (`true = K^-1 (meas - b)` for the linear
+//! model; the gyro's g-sensitivity against the chip's own compensated
+//! specific force) ([`Compensator`]); the
 //! accelerometers are then moved to the board centre with the rigid-body
 //! relation of the paper's eq. (5), `f_0 = f_i - w x (w x r_i) - w_dot x r_i`
 //! ([`size_effect`]); finally the chips are averaged sample by sample
@@ -24,6 +27,7 @@
 
 use crate::board::BoardGeometry;
 use crate::dataset::ChipSeries;
+use crate::sensor::SensorModel;
 use crate::solve::{ChipCalibration, SensorCalibration};
 use nalgebra::{Matrix3, Vector3};
 
@@ -79,9 +83,14 @@ pub fn compensate_gyro(
     Ok(invert(cal, 0, crate::solve::Sensor::Gyro)? * (meas - cal.b))
 }
 
-/// A chip's calibration prepared for compensation: K inverted once.
+/// A chip's calibration prepared for compensation: K (at the reference
+/// temperature) inverted once, and the whole models for compensation at a
+/// sample's temperature.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Compensator {
+    /// The accelerometer's and gyro's models.
+    pub accel_model: SensorModel,
+    pub gyro_model: SensorModel,
     pub index: usize,
     /// K_a^-1, dimensionless.
     pub accel_k_inv: Matrix3<f64>,
@@ -97,6 +106,8 @@ impl Compensator {
     /// Fails when either K is singular or not finite.
     pub fn new(cal: &ChipCalibration) -> Result<Self, FusionError> {
         Ok(Compensator {
+            accel_model: cal.accel.model,
+            gyro_model: cal.gyro.model,
             index: cal.index,
             accel_k_inv: invert(&cal.accel, cal.index, crate::solve::Sensor::Accel)?,
             accel_b_mps2: cal.accel.b,
@@ -105,22 +116,58 @@ impl Compensator {
         })
     }
 
-    /// True specific force at the chip, board axes, m/s^2.
+    /// True specific force at the chip, board axes, m/s^2, with the linear
+    /// part at the reference temperature.
     pub fn accel(&self, meas_mps2: &Vector3<f64>) -> Vector3<f64> {
         self.accel_k_inv * (meas_mps2 - self.accel_b_mps2)
     }
 
-    /// True angular rate, board axes, deg/s.
+    /// True angular rate, board axes, deg/s, with the linear part at the
+    /// reference temperature.
     pub fn gyro(&self, meas_dps: &Vector3<f64>) -> Vector3<f64> {
         self.gyro_k_inv * (meas_dps - self.gyro_b_dps)
     }
 
-    /// The whole series compensated (time stamps and counts kept).
+    /// True specific force with the whole model at `temp_c` (degC; `None`:
+    /// the reference temperature).
+    pub fn accel_at(&self, meas_mps2: &Vector3<f64>, temp_c: Option<f64>) -> Vector3<f64> {
+        let t = temp_c.unwrap_or(self.accel_model.t_ref_c);
+        self.accel_model
+            .compensate(meas_mps2, &Vector3::zeros(), t)
+            .unwrap_or_else(|| self.accel(meas_mps2))
+    }
+
+    /// True angular rate with the whole model at `temp_c`, its
+    /// g-sensitivity against `f_mps2` (the chip's compensated specific force).
+    pub fn gyro_at(
+        &self,
+        meas_dps: &Vector3<f64>,
+        f_mps2: &Vector3<f64>,
+        temp_c: Option<f64>,
+    ) -> Vector3<f64> {
+        let t = temp_c.unwrap_or(self.gyro_model.t_ref_c);
+        self.gyro_model
+            .compensate(meas_dps, f_mps2, t)
+            .unwrap_or_else(|| self.gyro(meas_dps))
+    }
+
+    /// Sample `k` of `s` compensated with the whole model at its temperature:
+    /// (specific force m/s^2, rate deg/s).
+    pub fn sample(&self, s: &ChipSeries, k: usize) -> (Vector3<f64>, Vector3<f64>) {
+        let temp = s.temp_c.get(k).copied().filter(|t| t.is_finite());
+        let a = self.accel_at(&s.accel_mps2[k], temp);
+        let g = self.gyro_at(&s.gyro_dps[k], &a, temp);
+        (a, g)
+    }
+
+    /// The whole series compensated with the whole model at each sample's
+    /// temperature (time stamps and counts kept).
     pub fn series(&self, s: &ChipSeries) -> ChipSeries {
+        let (accel_mps2, gyro_dps) = (0..s.len()).map(|k| self.sample(s, k)).unzip();
         ChipSeries {
             t_us: s.t_us.clone(),
-            accel_mps2: s.accel_mps2.iter().map(|a| self.accel(a)).collect(),
-            gyro_dps: s.gyro_dps.iter().map(|g| self.gyro(g)).collect(),
+            accel_mps2,
+            gyro_dps,
             temp_c: s.temp_c.clone(),
             invalid: s.invalid,
             saturated: s.saturated,
@@ -229,10 +276,13 @@ pub fn fuse_window(
     // Pass 1: gyros (a rigid body has one angular rate: plain average).
     let mut gyro_sum = vec![Vector3::zeros(); n];
     let mut count = vec![0u8; n];
-    for (_, c, s) in &used {
+    // Each chip compensated once, with its whole model at each sample's
+    // temperature.
+    let compensated: Vec<ChipSeries> = used.iter().map(|(_, c, s)| c.series(s)).collect();
+    for s in &compensated {
         for (t, g) in s.t_us.iter().zip(&s.gyro_dps) {
             let k = slot(*t);
-            gyro_sum[k] += c.gyro(g);
+            gyro_sum[k] += g;
             count[k] += 1;
         }
     }
@@ -246,11 +296,11 @@ pub fn fuse_window(
 
     // Pass 2: accelerometers, each moved to the board centre first.
     let mut accel_sum = vec![Vector3::zeros(); n];
-    for (i, c, s) in &used {
+    for ((i, _, _), s) in used.iter().zip(&compensated) {
         let r = geometry.chips[*i].pos_m;
         for (t, a) in s.t_us.iter().zip(&s.accel_mps2) {
             let k = slot(*t);
-            accel_sum[k] += size_effect(&c.accel(a), &omega_radps[k], &omega_dot[k], &r);
+            accel_sum[k] += size_effect(a, &omega_radps[k], &omega_dot[k], &r);
         }
     }
     let accel_mps2 = accel_sum
@@ -277,6 +327,11 @@ mod tests {
             b,
             k_sigma: Matrix3::zeros(),
             b_sigma: Vector3::zeros(),
+            model: SensorModel::linear(k, b),
+            sigma: SensorModel::linear(Matrix3::zeros(), Vector3::zeros()),
+            bias_tc: crate::solve::Estimate::LINEAR,
+            scale_tc: crate::solve::Estimate::LINEAR,
+            g: crate::solve::Estimate::LINEAR,
             residual_rms: Vector3::zeros(),
             raw_residual_rms: Vector3::zeros(),
             condition: 1.0,

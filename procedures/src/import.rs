@@ -796,6 +796,7 @@ pub mod i2nav {
                 lost_frames: 0,
                 // Gap-free (checked above): the whole-window truth serves.
                 sample_truth: Vec::new(),
+                f_integral_chip_b: Vec::new(),
             });
         }
         let config = ArrayConfig {

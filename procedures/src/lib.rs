@@ -12,6 +12,7 @@
 //! - [`solve`]: the per-chip least-squares solvers;
 //! - [`fusion`]: compensation, size effect and averaging of the array;
 //! - [`import`]: offline data (the public i2Nav IMU-Array format);
+//! - [`sensor`]: the one sensor model ([`sensor::SensorModel`]): measure, compensate, regressor;
 //! - [`signal`]: the chips' measurement model and ground truth, for simulation.
 //!
 //! Nothing here touches a serial port or a terminal, and nothing prints.
@@ -26,6 +27,7 @@ pub mod import;
 pub mod kinematics;
 pub mod plan;
 pub mod rng;
+pub mod sensor;
 pub mod signal;
 pub mod solve;
 pub mod synth;

@@ -14,33 +14,53 @@ use crate::board::AxisMap;
 use crate::device::{ArrayConfig, ChipRaw};
 use crate::earth::STANDARD_GRAVITY_MPS2;
 use crate::rng::SimRng;
+pub use crate::sensor::{ModelKind, Sensor, SensorModel};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-/// One sensor's systematic errors: `meas = K * true + b` (board axes).
+/// One sensor's systematic errors: the station's one [`SensorModel`].
+pub type SensorTruth = SensorModel;
+
+/// A first-order Gauss-Markov bias (bias instability): per axis, a
+/// stationary process of standard deviation `sigma` and correlation time
+/// `tau_s`, added to the bias.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SensorTruth {
-    /// Dimensionless.
-    pub k: Matrix3<f64>,
-    /// m/s^2 for the accelerometer, deg/s for the gyro.
-    pub b: Vector3<f64>,
+pub struct BiasDrift {
+    /// Accelerometer, m/s^2 (1 sigma, stationary).
+    pub accel_sigma_mps2: f64,
+    /// Gyro, deg/s (1 sigma, stationary).
+    pub gyro_sigma_dps: f64,
+    /// Correlation time, s.
+    pub tau_s: f64,
 }
 
-impl SensorTruth {
-    pub const IDEAL: SensorTruth = SensorTruth {
-        k: Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
-        b: Vector3::new(0.0, 0.0, 0.0),
+impl BiasDrift {
+    pub const NONE: BiasDrift = BiasDrift {
+        accel_sigma_mps2: 0.0,
+        gyro_sigma_dps: 0.0,
+        tau_s: 200.0,
+    };
+    /// ICM20602-class: 0.0015 deg/s and 0.05 mg at 200 s (about the bias
+    /// instability the i2Nav data set lists for one chip).
+    pub const ICM20602: BiasDrift = BiasDrift {
+        accel_sigma_mps2: 0.05e-3 * STANDARD_GRAVITY_MPS2,
+        gyro_sigma_dps: 0.0015,
+        tau_s: 200.0,
     };
 
-    pub fn apply(&self, truth: &Vector3<f64>) -> Vector3<f64> {
-        self.k * truth + self.b
+    pub fn sigma(&self, sensor: Sensor) -> f64 {
+        match sensor {
+            Sensor::Accel => self.accel_sigma_mps2,
+            Sensor::Gyro => self.gyro_sigma_dps,
+        }
     }
 }
 
 /// A chip's ground truth.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ChipTruth {
-    pub accel: SensorTruth,
-    pub gyro: SensorTruth,
+    pub accel: SensorModel,
+    pub gyro: SensorModel,
+    pub drift: BiasDrift,
 }
 
 /// How far real chips stray from nominal (1 sigma).
@@ -52,25 +72,103 @@ pub struct Spreads {
     pub cross: f64,
     pub accel_bias_mps2: f64,
     pub gyro_bias_dps: f64,
+    /// Bias temperature coefficients, per axis: m/s^2/degC and deg/s/degC.
+    pub accel_bias_tc_mps2_per_c: f64,
+    pub gyro_bias_tc_dps_per_c: f64,
+    /// Scale-factor temperature coefficient per axis, 1/degC (both sensors).
+    pub scale_tc_per_c: f64,
+    /// Each element of the gyro's G, deg/s per m/s^2.
+    pub gyro_g_dps_per_mps2: f64,
+    pub drift: BiasDrift,
 }
 
 impl Spreads {
-    /// ICM20602-class chips soldered on a board.
+    /// Today's ideal chips: constant K and b, white noise only.
     pub const ICM20602: Spreads = Spreads {
         scale: 0.003,
         cross: 0.01,
         accel_bias_mps2: 0.15,
         gyro_bias_dps: 1.0,
+        accel_bias_tc_mps2_per_c: 0.0,
+        gyro_bias_tc_dps_per_c: 0.0,
+        scale_tc_per_c: 0.0,
+        gyro_g_dps_per_mps2: 0.0,
+        drift: BiasDrift::NONE,
+    };
+
+    /// ICM20602-class chips as they really are: the linear spreads of the
+    /// published i2Nav Group 1 results (scale 650-2000 ppm, off-diagonal
+    /// 2.4-5.5 mrad after the board's tilt, bias 0.1 m/s^2 and 0.6 deg/s),
+    /// 0.15 mg/degC and 0.005 deg/s/degC bias tempcos, 30 ppm/degC scale
+    /// tempco, 0.1 deg/s per g of g-sensitivity and the bias drift of
+    /// [`BiasDrift::ICM20602`].
+    pub const ICM20602_REAL: Spreads = Spreads {
+        scale: 0.0013,
+        cross: 0.004,
+        accel_bias_mps2: 0.1,
+        gyro_bias_dps: 0.6,
+        accel_bias_tc_mps2_per_c: 0.15e-3 * STANDARD_GRAVITY_MPS2,
+        gyro_bias_tc_dps_per_c: 0.005,
+        scale_tc_per_c: 30e-6,
+        gyro_g_dps_per_mps2: 0.1 / STANDARD_GRAVITY_MPS2,
+        drift: BiasDrift::ICM20602,
     };
 }
 
+/// Which simulated chips: today's ideal ones or real-like ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ChipClass {
+    /// `meas = K u + b`, constant, white noise only.
+    Ideal,
+    /// Temperature coefficients, G, bias drift, board tilt, Group 1 spreads.
+    #[default]
+    Realistic,
+}
+
+impl ChipClass {
+    pub fn spreads(self) -> Spreads {
+        match self {
+            ChipClass::Ideal => Spreads::ICM20602,
+            ChipClass::Realistic => Spreads::ICM20602_REAL,
+        }
+    }
+
+    /// Largest tilt of the board on the fixture, rad.
+    pub fn max_tilt_rad(self) -> f64 {
+        match self {
+            ChipClass::Ideal => 0.0,
+            ChipClass::Realistic => 0.015,
+        }
+    }
+}
+
+impl std::str::FromStr for ChipClass {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ideal" => Ok(ChipClass::Ideal),
+            "realistic" | "real" => Ok(ChipClass::Realistic),
+            _ => Err(format!(
+                "'{s}' is not a chip model (expected 'ideal' or 'realistic')"
+            )),
+        }
+    }
+}
+
+/// Reference temperature of simulated chips' truth, degC.
+pub const TRUTH_T_REF_C: f64 = 25.0;
+
 impl ChipTruth {
     pub const IDEAL: ChipTruth = ChipTruth {
-        accel: SensorTruth::IDEAL,
-        gyro: SensorTruth::IDEAL,
+        accel: SensorModel::IDEAL,
+        gyro: SensorModel::IDEAL,
+        drift: BiasDrift::NONE,
     };
 
-    /// Draw a chip like the real ones.
+    /// Draw a chip like the real ones. The linear part comes from `rng`
+    /// first, in today's order (an ideal draw is what it always was); the
+    /// temperature part and G from a stream seeded after it.
     pub fn draw(rng: &mut SimRng, spreads: &Spreads) -> Self {
         let mut sensor = |bias: f64| {
             let mut k = Matrix3::identity();
@@ -83,14 +181,85 @@ impl ChipTruth {
                     };
                 }
             }
-            SensorTruth {
+            SensorModel::linear(
                 k,
-                b: Vector3::new(rng.normal(), rng.normal(), rng.normal()) * bias,
-            }
+                Vector3::new(rng.normal(), rng.normal(), rng.normal()) * bias,
+            )
         };
-        let accel = sensor(spreads.accel_bias_mps2);
-        let gyro = sensor(spreads.gyro_bias_dps);
-        ChipTruth { accel, gyro }
+        let mut accel = sensor(spreads.accel_bias_mps2);
+        let mut gyro = sensor(spreads.gyro_bias_dps);
+        let thermal = spreads.accel_bias_tc_mps2_per_c > 0.0
+            || spreads.gyro_bias_tc_dps_per_c > 0.0
+            || spreads.scale_tc_per_c > 0.0
+            || spreads.gyro_g_dps_per_mps2 > 0.0;
+        if thermal {
+            let mut extra = SimRng::new(rng.next_u64() ^ 0x7E3B_C0EF);
+            let mut v = |s: f64| Vector3::new(extra.normal(), extra.normal(), extra.normal()) * s;
+            for (m, btc) in [
+                (&mut accel, spreads.accel_bias_tc_mps2_per_c),
+                (&mut gyro, spreads.gyro_bias_tc_dps_per_c),
+            ] {
+                m.kind = ModelKind::Thermal;
+                m.t_ref_c = TRUTH_T_REF_C;
+                m.b_tc = v(btc);
+                m.s_tc = v(spreads.scale_tc_per_c);
+            }
+            gyro.g = Matrix3::from_fn(|_, _| extra.normal() * spreads.gyro_g_dps_per_mps2);
+        }
+        ChipTruth {
+            accel,
+            gyro,
+            drift: spreads.drift,
+        }
+    }
+
+    /// This chip on a board that sits tilted by `tilt` on the fixture
+    /// (rotation from the fixture's board frame to the tilted board's): the
+    /// chip sees every input rotated, which goes into its K (and G).
+    pub fn tilted(&self, tilt: &Rotation3<f64>) -> Self {
+        let c = tilt.matrix();
+        let mut t = *self;
+        t.accel.k = self.accel.k * c;
+        t.gyro.k = self.gyro.k * c;
+        t.gyro.g = self.gyro.g * c;
+        t
+    }
+}
+
+/// A board's tilt on the fixture: each axis normal with a third of `max_rad`,
+/// the whole rotation no larger than `max_rad`.
+pub fn draw_tilt(rng: &mut SimRng, max_rad: f64) -> Rotation3<f64> {
+    let mut v = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * (max_rad / 3.0);
+    if v.norm() > max_rad {
+        v *= max_rad / v.norm();
+    }
+    Rotation3::from_scaled_axis(v)
+}
+
+/// A chip's die temperature: from `start_c` at power-on it warms by
+/// `rise_c` with time constant `tau_s` (self-heating).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Warmup {
+    /// Board temperature at power-on (near ambient), degC.
+    pub start_c: f64,
+    pub rise_c: f64,
+    pub tau_s: f64,
+    /// 1-sigma spread of each chip's start around `start_c`, degC.
+    pub chip_spread_c: f64,
+}
+
+impl Warmup {
+    /// 6 degC over a 10-minute time constant from 25 degC (0.4 degC chip spread).
+    pub const REALISTIC: Warmup = Warmup {
+        start_c: 25.0,
+        rise_c: 6.0,
+        tau_s: 600.0,
+        chip_spread_c: 0.4,
+    };
+
+    /// Temperature `t_s` after power-on of a chip `offset_c` off the board's start.
+    pub fn temp_c(&self, t_s: f64, offset_c: f64) -> f64 {
+        self.start_c + offset_c + self.rise_c * (1.0 - (-t_s.max(0.0) / self.tau_s.max(1e-9)).exp())
     }
 }
 
@@ -153,6 +322,10 @@ pub struct ChipModel {
     pub gyro_gain_fault: f64,
     c_c_b: Rotation3<f64>,
     rng: SimRng,
+    /// The bias drift's state (accel m/s^2, gyro deg/s), board axes.
+    drift_a: Vector3<f64>,
+    drift_g: Vector3<f64>,
+    drift_rng: SimRng,
     acc_sum: [i64; 6],
     temp_sum: f64,
     n: u32,
@@ -177,6 +350,18 @@ fn mean_count(sum: i64, n: u32) -> i16 {
 
 impl ChipModel {
     pub fn new(truth: ChipTruth, noise: NoiseDensity, axes: AxisMap, seed: u64) -> Self {
+        // The drift has a stream of its own: an ideal chip's noise stays
+        // what it always was. It starts in its stationary distribution.
+        let mut drift_rng = SimRng::derive(seed, 0x0047_4D00);
+        let mut draw = |s: f64| {
+            if s > 0.0 {
+                Vector3::new(drift_rng.normal(), drift_rng.normal(), drift_rng.normal()) * s
+            } else {
+                Vector3::zeros()
+            }
+        };
+        let drift_a = draw(truth.drift.accel_sigma_mps2);
+        let drift_g = draw(truth.drift.gyro_sigma_dps);
         ChipModel {
             truth,
             noise,
@@ -185,6 +370,9 @@ impl ChipModel {
             gyro_gain_fault: 1.0,
             c_c_b: Rotation3::from_matrix_unchecked(axes.board_to_chip()),
             rng: SimRng::new(seed),
+            drift_a,
+            drift_g,
+            drift_rng,
             acc_sum: [0; 6],
             temp_sum: 0.0,
             n: 0,
@@ -195,8 +383,22 @@ impl ChipModel {
     pub fn sample_1khz(&mut self, input: &ChipInput, cfg: &ArrayConfig) {
         let sa = self.noise.accel_mps2_rthz * 1000f64.sqrt();
         let sg = self.noise.gyro_dps_rthz * 1000f64.sqrt();
-        let a_b = self.truth.accel.apply(&input.f_mps2);
-        let g_b = self.truth.gyro.apply(&input.omega_dps) * self.gyro_gain_fault;
+        let d = self.truth.drift;
+        if d.accel_sigma_mps2 > 0.0 || d.gyro_sigma_dps > 0.0 {
+            // First-order Gauss-Markov, exact discretisation at 1 kHz.
+            let phi = (-0.001 / d.tau_s.max(1e-9)).exp();
+            let q = (1.0 - phi * phi).sqrt();
+            for i in 0..3 {
+                self.drift_a[i] =
+                    phi * self.drift_a[i] + q * d.accel_sigma_mps2 * self.drift_rng.normal();
+                self.drift_g[i] =
+                    phi * self.drift_g[i] + q * d.gyro_sigma_dps * self.drift_rng.normal();
+            }
+        }
+        let f = input.f_mps2;
+        let a_b = self.truth.accel.measure(&f, &f, input.temp_c) + self.drift_a;
+        let g_b = (self.truth.gyro.measure(&input.omega_dps, &f, input.temp_c) + self.drift_g)
+            * self.gyro_gain_fault;
         let a_c = self.c_c_b * a_b;
         let g_c = self.c_c_b * g_b;
         let ka = cfg.accel_lsb_per_g / STANDARD_GRAVITY_MPS2;

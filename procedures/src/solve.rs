@@ -36,22 +36,10 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-/// Which sensor of a chip.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Sensor {
-    Accel,
-    Gyro,
-}
-
-impl std::fmt::Display for Sensor {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Sensor::Accel => "accelerometer",
-            Sensor::Gyro => "gyro",
-        })
-    }
-}
+pub use crate::sensor::{ModelKind, Sensor, SensorModel};
+use crate::sensor::{N_PARAMS, col};
+use crate::signal::BiasDrift;
+use nalgebra::{DMatrix, DVector};
 
 /// K split into what people talk about. Sensitive axis i of the sensor is row
 /// i of K (in board axes): its length is 1 + scale error, and the rotation
@@ -66,16 +54,28 @@ pub struct Decomposition {
     pub misalignment_mrad: Vector3<f64>,
 }
 
-/// One sensor's calibration: `meas = K * true + b` in board axes.
+/// One sensor's calibration: the [`SensorModel`] (board axes) and its
+/// 1-sigma. `k` and `b` are the model's, at its reference temperature.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorCalibration {
     pub k: Matrix3<f64>,
-    /// m/s^2 (accel) or deg/s (gyro).
+    /// m/s^2 (accel) or deg/s (gyro), at `model.t_ref_c`.
     pub b: Vector3<f64>,
     /// 1-sigma of each element of K.
     pub k_sigma: Matrix3<f64>,
     /// 1-sigma of b, units of b.
     pub b_sigma: Vector3<f64>,
+    /// The whole model (its `k` and `b` are the fields above).
+    pub model: SensorModel,
+    /// The 1-sigma of every parameter of `model`, in the same layout (its
+    /// `kind` and `t_ref_c` repeat the model's); zero where not estimated.
+    pub sigma: SensorModel,
+    /// How the bias temperature coefficients were found.
+    pub bias_tc: Estimate,
+    /// How the scale temperature coefficients were found.
+    pub scale_tc: Estimate,
+    /// How the g-sensitivity was found.
+    pub g: Estimate,
     /// RMS of the post-fit residuals per sample, units of b (per axis).
     pub residual_rms: Vector3<f64>,
     /// RMS of the residuals before calibration (K = I, b = 0), units of b.
@@ -148,9 +148,7 @@ impl TempRange {
 use crate::dataset::{BoardDataset, ChipSeries, GapLimits};
 use crate::earth::STANDARD_GRAVITY_MPS2;
 use crate::timeline::Purpose;
-use faer::Mat;
-use faer::linalg::solvers::SolveLstsq;
-use nalgebra::{Matrix4, Rotation3};
+use nalgebra::Rotation3;
 
 /// Why a chip cannot be calibrated from a dataset. Never NaN: every
 /// degenerate input is one of these.
@@ -226,6 +224,20 @@ pub enum SolveError {
 /// Knobs of the solvers.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SolveOptions {
+    /// The model to fit: [`ModelKind::Thermal`] (temperature part and G
+    /// where the data separate them) or [`ModelKind::Linear`].
+    pub model: ModelKind,
+    /// The chip class's bias drift (first-order Gauss-Markov): the
+    /// observations' correlated noise.
+    pub drift: BiasDrift,
+    /// Prior 1-sigma of the barely observable parameters.
+    pub priors: Priors,
+    /// Smallest temperature span of the calibration steps over which the
+    /// temperature coefficients are estimated, degC.
+    pub min_temp_span_c: f64,
+    /// Estimate the gyro's g-sensitivity (off only to show what ignoring it
+    /// costs).
+    pub g_sensitivity: bool,
     /// Model the Earth's rate (off only to show what ignoring it costs).
     pub earth_rate: bool,
     /// Largest accepted condition number of the group-scaled design.
@@ -240,6 +252,11 @@ pub struct SolveOptions {
 impl Default for SolveOptions {
     fn default() -> Self {
         SolveOptions {
+            model: ModelKind::Thermal,
+            drift: BiasDrift::ICM20602,
+            priors: Priors::icm20602(),
+            min_temp_span_c: 1.0,
+            g_sensitivity: true,
             earth_rate: true,
             max_condition: 1e6,
             max_k_deviation: 0.3,
@@ -254,42 +271,6 @@ pub const MIN_SAMPLES: usize = 100;
 pub const MIN_ACCEL_WINDOWS: usize = 4;
 /// Fewest rotation windows of the gyro solve.
 pub const MIN_ROTATIONS: usize = 3;
-
-/// A stacked linear least-squares problem of one sensor of one chip:
-/// `y_row = K * a_row[0..3] + b * a_row[3]` for each output axis, every row
-/// scaled to the same noise variance (one output sample's).
-#[derive(Debug, Clone)]
-pub struct Design {
-    pub sensor: Sensor,
-    /// N x 4: the true input (m/s^2 or deg/s, or deg for a scaled rotation
-    /// integral) and the bias coefficient.
-    pub a: Mat<f64>,
-    /// N x 3: the measurements in the same scaling.
-    pub y: Mat<f64>,
-    /// Rows from rotation integrals (the rest are samples).
-    pub integral_rows: usize,
-}
-
-impl Design {
-    pub fn rows(&self) -> usize {
-        self.a.nrows()
-    }
-
-    /// (A^T A)^-1: times the per-sample noise variance it is the covariance
-    /// of each output axis' [K_i0, K_i1, K_i2, b_i] (the Cramer-Rao bound of
-    /// this linear-Gaussian model).
-    pub fn normal_inverse(&self) -> Option<Matrix4<f64>> {
-        let qr = self.a.qr();
-        let r = r4(&qr);
-        let ri = r.try_inverse()?;
-        Some(ri * ri.transpose())
-    }
-}
-
-fn r4(qr: &faer::linalg::solvers::Qr<f64>) -> Matrix4<f64> {
-    let r = qr.thin_R();
-    Matrix4::from_fn(|i, j| if i <= j { r[(i, j)] } else { 0.0 })
-}
 
 fn check_finite(
     c: &ChipSeries,
@@ -396,26 +377,215 @@ fn check_chip(ds: &BoardDataset, chip: usize) -> Result<(), SolveError> {
     Ok(())
 }
 
-fn fill(rows: &[([f64; 4], [f64; 3])], sensor: Sensor, integral_rows: usize) -> Design {
-    let n = rows.len();
-    let a = Mat::from_fn(n, 4, |i, j| rows[i].0[j]);
-    let y = Mat::from_fn(n, 3, |i, j| rows[i].1[j]);
-    Design {
-        sensor,
-        a,
-        y,
-        integral_rows,
+/// One observation of a design: a still window's mean or a rotation
+/// window's integral, for the three output axes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Obs {
+    /// Board time of the observation's first and last averaging period, s
+    /// (the span the bias drift is averaged over).
+    pub t0_s: f64,
+    pub t1_s: f64,
+    /// Samples in it.
+    pub n: usize,
+    /// `Some(dt)`: the sum of the samples times dt (a rotation integral);
+    /// `None`: their mean (a still window).
+    pub integral_dt_s: Option<f64>,
+    /// Per output axis, the regressor row ([`SensorModel::regressor`],
+    /// summed like the samples).
+    pub rows: [[f64; N_PARAMS]; 3],
+    /// The measured mean (or integral), per axis.
+    pub y: Vector3<f64>,
+    /// Sum over the samples of (sample - window mean)^2, per axis (still
+    /// windows; for the per-sample residual RMS).
+    pub ss_within: Vector3<f64>,
+}
+
+/// One sensor of one chip's data, reduced to window means and rotation
+/// integrals: a generalized least-squares problem per output axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Design {
+    pub sensor: Sensor,
+    pub obs: Vec<Obs>,
+    /// The calibration's reference temperature (the mean of its samples), degC.
+    pub t_ref_c: f64,
+    /// The chip's temperature over the calibration, if the data carry it.
+    pub temperature: Option<TempRange>,
+    /// Every rotation carries the specific force's integral (G can enter).
+    pub force_truth: bool,
+    /// White noise of one output sample per axis, from the scatter inside
+    /// the still windows, units of b.
+    pub white_sigma: Vector3<f64>,
+    /// Samples used.
+    pub samples: usize,
+    /// Rotation integrals among the observations.
+    pub integral_rows: usize,
+}
+
+/// Which parameters of the sensor model a solve estimates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Active {
+    thermal: bool,
+    g: bool,
+}
+
+impl Active {
+    fn cols(&self) -> Vec<usize> {
+        let mut c = vec![0, 1, 2, col::B];
+        if self.thermal {
+            c.extend([col::B_TC, col::S_TC]);
+        }
+        if self.g {
+            c.extend(col::G);
+        }
+        c
     }
 }
 
-/// The accelerometer's design: every sample of every still window with
-/// purpose Accel, against the true specific force at the chip.
+/// Double integral of exp(-|s - t| / tau) over s in [a0, a1], t in [b0, b1], s^2.
+fn gm_overlap(a0: f64, a1: f64, b0: f64, b1: f64, tau: f64) -> f64 {
+    let (la, lb) = ((a1 - a0).max(0.0), (b1 - b0).max(0.0));
+    if a0 == b0 && a1 == b1 {
+        return 2.0 * tau * tau * (la / tau - 1.0 + (-la / tau).exp());
+    }
+    let gap = if a1 <= b0 {
+        Some(b0 - a1)
+    } else if b1 <= a0 {
+        Some(a0 - b1)
+    } else {
+        None
+    };
+    match gap {
+        Some(g) => {
+            tau * tau * (1.0 - (-la / tau).exp()) * (1.0 - (-lb / tau).exp()) * (-g / tau).exp()
+        }
+        None => {
+            // Overlapping windows (not cut by the dataset): midpoint rule.
+            let m = 64;
+            let (ha, hb) = (la / m as f64, lb / m as f64);
+            let mut s = 0.0;
+            for i in 0..m {
+                let t = a0 + (i as f64 + 0.5) * ha;
+                for j in 0..m {
+                    let u = b0 + (j as f64 + 0.5) * hb;
+                    s += (-(t - u).abs() / tau).exp();
+                }
+            }
+            s * ha * hb
+        }
+    }
+}
+
+impl Design {
+    /// The noise covariance of output axis `axis`'s observations: the white
+    /// noise `white` (one sample's 1 sigma) and the Gauss-Markov drift.
+    pub fn noise_covariance(&self, axis: usize, white: f64, drift: &BiasDrift) -> DMatrix<f64> {
+        let n = self.obs.len();
+        let sgm = drift.sigma(self.sensor);
+        let tau = drift.tau_s.max(1e-9);
+        let weight = |o: &Obs| match o.integral_dt_s {
+            Some(_) => 1.0,
+            None => 1.0 / (o.t1_s - o.t0_s).max(1e-9),
+        };
+        let _ = axis;
+        DMatrix::from_fn(n, n, |a, b| {
+            let (oa, ob) = (&self.obs[a], &self.obs[b]);
+            let mut c = 0.0;
+            if a == b {
+                let nn = oa.n.max(1) as f64;
+                c += match oa.integral_dt_s {
+                    Some(dt) => white * white * nn * dt * dt,
+                    None => white * white / nn,
+                };
+            }
+            if sgm > 0.0 {
+                c += sgm
+                    * sgm
+                    * weight(oa)
+                    * weight(ob)
+                    * gm_overlap(oa.t0_s, oa.t1_s, ob.t0_s, ob.t1_s, tau);
+            }
+            c
+        })
+    }
+}
+
+/// A sample series' span, board s: from the start of its first averaging
+/// period to its last sample.
+fn span_s(c: &ChipSeries, dt_s: f64) -> (f64, f64) {
+    let first = c.t_us.first().copied().unwrap_or(0) as f64 * 1e-6;
+    let last = c.t_us.last().copied().unwrap_or(0) as f64 * 1e-6;
+    (first - dt_s, last)
+}
+
+fn mean_temp(c: &ChipSeries, t_ref: f64) -> f64 {
+    let t: Vec<f64> = c.temp_c.iter().copied().filter(|t| t.is_finite()).collect();
+    if t.is_empty() {
+        0.0
+    } else {
+        t.iter().sum::<f64>() / t.len() as f64 - t_ref
+    }
+}
+
+fn sample_period_s(ds: &BoardDataset) -> f64 {
+    1.0 / ds.config.rate_hz.max(1) as f64
+}
+
+/// A still window's observation against the true input `u` (and specific
+/// force `f`), from the samples `m`.
+fn still_obs(
+    c: &ChipSeries,
+    m: &[Vector3<f64>],
+    u: &Vector3<f64>,
+    f: &Vector3<f64>,
+    t_ref: f64,
+    dt_s: f64,
+) -> Obs {
+    let n = m.len();
+    let mean: Vector3<f64> = m.iter().sum::<Vector3<f64>>() / n as f64;
+    let ss_within = m
+        .iter()
+        .map(|x| (x - mean).component_mul(&(x - mean)))
+        .sum::<Vector3<f64>>();
+    let dtc = mean_temp(c, t_ref);
+    let (t0_s, t1_s) = span_s(c, dt_s);
+    Obs {
+        t0_s,
+        t1_s,
+        n,
+        integral_dt_s: None,
+        rows: [0, 1, 2].map(|i| SensorModel::regressor(i, u, f, dtc)),
+        y: mean,
+        ss_within,
+    }
+}
+
+/// Pooled white-noise sigma per axis from the scatter inside still windows.
+fn pooled_sigma(obs: &[Obs]) -> Vector3<f64> {
+    let (mut ss, mut dof) = (Vector3::zeros(), 0usize);
+    for o in obs.iter().filter(|o| o.integral_dt_s.is_none()) {
+        ss += o.ss_within;
+        dof += o.n.saturating_sub(1);
+    }
+    (ss / dof.max(1) as f64).map(f64::sqrt)
+}
+
+fn still_windows(ds: &BoardDataset) -> impl Iterator<Item = &crate::dataset::StillWindow> {
+    ds.still.iter().filter(|w| w.purpose != Purpose::Verify)
+}
+
+/// The accelerometer's design: the mean of every still window of the
+/// calibration (the poses and the still parts of the rotation steps)
+/// against the true specific force at the chip, at the window's temperature.
 pub fn accel_design(ds: &BoardDataset, chip: usize) -> Result<Design, SolveError> {
     check_chip(ds, chip)?;
     let sensor = Sensor::Accel;
-    let mut rows = Vec::new();
-    let mut windows = 0;
-    for w in ds.still_for(Purpose::Accel) {
+    let temperature = TempRange::of_calibration(ds, chip);
+    let t_ref = temperature.map_or(crate::signal::TRUTH_T_REF_C, |t| t.mean_c);
+    let dt_s = sample_period_s(ds);
+    let mut obs = Vec::new();
+    let mut accel_windows = 0;
+    let mut samples = 0;
+    for w in still_windows(ds) {
         let Some(c) = w.chips.get(chip) else { continue };
         if c.is_empty() {
             continue;
@@ -434,34 +604,45 @@ pub fn accel_design(ds: &BoardDataset, chip: usize) -> Result<Design, SolveError
                 window: w.name.clone(),
             });
         }
-        windows += 1;
-        for m in &c.accel_mps2 {
-            rows.push(([f.x, f.y, f.z, 1.0], [m.x, m.y, m.z]));
+        if w.purpose == Purpose::Accel {
+            accel_windows += 1;
         }
+        samples += c.len();
+        obs.push(still_obs(c, &c.accel_mps2, &f, &f, t_ref, dt_s));
     }
-    if windows < MIN_ACCEL_WINDOWS {
+    if accel_windows < MIN_ACCEL_WINDOWS {
         return Err(SolveError::TooFewWindows {
             chip,
             sensor,
-            have: windows,
+            have: accel_windows,
             need: MIN_ACCEL_WINDOWS,
         });
     }
-    if rows.len() < MIN_SAMPLES {
+    if samples < MIN_SAMPLES {
         return Err(SolveError::TooFewSamples {
             chip,
             sensor,
-            have: rows.len(),
+            have: samples,
             need: MIN_SAMPLES,
         });
     }
-    Ok(fill(&rows, sensor, 0))
+    let white_sigma = pooled_sigma(&obs);
+    Ok(Design {
+        sensor,
+        obs,
+        t_ref_c: t_ref,
+        temperature,
+        force_truth: false,
+        white_sigma,
+        samples,
+        integral_rows: 0,
+    })
 }
 
-/// The gyro's design: each rotation window's integral (scaled by
-/// 1/(dt sqrt(N)) so its noise equals one sample's) against the true angle,
-/// stacked with every still sample (purpose Accel or Gyro) against the
-/// Earth's rate in the board frame.
+/// The gyro's design: each rotation window's integral against the true
+/// angle (the Earth's included), the specific force's integral (for G) and
+/// the temperature's, stacked with the mean of every still window of the
+/// calibration against the Earth's rate in the board frame.
 pub fn gyro_design(
     ds: &BoardDataset,
     chip: usize,
@@ -469,9 +650,14 @@ pub fn gyro_design(
 ) -> Result<Design, SolveError> {
     check_chip(ds, chip)?;
     let sensor = Sensor::Gyro;
-    let mut rows = Vec::new();
+    let temperature = TempRange::of_calibration(ds, chip);
+    let t_ref = temperature.map_or(crate::signal::TRUTH_T_REF_C, |t| t.mean_c);
+    let dt_out = sample_period_s(ds);
+    let mut obs = Vec::new();
     let mut span = nalgebra::Matrix3::<f64>::zeros();
     let mut n_rot = 0;
+    let mut force_truth = true;
+    let mut samples = 0;
     for w in ds.rotations_for(Purpose::Gyro) {
         let Some(c) = w.chips.get(chip) else { continue };
         if c.is_empty() {
@@ -509,13 +695,35 @@ pub fn gyro_design(
             });
         }
         let n = c.len() as f64;
-        let s = 1.0 / (w.dt_s * n.sqrt());
-        let sum: Vector3<f64> = c.gyro_dps.iter().sum::<Vector3<f64>>() * w.dt_s;
-        let t = n * w.dt_s;
-        rows.push((
-            [theta.x * s, theta.y * s, theta.z * s, t * s],
-            [sum.x * s, sum.y * s, sum.z * s],
-        ));
+        let dt = w.dt_s;
+        let sum: Vector3<f64> = c.gyro_dps.iter().sum::<Vector3<f64>>() * dt;
+        let t = n * dt;
+        let dtc = mean_temp(c, t_ref);
+        let f_int = match w.f_integral_chip_b.get(chip) {
+            Some(f) if f.iter().all(|x| x.is_finite()) => *f,
+            _ => {
+                force_truth = false;
+                Vector3::zeros()
+            }
+        };
+        let (t0_s, t1_s) = span_s(c, dt_out);
+        let row = |i: usize| {
+            let mut r = SensorModel::regressor(i, &theta, &f_int, dtc);
+            // The bias and its temperature part integrate over the time.
+            r[col::B] = t;
+            r[col::B_TC] = dtc * t;
+            r
+        };
+        obs.push(Obs {
+            t0_s,
+            t1_s,
+            n: c.len(),
+            integral_dt_s: Some(dt),
+            rows: [row(0), row(1), row(2)],
+            y: sum,
+            ss_within: Vector3::zeros(),
+        });
+        samples += c.len();
         let table = w.theta_true_deg - w.theta_earth_deg;
         if table.norm() > 0.0 {
             let u = table.normalize();
@@ -540,9 +748,9 @@ pub fn gyro_design(
             ),
         });
     }
-    let integral_rows = rows.len();
+    let integral_rows = obs.len();
     let mut statics = 0;
-    for w in ds.still.iter().filter(|w| w.purpose != Purpose::Verify) {
+    for w in still_windows(ds) {
         let Some(c) = w.chips.get(chip) else { continue };
         if c.is_empty() {
             continue;
@@ -554,9 +762,12 @@ pub fn gyro_design(
         } else {
             Vector3::zeros()
         };
-        for m in &c.gyro_dps {
-            rows.push(([e.x, e.y, e.z, 1.0], [m.x, m.y, m.z]));
-        }
+        let f = w
+            .f_chip_b_mps2
+            .get(chip)
+            .copied()
+            .unwrap_or(w.f_centre_b_mps2);
+        obs.push(still_obs(c, &c.gyro_dps, &e, &f, t_ref, dt_out));
         statics += c.len();
     }
     if statics < MIN_SAMPLES {
@@ -567,7 +778,17 @@ pub fn gyro_design(
             need: MIN_SAMPLES,
         });
     }
-    Ok(fill(&rows, sensor, integral_rows))
+    let white_sigma = pooled_sigma(&obs);
+    Ok(Design {
+        sensor,
+        obs,
+        t_ref_c: t_ref,
+        temperature,
+        force_truth,
+        white_sigma,
+        samples: samples + statics,
+        integral_rows,
+    })
 }
 
 /// The decomposition of K (see [`Decomposition`]).
@@ -611,97 +832,332 @@ pub fn decompose(k: &Matrix3<f64>) -> Decomposition {
     }
 }
 
-/// Solve one design by QR (faer), with the uncertainties from the residual
-/// variance and (A^T A)^-1.
+/// Why a parameter group of the model was not estimated.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum NotEstimated {
+    /// The solve was asked for the linear model.
+    LinearModel,
+    /// The data carry no temperature (an imported recording).
+    NoTemperature,
+    /// The calibration's temperature did not change enough.
+    TemperatureSpan { span_c: f64, need_c: f64 },
+    /// The rotations carry no specific-force truth (an imported recording).
+    NoForceTruth,
+    /// The accelerometer has no g-sensitivity in the model.
+    NotInModel,
+    /// Switched off in the options.
+    Disabled,
+}
+
+impl std::fmt::Display for NotEstimated {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NotEstimated::LinearModel => {
+                f.write_str("not estimated: the linear model was asked for")
+            }
+            NotEstimated::NoTemperature => {
+                f.write_str("not estimated: the data carry no temperature")
+            }
+            NotEstimated::TemperatureSpan { span_c, need_c } => write!(
+                f,
+                "not estimated: the calibration steps spanned {span_c:.1} degC ({need_c:.1} needed)"
+            ),
+            NotEstimated::NoForceTruth => {
+                f.write_str("not estimated: the rotations carry no specific-force truth")
+            }
+            NotEstimated::NotInModel => f.write_str("not in the model"),
+            NotEstimated::Disabled => f.write_str("not estimated: switched off"),
+        }
+    }
+}
+
+/// How a parameter group of the model was found.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Estimate {
+    /// From the data (the prior, if any, weighs little).
+    Estimated,
+    /// The data barely observe it: the chip class's prior carries much of
+    /// it (its 1-sigma is the posterior's, at least half the prior's).
+    WithPrior,
+    /// Zero in the model, with no 1-sigma.
+    NotEstimated(NotEstimated),
+}
+
+impl Estimate {
+    /// What a linear calibration says of the parameters it does not hold.
+    pub const LINEAR: Estimate = Estimate::NotEstimated(NotEstimated::LinearModel);
+
+    pub fn is_estimated(&self) -> bool {
+        !matches!(self, Estimate::NotEstimated(_))
+    }
+}
+
+impl std::fmt::Display for Estimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Estimate::Estimated => f.write_str("estimated"),
+            Estimate::WithPrior => f.write_str("estimated with the chip class's prior"),
+            Estimate::NotEstimated(w) => w.fmt(f),
+        }
+    }
+}
+
+/// Prior knowledge of the chip class (1 sigma about zero) for the barely
+/// observable parameters; 0 = no prior.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Priors {
+    pub accel_bias_tc_mps2_per_c: f64,
+    pub gyro_bias_tc_dps_per_c: f64,
+    pub scale_tc_per_c: f64,
+    pub gyro_g_dps_per_mps2: f64,
+}
+
+impl Priors {
+    /// The ICM20602 class ([`crate::signal::Spreads::ICM20602_REAL`]).
+    pub fn icm20602() -> Self {
+        let s = crate::signal::Spreads::ICM20602_REAL;
+        Priors {
+            accel_bias_tc_mps2_per_c: s.accel_bias_tc_mps2_per_c,
+            gyro_bias_tc_dps_per_c: s.gyro_bias_tc_dps_per_c,
+            scale_tc_per_c: s.scale_tc_per_c,
+            gyro_g_dps_per_mps2: s.gyro_g_dps_per_mps2,
+        }
+    }
+
+    /// The prior 1-sigma of parameter column `c` of `sensor` (0: none).
+    pub fn sigma(&self, sensor: Sensor, c: usize) -> f64 {
+        match (sensor, c) {
+            (Sensor::Accel, col::B_TC) => self.accel_bias_tc_mps2_per_c,
+            (Sensor::Gyro, col::B_TC) => self.gyro_bias_tc_dps_per_c,
+            (_, col::S_TC) => self.scale_tc_per_c,
+            (Sensor::Gyro, c) if col::G.contains(&c) => self.gyro_g_dps_per_mps2,
+            _ => 0.0,
+        }
+    }
+}
+
+/// One output axis' generalized least-squares solution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AxisSolution {
+    /// All [`N_PARAMS`] parameters (inactive ones zero).
+    pub x: [f64; N_PARAMS],
+    /// Their covariance (inactive rows and columns zero).
+    pub cov: [[f64; N_PARAMS]; N_PARAMS],
+    /// Condition number of the column-scaled, whitened data rows over K and b.
+    pub condition: f64,
+}
+
+fn active_for(design: &Design, opts: &SolveOptions) -> (Active, Estimate, Estimate) {
+    let thermal = match (opts.model, design.temperature) {
+        (ModelKind::Linear, _) => Err(NotEstimated::LinearModel),
+        (_, None) => Err(NotEstimated::NoTemperature),
+        (_, Some(t)) if t.max_c - t.min_c < opts.min_temp_span_c => {
+            Err(NotEstimated::TemperatureSpan {
+                span_c: t.max_c - t.min_c,
+                need_c: opts.min_temp_span_c,
+            })
+        }
+        _ => Ok(()),
+    };
+    let g = match (design.sensor, opts.model) {
+        (Sensor::Accel, _) => Err(NotEstimated::NotInModel),
+        (_, ModelKind::Linear) => Err(NotEstimated::LinearModel),
+        _ if !opts.g_sensitivity => Err(NotEstimated::Disabled),
+        _ if !design.force_truth => Err(NotEstimated::NoForceTruth),
+        _ => Ok(()),
+    };
+    let st = |r: Result<(), NotEstimated>| match r {
+        Ok(()) => Estimate::Estimated,
+        Err(w) => Estimate::NotEstimated(w),
+    };
+    (
+        Active {
+            thermal: thermal.is_ok(),
+            g: g.is_ok(),
+        },
+        st(thermal),
+        st(g),
+    )
+}
+
+/// The GLS solution of every output axis of `design` with one sample's
+/// white noise `white` (per axis) and the options' drift and priors. The
+/// covariance is the Cramer-Rao (with priors: Bayesian) bound of that
+/// noise model.
+pub fn solve_axes(
+    design: &Design,
+    opts: &SolveOptions,
+    white: &Vector3<f64>,
+) -> Option<[AxisSolution; 3]> {
+    let (active, ..) = active_for(design, opts);
+    let cols = active.cols();
+    let p = cols.len();
+    let n = design.obs.len();
+    let mut out = Vec::with_capacity(3);
+    for axis in 0..3 {
+        let c = design.noise_covariance(axis, white[axis], &opts.drift);
+        let l = c.cholesky()?;
+        let a = DMatrix::from_fn(n, p, |i, j| design.obs[i].rows[axis][cols[j]]);
+        let y = DVector::from_fn(n, |i, _| design.obs[i].y[axis]);
+        let aw = l.l().solve_lower_triangular(&a)?;
+        let yw = l.l().solve_lower_triangular(&y)?;
+        // Condition over K and b of the data alone, one scale per group.
+        let mut s_k: f64 = 0.0;
+        let mut s_b: f64 = 0.0;
+        for i in 0..n {
+            for j in 0..3 {
+                s_k = s_k.max(aw[(i, j)].abs());
+            }
+            s_b = s_b.max(aw[(i, 3)].abs());
+        }
+        if !(s_k > 0.0 && s_b > 0.0 && s_k.is_finite() && s_b.is_finite()) {
+            return None;
+        }
+        let scaled = DMatrix::from_fn(n, 4, |i, j| aw[(i, j)] / if j < 3 { s_k } else { s_b });
+        let sv = scaled.singular_values();
+        let condition = if sv.min() > 0.0 {
+            sv.max() / sv.min()
+        } else {
+            f64::INFINITY
+        };
+        // Normal equations plus the priors (information form).
+        let mut info = aw.transpose() * &aw;
+        let rhs = aw.transpose() * &yw;
+        for (j, &cj) in cols.iter().enumerate() {
+            let s = opts.priors.sigma(design.sensor, cj);
+            if s > 0.0 {
+                info[(j, j)] += 1.0 / (s * s);
+            }
+        }
+        // Scale to unit diagonal before inverting (columns differ by 1e6).
+        let d = DVector::from_fn(p, |j, _| 1.0 / info[(j, j)].sqrt());
+        let dm = DMatrix::from_diagonal(&d);
+        let scaled_info = &dm * &info * &dm;
+        let inv = scaled_info.cholesky()?.inverse();
+        let cov = &dm * inv * &dm;
+        let x = &cov * rhs;
+        let mut xs = [0.0; N_PARAMS];
+        let mut cs = [[0.0; N_PARAMS]; N_PARAMS];
+        for (j, &cj) in cols.iter().enumerate() {
+            xs[cj] = x[j];
+            for (k, &ck) in cols.iter().enumerate() {
+                cs[cj][ck] = cov[(j, k)];
+            }
+        }
+        out.push(AxisSolution {
+            x: xs,
+            cov: cs,
+            condition,
+        });
+    }
+    out.try_into().ok()
+}
+
+/// Solve one design (generalized least squares per output axis, see the
+/// module docs), with every parameter's 1-sigma from the noise model.
 pub fn solve_design(
     design: &Design,
     chip: usize,
     opts: &SolveOptions,
 ) -> Result<SensorCalibration, SolveError> {
     let sensor = design.sensor;
-    let n = design.rows();
-    let a = &design.a;
-    let y = &design.y;
-    // Condition of the design with one scale per parameter group (the
-    // three K columns share one: a missing input direction shows up).
-    let mut s_k: f64 = 0.0;
-    let mut s_b: f64 = 0.0;
-    for i in 0..n {
-        for j in 0..3 {
-            s_k = s_k.max(a[(i, j)].abs());
-        }
-        s_b = s_b.max(a[(i, 3)].abs());
-    }
-    let singular = SolveError::Singular {
+    let singular = |condition: f64| SolveError::Singular {
         chip,
         sensor,
-        condition: f64::INFINITY,
+        condition,
     };
-    if !(s_k > 0.0 && s_b > 0.0 && s_k.is_finite() && s_b.is_finite()) {
-        return Err(singular);
+    if design.obs.len() < 4 || !design.white_sigma.iter().all(|s| s.is_finite() && *s > 0.0) {
+        return Err(singular(f64::INFINITY));
     }
-    let qr = a.qr();
-    let r = r4(&qr);
-    let d = Matrix4::from_diagonal(&nalgebra::Vector4::new(
-        1.0 / s_k,
-        1.0 / s_k,
-        1.0 / s_k,
-        1.0 / s_b,
-    ));
-    let sv = (r * d).singular_values();
-    let condition = if sv.min() > 0.0 {
-        sv.max() / sv.min()
-    } else {
-        f64::INFINITY
-    };
+    let axes = solve_axes(design, opts, &design.white_sigma).ok_or(singular(f64::INFINITY))?;
+    let condition = axes.iter().map(|a| a.condition).fold(0.0, f64::max);
     if condition.is_nan() || condition > opts.max_condition {
-        return Err(SolveError::Singular {
-            chip,
-            sensor,
-            condition,
-        });
+        return Err(singular(condition));
     }
-    let x = qr.solve_lstsq(y);
-    let ri = r.try_inverse().ok_or(singular.clone())?;
-    let inv: Matrix4<f64> = ri * ri.transpose();
-    let mut k = Matrix3::zeros();
-    let mut b = Vector3::zeros();
-    for i in 0..3 {
-        for j in 0..3 {
-            k[(i, j)] = x[(j, i)];
+    let (active, thermal, g_status) = active_for(design, opts);
+    let mut model = SensorModel {
+        kind: if active.thermal || active.g {
+            ModelKind::Thermal
+        } else {
+            ModelKind::Linear
+        },
+        t_ref_c: design.t_ref_c,
+        ..SensorModel::IDEAL
+    };
+    let mut sigma = SensorModel {
+        t_ref_c: design.t_ref_c,
+        k: Matrix3::zeros(),
+        ..SensorModel::IDEAL
+    };
+    for (i, a) in axes.iter().enumerate() {
+        model.set_params(i, &a.x);
+        let sd: [f64; N_PARAMS] = std::array::from_fn(|j| a.cov[j][j].max(0.0).sqrt());
+        sigma.set_params(i, &sd);
+    }
+    // A group whose posterior 1-sigma is at least half its prior's is
+    // carried by the prior.
+    let prior_share = |c: usize, est: Estimate| -> Estimate {
+        if !est.is_estimated() {
+            return est;
         }
-        b[i] = x[(3, i)];
-    }
+        let ps = opts.priors.sigma(sensor, c);
+        let worst = (0..3)
+            .map(|i| axes[i].cov[c][c].max(0.0).sqrt())
+            .fold(0.0, f64::max);
+        if ps > 0.0 && worst >= 0.5 * ps {
+            Estimate::WithPrior
+        } else {
+            Estimate::Estimated
+        }
+    };
+    let bias_tc = prior_share(col::B_TC, thermal);
+    let scale_tc = prior_share(col::S_TC, thermal);
+    let g = prior_share(col::G.start, g_status);
+    // Residuals per sample (still windows: the scatter inside the window
+    // plus the window mean's residual; integrals scaled to one sample's).
     let mut rss = Vector3::<f64>::zeros();
     let mut raw = Vector3::<f64>::zeros();
-    for row in 0..n {
+    let mut rows = 0usize;
+    for o in &design.obs {
         for i in 0..3 {
-            let mut pred = b[i] * a[(row, 3)];
-            for j in 0..3 {
-                pred += k[(i, j)] * a[(row, j)];
+            let p = model.params(i);
+            let pred: f64 = o.rows[i].iter().zip(&p).map(|(r, x)| r * x).sum();
+            let lin_raw = o.rows[i][i];
+            match o.integral_dt_s {
+                None => {
+                    let nn = o.n as f64;
+                    rss[i] += o.ss_within[i] + nn * (o.y[i] - pred).powi(2);
+                    raw[i] += o.ss_within[i] + nn * (o.y[i] - lin_raw).powi(2);
+                }
+                Some(dt) => {
+                    let s2 = 1.0 / (dt * dt * o.n as f64);
+                    rss[i] += (o.y[i] - pred).powi(2) * s2;
+                    raw[i] += (o.y[i] - lin_raw).powi(2) * s2;
+                }
             }
-            rss[i] += (y[(row, i)] - pred).powi(2);
-            raw[i] += (y[(row, i)] - a[(row, i)]).powi(2);
         }
+        rows += match o.integral_dt_s {
+            None => o.n,
+            Some(_) => 1,
+        };
     }
-    let dof = (n.saturating_sub(4)).max(1) as f64;
-    let mut k_sigma = Matrix3::zeros();
-    let mut b_sigma = Vector3::zeros();
-    for i in 0..3 {
-        let var = rss[i] / dof;
-        for j in 0..3 {
-            k_sigma[(i, j)] = (var * inv[(j, j)]).sqrt();
-        }
-        b_sigma[i] = (var * inv[(3, 3)]).sqrt();
-    }
-    let all_finite = k
-        .iter()
-        .chain(b.iter())
-        .chain(k_sigma.iter())
-        .chain(b_sigma.iter())
-        .all(|v| v.is_finite());
+    let k = model.k;
+    let b = model.b;
+    let all_finite = [
+        model.params(0),
+        model.params(1),
+        model.params(2),
+        sigma.params(0),
+        sigma.params(1),
+        sigma.params(2),
+    ]
+    .iter()
+    .flatten()
+    .all(|v| v.is_finite());
     if !all_finite {
-        return Err(singular);
+        return Err(singular(condition));
     }
     let dev = (k - Matrix3::identity()).abs().max();
     if dev > opts.max_k_deviation || k.determinant() <= 0.0 {
@@ -714,16 +1170,21 @@ pub fn solve_design(
             ),
         });
     }
-    let nf = n as f64;
+    let nf = rows.max(1) as f64;
     Ok(SensorCalibration {
         k,
         b,
-        k_sigma,
-        b_sigma,
+        k_sigma: sigma.k,
+        b_sigma: sigma.b,
+        model,
+        sigma,
+        bias_tc,
+        scale_tc,
+        g,
         residual_rms: rss.map(|v| (v / nf).sqrt()),
         raw_residual_rms: raw.map(|v| (v / nf).sqrt()),
         condition,
-        observations: n,
+        observations: rows,
         decomposition: decompose(&k),
     })
 }

@@ -17,7 +17,7 @@ use crate::earth::Site;
 use crate::kinematics::{TableGeometry, TableState, wrap180};
 use crate::plan::{Plan, PlanError, PlanLimits, StepAction, profile_duration_s};
 use crate::rng::SimRng;
-use crate::signal::{ChipInput, ChipModel, ChipTruth, NoiseDensity, Spreads};
+use crate::signal::{ChipClass, ChipInput, ChipModel, ChipTruth, NoiseDensity, Warmup, draw_tilt};
 use crate::timeline::{MarkLabel, StepRecord, TableSample};
 
 /// What can stop a synthetic run.
@@ -36,7 +36,9 @@ pub enum SynthError {
 }
 
 /// Knobs of the synthetic run. `Default` is the standard board on the
-/// standard link: ICM20602 noise, 200 Hz, a board clock 20 ppm fast.
+/// standard link: ICM20602 noise, 200 Hz, a board clock 20 ppm fast, the
+/// realistic warm-up ([`Warmup::REALISTIC`]); [`SynthOptions::ideal`] keeps
+/// today's constant 31.5 degC.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthOptions {
     pub noise: NoiseDensity,
@@ -51,8 +53,10 @@ pub struct SynthOptions {
     pub sync_count_before: u32,
     /// Period of the executor's `STATUS? ALL` polling, ms.
     pub status_period_ms: u64,
-    /// Chip temperature, degC (constant).
-    pub temp_c: f64,
+    /// The chips' temperature over the run: a warm-up from power-on (the
+    /// run's start), each chip starting `chip_spread_c` (1 sigma, seeded)
+    /// off the board's start. `rise_c = 0` and no spread: constant.
+    pub warmup: Warmup,
     /// Chips that output zeros with their `chip_ok` bit clear.
     pub dead_chips: Vec<usize>,
     /// (chip, gain) pairs: a gyro with an extra gain (saturates early).
@@ -79,12 +83,36 @@ impl Default for SynthOptions {
             board_start_us: 123_456_789,
             sync_count_before: 3,
             status_period_ms: 250,
-            temp_c: 31.5,
+            warmup: Warmup::REALISTIC,
             dead_chips: Vec::new(),
             gyro_gain_faults: Vec::new(),
             command_latency_s: 0.015,
             frame_loss_probability: 0.0,
             chip_invalid_probability: 0.0,
+        }
+    }
+}
+
+impl SynthOptions {
+    /// The options for `class`: a realistic board warms up, an ideal one sits
+    /// at a constant 31.5 degC (today's run).
+    pub fn for_class(class: ChipClass) -> Self {
+        match class {
+            ChipClass::Realistic => SynthOptions::default(),
+            ChipClass::Ideal => SynthOptions::ideal(),
+        }
+    }
+
+    /// Today's run: constant 31.5 degC.
+    pub fn ideal() -> Self {
+        SynthOptions {
+            warmup: Warmup {
+                start_c: 31.5,
+                rise_c: 0.0,
+                tau_s: 600.0,
+                chip_spread_c: 0.0,
+            },
+            ..SynthOptions::default()
         }
     }
 }
@@ -110,17 +138,39 @@ impl SynthRun {
     }
 }
 
-/// Sixteen chips drawn like real ICM20602s on a board.
+/// Sixteen chips drawn like real ICM20602s on a board (realistic: see
+/// [`ChipClass::Realistic`]), the board tilted on the fixture.
 pub fn draw_board(seed: u64) -> Vec<ChipTruth> {
-    draw_chips(seed, 16)
+    draw_chips_of(seed, 16, ChipClass::Realistic)
 }
 
-/// `n` chips drawn with [`Spreads::ICM20602`].
+/// Sixteen of today's ideal chips.
+pub fn draw_board_ideal(seed: u64) -> Vec<ChipTruth> {
+    draw_chips_of(seed, 16, ChipClass::Ideal)
+}
+
+/// `n` ideal chips (the spreads of [`crate::signal::Spreads::ICM20602`]).
 pub fn draw_chips(seed: u64, n: usize) -> Vec<ChipTruth> {
+    draw_chips_of(seed, n, ChipClass::Ideal)
+}
+
+/// `n` chips of `class` on one board; a realistic board sits tilted on the
+/// fixture (up to [`ChipClass::max_tilt_rad`]), the same tilt in every chip.
+pub fn draw_chips_of(seed: u64, n: usize, class: ChipClass) -> Vec<ChipTruth> {
     let mut rng = SimRng::derive(seed, 0x0074_7275_7468);
-    (0..n)
-        .map(|_| ChipTruth::draw(&mut rng, &Spreads::ICM20602))
-        .collect()
+    let spreads = class.spreads();
+    let chips: Vec<ChipTruth> = (0..n)
+        .map(|_| ChipTruth::draw(&mut rng, &spreads))
+        .collect();
+    if class.max_tilt_rad() > 0.0 {
+        let tilt = draw_tilt(
+            &mut SimRng::derive(seed, 0x0054_494C_54),
+            class.max_tilt_rad(),
+        );
+        chips.iter().map(|c| c.tilted(&tilt)).collect()
+    } else {
+        chips
+    }
 }
 
 /// One axis' trapezoidal move (the RTC-3 profile), relative to its start.
@@ -491,10 +541,15 @@ pub fn simulate_with(
         ChipInput {
             f_mps2: Default::default(),
             omega_dps: Default::default(),
-            temp_c: opts.temp_c,
+            temp_c: opts.warmup.start_c,
         };
         n
     ];
+    let mut temp_rng = SimRng::derive(seed, 0x0054_454D_50);
+    let temp_offsets: Vec<f64> = (0..n)
+        .map(|_| opts.warmup.chip_spread_c * temp_rng.normal())
+        .collect();
+    let warming = opts.warmup.rise_c != 0.0 || opts.warmup.chip_spread_c != 0.0;
     let mut last_state: Option<TableState> = None;
     // Link losses and failed reads: a stream of their own, so turning them on
     // leaves every chip's noise as it was.
@@ -511,6 +566,12 @@ pub fn simulate_with(
                     inp.omega_dps = w;
                 }
                 last_state = Some(s);
+            }
+            if warming {
+                let t = ctrl_s(tb as f64);
+                for (inp, off) in inputs.iter_mut().zip(&temp_offsets) {
+                    inp.temp_c = opts.warmup.temp_c(t, *off);
+                }
             }
             for (c, inp) in chips.iter_mut().zip(&inputs) {
                 c.sample_1khz(inp, &cfg);

@@ -40,7 +40,10 @@ use procedures::board::{AxisMap, BoardGeometry};
 use procedures::device::BoardIdentity;
 use procedures::earth::Site;
 use procedures::plan::Plan;
-use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration, TempRange};
+use procedures::sensor::{ModelKind, SensorModel};
+use procedures::solve::{
+    ChipCalibration, Decomposition, Estimate, NotEstimated, SensorCalibration, TempRange,
+};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::fmt::Display;
@@ -48,8 +51,11 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// The only schema this version reads and writes.
-pub const SCHEMA_VERSION: u32 = 1;
+/// The schema this version writes: 2, the sensor model with its
+/// temperature part and G. It also reads version 1 (the linear model).
+pub const SCHEMA_VERSION: u32 = 2;
+/// The oldest schema this version reads.
+pub const OLDEST_SCHEMA_VERSION: u32 = 1;
 /// Longest board serial accepted as a directory name, bytes.
 pub const MAX_SERIAL_LEN: usize = 64;
 /// Name of the pointer copy in each board directory.
@@ -130,16 +136,19 @@ pub struct CaptureSection {
 }
 
 macro_rules! sensor_entry {
-    ($name:ident, $unit:literal, $bias:ident, $bias_sigma:ident, $res:ident, $raw:ident) => {
-        #[doc = concat!("One sensor of a chip: `meas = K * true + b`, b in ", $unit, ", board axes.")]
+    ($name:ident, $unit:literal, $bias:ident, $bias_sigma:ident, $res:ident, $raw:ident, $btc:ident, $btc_sigma:ident) => {
+        #[doc = concat!("One sensor of a chip: its [`SensorModel`], b in ", $unit, ", board axes.")]
+        ///
+        /// The fields from `model` on are schema version 2 (required there,
+        /// absent in version 1, which loads as the linear model).
         #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
         #[serde(deny_unknown_fields)]
         pub struct $name {
-            /// K, row-major (`k[row][col]`), dimensionless.
+            /// K, row-major (`k[row][col]`), dimensionless, at the reference temperature.
             pub k: [[f64; 3]; 3],
             /// 1-sigma of each element of K.
             pub k_sigma: [[f64; 3]; 3],
-            #[doc = concat!("b, ", $unit, ".")]
+            #[doc = concat!("b at the reference temperature, ", $unit, ".")]
             pub $bias: [f64; 3],
             #[doc = concat!("1-sigma of b, ", $unit, ".")]
             pub $bias_sigma: [f64; 3],
@@ -157,10 +166,42 @@ macro_rules! sensor_entry {
             pub nonorthogonality_mrad: [f64; 3],
             /// Rotation vector of the mounting misalignment, mrad.
             pub misalignment_mrad: [f64; 3],
+            /// The model tag: `linear` or `thermal`.
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub model: Option<ModelKind>,
+            /// The temperature b and K are stated at, degC.
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub reference_temperature_c: Option<f64>,
+            #[doc = concat!("Bias temperature coefficient per axis, ", $unit, " per degC.")]
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub $btc: Option<[f64; 3]>,
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub $btc_sigma: Option<[f64; 3]>,
+            /// How the bias temperature coefficients were found.
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub bias_tc: Option<Estimate>,
+            /// Scale-factor temperature coefficient per axis, 1/degC.
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub scale_tc_per_c: Option<[f64; 3]>,
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub scale_tc_sigma_per_c: Option<[f64; 3]>,
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub scale_tc: Option<Estimate>,
+            /// The gyro's g-sensitivity G, row-major, deg/s per m/s^2
+            /// (absent for the accelerometer).
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub g_dps_per_mps2: Option<[[f64; 3]; 3]>,
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub g_sigma_dps_per_mps2: Option<[[f64; 3]; 3]>,
+            #[serde(default, skip_serializing_if = "Option::is_none")]
+            pub g: Option<Estimate>,
         }
 
         impl $name {
+            const HAS_G: bool = $unit.as_bytes()[0] == b'd';
+
             pub fn from_calibration(c: &SensorCalibration) -> Self {
+                let g = Self::HAS_G;
                 $name {
                     k: rows(&c.k),
                     k_sigma: rows(&c.k_sigma),
@@ -173,16 +214,57 @@ macro_rules! sensor_entry {
                     scale_ppm: arr(&c.decomposition.scale_ppm),
                     nonorthogonality_mrad: arr(&c.decomposition.nonorthogonality_mrad),
                     misalignment_mrad: arr(&c.decomposition.misalignment_mrad),
+                    model: Some(c.model.kind),
+                    reference_temperature_c: Some(c.model.t_ref_c),
+                    $btc: Some(arr(&c.model.b_tc)),
+                    $btc_sigma: Some(arr(&c.sigma.b_tc)),
+                    bias_tc: Some(c.bias_tc),
+                    scale_tc_per_c: Some(arr(&c.model.s_tc)),
+                    scale_tc_sigma_per_c: Some(arr(&c.sigma.s_tc)),
+                    scale_tc: Some(c.scale_tc),
+                    g_dps_per_mps2: g.then(|| rows(&c.model.g)),
+                    g_sigma_dps_per_mps2: g.then(|| rows(&c.sigma.g)),
+                    g: g.then_some(c.g),
                 }
             }
 
             /// Back into the solver's type (exactly: TOML keeps every f64).
-            pub fn to_calibration(&self) -> SensorCalibration {
-                SensorCalibration {
+            /// A version 1 entry is the linear model at `t_ref_c`.
+            pub fn to_calibration(&self, t_ref_c: f64) -> SensorCalibration {
+                let v3 = |a: Option<[f64; 3]>| a.map(Vector3::from).unwrap_or_else(Vector3::zeros);
+                let m3 =
+                    |a: Option<[[f64; 3]; 3]>| a.map(|m| matrix(&m)).unwrap_or_else(Matrix3::zeros);
+                let model = SensorModel {
+                    kind: self.model.unwrap_or(ModelKind::Linear),
                     k: matrix(&self.k),
                     b: Vector3::from(self.$bias),
-                    k_sigma: matrix(&self.k_sigma),
-                    b_sigma: Vector3::from(self.$bias_sigma),
+                    t_ref_c: self.reference_temperature_c.unwrap_or(t_ref_c),
+                    b_tc: v3(self.$btc),
+                    s_tc: v3(self.scale_tc_per_c),
+                    g: m3(self.g_dps_per_mps2),
+                };
+                let sigma = SensorModel {
+                    k: matrix(&self.k_sigma),
+                    b: Vector3::from(self.$bias_sigma),
+                    b_tc: v3(self.$btc_sigma),
+                    s_tc: v3(self.scale_tc_sigma_per_c),
+                    g: m3(self.g_sigma_dps_per_mps2),
+                    ..model
+                };
+                SensorCalibration {
+                    k: model.k,
+                    b: model.b,
+                    k_sigma: sigma.k,
+                    b_sigma: sigma.b,
+                    model,
+                    sigma,
+                    bias_tc: self.bias_tc.unwrap_or(Estimate::LINEAR),
+                    scale_tc: self.scale_tc.unwrap_or(Estimate::LINEAR),
+                    g: if Self::HAS_G {
+                        self.g.unwrap_or(Estimate::LINEAR)
+                    } else {
+                        Estimate::NotEstimated(NotEstimated::NotInModel)
+                    },
                     residual_rms: Vector3::from(self.$res),
                     raw_residual_rms: Vector3::from(self.$raw),
                     condition: self.condition,
@@ -193,6 +275,48 @@ macro_rules! sensor_entry {
                         misalignment_mrad: Vector3::from(self.misalignment_mrad),
                     },
                 }
+            }
+
+            /// The schema version 2 fields: which are missing, which must
+            /// not be there (dotted names under the entry).
+            fn v2_fields(&self) -> (Vec<&'static str>, Vec<&'static str>) {
+                let mut missing = Vec::new();
+                let mut extra = Vec::new();
+                let mut need = |present: bool, name: &'static str| {
+                    if !present {
+                        missing.push(name);
+                    }
+                };
+                need(self.model.is_some(), "model");
+                need(
+                    self.reference_temperature_c.is_some(),
+                    "reference_temperature_c",
+                );
+                need(self.$btc.is_some(), stringify!($btc));
+                need(self.$btc_sigma.is_some(), stringify!($btc_sigma));
+                need(self.bias_tc.is_some(), "bias_tc");
+                need(self.scale_tc_per_c.is_some(), "scale_tc_per_c");
+                need(self.scale_tc_sigma_per_c.is_some(), "scale_tc_sigma_per_c");
+                need(self.scale_tc.is_some(), "scale_tc");
+                let g = [
+                    (self.g_dps_per_mps2.is_some(), "g_dps_per_mps2"),
+                    (self.g_sigma_dps_per_mps2.is_some(), "g_sigma_dps_per_mps2"),
+                    (self.g.is_some(), "g"),
+                ];
+                for (present, name) in g {
+                    if Self::HAS_G {
+                        need(present, name);
+                    } else if present {
+                        extra.push(name);
+                    }
+                }
+                (missing, extra)
+            }
+
+            /// Whether any schema version 2 field is present.
+            fn has_v2_fields(&self) -> bool {
+                let (missing, extra) = self.v2_fields();
+                missing.len() < if Self::HAS_G { 11 } else { 8 } || !extra.is_empty()
             }
 
             /// K as a matrix.
@@ -224,7 +348,9 @@ sensor_entry!(
     bias_mps2,
     bias_sigma_mps2,
     residual_rms_mps2,
-    raw_residual_rms_mps2
+    raw_residual_rms_mps2,
+    bias_tc_mps2_per_c,
+    bias_tc_sigma_mps2_per_c
 );
 sensor_entry!(
     GyroEntry,
@@ -232,7 +358,9 @@ sensor_entry!(
     bias_dps,
     bias_sigma_dps,
     residual_rms_dps,
-    raw_residual_rms_dps
+    raw_residual_rms_dps,
+    bias_tc_dps_per_c,
+    bias_tc_sigma_dps_per_c
 );
 
 fn rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
@@ -330,8 +458,9 @@ fn hex(b: &[u8]) -> String {
 }
 
 const HEADER: &str = "# IMU array calibration. Measurement model per chip and sensor, board axes:\n\
-# meas = K * true + b (K row-major). Written by the calibration station; do not\n\
-# edit: the checksum covers every value.\n";
+# meas = K * true + b + dT * (b_tc + s_tc o true) + G * f, dT = temp - reference_temperature_c\n\
+# (K, G row-major; o element-wise; G the gyro's, f the specific force; model = linear: K and b\n\
+# only). Written by the calibration station; do not edit: the checksum covers every value.\n";
 
 impl CalibrationFile {
     /// Assemble the file from the solve and the verification, and seal it.
@@ -469,8 +598,8 @@ impl CalibrationFile {
             .map(|c| match (&c.accel, &c.gyro) {
                 (Some(a), Some(g)) if c.calibrated => Ok(ChipCalibration {
                     index: c.index,
-                    accel: a.to_calibration(),
-                    gyro: g.to_calibration(),
+                    accel: a.to_calibration(c.temperature.map_or(25.0, |t| t.mean_c)),
+                    gyro: g.to_calibration(c.temperature.map_or(25.0, |t| t.mean_c)),
                     temperature: c.temperature,
                 }),
                 _ => Err(c.failure.clone().unwrap_or_else(|| "not calibrated".into())),
@@ -487,11 +616,11 @@ impl CalibrationFile {
             field: f,
             reason,
         };
-        if self.schema_version != SCHEMA_VERSION {
+        if !(OLDEST_SCHEMA_VERSION..=SCHEMA_VERSION).contains(&self.schema_version) {
             return Err(field(
                 "schema_version".into(),
                 format!(
-                    "unknown schema version {} (this station reads {SCHEMA_VERSION})",
+                    "unknown schema version {} (this station reads {OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION})",
                     self.schema_version
                 ),
             ));
@@ -531,6 +660,31 @@ impl CalibrationFile {
             c.axis_map().map_err(|r| field(at("axes"), r))?;
             match (c.calibrated, &c.accel, &c.gyro, &c.failure) {
                 (true, Some(a), Some(g), None) => {
+                    let v2 = self.schema_version >= 2;
+                    for (sensor, (missing, extra), any) in [
+                        ("accel", a.v2_fields(), a.has_v2_fields()),
+                        ("gyro", g.v2_fields(), g.has_v2_fields()),
+                    ] {
+                        if v2 {
+                            if let Some(m) = missing.first() {
+                                return Err(field(
+                                    at(&format!("{sensor}.{m}")),
+                                    "missing (schema version 2 states the whole model with its 1-sigma)".into(),
+                                ));
+                            }
+                            if let Some(x) = extra.first() {
+                                return Err(field(
+                                    at(&format!("{sensor}.{x}")),
+                                    "not part of the accelerometer's model".into(),
+                                ));
+                            }
+                        } else if any {
+                            return Err(field(
+                                at(sensor),
+                                "has schema version 2 fields in a version 1 file".into(),
+                            ));
+                        }
+                    }
                     for (name, k) in [("accel.k", a.k_matrix()), ("gyro.k", g.k_matrix())] {
                         let det = k.determinant();
                         if det.is_nan() || det.abs() <= MIN_K_DET {
@@ -814,11 +968,14 @@ pub fn parse(text: &str, path: &Path) -> Result<CalibrationFile> {
     })?;
     match tree.get("schema_version") {
         None => return Err(field("schema_version", "missing".into())),
-        Some(toml::Value::Integer(v)) if *v == SCHEMA_VERSION as i64 => {}
+        Some(toml::Value::Integer(v))
+            if (OLDEST_SCHEMA_VERSION as i64..=SCHEMA_VERSION as i64).contains(v) => {}
         Some(v) => {
             return Err(field(
                 "schema_version",
-                format!("unknown schema version {v} (this station reads {SCHEMA_VERSION})"),
+                format!(
+                    "unknown schema version {v} (this station reads {OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION})"
+                ),
             ));
         }
     }

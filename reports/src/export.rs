@@ -17,50 +17,111 @@
 //!   firmware; the C header carries the same numbers as arrays and the blob
 //!   itself with its CRC.
 //!
-//! Flat binary layout (version 1), all little-endian, n = chip count:
+//! Both exports state the model at the calibration's reference temperature
+//! (`M`, `o`); the flat binary and the C header (layout version 2) also
+//! carry the temperature part and G, so firmware can apply the whole model
+//! at the chip's temperature T (dT = T - t_ref, `f_b` the chip's compensated
+//! specific force in board axes):
+//!
+//! ```text
+//! u     = M meas_c + o + dT * o_tc - Gc f_b       (board axes)
+//! true  = u_i * (1 - dT * s_tc_i)                 (per axis i)
+//! ```
+//!
+//! with `o_tc = -K^-1 b_tc`, `Gc = K^-1 G` (deg/s per m/s^2; zero for the
+//! accelerometer) and `s_tc` the scale tempcos. This is the exact inverse of
+//! the calibration file's model to first order in `dT s_tc` and in K - I
+//! times it (about 2e-4 x 1e-2 for a real chip over 6 degC: below 1e-7 of the
+//! value).
+//!
+//! Flat binary layout (version 2), all little-endian, n = chip count:
 //!
 //! | offset      | size  | content                                             |
 //! |-------------|-------|-----------------------------------------------------|
-//! | 0           | 8     | magic `IMUCAL01` (ASCII)                            |
-//! | 8           | 2     | u16 layout version = 1                              |
+//! | 0           | 8     | magic `IMUCAL02` (ASCII; version 1 had `IMUCAL01`)  |
+//! | 8           | 2     | u16 layout version = 2                              |
 //! | 10          | 2     | u16 n                                               |
 //! | 12          | 32    | board serial, ASCII, NUL padded                     |
 //! | 44          | 8     | i64 calibration time, Unix seconds UTC              |
-//! | 52 + 100 i  | 1     | u8 chip index                                       |
-//! | +1          | 1     | u8 flags: bit 0 calibrated (use it), bit 1 verified |
+//! | 52 + 192 i  | 1     | u8 chip index                                       |
+//! | +1          | 1     | u8 flags: bit 0 calibrated (use it), bit 1 verified, bit 2 thermal model |
 //! | +2          | 2     | u16 reserved, 0                                     |
-//! | +4          | 36    | f32\[9\] accelerometer M, row-major                 |
-//! | +40         | 12    | f32\[3\] accelerometer o, m/s^2                     |
-//! | +52         | 36    | f32\[9\] gyro M, row-major                          |
-//! | +88         | 12    | f32\[3\] gyro o, deg/s                              |
-//! | 52 + 100 n  | 4     | u32 CRC-32 of bytes \[0, 52 + 100 n)                |
+//! | +4          | 4     | f32 accelerometer reference temperature, degC       |
+//! | +8          | 36    | f32\[9\] accelerometer M, row-major                 |
+//! | +44         | 12    | f32\[3\] accelerometer o, m/s^2                     |
+//! | +56         | 12    | f32\[3\] accelerometer o_tc, m/s^2 per degC         |
+//! | +68         | 12    | f32\[3\] accelerometer s_tc, 1/degC                 |
+//! | +80         | 4     | f32 gyro reference temperature, degC                |
+//! | +84         | 36    | f32\[9\] gyro M, row-major                          |
+//! | +120        | 12    | f32\[3\] gyro o, deg/s                              |
+//! | +132        | 12    | f32\[3\] gyro o_tc, deg/s per degC                  |
+//! | +144        | 12    | f32\[3\] gyro s_tc, 1/degC                          |
+//! | +156        | 36    | f32\[9\] gyro Gc, deg/s per m/s^2, row-major        |
+//! | 52 + 192 n  | 4     | u32 CRC-32 of bytes \[0, 52 + 192 n)                |
 //!
-//! An uncalibrated chip has flags bit 0 clear and M = 0, o = 0. The CRC is
+//! An uncalibrated chip has flags bit 0 clear and every number 0. A linear
+//! calibration (a version 1 file) has o_tc = s_tc = Gc = 0. The CRC is
 //! CRC-32/ISO-HDLC (the zlib / Ethernet one: polynomial 0x04C11DB7 reflected,
 //! init 0xFFFFFFFF, final XOR 0xFFFFFFFF; check value of `123456789` is
-//! 0xCBF43926).
+//! 0xCBF43926). Firmware that reads version 1 checks the magic `IMUCAL01`
+//! (or the version field) and so refuses a version 2 blob instead of
+//! misreading it; [`flat_binary_v1`] still writes the version 1 layout
+//! (the model at the reference temperature only).
 
 use crate::calfile::CalibrationFile;
 use crate::{ReportError, Result};
 use nalgebra::{Matrix3, Vector3};
+use procedures::sensor::ModelKind;
 use procedures::solve::Sensor;
 
-/// Magic of the flat binary.
-pub const BLOB_MAGIC: &[u8; 8] = b"IMUCAL01";
+/// Magic of the flat binary (layout version 2).
+pub const BLOB_MAGIC: &[u8; 8] = b"IMUCAL02";
 /// Layout version of the flat binary.
-pub const BLOB_VERSION: u16 = 1;
+pub const BLOB_VERSION: u16 = 2;
 /// Bytes before the chip records.
 pub const BLOB_HEADER_LEN: usize = 52;
 /// Bytes per chip record.
-pub const BLOB_CHIP_LEN: usize = 100;
+pub const BLOB_CHIP_LEN: usize = 192;
+/// Magic, version and record length of layout version 1.
+pub const BLOB_V1_MAGIC: &[u8; 8] = b"IMUCAL01";
+pub const BLOB_V1_CHIP_LEN: usize = 100;
 
-/// One chip's compensation: `true_b = m * meas_c + o`.
+/// One chip's compensation: `true_b = m * meas_c + o` at the reference
+/// temperature, and the terms of the temperature part and G (see the module
+/// docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Compensation {
     /// Dimensionless.
     pub m: Matrix3<f64>,
     /// m/s^2 or deg/s.
     pub o: Vector3<f64>,
+    /// Reference temperature, degC.
+    pub t_ref_c: f64,
+    /// `-K^-1 b_tc`: units of o per degC.
+    pub o_tc: Vector3<f64>,
+    /// Scale tempcos, 1/degC.
+    pub s_tc: Vector3<f64>,
+    /// `K^-1 G`, units of o per m/s^2 (zero for the accelerometer).
+    pub gc: Matrix3<f64>,
+}
+
+impl Compensation {
+    const ZERO: Compensation = Compensation {
+        m: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        o: Vector3::new(0.0, 0.0, 0.0),
+        t_ref_c: 0.0,
+        o_tc: Vector3::new(0.0, 0.0, 0.0),
+        s_tc: Vector3::new(0.0, 0.0, 0.0),
+        gc: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    };
+
+    /// The firmware's compensation (module docs) of the chip-axes
+    /// measurement `meas_c` at `temp_c`, with `f_b` the specific force.
+    pub fn apply(&self, meas_c: &Vector3<f64>, f_b: &Vector3<f64>, temp_c: f64) -> Vector3<f64> {
+        let dt = temp_c - self.t_ref_c;
+        let u = self.m * meas_c + self.o + self.o_tc * dt - self.gc * f_b;
+        u.component_mul(&self.s_tc.map(|s| 1.0 - dt * s))
+    }
 }
 
 /// The compensation of `sensor` of chip `index`; `None` if the chip is not
@@ -75,11 +136,13 @@ pub fn compensation(
         field: format!("chip[{index}]"),
         reason: "no such chip in the calibration".into(),
     })?;
-    let (k, b) = match (sensor, &chip.accel, &chip.gyro) {
-        (Sensor::Accel, Some(a), _) if chip.calibrated => (a.k_matrix(), a.bias()),
-        (Sensor::Gyro, _, Some(g)) if chip.calibrated => (g.k_matrix(), g.bias()),
+    let t_ref = chip.temperature.map_or(25.0, |t| t.mean_c);
+    let model = match (sensor, &chip.accel, &chip.gyro) {
+        (Sensor::Accel, Some(a), _) if chip.calibrated => a.to_calibration(t_ref).model,
+        (Sensor::Gyro, _, Some(g)) if chip.calibrated => g.to_calibration(t_ref).model,
         _ => return Ok(None),
     };
+    let (k, b) = (model.k, model.b);
     let bad = |reason: String| ReportError::Input {
         what: "export",
         field: format!(
@@ -94,9 +157,26 @@ pub fn compensation(
     };
     let k_inv = k.try_inverse().ok_or_else(|| bad("K is singular".into()))?;
     let c_b_c = chip.axis_map().map_err(bad)?.chip_to_board();
+    let thermal = model.kind == ModelKind::Thermal;
     Ok(Some(Compensation {
         m: k_inv * c_b_c,
         o: -(k_inv * b),
+        t_ref_c: model.t_ref_c,
+        o_tc: if thermal {
+            -(k_inv * model.b_tc)
+        } else {
+            Vector3::zeros()
+        },
+        s_tc: if thermal {
+            model.s_tc
+        } else {
+            Vector3::zeros()
+        },
+        gc: if thermal {
+            k_inv * model.g
+        } else {
+            Matrix3::zeros()
+        },
     }))
 }
 
@@ -131,6 +211,33 @@ pub fn i2nav_text(cal: &CalibrationFile, sensor: Sensor) -> Result<String> {
     Ok(out)
 }
 
+/// The whole i2Nav export: a comment line saying what it holds, then per
+/// sensor a `# gyro` / `# accel` line and [`i2nav_text`] (split at the `#`
+/// lines for the i2Nav tools' two files).
+pub fn i2nav_export(cal: &CalibrationFile) -> Result<String> {
+    let t: Vec<f64> = cal
+        .chip
+        .iter()
+        .filter_map(|c| c.gyro.as_ref()?.reference_temperature_c)
+        .collect();
+    let at = match (
+        t.iter().copied().reduce(f64::min),
+        t.iter().copied().reduce(f64::max),
+    ) {
+        (Some(lo), Some(hi)) if hi - lo < 0.05 => format!("{lo:.1} degC"),
+        (Some(lo), Some(hi)) => format!("{lo:.1} to {hi:.1} degC (per chip)"),
+        _ => "the calibration's temperature".into(),
+    };
+    let mut s = format!(
+        "# the model at the reference temperature {at}, without its temperature coefficients and G (the calibration file and the C header carry them)\n"
+    );
+    for (sensor, name) in [(Sensor::Gyro, "gyro"), (Sensor::Accel, "accel")] {
+        s.push_str(&format!("# {name}\n"));
+        s.push_str(&i2nav_text(cal, sensor)?);
+    }
+    Ok(s)
+}
+
 /// CRC-32/ISO-HDLC of `bytes` (see the module docs).
 pub fn crc32(bytes: &[u8]) -> u32 {
     let mut crc = 0xFFFF_FFFFu32;
@@ -147,8 +254,12 @@ pub fn crc32(bytes: &[u8]) -> u32 {
     !crc
 }
 
-/// The flat binary (layout in the module docs), CRC included.
-pub fn flat_binary(cal: &CalibrationFile) -> Result<Vec<u8>> {
+fn blob_header(
+    cal: &CalibrationFile,
+    magic: &[u8; 8],
+    version: u16,
+    rec: usize,
+) -> Result<Vec<u8>> {
     let n = cal.chip.len();
     let serial = cal.board.serial.as_bytes();
     if serial.len() > 32 {
@@ -168,14 +279,69 @@ pub fn flat_binary(cal: &CalibrationFile) -> Result<Vec<u8>> {
             reason: format!("'{}': {e}", cal.station.time_utc),
         })?
         .timestamp();
-    let mut b = Vec::with_capacity(BLOB_HEADER_LEN + BLOB_CHIP_LEN * n + 4);
-    b.extend_from_slice(BLOB_MAGIC);
-    b.extend_from_slice(&BLOB_VERSION.to_le_bytes());
+    let mut b = Vec::with_capacity(BLOB_HEADER_LEN + rec * n + 4);
+    b.extend_from_slice(magic);
+    b.extend_from_slice(&version.to_le_bytes());
     b.extend_from_slice(&(n as u16).to_le_bytes());
     let mut s = [0u8; 32];
     s[..serial.len()].copy_from_slice(serial);
     b.extend_from_slice(&s);
     b.extend_from_slice(&time.to_le_bytes());
+    Ok(b)
+}
+
+fn put_f32(b: &mut Vec<u8>, vals: impl IntoIterator<Item = f64>) {
+    for v in vals {
+        b.extend_from_slice(&(v as f32).to_le_bytes());
+    }
+}
+
+fn rows9(m: &Matrix3<f64>) -> [f64; 9] {
+    std::array::from_fn(|k| m[(k / 3, k % 3)])
+}
+
+/// The flat binary, layout version 2 (module docs), CRC included.
+pub fn flat_binary(cal: &CalibrationFile) -> Result<Vec<u8>> {
+    let mut b = blob_header(cal, BLOB_MAGIC, BLOB_VERSION, BLOB_CHIP_LEN)?;
+    for chip in &cal.chip {
+        let a = compensation(cal, chip.index, Sensor::Accel)?;
+        let g = compensation(cal, chip.index, Sensor::Gyro)?;
+        let thermal = chip
+            .gyro
+            .as_ref()
+            .is_some_and(|g| g.model == Some(ModelKind::Thermal))
+            || chip
+                .accel
+                .as_ref()
+                .is_some_and(|a| a.model == Some(ModelKind::Thermal));
+        let flags = u8::from(a.is_some() && g.is_some())
+            | (u8::from(chip.verification.pass) << 1)
+            | (u8::from(thermal && a.is_some() && g.is_some()) << 2);
+        b.push(chip.index as u8);
+        b.push(flags);
+        b.extend_from_slice(&0u16.to_le_bytes());
+        for (c, with_g) in [(a, false), (g, true)] {
+            let c = c.unwrap_or(Compensation::ZERO);
+            put_f32(&mut b, [c.t_ref_c]);
+            put_f32(&mut b, rows9(&c.m));
+            put_f32(&mut b, c.o.iter().copied());
+            put_f32(&mut b, c.o_tc.iter().copied());
+            put_f32(&mut b, c.s_tc.iter().copied());
+            if with_g {
+                put_f32(&mut b, rows9(&c.gc));
+            }
+        }
+    }
+    let crc = crc32(&b);
+    b.extend_from_slice(&crc.to_le_bytes());
+    Ok(b)
+}
+
+/// The flat binary in layout version 1 (magic `IMUCAL01`, 100-byte chip
+/// records: index, flags, reserved, accel M and o, gyro M and o): the model
+/// at the reference temperature only, for firmware that reads version 1.
+pub fn flat_binary_v1(cal: &CalibrationFile) -> Result<Vec<u8>> {
+    let mut b = blob_header(cal, BLOB_V1_MAGIC, 1, BLOB_V1_CHIP_LEN)?;
     for chip in &cal.chip {
         let a = compensation(cal, chip.index, Sensor::Accel)?;
         let g = compensation(cal, chip.index, Sensor::Gyro)?;
@@ -184,18 +350,9 @@ pub fn flat_binary(cal: &CalibrationFile) -> Result<Vec<u8>> {
         b.push(flags);
         b.extend_from_slice(&0u16.to_le_bytes());
         for c in [a, g] {
-            let c = c.unwrap_or(Compensation {
-                m: Matrix3::zeros(),
-                o: Vector3::zeros(),
-            });
-            for r in 0..3 {
-                for col in 0..3 {
-                    b.extend_from_slice(&(c.m[(r, col)] as f32).to_le_bytes());
-                }
-            }
-            for v in c.o.iter() {
-                b.extend_from_slice(&(*v as f32).to_le_bytes());
-            }
+            let c = c.unwrap_or(Compensation::ZERO);
+            put_f32(&mut b, rows9(&c.m));
+            put_f32(&mut b, c.o.iter().copied());
         }
     }
     let crc = crc32(&b);
@@ -221,23 +378,30 @@ pub fn c_header(cal: &CalibrationFile) -> Result<String> {
          * Generated by the calibration station from its calibration file\n\
          * (checksum {}). Do not edit.\n\
          *\n\
-         * Per chip i and sensor: true_b = M[i] * meas_c + o[i], where meas_c is the\n\
-         * chip's output in its own axes in physical units (counts times the nominal\n\
-         * scale: m/s^2, deg/s) and true_b the calibrated value in board axes at the\n\
-         * chip. M is row-major. A chip with bit 0 of imucal_chip_flags clear is not\n\
-         * calibrated (M = 0) and must be left out of the average.\n\
+         * Per chip i and sensor, at the chip's temperature T (dT = T - t_ref[i]):\n\
+         *   u    = M[i] * meas_c + o[i] + dT * o_tc[i] - Gc[i] * f_b   (gyro only: Gc)\n\
+         *   true = u[k] * (1 - dT * s_tc[i][k]) per axis k\n\
+         * where meas_c is the chip's output in its own axes in physical units\n\
+         * (counts times the nominal scale: m/s^2, deg/s), f_b the chip's compensated\n\
+         * specific force (m/s^2, board axes) and true the calibrated value in board\n\
+         * axes at the chip. M and Gc are row-major. A chip with bit 0 of\n\
+         * imucal_chip_flags clear is not calibrated (all 0) and must be left out.\n\
          *\n\
-         * imucal_blob is the same data as a flat little-endian binary:\n\
-         *   0   char[8]  magic \"IMUCAL01\"\n\
-         *   8   u16      layout version (1)\n\
+         * imucal_blob is the same data as a flat little-endian binary (layout 2):\n\
+         *   0   char[8]  magic \"IMUCAL02\" (layout 1 had \"IMUCAL01\")\n\
+         *   8   u16      layout version (2)\n\
          *   10  u16      chip count n\n\
          *   12  char[32] board serial, NUL padded\n\
          *   44  i64      calibration time, Unix seconds UTC\n\
-         *   52 + 100*i   chip record i:\n\
-         *        +0 u8 index, +1 u8 flags (bit 0 calibrated, bit 1 verified),\n\
-         *        +2 u16 reserved, +4 f32[9] accel M, +40 f32[3] accel o (m/s^2),\n\
-         *        +52 f32[9] gyro M, +88 f32[3] gyro o (deg/s)\n\
-         *   52 + 100*n   u32 CRC-32 (poly 0x04C11DB7 reflected, init and final XOR\n\
+         *   52 + 192*i   chip record i:\n\
+         *        +0 u8 index, +1 u8 flags (bit 0 calibrated, bit 1 verified,\n\
+         *        bit 2 thermal model), +2 u16 reserved,\n\
+         *        +4 f32 accel t_ref (degC), +8 f32[9] accel M, +44 f32[3] accel o,\n\
+         *        +56 f32[3] accel o_tc (per degC), +68 f32[3] accel s_tc (1/degC),\n\
+         *        +80 f32 gyro t_ref, +84 f32[9] gyro M, +120 f32[3] gyro o,\n\
+         *        +132 f32[3] gyro o_tc, +144 f32[3] gyro s_tc,\n\
+         *        +156 f32[9] gyro Gc (deg/s per m/s^2)\n\
+         *   52 + 192*n   u32 CRC-32 (poly 0x04C11DB7 reflected, init and final XOR\n\
          *                0xFFFFFFFF, as zlib) of all bytes before it\n\
          */\n",
         cal.board.serial,
@@ -278,7 +442,39 @@ pub fn c_header(cal: &CalibrationFile) -> Result<String> {
             let v: Vec<String> = o.iter().map(|x| c_float(*x)).collect();
             h.push_str(&format!("    {{{}}},\n", v.join(", ")));
         }
-        h.push_str("};\n\n");
+        h.push_str("};\n");
+        let comps: Vec<Compensation> = comps
+            .iter()
+            .map(|c| c.unwrap_or(Compensation::ZERO))
+            .collect();
+        let t: Vec<String> = comps.iter().map(|c| c_float(c.t_ref_c)).collect();
+        h.push_str(&format!(
+            "/* {name}: reference temperature, degC */\nstatic const float imucal_{name}_t_ref[IMUCAL_CHIPS] = {{{}}};\n",
+            t.join(", ")
+        ));
+        let mut table = |what: &str, doc: &str, vals: &dyn Fn(&Compensation) -> Vec<f64>| {
+            let len = vals(&Compensation::ZERO).len();
+            h.push_str(&format!(
+                "/* {name}: {doc} */\nstatic const float imucal_{name}_{what}[IMUCAL_CHIPS][{len}] = {{\n"
+            ));
+            for c in &comps {
+                let v: Vec<String> = vals(c).into_iter().map(c_float).collect();
+                h.push_str(&format!("    {{{}}},\n", v.join(", ")));
+            }
+            h.push_str("};\n");
+        };
+        table("o_tc", &format!("o_tc, {unit} per degC"), &|c| {
+            c.o_tc.iter().copied().collect()
+        });
+        table("s_tc", "s_tc, 1/degC", &|c| {
+            c.s_tc.iter().copied().collect()
+        });
+        if sensor == Sensor::Gyro {
+            table("gc", "Gc, deg/s per m/s^2, row-major", &|c| {
+                rows9(&c.gc).to_vec()
+            });
+        }
+        h.push('\n');
     }
     h.push_str("static const uint8_t imucal_blob[IMUCAL_BLOB_LEN] = {\n");
     for chunk in blob.chunks(16) {

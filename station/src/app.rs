@@ -58,17 +58,7 @@ fn cmd_init(path: &Path, force: bool) -> Result<()> {
 fn cmd_export(format: ExportFormat, cal: &Path, out: Option<&Path>) -> Result<()> {
     let file = reports::calfile::load(cal)?;
     let text = match format {
-        ExportFormat::I2nav => {
-            let mut s = String::new();
-            for (sensor, name) in [
-                (procedures::solve::Sensor::Gyro, "gyro"),
-                (procedures::solve::Sensor::Accel, "accel"),
-            ] {
-                s.push_str(&format!("# {name}\n"));
-                s.push_str(&reports::export::i2nav_text(&file, sensor)?);
-            }
-            s
-        }
+        ExportFormat::I2nav => reports::export::i2nav_export(&file)?,
         ExportFormat::CHeader => reports::export::c_header(&file)?,
     };
     match out {

@@ -40,6 +40,18 @@ pub struct StationConfig {
     pub limits: reports::verify::VerifyLimits,
     #[serde(default)]
     pub output: OutputConfig,
+    /// The simulated rig's chips (`station run --sim`).
+    #[serde(default)]
+    pub simulator: SimulatorConfig,
+}
+
+/// `[simulator]`: what the simulated rig simulates.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulatorConfig {
+    /// `realistic` (temperature coefficients, g-sensitivity, bias drift,
+    /// board tilt, a 6 degC warm-up) or `ideal` (`meas = K u + b`).
+    pub chips: procedures::signal::ChipClass,
 }
 
 fn default_station_id() -> String {

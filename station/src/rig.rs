@@ -16,6 +16,7 @@
 //! | `array-refuse=B:KEYWORD` | board B refuses a command |
 //! | `serial=B:TEXT` | board B reports serial TEXT |
 //! | `mount=upside-down` / `mount=on-side` | board 1 sits on the fixture upside down / on its side |
+//! | `model=ideal` / `model=realistic` | every board's chips: today's ideal ones (`meas = K u + b`, white noise) or real-like ones (the default; overrides `[simulator] chips`) |
 //! | `refuse=KEYWORD[xN]` | the table refuses a command with `ERR 5 WRONG_MODE` (every time, or N times) |
 //! | `no-reply=KEYWORD[xN]` | the table never answers a command |
 //! | `late-reply=KEYWORD:MS[xN]` | the table answers a command MS ms late |
@@ -113,6 +114,8 @@ pub enum Fault {
         serial: String,
     },
     Mount(Rotation3<f64>),
+    /// The simulated chips' model.
+    ChipModel(procedures::signal::ChipClass),
     Refuse {
         keyword: String,
         times: Option<u32>,
@@ -272,6 +275,10 @@ pub fn parse_fault(spec: &str) -> Result<Fault> {
                 serial: val.to_string(),
             },
         },
+        "model" => Fault::ChipModel(
+            val.parse()
+                .map_err(|e: String| anyhow!("fault '{spec}': {e}"))?,
+        ),
         "mount" => Fault::Mount(match val {
             "upside-down" => Rotation3::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
             "on-side" => Rotation3::from_euler_angles(std::f64::consts::FRAC_PI_2, 0.0, 0.0),
@@ -367,7 +374,15 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
     let table = SimTable::with_sync(tcfg, sync.clone());
     let mut boards = Vec::new();
     for i in 0..spec.boards {
-        let mut bc = SimBoardConfig::new(board_seed(spec.seed, i));
+        let class = faults
+            .iter()
+            .rev()
+            .find_map(|f| match f {
+                Fault::ChipModel(c) => Some(*c),
+                _ => None,
+            })
+            .unwrap_or(cfg.simulator.chips);
+        let mut bc = SimBoardConfig::with_class(board_seed(spec.seed, i), class);
         bc.table = cfg.turntable.geometry();
         bc.site = cfg.site;
         for f in &faults {

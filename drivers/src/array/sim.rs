@@ -19,7 +19,9 @@ use procedures::device::{ArrayConfig, ChipRaw, MAX_CHIPS, SampleFrame, frame_sta
 use procedures::earth::Site;
 use procedures::kinematics::TableGeometry;
 use procedures::rng::SimRng;
-use procedures::signal::{ChipInput, ChipModel, ChipTruth, NoiseDensity, Spreads};
+use procedures::signal::{
+    ChipClass, ChipInput, ChipModel, ChipTruth, NoiseDensity, Spreads, Warmup, draw_tilt,
+};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
@@ -112,6 +114,9 @@ pub struct SimBoardConfig {
     /// Chip positions and axis maps as the board reports them (and as they
     /// truly are).
     pub geometry: BoardGeometry,
+    /// Real-like chips (default) or today's ideal ones: decides `spreads`,
+    /// the board's tilt on the fixture and the warm-up of [`SimBoardConfig::new`].
+    pub chip_class: ChipClass,
     pub spreads: Spreads,
     pub noise: NoiseDensity,
     /// The table the board is mounted on (for [`TableGeometry::motion`]).
@@ -140,9 +145,30 @@ pub struct SimBoardConfig {
 }
 
 impl SimBoardConfig {
-    /// A healthy reference board on a standard two-axis RTC-3 at the
-    /// reference site.
+    /// A healthy reference board of real-like chips (temperature
+    /// coefficients, g-sensitivity, bias drift, a tilt on the fixture, the
+    /// Group 1 spreads) warming 6 degC with a 10-minute time constant from
+    /// near 25 degC, on a standard two-axis RTC-3 at the reference site.
     pub fn new(seed: u64) -> Self {
+        Self::with_class(seed, ChipClass::Realistic)
+    }
+
+    /// Today's ideal board: `meas = K u + b`, constant, white noise only.
+    pub fn ideal(seed: u64) -> Self {
+        Self::with_class(seed, ChipClass::Ideal)
+    }
+
+    /// A board of `class` chips.
+    pub fn with_class(seed: u64, class: ChipClass) -> Self {
+        let warm = match class {
+            ChipClass::Realistic => Warmup::REALISTIC,
+            ChipClass::Ideal => Warmup {
+                start_c: 30.0,
+                rise_c: 2.5,
+                tau_s: 1200.0,
+                chip_spread_c: 0.4,
+            },
+        };
         let mut rng = SimRng::derive(seed, 0xC10C);
         SimBoardConfig {
             seed,
@@ -151,17 +177,18 @@ impl SimBoardConfig {
             firmware: "1.4.2".into(),
             part: "ICM20602".into(),
             geometry: BoardGeometry::reference16(),
-            spreads: Spreads::ICM20602,
+            chip_class: class,
+            spreads: class.spreads(),
             noise: NoiseDensity::ICM20602,
             table: TableGeometry::rtc3(2),
             site: Site::REFERENCE,
             // A fixture is never perfectly centred: a few mm in the plane and
             // the board sitting above the trunnion axis.
             centre_offset_m: Vector3::new(0.002, -0.0015, 0.012),
-            temp_start_c: 30.0,
-            temp_rise_c: 2.5,
-            temp_tau_s: 1200.0,
-            temp_chip_spread_c: 0.4,
+            temp_start_c: warm.start_c,
+            temp_rise_c: warm.rise_c,
+            temp_tau_s: warm.tau_s,
+            temp_chip_spread_c: warm.chip_spread_c,
             clock_offset_us: 5_000_000 + (rng.uniform() * 60e6) as u64,
             clock_drift_ppm: 20.0 * (2.0 * rng.uniform() - 1.0),
             power_on_config: ArrayConfig::DEFAULT,
@@ -305,6 +332,14 @@ impl SimBoard {
             .iter()
             .map(|_| ChipTruth::draw(&mut truth_rng, &cfg.spreads))
             .collect();
+        // The board sits tilted on the fixture: every chip sees it in its K.
+        let max_tilt = cfg.chip_class.max_tilt_rad();
+        let truths = if max_tilt > 0.0 {
+            let tilt = draw_tilt(&mut SimRng::derive(cfg.seed, 4), max_tilt);
+            truths.iter().map(|t| t.tilted(&tilt)).collect()
+        } else {
+            truths
+        };
         let chips = cfg
             .geometry
             .chips

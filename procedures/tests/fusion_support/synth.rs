@@ -11,8 +11,9 @@ use procedures::device::{ArrayConfig, LinkCounters};
 use procedures::earth::Site;
 use procedures::kinematics::{TableGeometry, TableState};
 use procedures::rng::SimRng;
+use procedures::sensor::SensorModel;
 use procedures::signal::{ChipInput, ChipModel, ChipTruth, NoiseDensity, Spreads};
-use procedures::solve::{ChipCalibration, Decomposition, SensorCalibration};
+use procedures::solve::{ChipCalibration, Decomposition, Estimate, SensorCalibration};
 use procedures::timeline::Purpose;
 
 pub struct Synth {
@@ -31,6 +32,11 @@ fn sensor_cal(k: Matrix3<f64>, b: Vector3<f64>, sigma: f64) -> SensorCalibration
         b,
         k_sigma: Matrix3::repeat(sigma),
         b_sigma: Vector3::repeat(sigma * 10.0),
+        model: SensorModel::linear(k, b),
+        sigma: SensorModel::linear(Matrix3::repeat(sigma), Vector3::repeat(sigma * 10.0)),
+        bias_tc: Estimate::LINEAR,
+        scale_tc: Estimate::LINEAR,
+        g: Estimate::LINEAR,
         residual_rms: Vector3::repeat(sigma * 100.0),
         raw_residual_rms: Vector3::repeat(sigma * 1e4),
         condition: 3.5,
@@ -265,6 +271,7 @@ impl Synth {
             .collect();
         let earth = earth * total;
         RotationWindow {
+            f_integral_chip_b: Vec::new(),
             step: 0,
             name: name.into(),
             purpose,
