@@ -106,8 +106,17 @@ impl Compensator {
     /// Fails when either K is singular or not finite.
     pub fn new(cal: &ChipCalibration) -> Result<Self, FusionError> {
         Ok(Compensator {
-            accel_model: cal.accel.model,
-            gyro_model: cal.gyro.model,
+            // `k` and `b` are authoritative (the model's copies follow them).
+            accel_model: SensorModel {
+                k: cal.accel.k,
+                b: cal.accel.b,
+                ..cal.accel.model
+            },
+            gyro_model: SensorModel {
+                k: cal.gyro.k,
+                b: cal.gyro.b,
+                ..cal.gyro.model
+            },
             index: cal.index,
             accel_k_inv: invert(&cal.accel, cal.index, crate::solve::Sensor::Accel)?,
             accel_b_mps2: cal.accel.b,

@@ -29,17 +29,38 @@ fn short_plan() -> Plan {
 }
 
 fn run(plan: &Plan, table: &TableGeometry, seed: u64, opts: &SynthOptions) -> SynthRun {
+    run_of(plan, table, seed, opts, &synth::draw_board(seed))
+}
+
+/// Today's ideal chips at a constant temperature (`opts` should be ideal).
+fn run_ideal(plan: &Plan, table: &TableGeometry, seed: u64, opts: &SynthOptions) -> SynthRun {
+    run_of(plan, table, seed, opts, &synth::draw_board_ideal(seed))
+}
+
+fn run_of(
+    plan: &Plan,
+    table: &TableGeometry,
+    seed: u64,
+    opts: &SynthOptions,
+    truths: &[procedures::signal::ChipTruth],
+) -> SynthRun {
     let geometry = BoardGeometry::reference16();
-    synth::simulate_with(
-        plan,
-        table,
-        &Site::REFERENCE,
-        &geometry,
-        &synth::draw_board(seed),
-        seed,
-        opts,
-    )
-    .unwrap()
+    synth::simulate_with(plan, table, &Site::REFERENCE, &geometry, truths, seed, opts).unwrap()
+}
+
+/// The linear model with white noise only: what the ideal chips are.
+fn ideal_opts() -> solve::SolveOptions {
+    solve::SolveOptions {
+        model: procedures::sensor::ModelKind::Linear,
+        drift: procedures::signal::BiasDrift::NONE,
+        ..solve::SolveOptions::default()
+    }
+}
+
+fn solve_ideal(ds: &BoardDataset) -> Vec<Result<solve::ChipCalibration, SolveError>> {
+    (0..ds.geometry.len())
+        .map(|i| solve::solve_chip_with(ds, i, &ideal_opts()))
+        .collect()
 }
 
 fn build(run: &SynthRun, table: &TableGeometry) -> Result<BoardDataset, DatasetError> {
@@ -81,8 +102,14 @@ fn solver_recovers_all_sixteen_chips_within_their_sigma() {
     // Each rotation's still parts feed the gyro bias.
     assert_eq!(ds.still_for(Purpose::Gyro).count(), 12);
     let results = solve::solve_board(ds);
-    let worst = worst_z(&results, r);
-    assert!(worst < 4.5, "worst normalised error {worst}");
+    let worst = worst_z_by_group(&results, r);
+    eprintln!("worst |error| / sigma per parameter {worst:.2?}");
+    assert!(
+        worst.iter().all(|z| *z < 4.5),
+        "worst normalised error {worst:?}"
+    );
+    // Realistic chips warming up: every new parameter is estimated.
+    assert!(worst.iter().all(|z| *z > 0.0), "{worst:?}");
     for cal in results.iter().map(|c| c.as_ref().unwrap()) {
         let (sa, sg) = NoiseDensity::ICM20602.output_sigma(&ArrayConfig::DEFAULT);
         for i in 0..3 {
@@ -141,22 +168,37 @@ fn short_i2nav_plan() -> Plan {
     p
 }
 
-/// Largest |estimate - truth| / sigma over every parameter of every chip.
+/// Largest |estimate - truth| / sigma over every estimated parameter of
+/// every chip (K, b, and where estimated the tempcos and G), against the
+/// truth restated at the calibration's reference temperature.
 fn worst_z(
     results: &[Result<procedures::solve::ChipCalibration, SolveError>],
     run: &SynthRun,
 ) -> f64 {
-    let mut worst: f64 = 0.0;
+    worst_z_by_group(results, run)
+        .into_iter()
+        .fold(0.0, f64::max)
+}
+
+/// [`worst_z`] per parameter column ([`procedures::sensor::PARAMS`]), both
+/// sensors pooled; 0 for a column never estimated.
+fn worst_z_by_group(
+    results: &[Result<procedures::solve::ChipCalibration, SolveError>],
+    run: &SynthRun,
+) -> [f64; procedures::sensor::N_PARAMS] {
+    let mut worst = [0.0f64; procedures::sensor::N_PARAMS];
     for (i, res) in results.iter().enumerate() {
         let cal = res.as_ref().unwrap_or_else(|e| panic!("chip {i}: {e}"));
         let t = &run.truths[i];
         for (est, truth) in [(&cal.accel, &t.accel), (&cal.gyro, &t.gyro)] {
+            let truth = truth.at_reference(est.model.t_ref_c);
             for a in 0..3 {
-                for b in 0..3 {
-                    worst =
-                        worst.max(((est.k[(a, b)] - truth.k[(a, b)]) / est.k_sigma[(a, b)]).abs());
+                let (e, s, t) = (est.model.params(a), est.sigma.params(a), truth.params(a));
+                for j in 0..procedures::sensor::N_PARAMS {
+                    if s[j] > 0.0 {
+                        worst[j] = worst[j].max(((e[j] - t[j]) / s[j]).abs());
+                    }
                 }
-                worst = worst.max(((est.b[a] - truth.b[a]) / est.b_sigma[a]).abs());
             }
         }
     }
@@ -170,13 +212,16 @@ fn i2nav_round_trip_recovers_the_truth() {
     let table = TableGeometry::rtc3(3);
     let geometry = i2nav::geometry();
     let seed = 5;
-    let r = synth::simulate(
+    // The i2Nav layout carries no temperature and the import no
+    // specific-force truth: ideal chips (the linear model is all it holds).
+    let r = synth::simulate_with(
         &plan,
         &table,
         &Site::REFERENCE,
         &geometry,
-        &synth::draw_board(seed),
+        &synth::draw_board_ideal(seed),
         seed,
+        &SynthOptions::ideal(),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -187,6 +232,62 @@ fn i2nav_round_trip_recovers_the_truth() {
     let worst = worst_z(&results, &r);
     eprintln!("i2nav worst z {worst}");
     assert!(worst < 4.5, "worst normalised error {worst}");
+    // What the data cannot say is typed, never a number.
+    use procedures::solve::{Estimate, NotEstimated};
+    for c in results.iter().map(|c| c.as_ref().unwrap()) {
+        assert_eq!(
+            c.gyro.bias_tc,
+            Estimate::NotEstimated(NotEstimated::NoTemperature)
+        );
+        assert_eq!(c.gyro.g, Estimate::NotEstimated(NotEstimated::NoForceTruth));
+        assert!(c.gyro.model.b_tc == nalgebra::Vector3::zeros());
+        assert!(c.gyro.sigma.g.iter().all(|s| *s == 0.0));
+    }
+}
+
+#[test]
+fn a_run_at_constant_temperature_refuses_the_temperature_coefficients() {
+    // Realistic chips, but the board sits at one temperature.
+    let table = TableGeometry::rtc3(2);
+    let opts = SynthOptions {
+        warmup: procedures::signal::Warmup {
+            rise_c: 0.0,
+            chip_spread_c: 0.0,
+            ..procedures::signal::Warmup::REALISTIC
+        },
+        ..SynthOptions::default()
+    };
+    let r = run(&short_plan(), &table, 11, &opts);
+    let ds = build(&r, &table).unwrap();
+    use procedures::solve::{Estimate, NotEstimated};
+    for c in solve::solve_board(&ds).iter().map(|c| c.as_ref().unwrap()) {
+        for s in [&c.accel, &c.gyro] {
+            let Estimate::NotEstimated(NotEstimated::TemperatureSpan { span_c, need_c }) =
+                s.bias_tc
+            else {
+                panic!("{:?}", s.bias_tc)
+            };
+            assert!(span_c < 0.1 && need_c == 1.0, "{span_c}");
+            assert_eq!(s.scale_tc, s.bias_tc);
+            assert!(
+                s.bias_tc
+                    .to_string()
+                    .starts_with("not estimated: the calibration steps spanned 0.0 degC"),
+                "{}",
+                s.bias_tc
+            );
+            assert!(
+                s.model
+                    .b_tc
+                    .iter()
+                    .chain(s.sigma.b_tc.iter())
+                    .all(|v| *v == 0.0)
+            );
+            assert!(s.model.s_tc.iter().all(|v| v.is_finite()));
+        }
+        // G is still estimated from the poses.
+        assert!(c.gyro.g.is_estimated(), "{:?}", c.gyro.g);
+    }
 }
 
 // ---------------------------------------------------------------- degenerate input
@@ -234,7 +335,9 @@ fn too_few_samples() {
             e,
             SolveError::TooFewSamples {
                 chip: 2,
-                have: 30,
+                // Every still window of the calibration: 6 poses and the 12
+                // still parts of the rotations.
+                have: 90,
                 need: 100,
                 ..
             }
@@ -488,28 +591,31 @@ fn sigma_ratio(
 
 #[test]
 fn random_link_losses_and_failed_reads_still_calibrate_every_chip() {
+    // Ideal chips (white noise only), so the information lost with the
+    // samples is exactly predictable.
     let table = TableGeometry::rtc3(2);
-    let (_, ds0) = base();
-    let clean = solve::solve_board(ds0);
+    let r0 = run_ideal(&short_plan(), &table, 11, &SynthOptions::ideal());
+    let ds0 = build(&r0, &table).unwrap();
+    let clean = solve_ideal(&ds0);
     let cases = [
         (
             "2.5 % of frames lost",
             SynthOptions {
                 frame_loss_probability: 0.025,
-                ..SynthOptions::default()
+                ..SynthOptions::ideal()
             },
         ),
         (
             "1 % of chip samples invalid",
             SynthOptions {
                 chip_invalid_probability: 0.01,
-                ..SynthOptions::default()
+                ..SynthOptions::ideal()
             },
         ),
     ];
     for (what, opts) in cases {
         // The same seed: the same chips and noise, only the losses differ.
-        let r = run(&short_plan(), &table, 11, &opts);
+        let r = run_ideal(&short_plan(), &table, 11, &opts);
         let ds = build(&r, &table).unwrap_or_else(|e| panic!("{what}: {e}"));
         // Every chip misses samples of every rotation window.
         let (mut missing, mut total) = (0, 0);
@@ -522,7 +628,7 @@ fn random_link_losses_and_failed_reads_still_calibrate_every_chip() {
             }
         }
         let f = missing as f64 / total as f64;
-        let results = solve::solve_board(&ds);
+        let results = solve_ideal(&ds);
         let worst = worst_z(&results, &r);
         assert!(worst < 4.5, "{what}: worst normalised error {worst}");
         // Information falls with the samples received: sigma grows by
