@@ -989,6 +989,9 @@ pub fn parse(text: &str, path: &Path) -> Result<CalibrationFile> {
     let Some(stored) = file.checksum.clone() else {
         return Err(field("checksum", "missing".into()));
     };
+    // The values first: a missing field of schema version 2 is named as
+    // such, not as the checksum mismatch its absence also causes.
+    file.check_values(path)?;
     let computed = file.compute_checksum()?;
     if stored != computed {
         return Err(ReportError::Checksum {
@@ -997,7 +1000,6 @@ pub fn parse(text: &str, path: &Path) -> Result<CalibrationFile> {
             computed,
         });
     }
-    file.check_values(path)?;
     Ok(file)
 }
 

@@ -25,14 +25,14 @@
 //!
 //! ```text
 //! u     = M meas_c + o + dT * o_tc - Gc f_b       (board axes)
-//! true  = u_i * (1 - dT * s_tc_i)                 (per axis i)
+//! true  = u - dT * Ms u
 //! ```
 //!
 //! with `o_tc = -K^-1 b_tc`, `Gc = K^-1 G` (deg/s per m/s^2; zero for the
-//! accelerometer) and `s_tc` the scale tempcos. This is the exact inverse of
-//! the calibration file's model to first order in `dT s_tc` and in K - I
-//! times it (about 2e-4 x 1e-2 for a real chip over 6 degC: below 1e-7 of the
-//! value).
+//! accelerometer) and `Ms = K^-1 diag(s_tc)` (1/degC). This is the exact
+//! inverse of the calibration file's model to first order in `dT s_tc`
+//! (the second order, (dT s_tc)^2, is below 1e-7 of the value for a real chip
+//! over 6 degC).
 //!
 //! Flat binary layout (version 2), all little-endian, n = chip count:
 //!
@@ -43,24 +43,24 @@
 //! | 10          | 2     | u16 n                                               |
 //! | 12          | 32    | board serial, ASCII, NUL padded                     |
 //! | 44          | 8     | i64 calibration time, Unix seconds UTC              |
-//! | 52 + 192 i  | 1     | u8 chip index                                       |
+//! | 52 + 240 i  | 1     | u8 chip index                                       |
 //! | +1          | 1     | u8 flags: bit 0 calibrated (use it), bit 1 verified, bit 2 thermal model |
 //! | +2          | 2     | u16 reserved, 0                                     |
 //! | +4          | 4     | f32 accelerometer reference temperature, degC       |
 //! | +8          | 36    | f32\[9\] accelerometer M, row-major                 |
 //! | +44         | 12    | f32\[3\] accelerometer o, m/s^2                     |
 //! | +56         | 12    | f32\[3\] accelerometer o_tc, m/s^2 per degC         |
-//! | +68         | 12    | f32\[3\] accelerometer s_tc, 1/degC                 |
-//! | +80         | 4     | f32 gyro reference temperature, degC                |
-//! | +84         | 36    | f32\[9\] gyro M, row-major                          |
-//! | +120        | 12    | f32\[3\] gyro o, deg/s                              |
-//! | +132        | 12    | f32\[3\] gyro o_tc, deg/s per degC                  |
-//! | +144        | 12    | f32\[3\] gyro s_tc, 1/degC                          |
-//! | +156        | 36    | f32\[9\] gyro Gc, deg/s per m/s^2, row-major        |
-//! | 52 + 192 n  | 4     | u32 CRC-32 of bytes \[0, 52 + 192 n)                |
+//! | +68         | 36    | f32\[9\] accelerometer Ms, 1/degC, row-major        |
+//! | +104        | 4     | f32 gyro reference temperature, degC                |
+//! | +108        | 36    | f32\[9\] gyro M, row-major                          |
+//! | +144        | 12    | f32\[3\] gyro o, deg/s                              |
+//! | +156        | 12    | f32\[3\] gyro o_tc, deg/s per degC                  |
+//! | +168        | 36    | f32\[9\] gyro Ms, 1/degC, row-major                 |
+//! | +204        | 36    | f32\[9\] gyro Gc, deg/s per m/s^2, row-major        |
+//! | 52 + 240 n  | 4     | u32 CRC-32 of bytes \[0, 52 + 240 n)                |
 //!
 //! An uncalibrated chip has flags bit 0 clear and every number 0. A linear
-//! calibration (a version 1 file) has o_tc = s_tc = Gc = 0. The CRC is
+//! calibration (a version 1 file) has o_tc = Ms = Gc = 0. The CRC is
 //! CRC-32/ISO-HDLC (the zlib / Ethernet one: polynomial 0x04C11DB7 reflected,
 //! init 0xFFFFFFFF, final XOR 0xFFFFFFFF; check value of `123456789` is
 //! 0xCBF43926). Firmware that reads version 1 checks the magic `IMUCAL01`
@@ -81,7 +81,7 @@ pub const BLOB_VERSION: u16 = 2;
 /// Bytes before the chip records.
 pub const BLOB_HEADER_LEN: usize = 52;
 /// Bytes per chip record.
-pub const BLOB_CHIP_LEN: usize = 192;
+pub const BLOB_CHIP_LEN: usize = 240;
 /// Magic, version and record length of layout version 1.
 pub const BLOB_V1_MAGIC: &[u8; 8] = b"IMUCAL01";
 pub const BLOB_V1_CHIP_LEN: usize = 100;
@@ -99,8 +99,8 @@ pub struct Compensation {
     pub t_ref_c: f64,
     /// `-K^-1 b_tc`: units of o per degC.
     pub o_tc: Vector3<f64>,
-    /// Scale tempcos, 1/degC.
-    pub s_tc: Vector3<f64>,
+    /// `K^-1 diag(s_tc)`, 1/degC.
+    pub ms: Matrix3<f64>,
     /// `K^-1 G`, units of o per m/s^2 (zero for the accelerometer).
     pub gc: Matrix3<f64>,
 }
@@ -111,7 +111,7 @@ impl Compensation {
         o: Vector3::new(0.0, 0.0, 0.0),
         t_ref_c: 0.0,
         o_tc: Vector3::new(0.0, 0.0, 0.0),
-        s_tc: Vector3::new(0.0, 0.0, 0.0),
+        ms: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         gc: Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
     };
 
@@ -120,7 +120,7 @@ impl Compensation {
     pub fn apply(&self, meas_c: &Vector3<f64>, f_b: &Vector3<f64>, temp_c: f64) -> Vector3<f64> {
         let dt = temp_c - self.t_ref_c;
         let u = self.m * meas_c + self.o + self.o_tc * dt - self.gc * f_b;
-        u.component_mul(&self.s_tc.map(|s| 1.0 - dt * s))
+        u - self.ms * u * dt
     }
 }
 
@@ -167,10 +167,10 @@ pub fn compensation(
         } else {
             Vector3::zeros()
         },
-        s_tc: if thermal {
-            model.s_tc
+        ms: if thermal {
+            k_inv * Matrix3::from_diagonal(&model.s_tc)
         } else {
-            Vector3::zeros()
+            Matrix3::zeros()
         },
         gc: if thermal {
             k_inv * model.g
@@ -326,7 +326,7 @@ pub fn flat_binary(cal: &CalibrationFile) -> Result<Vec<u8>> {
             put_f32(&mut b, rows9(&c.m));
             put_f32(&mut b, c.o.iter().copied());
             put_f32(&mut b, c.o_tc.iter().copied());
-            put_f32(&mut b, c.s_tc.iter().copied());
+            put_f32(&mut b, rows9(&c.ms));
             if with_g {
                 put_f32(&mut b, rows9(&c.gc));
             }
@@ -380,11 +380,11 @@ pub fn c_header(cal: &CalibrationFile) -> Result<String> {
          *\n\
          * Per chip i and sensor, at the chip's temperature T (dT = T - t_ref[i]):\n\
          *   u    = M[i] * meas_c + o[i] + dT * o_tc[i] - Gc[i] * f_b   (gyro only: Gc)\n\
-         *   true = u[k] * (1 - dT * s_tc[i][k]) per axis k\n\
+         *   true = u - dT * Ms[i] * u\n\
          * where meas_c is the chip's output in its own axes in physical units\n\
          * (counts times the nominal scale: m/s^2, deg/s), f_b the chip's compensated\n\
          * specific force (m/s^2, board axes) and true the calibrated value in board\n\
-         * axes at the chip. M and Gc are row-major. A chip with bit 0 of\n\
+         * axes at the chip. M, Ms and Gc are row-major. A chip with bit 0 of\n\
          * imucal_chip_flags clear is not calibrated (all 0) and must be left out.\n\
          *\n\
          * imucal_blob is the same data as a flat little-endian binary (layout 2):\n\
@@ -393,15 +393,15 @@ pub fn c_header(cal: &CalibrationFile) -> Result<String> {
          *   10  u16      chip count n\n\
          *   12  char[32] board serial, NUL padded\n\
          *   44  i64      calibration time, Unix seconds UTC\n\
-         *   52 + 192*i   chip record i:\n\
+         *   52 + 240*i   chip record i:\n\
          *        +0 u8 index, +1 u8 flags (bit 0 calibrated, bit 1 verified,\n\
          *        bit 2 thermal model), +2 u16 reserved,\n\
          *        +4 f32 accel t_ref (degC), +8 f32[9] accel M, +44 f32[3] accel o,\n\
-         *        +56 f32[3] accel o_tc (per degC), +68 f32[3] accel s_tc (1/degC),\n\
-         *        +80 f32 gyro t_ref, +84 f32[9] gyro M, +120 f32[3] gyro o,\n\
-         *        +132 f32[3] gyro o_tc, +144 f32[3] gyro s_tc,\n\
-         *        +156 f32[9] gyro Gc (deg/s per m/s^2)\n\
-         *   52 + 192*n   u32 CRC-32 (poly 0x04C11DB7 reflected, init and final XOR\n\
+         *        +56 f32[3] accel o_tc (per degC), +68 f32[9] accel Ms (1/degC),\n\
+         *        +104 f32 gyro t_ref, +108 f32[9] gyro M, +144 f32[3] gyro o,\n\
+         *        +156 f32[3] gyro o_tc, +168 f32[9] gyro Ms,\n\
+         *        +204 f32[9] gyro Gc (deg/s per m/s^2)\n\
+         *   52 + 240*n   u32 CRC-32 (poly 0x04C11DB7 reflected, init and final XOR\n\
          *                0xFFFFFFFF, as zlib) of all bytes before it\n\
          */\n",
         cal.board.serial,
@@ -466,9 +466,7 @@ pub fn c_header(cal: &CalibrationFile) -> Result<String> {
         table("o_tc", &format!("o_tc, {unit} per degC"), &|c| {
             c.o_tc.iter().copied().collect()
         });
-        table("s_tc", "s_tc, 1/degC", &|c| {
-            c.s_tc.iter().copied().collect()
-        });
+        table("ms", "Ms, 1/degC, row-major", &|c| rows9(&c.ms).to_vec());
         if sensor == Sensor::Gyro {
             table("gc", "Gc, deg/s per m/s^2, row-major", &|c| {
                 rows9(&c.gc).to_vec()

@@ -106,7 +106,7 @@ fn a_calibration_is_never_overwritten() {
 fn the_file_reads_as_documented() {
     let text = fixture().file.to_toml().unwrap();
     assert!(text.starts_with("# IMU array calibration."));
-    assert!(text.contains("\nschema_version = 1\n"));
+    assert!(text.contains("\nschema_version = 2\n"));
     assert!(text.contains("\nchecksum = \"sha256:"));
     for key in [
         "[board]",
@@ -126,6 +126,13 @@ fn the_file_reads_as_documented() {
         "sha256 = ",
         "position_m = ",
         "axes = ",
+        "model = \"linear\"",
+        "reference_temperature_c = ",
+        "bias_tc_mps2_per_c = ",
+        "bias_tc_sigma_dps_per_c = ",
+        "scale_tc_sigma_per_c = ",
+        "g_dps_per_mps2 = ",
+        "g_sigma_dps_per_mps2 = ",
     ] {
         assert!(text.contains(key), "missing {key}");
     }
@@ -133,6 +140,74 @@ fn the_file_reads_as_documented() {
     let k = fixture().file.chip(0).unwrap().accel.unwrap().k;
     let truth = fixture().synth_truth[0].accel.k;
     assert_eq!(k[0], [truth[(0, 0)], truth[(0, 1)], truth[(0, 2)]]);
+}
+
+/// `text` without the first line that starts with `prefix`.
+fn without_line(text: &str, prefix: &str) -> String {
+    let start = text
+        .find(&format!("\n{prefix}"))
+        .unwrap_or_else(|| panic!("fixture text has no line '{prefix}'"))
+        + 1;
+    let end = start + text[start..].find('\n').unwrap() + 1;
+    format!("{}{}", &text[..start], &text[end..])
+}
+
+#[test]
+fn a_version_1_file_loads_as_the_linear_model() {
+    let out = tempfile::tempdir().unwrap();
+    let mut f = fixture().file.clone();
+    f.schema_version = 1;
+    for c in f.chip.iter_mut() {
+        if let Some(a) = c.accel.as_mut() {
+            a.model = None;
+            a.reference_temperature_c = None;
+            a.bias_tc_mps2_per_c = None;
+            a.bias_tc_sigma_mps2_per_c = None;
+            a.bias_tc = None;
+            a.scale_tc_per_c = None;
+            a.scale_tc_sigma_per_c = None;
+            a.scale_tc = None;
+        }
+        if let Some(g) = c.gyro.as_mut() {
+            g.model = None;
+            g.reference_temperature_c = None;
+            g.bias_tc_dps_per_c = None;
+            g.bias_tc_sigma_dps_per_c = None;
+            g.bias_tc = None;
+            g.scale_tc_per_c = None;
+            g.scale_tc_sigma_per_c = None;
+            g.scale_tc = None;
+            g.g_dps_per_mps2 = None;
+            g.g_sigma_dps_per_mps2 = None;
+            g.g = None;
+        }
+    }
+    f.seal().unwrap();
+    let text = f.to_toml().unwrap();
+    assert!(text.contains("\nschema_version = 1\n") && !text.contains("\nreference_temperature_c"));
+    let path = out.path().join("v1.toml");
+    fs::write(&path, &text).unwrap();
+    let back = load(&path).unwrap();
+    let v2 = fixture().file.chip_calibrations();
+    for (c, c2) in back.chip_calibrations().iter().zip(&v2) {
+        let (Ok(c), Ok(c2)) = (c, c2) else { continue };
+        assert_eq!(c.gyro.model.kind, procedures::sensor::ModelKind::Linear);
+        assert_eq!(c.gyro.bias_tc, procedures::solve::Estimate::LINEAR);
+        assert_eq!(
+            (c.accel.k, c.accel.b, c.gyro.k, c.gyro.b),
+            (c2.accel.k, c2.accel.b, c2.gyro.k, c2.gyro.b)
+        );
+        // Stated at the calibration's mean temperature.
+        assert_eq!(Some(c.gyro.model.t_ref_c), c.temperature.map(|t| t.mean_c));
+    }
+    // A version 1 file with a version 2 field is refused, naming it.
+    let mixed = text.replacen("condition = ", "model = \"linear\"\ncondition = ", 1);
+    fs::write(&path, &mixed).unwrap();
+    let e = load(&path).unwrap_err().to_string();
+    assert!(
+        e.contains("has schema version 2 fields in a version 1 file"),
+        "{e}"
+    );
 }
 
 fn tamper(text: &str, from: &str, to: &str) -> String {
@@ -149,7 +224,14 @@ fn loading_rejects_bad_files_naming_file_and_field() {
         fs::write(&path, text).unwrap();
         msg(&load(&path).unwrap_err(), out.path())
     };
-    let schema = reject(tamper(&good, "schema_version = 1", "schema_version = 2"));
+    let schema = reject(tamper(&good, "schema_version = 2", "schema_version = 3"));
+    let tag = reject(tamper(&good, "model = \"linear\"", "model = \"quadratic\""));
+    let no_sigma = reject(without_line(&good, "scale_tc_sigma_per_c = "));
+    let accel_g = reject(tamper(
+        &good,
+        "scale_tc_sigma_per_c = [0.0, 0.0, 0.0]\n",
+        "scale_tc_sigma_per_c = [0.0, 0.0, 0.0]\ng_dps_per_mps2 = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]\n",
+    ));
     let missing = reject(tamper(&good, "firmware = \"2.4.1\"\n", ""));
     let unknown = reject(tamper(
         &good,
@@ -168,7 +250,10 @@ fn loading_rejects_bad_files_naming_file_and_field() {
     let syntax = reject(tamper(&good, "[board]", "[board"));
     insta::assert_snapshot!(
         "load_errors",
-        [schema, missing, unknown, nan, inf, edited, syntax].join("\n")
+        [
+            schema, tag, no_sigma, accel_g, missing, unknown, nan, inf, edited, syntax
+        ]
+        .join("\n")
     );
     fs::write(&path, &good).unwrap();
     assert!(load(&path).is_ok());

@@ -72,7 +72,7 @@ fn flat_binary_layout_and_crc() {
     let b = flat_binary(&f.file).unwrap();
     assert_eq!(b.len(), BLOB_HEADER_LEN + 16 * BLOB_CHIP_LEN + 4);
     assert_eq!(&b[0..8], BLOB_MAGIC);
-    assert_eq!(u16::from_le_bytes([b[8], b[9]]), 1);
+    assert_eq!(u16::from_le_bytes([b[8], b[9]]), 2);
     assert_eq!(u16::from_le_bytes([b[10], b[11]]), 16);
     assert_eq!(&b[12..22], b"A16-000123");
     assert!(b[22..44].iter().all(|&x| x == 0));
@@ -84,9 +84,11 @@ fn flat_binary_layout_and_crc() {
     // Chip 7's accelerometer M[0][1] and the dead chip's flags.
     let rec = |i: usize| &b[BLOB_HEADER_LEN + BLOB_CHIP_LEN * i..];
     let c = compensation(&f.file, 7, Sensor::Accel).unwrap().unwrap();
-    let m01 = f32::from_le_bytes(rec(7)[8..12].try_into().unwrap());
+    let m01 = f32::from_le_bytes(rec(7)[12..16].try_into().unwrap());
     assert_eq!(m01, c.m[(0, 1)] as f32);
-    let go0 = f32::from_le_bytes(rec(7)[88..92].try_into().unwrap());
+    let t_ref = f32::from_le_bytes(rec(7)[4..8].try_into().unwrap());
+    assert_eq!(t_ref, c.t_ref_c as f32);
+    let go0 = f32::from_le_bytes(rec(7)[144..148].try_into().unwrap());
     let g = compensation(&f.file, 7, Sensor::Gyro).unwrap().unwrap();
     assert_eq!(go0, g.o[0] as f32);
     assert_eq!(rec(7)[0], 7);
@@ -96,6 +98,67 @@ fn flat_binary_layout_and_crc() {
     let mut bad = b.clone();
     bad[BLOB_HEADER_LEN + 20] ^= 0x10;
     assert_ne!(crc32(&bad[..n - 4]), crc);
+    // Version 1 firmware tells a version 2 blob from its own by the magic.
+    let v1 = reports::export::flat_binary_v1(&f.file).unwrap();
+    assert_eq!(&v1[0..8], b"IMUCAL01");
+    assert_ne!(&b[0..8], &v1[0..8]);
+    assert_eq!(v1.len(), BLOB_HEADER_LEN + 16 * 100 + 4);
+    assert_eq!(u16::from_le_bytes([v1[8], v1[9]]), 1);
+}
+
+#[test]
+fn the_thermal_model_survives_the_export() {
+    use procedures::sensor::{ModelKind, SensorModel};
+    use reports::calfile::GyroEntry;
+    let f = fixture();
+    let mut file = f.file.clone();
+    let i = 7;
+    let mut cal = file.chip_calibrations()[i].clone().unwrap();
+    // A realistic gyro at 28 degC: tempcos and G.
+    cal.gyro.model = SensorModel {
+        kind: ModelKind::Thermal,
+        t_ref_c: 28.0,
+        b_tc: Vector3::new(0.004, -0.006, 0.005),
+        s_tc: Vector3::new(30e-6, -25e-6, 40e-6),
+        g: nalgebra::Matrix3::new(0.01, -0.004, 0.002, 0.003, 0.008, -0.01, 0.0, 0.006, -0.009),
+        ..cal.gyro.model
+    };
+    file.chip[i].gyro = Some(GyroEntry::from_calibration(&cal.gyro));
+    file.seal().unwrap();
+    let c = compensation(&file, i, Sensor::Gyro).unwrap().unwrap();
+    let axes = file.chip(i).unwrap().axis_map().unwrap();
+    let truth = Vector3::new(30.0, -12.0, 0.5);
+    let f_b = Vector3::new(0.3, -9.7, 1.1);
+    for temp in [28.0, 34.0, 22.5] {
+        let meas_b = cal.gyro.model.measure(&truth, &f_b, temp);
+        let meas_c = axes.board_to_chip() * meas_b;
+        let back = c.apply(&meas_c, &f_b, temp);
+        // First order in dT s_tc: below 1e-7 of the value over 6 degC.
+        assert!(
+            (back - truth).norm() < 1e-7 * truth.norm(),
+            "{temp}: {back} {truth}"
+        );
+    }
+    let b = flat_binary(&file).unwrap();
+    let rec = &b[BLOB_HEADER_LEN + BLOB_CHIP_LEN * i..];
+    assert_eq!(rec[1] & 4, 4, "thermal flag");
+    let o_tc = f32::from_le_bytes(rec[156..160].try_into().unwrap());
+    let ms = f32::from_le_bytes(rec[168..172].try_into().unwrap());
+    let gc = f32::from_le_bytes(rec[204..208].try_into().unwrap());
+    assert_eq!(
+        (o_tc, ms, gc),
+        (c.o_tc[0] as f32, c.ms[(0, 0)] as f32, c.gc[(0, 0)] as f32)
+    );
+    assert_eq!(b.len(), BLOB_HEADER_LEN + 16 * 240 + 4);
+    let h = c_header(&file).unwrap();
+    assert!(h.contains("static const float imucal_gyro_gc[IMUCAL_CHIPS][9]"));
+    assert!(h.contains("static const float imucal_accel_t_ref[IMUCAL_CHIPS]"));
+    let text = reports::export::i2nav_export(&file).unwrap();
+    assert!(
+        text.starts_with("# the model at the reference temperature"),
+        "{text}"
+    );
+    assert_eq!(text.lines().count(), 1 + 2 * 17);
 }
 
 #[test]
