@@ -118,7 +118,9 @@ fn refusals_before_hello_and_precedence_of_parsing() {
     assert!(reply(&mut c, 0.2, "WDOG 99").starts_with("ERR 4 OUT_OF_RANGE"));
     assert!(reply(&mut c, 0.2, "WDOG 10001").starts_with("ERR 4 OUT_OF_RANGE"));
     assert!(reply(&mut c, 0.2, "WDOG 1000.5").starts_with("ERR 2 SYNTAX"));
-    assert!(reply(&mut c, 0.2, "WDOG -5").starts_with("ERR 2 SYNTAX"));
+    // "WDOG 1000.5" is not an integer: malformed. A negative integer is a
+    // well-formed number out of range.
+    assert!(reply(&mut c, 0.2, "WDOG abc").starts_with("ERR 2 SYNTAX"));
     assert!(reply(&mut c, 0.2, "HELLO 2").starts_with("ERR 4 OUT_OF_RANGE"));
     assert!(reply(&mut c, 0.2, "EVT 1 0.005").starts_with("ERR 4 OUT_OF_RANGE"));
     assert_eq!(reply(&mut c, 0.2, "ERR?"), "OK 4 OUT_OF_RANGE");
@@ -587,4 +589,92 @@ proptest::proptest! {
             proptest::prop_assert_eq!(before, after, "{} changed the state", line);
         }
     }
+}
+
+/// Manual, `EVT <n> <deg>`: a SYNC OUT pulse each time floor(position / deg)
+/// changes. A 720 deg `MOVR` from 90 deg passes 120, 160, ..., 800: 18
+/// multiples of 40 deg, so 18 pulses, whatever the profile.
+#[test]
+fn evt_pulses_once_per_multiple_of_step_passed() {
+    for prof in [
+        "PROF 1 100 200",
+        "PROF 1 30 5",
+        "PROF 1 10 10",
+        "PROF 1 40 40",
+    ] {
+        let mut c = session(SimConfig::standard(), 0.0);
+        for l in ["WDOG 10000", "ARM ALL", "MODE 1 POS", prof, "MOVE 1 90"] {
+            assert_eq!(reply(&mut c, 0.1, l), "OK");
+        }
+        c.advance_to(9.0);
+        assert!(reply(&mut c, 9.0, "PING").starts_with("OK"));
+        c.advance_to(12.0);
+        assert_eq!(c.status_at(12.0).axes[0].pos_deg, 90.0);
+        c.take_pulses();
+        assert_eq!(reply(&mut c, 12.0, "EVT 1 40"), "OK");
+        assert_eq!(reply(&mut c, 12.0, "MOVR 1 720"), "OK");
+        // Fed by the server in small steps, as SimTable does.
+        let mut t = 12.0;
+        for i in 1..=100_000 {
+            t = 12.0 + i as f64 * 0.001;
+            c.evt_pulses_until(t + 0.002);
+            c.advance_to(t);
+            if i % 1000 == 0 {
+                assert!(reply(&mut c, t, "PING").starts_with("OK"));
+            }
+        }
+        assert_eq!(c.status_at(t).axes[0].pos_deg, 810.0);
+        let p = c.take_pulses();
+        assert_eq!(p.len(), 18, "{prof}: {p:?}");
+    }
+}
+
+/// The same rule on the served simulator, the SYNC line counted as a board
+/// does, with `EVT` sent just before and just after the `MOVR` starts.
+#[tokio::test(start_paused = true)]
+async fn served_evt_pulses_once_per_multiple_of_step_passed() {
+    for order in [
+        &b"EVT 1 40\nMOVR 1 720\n"[..],
+        &b"MOVR 1 720\nEVT 1 40\n"[..],
+    ] {
+        let sim = SimTable::new(SimConfig::standard());
+        let h = sim.handle();
+        let sync = h.sync_line();
+        let (mut host, dev) = tokio::io::duplex(4096);
+        let _task = sim.spawn(dev);
+        host.write_all(b"HELLO 1\nWDOG 10000\nARM ALL\nMODE 1 POS\nPROF 1 30 5\nMOVE 1 90\n")
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_secs(9)).await;
+        let t0 = Instant::now();
+        host.write_all(order).await.unwrap();
+        let mut sink = vec![0u8; 4096];
+        for _ in 0..60 {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            host.write_all(b"PING\n").await.unwrap();
+            let _ = host.read(&mut sink).await.unwrap();
+        }
+        assert_eq!(h.status().axes[0].pos_deg, 810.0);
+        let pulses = sync.pulses_between(t0, Instant::now());
+        assert_eq!(pulses.len(), 18);
+    }
+}
+
+/// Manual, numbers: "a malformed number is ERR 2; a well-formed value outside
+/// its range is ERR 4" (WDOG: 100..10000 ms).
+#[test]
+fn wdog_well_formed_value_out_of_range_is_err_4() {
+    let mut c = session(SimConfig::standard(), 0.0);
+    assert_eq!(
+        reply(&mut c, 0.1, "WDOG -100"),
+        "ERR 4 OUT_OF_RANGE 100..10000 ms"
+    );
+    assert_eq!(
+        reply(&mut c, 0.1, "WDOG -5"),
+        "ERR 4 OUT_OF_RANGE 100..10000 ms"
+    );
+    assert_eq!(reply(&mut c, 0.1, "WDOG +500"), "OK");
+    assert_eq!(reply(&mut c, 0.1, "WDOG?"), "OK 500");
+    assert!(reply(&mut c, 0.1, "WDOG 1e3").starts_with("ERR 2 SYNTAX"));
+    assert!(reply(&mut c, 0.1, "WDOG -").starts_with("ERR 2 SYNTAX"));
 }

@@ -1081,9 +1081,15 @@ impl SimController {
             }
             "WDOG" => {
                 count(1)?;
-                let ms = parse_uint(args[0])
+                // A signed integer is a well-formed number: below zero it is
+                // out of range (ERR 4), not malformed (ERR 2).
+                let arg = args[0];
+                let digits = arg.strip_prefix(['+', '-']).unwrap_or(arg);
+                let ms = parse_uint(digits)
                     .ok_or_else(|| refuse_because(code::SYNTAX, "WDOG takes ms"))?;
-                if !WDOG_RANGE_MS.contains(&(ms.min(u32::MAX as u64) as u32)) {
+                if arg.starts_with('-')
+                    || !WDOG_RANGE_MS.contains(&(ms.min(u32::MAX as u64) as u32))
+                {
                     return Err(refuse_because(code::OUT_OF_RANGE, "100..10000 ms"));
                 }
                 Cmd::Wdog(ms)
