@@ -1,5 +1,7 @@
 //! Device adapters for the calibration station.
 //!
+//! - [`acutrol`]: the ACUTROL3000 client (ACL over TCP or RS-232) and its
+//!   simulator;
 //! - [`turntable`]: the RTC-3 rate-table client ([`turntable::Rtc3Client`],
 //!   implementing [`procedures::device::Turntable`]) and its simulator;
 //! - [`array`]: the IMU array link: the streaming frame decoder, the board
@@ -10,6 +12,7 @@
 //! - [`sim`]: what the two simulators share (the table's true motion, the
 //!   SYNC line between them).
 
+pub mod acutrol;
 pub mod array;
 pub mod sim;
 pub mod transport;
