@@ -50,7 +50,9 @@ pub mod code {
 pub enum EncodeError {
     #[error("program message of {0} bytes is longer than {MESSAGE_MAX}")]
     TooLong(usize),
-    #[error("program message contains byte 0x{0:02X} (control characters end or corrupt a message)")]
+    #[error(
+        "program message contains byte 0x{0:02X} (control characters end or corrupt a message)"
+    )]
     ControlByte(u8),
 }
 
@@ -260,7 +262,10 @@ struct Node {
 }
 
 const fn leaf(name: &'static str) -> Node {
-    Node { name, children: &[] }
+    Node {
+        name,
+        children: &[],
+    }
 }
 
 static ROOT: &[Node] = &[
@@ -349,9 +354,9 @@ fn resolve<'a>(nodes: &'a [Node], token: &str) -> Option<&'a Node> {
     if token.is_empty() {
         return None;
     }
-    nodes.iter().find(|n| {
-        n.name.len() >= token.len() && n.name[..token.len()].eq_ignore_ascii_case(token)
-    })
+    nodes
+        .iter()
+        .find(|n| n.name.len() >= token.len() && n.name[..token.len()].eq_ignore_ascii_case(token))
 }
 
 /// Split at `;` outside double quotes.
@@ -603,7 +608,11 @@ mod tests {
 
     #[test]
     fn manual_abbreviations_resolve_alike() {
-        for m in [":Demand:Position 3,10.5", ":Dem:Pos 3,10.50000", ":D:P 3,10.5"] {
+        for m in [
+            ":Demand:Position 3,10.5",
+            ":Dem:Pos 3,10.50000",
+            ":D:P 3,10.5",
+        ] {
             let c = parse_message(m).unwrap();
             assert_eq!(c.len(), 1);
             assert_eq!(c[0].path, "DEMAND:POSITION");
@@ -744,10 +753,7 @@ mod tests {
     #[test]
     fn encode_refuses_control_bytes() {
         assert_eq!(encode_message(":M:O 1").unwrap(), b":M:O 1\n");
-        assert_eq!(
-            encode_message("a\nb"),
-            Err(EncodeError::ControlByte(b'\n'))
-        );
+        assert_eq!(encode_message("a\nb"), Err(EncodeError::ControlByte(b'\n')));
         assert!(matches!(
             encode_message(&"x".repeat(MESSAGE_MAX + 1)),
             Err(EncodeError::TooLong(_))

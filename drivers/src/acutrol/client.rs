@@ -202,7 +202,10 @@ impl AcutrolClient {
     /// by the command timeout. Refused and unreachable hosts are errors
     /// naming the address.
     pub async fn connect_tcp(addr: &str, opts: AcutrolOptions) -> DeviceResult<Self> {
-        let target = if addr.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) {
+        let target = if addr
+            .rsplit_once(':')
+            .is_some_and(|(_, p)| p.parse::<u16>().is_ok())
+        {
             addr.to_string()
         } else {
             format!("{addr}:{DEFAULT_TCP_PORT}")
@@ -220,7 +223,9 @@ impl AcutrolClient {
         })?
         .map_err(|e| match e.kind() {
             std::io::ErrorKind::ConnectionRefused => DeviceError::NotFound {
-                port: format!("{port} (connection refused: is the real-time computer on and its port right?)"),
+                port: format!(
+                    "{port} (connection refused: is the real-time computer on and its port right?)"
+                ),
             },
             _ => DeviceError::Io {
                 port: port.clone(),
@@ -263,7 +268,9 @@ impl AcutrolClient {
             }
             Ok(Err(_)) => {
                 return Err(self.lost_error(
-                    self.link.lost().unwrap_or_else(|| "connection closed".into()),
+                    self.link
+                        .lost()
+                        .unwrap_or_else(|| "connection closed".into()),
                 ));
             }
             Ok(Ok(Err(why))) => return Err(self.lost_error(why)),
@@ -274,7 +281,9 @@ impl AcutrolClient {
                 port: self.link.port.clone(),
                 command: text.into(),
                 code: r.code.clamp(0, u16::MAX as i32) as u16,
-                mnemonic: acl::code::describe(r.code).to_ascii_uppercase().replace(' ', "_"),
+                mnemonic: acl::code::describe(r.code)
+                    .to_ascii_uppercase()
+                    .replace(' ', "_"),
                 detail: r.text,
             });
         }
@@ -316,7 +325,13 @@ impl AcutrolClient {
     }
 
     async fn positions(&mut self) -> DeviceResult<Vec<f64>> {
-        Ok(self.status().await?.axes.iter().map(|a| a.pos_deg).collect())
+        Ok(self
+            .status()
+            .await?
+            .axes
+            .iter()
+            .map(|a| a.pos_deg)
+            .collect())
     }
 }
 
@@ -453,10 +468,7 @@ impl Turntable for AcutrolClient {
         self.request(Kind::Command, &format!(":Configure:Discrete {a},{b},0"))
             .await?;
         self.status().await?;
-        Ok(TableInfo {
-            identity: id,
-            axes,
-        })
+        Ok(TableInfo { identity: id, axes })
     }
 
     /// One message, one ACP frame: the clock, then per axis mode, position,
@@ -476,7 +488,12 @@ impl Turntable for AcutrolClient {
         if parts.len() != 1 + 4 * n {
             return Err(self.protocol(
                 &q,
-                format!("{} answers, expected {}: '{}'", parts.len(), 1 + 4 * n, r.text),
+                format!(
+                    "{} answers, expected {}: '{}'",
+                    parts.len(),
+                    1 + 4 * n,
+                    r.text
+                ),
             ));
         }
         let port = self.link.port.clone();
@@ -490,8 +507,10 @@ impl Turntable for AcutrolClient {
         let mut events = Vec::new();
         for k in 0..n {
             let mode = acl::parse_mode(parts[1 + k]).ok_or_else(|| bad("mode", parts[1 + k]))?;
-            let p = acl::parse_nrf(parts[1 + n + k]).ok_or_else(|| bad("position", parts[1 + n + k]))?;
-            let v = acl::parse_nrf(parts[1 + 2 * n + k]).ok_or_else(|| bad("rate", parts[1 + 2 * n + k]))?;
+            let p = acl::parse_nrf(parts[1 + n + k])
+                .ok_or_else(|| bad("position", parts[1 + n + k]))?;
+            let v = acl::parse_nrf(parts[1 + 2 * n + k])
+                .ok_or_else(|| bad("rate", parts[1 + 2 * n + k]))?;
             let il = acl::parse_interlock(parts[1 + 3 * n + k])
                 .ok_or_else(|| bad("interlock", parts[1 + 3 * n + k]))?;
             let tol = self.opts.in_position_deg;
@@ -564,7 +583,10 @@ impl Turntable for AcutrolClient {
             parts.push(format!(":Demand:Position {},{s}", k + 1));
             self.axes[k].target = Some(*pk);
         }
-        parts.push(format!(":Interlock:{}", self.per_axis(|a| format!("Close {a}"))));
+        parts.push(format!(
+            ":Interlock:{}",
+            self.per_axis(|a| format!("Close {a}"))
+        ));
         self.request(Kind::Interlock, &parts.join(";")).await?;
         Ok(())
     }
@@ -593,7 +615,9 @@ impl Turntable for AcutrolClient {
         let a = self.num(":Limit:Acceleration", acc_dps2)?;
         self.request(
             Kind::Command,
-            &format!(":Limit:Rate P,{axis},{v};Acceleration P,{axis},{a};Acceleration R,{axis},{a}"),
+            &format!(
+                ":Limit:Rate P,{axis},{v};Acceleration P,{axis},{a};Acceleration R,{axis},{a}"
+            ),
         )
         .await?;
         Ok(())

@@ -249,8 +249,14 @@ impl AcutrolController {
                 pos_demand: config.start_pos_deg[k.min(2)],
                 last_delta: 0.0,
                 rate_demand: 0.0,
-                p_lim: (100.0f64.min(b.absolute.rate_dps), 100.0f64.min(b.absolute.acc_dps2)),
-                r_lim: (100.0f64.min(b.absolute.rate_dps), 100.0f64.min(b.absolute.acc_dps2)),
+                p_lim: (
+                    100.0f64.min(b.absolute.rate_dps),
+                    100.0f64.min(b.absolute.acc_dps2),
+                ),
+                r_lim: (
+                    100.0f64.min(b.absolute.rate_dps),
+                    100.0f64.min(b.absolute.acc_dps2),
+                ),
                 o_acc: b.absolute.acc_dps2,
             })
             .collect::<Vec<_>>();
@@ -513,13 +519,20 @@ impl AcutrolController {
     }
 
     fn arg_num(c: &Command, i: usize, what: &str) -> Result<f64, (i32, String)> {
-        let s = c.args.get(i).ok_or_else(|| param(format!("missing {what}")))?;
+        let s = c
+            .args
+            .get(i)
+            .ok_or_else(|| param(format!("missing {what}")))?;
         parse_nrf(s).ok_or_else(|| param(format!("{what} '{s}' is not a number")))
     }
 
     fn nargs(c: &Command, n: usize) -> Result<(), (i32, String)> {
         if c.args.len() != n {
-            return Err(param(format!("{} argument(s) expected, got {}", n, c.args.len())));
+            return Err(param(format!(
+                "{} argument(s) expected, got {}",
+                n,
+                c.args.len()
+            )));
         }
         Ok(())
     }
@@ -550,7 +563,9 @@ impl AcutrolController {
                 return Ok(c);
             }
         }
-        Err(param(format!("limit mode '{s}' (this controller: Position, Rate, Off)")))
+        Err(param(format!(
+            "limit mode '{s}' (this controller: Position, Rate, Off)"
+        )))
     }
 
     fn exec(&mut self, t: f64, c: &Command) -> Exec {
@@ -567,7 +582,10 @@ impl AcutrolController {
                 Ok(Some(format!("{n},{}", list.join(","))))
             }
             ("QUERY:ERROR", true) => {
-                let s = c.args.first().ok_or_else(|| param("missing <error code>"))?;
+                let s = c
+                    .args
+                    .first()
+                    .ok_or_else(|| param("missing <error code>"))?;
                 let n: i32 = s.parse().map_err(|_| param(format!("error code '{s}'")))?;
                 Ok(Some(code::describe(n).into()))
             }
@@ -648,7 +666,10 @@ impl AcutrolController {
             ("DEMAND:POSITION", true) => {
                 Self::nargs(c, 1)?;
                 let k = self.one_axis(c, 0)?;
-                Ok(Some(format!("{:.5}", self.reported_pos(k, self.axes[k].pos_demand))))
+                Ok(Some(format!(
+                    "{:.5}",
+                    self.reported_pos(k, self.axes[k].pos_demand)
+                )))
             }
             ("DEMAND:DELTAPOSITION", false) => {
                 Self::nargs(c, 2)?;
@@ -659,7 +680,9 @@ impl AcutrolController {
                 if let AxisKind::Limited { lo_deg, hi_deg } = a.build.kind
                     && !(lo_deg..=hi_deg).contains(&target)
                 {
-                    return Err(param(format!("position {target} outside {lo_deg}..{hi_deg}")));
+                    return Err(param(format!(
+                        "position {target} outside {lo_deg}..{hi_deg}"
+                    )));
                 }
                 if d.abs() > 1e9 {
                     return Err(param("delta beyond 1e9 deg"));
@@ -762,7 +785,10 @@ impl AcutrolController {
                 {
                     return Err((
                         code::EXECUTION,
-                        format!("axis {} interlock is frozen at Fault (send :Interlock:Reset)", k + 1),
+                        format!(
+                            "axis {} interlock is frozen at Fault (send :Interlock:Reset)",
+                            k + 1
+                        ),
                     ));
                 }
                 for &k in &ks {
@@ -843,11 +869,7 @@ impl AcutrolController {
             }
             (p, q) => Err((
                 code::COMMAND,
-                format!(
-                    "{} has no {} form",
-                    p,
-                    if q { "query" } else { "command" }
-                ),
+                format!("{} has no {} form", p, if q { "query" } else { "command" }),
             )),
         }
     }
@@ -932,9 +954,8 @@ impl AcutrolHandle {
     pub fn safe(&self) -> bool {
         self.with(|c, t| {
             let s = c.state_at(t);
-            (1..=c.axis_count() as u8).all(|a| {
-                c.interlock(a) != Interlock::Closed && s.rate_dps[a as usize - 1] == 0.0
-            })
+            (1..=c.axis_count() as u8)
+                .all(|a| c.interlock(a) != Interlock::Closed && s.rate_dps[a as usize - 1] == 0.0)
         })
     }
 
@@ -1142,7 +1163,10 @@ mod tests {
     #[test]
     fn closes_moves_and_reports_least_path() {
         let mut c = AcutrolController::new(AcutrolConfig::standard(2));
-        assert_eq!(ask(&mut c, 0.0, "*IDN?").text, "Acutronic,ACUTROL3000,SIM00001,3.0");
+        assert_eq!(
+            ask(&mut c, 0.0, "*IDN?").text,
+            "Acutronic,ACUTROL3000,SIM00001,3.0"
+        );
         assert_eq!(ask(&mut c, 0.0, ":Q:S?").text, "2,1,2");
         assert_eq!(ask(&mut c, 0.0, ":I:C 1;:M:P 1").code, 0);
         assert_eq!(ask(&mut c, 0.0, ":D:P 1,170").code, 0);
@@ -1154,7 +1178,10 @@ mod tests {
         assert!((c.state_at(20.0).pos_deg[0] - 190.0).abs() < 1e-9);
         assert_eq!(ask(&mut c, 20.0, ":R:P? 1").text, "-170.00000");
         // A delta travels all of it.
-        assert_eq!(ask(&mut c, 20.0, ":LIM:R P,1,200;A P,1,200;:D:D 1,720").code, 0);
+        assert_eq!(
+            ask(&mut c, 20.0, ":LIM:R P,1,200;A P,1,200;:D:D 1,720").code,
+            0
+        );
         c.advance_to(40.0);
         assert!((c.state_at(40.0).pos_deg[0] - 910.0).abs() < 1e-9);
     }
