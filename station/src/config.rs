@@ -59,7 +59,14 @@ fn default_boards() -> Vec<BoardPort> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TurntableConfig {
+    /// The make of controller: `rtc3` (default) or `acutrol3000`.
+    pub model: TableModel,
+    /// The serial port: the RTC-3's, or the ACUTROL3000's RS-232 converter
+    /// when `host` is not set.
     pub port: String,
+    /// ACUTROL3000 over Ethernet: `host:port` of the real-time computer
+    /// (the port defaults to 9878).
+    pub host: Option<String>,
     /// 115200 or 9600.
     pub baud: u32,
     /// Host watchdog, ms (100..10000).
@@ -77,12 +84,49 @@ pub struct TurntableConfig {
 impl Default for TurntableConfig {
     fn default() -> Self {
         TurntableConfig {
+            model: TableModel::Rtc3,
             port: "/dev/ttyUSB0".into(),
+            host: None,
             baud: 115_200,
             watchdog_ms: 1000,
             heading_deg: 0.0,
             axes: TableGeometry::rtc3(2).chain,
             fixture_rpy_deg: [0.0; 3],
+        }
+    }
+}
+
+/// The makes of rate-table controller the station drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum TableModel {
+    #[default]
+    #[serde(rename = "rtc3")]
+    Rtc3,
+    #[serde(rename = "acutrol3000")]
+    Acutrol3000,
+}
+
+impl TableModel {
+    pub const NAMES: [&str; 2] = ["rtc3", "acutrol3000"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            TableModel::Rtc3 => "rtc3",
+            TableModel::Acutrol3000 => "acutrol3000",
+        }
+    }
+}
+
+impl std::str::FromStr for TableModel {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "rtc3" => Ok(TableModel::Rtc3),
+            "acutrol3000" => Ok(TableModel::Acutrol3000),
+            _ => Err(format!(
+                "unknown table model '{s}' (known: {})",
+                TableModel::NAMES.join(", ")
+            )),
         }
     }
 }
@@ -305,7 +349,21 @@ impl StationConfig {
     pub fn validate(&self) -> Result<(), String> {
         self.site.validate()?;
         let t = &self.turntable;
-        if ![9600, 115_200].contains(&t.baud) {
+        if t.model == TableModel::Rtc3 && t.host.is_some() {
+            return Err(
+                "turntable.host is set, but the RTC-3 has only a serial port (turntable.port); \
+                 set turntable.model = \"acutrol3000\" for an ACUTROL on Ethernet"
+                    .into(),
+            );
+        }
+        if let Some(h) = &t.host
+            && (h.trim().is_empty() || h.contains(char::is_whitespace))
+        {
+            return Err(format!(
+                "turntable.host = '{h}' is not host:port (e.g. \"192.168.53.1:9878\")"
+            ));
+        }
+        if t.model == TableModel::Rtc3 && ![9600, 115_200].contains(&t.baud) {
             return Err(format!(
                 "turntable.baud = {} (the RTC-3 takes 115200 or 9600)",
                 t.baud

@@ -25,14 +25,23 @@
 //! | `table-unplug@T` | the table's link hangs up at T |
 //! | `watchdog@T` | the table's host watchdog trips at T (as if the station had gone silent) |
 //!
+//! On an ACUTROL3000 rig (`--table acutrol3000`) the command knobs take ACL
+//! keywords (`refuse=DEMAND:DELTAPOSITION`, `late-reply=READ:POSITION?:400`),
+//! `estop@T` opens axis 1's interlock string, and `watchdog@T` is refused
+//! (the ACUTROL has no host watchdog).
+//!
 //! Faults tied to a time happen once: a resumed run rebuilds the rig without
 //! them (see [`SimSpec::for_resume`]).
 
 use crate::cli::SimRigArgs;
-use crate::config::{BoardPort, StationConfig};
+use crate::config::{BoardPort, StationConfig, TableModel};
 use crate::engine::Devices;
 use crate::rundir::SimSpec;
 use anyhow::{Context, Result, anyhow, bail};
+use drivers::acutrol::{
+    AcutrolClient, AcutrolConfig, AcutrolHandle, AcutrolOptions, AcutrolSim, FaultKind, Knob,
+    ScheduledFault, When,
+};
 use drivers::array::client::ArrayClient;
 use drivers::array::sim::{
     ClockResync, DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle,
@@ -68,6 +77,7 @@ pub fn sim_config_spec(cfg: &mut StationConfig, spec: &SimSpec) -> Result<()> {
 }
 
 pub fn sim_config(cfg: &mut StationConfig, args: &SimRigArgs) -> Result<()> {
+    cfg.turntable.model = args.table;
     sim_config_spec(
         cfg,
         &SimSpec {
@@ -286,7 +296,8 @@ pub fn parse_fault(spec: &str) -> Result<Fault> {
             Fault::NoReply { keyword, times }
         }
         "late-reply" => {
-            let (k, rest) = val.split_once(':').ok_or_else(bad)?;
+            // rsplit: ACL keywords have ':' in them.
+            let (k, rest) = val.rsplit_once(':').ok_or_else(bad)?;
             let (ms, times) = keyword_times(rest, spec)?;
             Fault::LateReply {
                 keyword: k.to_ascii_uppercase(),
@@ -308,7 +319,10 @@ fn knob(keyword: &str, times: Option<u32>) -> CommandKnob {
 
 /// The simulated rig: a table and its boards, wired in-process.
 pub struct SimRig {
+    /// The simulated RTC-3 (idle on an ACUTROL3000 rig).
     pub table: SimHandle,
+    /// The simulated ACUTROL3000 of an ACUTROL3000 rig.
+    pub acutrol: Option<AcutrolHandle>,
     pub boards: Vec<SimBoardHandle>,
     pub board_serials: Vec<String>,
     devices: Devices,
@@ -324,6 +338,8 @@ impl SimRig {
 /// The simulators of a rig, before they are connected to anything.
 pub struct SimParts {
     pub table: SimTable,
+    /// The table of an ACUTROL3000 rig (the boards then see its motion).
+    pub acutrol: Option<AcutrolSim>,
     pub boards: Vec<SimBoard>,
     pub sync: SyncLine,
 }
@@ -365,6 +381,13 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
     }
     let sync = SyncLine::new();
     let table = SimTable::with_sync(tcfg, sync.clone());
+    let acutrol = match cfg.turntable.model {
+        TableModel::Rtc3 => None,
+        TableModel::Acutrol3000 => Some(AcutrolSim::with_sync(
+            acutrol_config(cfg.turntable.axes.len(), &faults)?,
+            sync.clone(),
+        )),
+    };
     let mut boards = Vec::new();
     for i in 0..spec.boards {
         let mut bc = SimBoardConfig::new(board_seed(spec.seed, i));
@@ -418,9 +441,53 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
     }
     Ok(SimParts {
         table,
+        acutrol,
         boards,
         sync,
     })
+}
+
+/// The simulated ACUTROL3000 of `n` axes with the table faults of a spec.
+fn acutrol_config(n: usize, faults: &[Fault]) -> Result<AcutrolConfig> {
+    let mut c = AcutrolConfig::standard(n);
+    let k = |keyword: &str, times: &Option<u32>| match times {
+        Some(n) => Knob::times(keyword, *n),
+        None => Knob::always(keyword),
+    };
+    let at = |t: &f64| When::AtMs((t * 1000.0) as u64);
+    for f in faults {
+        match f {
+            Fault::Refuse { keyword, times } => c
+                .faults
+                .refuse
+                .push((k(keyword, times), drivers::acutrol::acl::code::EXECUTION)),
+            Fault::NoReply { keyword, times } => c.faults.drop_reply.push(k(keyword, times)),
+            Fault::LateReply { keyword, ms, times } => {
+                c.faults.delay_reply.push((k(keyword, times), *ms))
+            }
+            Fault::TableFaultAt(t) => c.faults.faults.push(ScheduledFault {
+                axis: 1,
+                kind: FaultKind::Drive,
+                when: at(t),
+            }),
+            Fault::TableFaultAfter(d) => c.faults.faults.push(ScheduledFault {
+                axis: 1,
+                kind: FaultKind::Drive,
+                when: When::AfterDeg(*d),
+            }),
+            Fault::EStop(t) => c.faults.faults.push(ScheduledFault {
+                axis: 1,
+                kind: FaultKind::InterlockOpened,
+                when: at(t),
+            }),
+            Fault::TableUnplug(t) => c.faults.hang_up_at_ms = Some((t * 1000.0) as u64),
+            Fault::Watchdog(_) => bail!(
+                "fault 'watchdog@': the ACUTROL3000 has no host watchdog (use table-unplug@ or estop@)"
+            ),
+            _ => {}
+        }
+    }
+    Ok(c)
 }
 
 /// The simulated operator: remounts every simulated board on the new fixture
@@ -444,17 +511,28 @@ impl SimRig {
     pub fn new(spec: &SimSpec, cfg: &StationConfig) -> Result<SimRig> {
         let parts = sim_parts(spec, cfg)?;
         let table_handle = parts.table.handle();
-        let motion = parts.table.motion();
         let (host, dev) = tokio::io::duplex(1 << 16);
-        parts.table.spawn(dev);
-        let table = Rtc3Client::new(
-            "sim:turntable".into(),
-            host,
-            ClientOptions {
-                watchdog_ms: cfg.turntable.watchdog_ms,
-                ..ClientOptions::default()
-            },
-        );
+        let (motion, table, acutrol): (_, Box<dyn procedures::device::Turntable>, _) =
+            match &parts.acutrol {
+                None => {
+                    parts.table.spawn(dev);
+                    let client = Rtc3Client::new(
+                        "sim:turntable".into(),
+                        host,
+                        ClientOptions {
+                            watchdog_ms: cfg.turntable.watchdog_ms,
+                            ..ClientOptions::default()
+                        },
+                    );
+                    (parts.table.motion(), Box::new(client), None)
+                }
+                Some(a) => {
+                    a.spawn(dev);
+                    let client =
+                        AcutrolClient::new("sim:turntable".into(), host, AcutrolOptions::default());
+                    (a.motion(), Box::new(client), Some(a.handle()))
+                }
+            };
         let mut clients: Vec<Box<dyn procedures::device::ArraySource>> = Vec::new();
         let mut handles = Vec::new();
         let mut serials = Vec::new();
@@ -475,10 +553,11 @@ impl SimRig {
         }
         Ok(SimRig {
             table: table_handle,
+            acutrol,
             boards: handles,
             board_serials: serials,
             devices: Devices {
-                table: Box::new(table),
+                table,
                 boards: clients,
             },
         })
@@ -502,17 +581,32 @@ pub fn build(
 /// Real devices on the configured serial ports.
 pub fn open_real(cfg: &StationConfig) -> Result<Devices> {
     let t = &cfg.turntable;
-    let link = drivers::transport::open_serial(&t.port, t.baud)
-        .map_err(|e| anyhow!("{e}").context(format!("hint: {}", e.hint())))
-        .with_context(|| format!("opening the turntable port '{}' (turntable.port)", t.port))?;
-    let table = Rtc3Client::new(
-        t.port.clone(),
-        link,
-        ClientOptions {
-            watchdog_ms: t.watchdog_ms,
-            ..ClientOptions::default()
-        },
-    );
+    let table: Box<dyn procedures::device::Turntable> = match (t.model, &t.host) {
+        (TableModel::Acutrol3000, Some(host)) => Box::new(connect_acutrol_tcp(host)?),
+        _ => {
+            let link = drivers::transport::open_serial(&t.port, t.baud)
+                .map_err(|e| anyhow!("{e}").context(format!("hint: {}", e.hint())))
+                .with_context(|| {
+                    format!("opening the turntable port '{}' (turntable.port)", t.port)
+                })?;
+            match t.model {
+                TableModel::Rtc3 => Box::new(Rtc3Client::new(
+                    t.port.clone(),
+                    link,
+                    ClientOptions {
+                        watchdog_ms: t.watchdog_ms,
+                        ..ClientOptions::default()
+                    },
+                )),
+                // The ACUTROL's RS-232 converter carries the same ACL stream.
+                TableModel::Acutrol3000 => Box::new(AcutrolClient::new(
+                    t.port.clone(),
+                    link,
+                    AcutrolOptions::default(),
+                )),
+            }
+        }
+    };
     let mut boards: Vec<Box<dyn procedures::device::ArraySource>> = Vec::new();
     for (i, b) in cfg.boards.iter().enumerate() {
         let link = drivers::transport::open_serial(&b.port, 921_600)
@@ -520,10 +614,40 @@ pub fn open_real(cfg: &StationConfig) -> Result<Devices> {
             .with_context(|| format!("opening board[{i}].port '{}'", b.port))?;
         boards.push(Box::new(ArrayClient::new(b.port.clone(), link)));
     }
-    Ok(Devices {
-        table: Box::new(table),
-        boards,
-    })
+    Ok(Devices { table, boards })
+}
+
+/// A TCP connection to an ACUTROL3000 (inside the runtime; bounded).
+fn connect_acutrol_tcp(host: &str) -> Result<AcutrolClient> {
+    use std::net::ToSocketAddrs;
+    let target = if host
+        .rsplit_once(':')
+        .is_some_and(|(_, p)| p.parse::<u16>().is_ok())
+    {
+        host.to_string()
+    } else {
+        format!("{host}:{}", drivers::acutrol::DEFAULT_TCP_PORT)
+    };
+    let addr = target
+        .to_socket_addrs()
+        .with_context(|| format!("turntable.host '{host}' does not resolve"))?
+        .next()
+        .ok_or_else(|| anyhow!("turntable.host '{host}' has no address"))?;
+    let s = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(5))
+        .with_context(|| {
+            format!(
+                "connecting to the ACUTROL3000 at {target} (turntable.host); \
+                 hint: check the Ethernet link and that the real-time computer is on"
+            )
+        })?;
+    s.set_nonblocking(true)?;
+    let _ = s.set_nodelay(true);
+    let s = tokio::net::TcpStream::from_std(s)?;
+    Ok(AcutrolClient::new(
+        format!("tcp://{target}"),
+        s,
+        AcutrolOptions::default(),
+    ))
 }
 
 /// `station sim`: serve the rig on pseudo-terminals in real time until stopped.
@@ -535,6 +659,7 @@ pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
         boards: args.rig.boards,
         faults: args.rig.faults.clone(),
     };
+    cfg.turntable.model = args.rig.table;
     sim_config_spec(&mut cfg, &spec)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -542,14 +667,25 @@ pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
         .build()?;
     rt.block_on(async move {
         let parts = sim_parts(&spec, &cfg)?;
-        let motion = parts.table.motion();
-        let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
-        println!("turntable {path}");
-        let table = parts.table;
         let mut tasks = Vec::new();
-        tasks.push(tokio::spawn(async move {
-            let _ = table.serve(stream).await;
-        }));
+        let motion = match &parts.acutrol {
+            None => {
+                let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
+                println!("turntable {path}");
+                let motion = parts.table.motion();
+                let table = parts.table;
+                tasks.push(tokio::spawn(async move {
+                    let _ = table.serve(stream).await;
+                }));
+                motion
+            }
+            Some(a) => {
+                let (addr, task) = a.serve_tcp(0).await.map_err(|e| anyhow!("{e}"))?;
+                println!("turntable tcp://{addr}");
+                tasks.push(task);
+                a.motion()
+            }
+        };
         for (i, board) in parts.boards.into_iter().enumerate() {
             let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
             println!("array {} {path}", i + 1);

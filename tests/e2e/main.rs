@@ -3,6 +3,7 @@
 //! pseudo-terminals with `station sim` in another process, and the terminal
 //! UI inside tmux.
 
+mod acutrol;
 mod bad_input;
 mod calibration;
 mod faults;
