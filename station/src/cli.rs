@@ -49,9 +49,10 @@ pub struct SimRigArgs {
     /// `watchdog@300`. May be repeated. See the README.
     #[arg(long = "fault", value_name = "SPEC")]
     pub faults: Vec<String>,
-    /// The make of the simulated table: `rtc3` or `acutrol3000`.
-    #[arg(long = "table", value_name = "MODEL", default_value = "rtc3")]
-    pub table: crate::config::TableModel,
+    /// The make of the simulated table: `rtc3` or `acutrol3000` (default:
+    /// the configuration's `turntable.model`, rtc3 without one).
+    #[arg(long = "table", value_name = "MODEL")]
+    pub table: Option<crate::config::TableModel>,
 }
 
 #[derive(Debug, Args)]

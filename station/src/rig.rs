@@ -77,7 +77,9 @@ pub fn sim_config_spec(cfg: &mut StationConfig, spec: &SimSpec) -> Result<()> {
 }
 
 pub fn sim_config(cfg: &mut StationConfig, args: &SimRigArgs) -> Result<()> {
-    cfg.turntable.model = args.table;
+    if let Some(t) = args.table {
+        cfg.turntable.model = t;
+    }
     sim_config_spec(
         cfg,
         &SimSpec {
@@ -633,8 +635,8 @@ fn connect_acutrol_tcp(host: &str) -> Result<AcutrolClient> {
         .with_context(|| format!("turntable.host '{host}' does not resolve"))?
         .next()
         .ok_or_else(|| anyhow!("turntable.host '{host}' has no address"))?;
-    let s = std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(5))
-        .with_context(|| {
+    let s =
+        std::net::TcpStream::connect_timeout(&addr, Duration::from_secs(5)).with_context(|| {
             format!(
                 "connecting to the ACUTROL3000 at {target} (turntable.host); \
                  hint: check the Ethernet link and that the real-time computer is on"
@@ -659,7 +661,7 @@ pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
         boards: args.rig.boards,
         faults: args.rig.faults.clone(),
     };
-    cfg.turntable.model = args.rig.table;
+    cfg.turntable.model = args.rig.table.unwrap_or_default();
     sim_config_spec(&mut cfg, &spec)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

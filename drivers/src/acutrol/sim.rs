@@ -912,9 +912,12 @@ impl AcutrolHandle {
 
     /// Run `f` on the controller brought up to now.
     pub fn with<R>(&self, f: impl FnOnce(&mut AcutrolController, f64) -> R) -> R {
-        let t = self.now_s();
+        let now = self.now_s();
         let r = {
             let mut c = self.lock();
+            // Never before the controller's own time (a caller outside the
+            // simulated clock's runtime sees another clock).
+            let t = now.max(c.now_s());
             c.advance_to(t);
             f(&mut c, t)
         };
