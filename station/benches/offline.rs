@@ -1,0 +1,159 @@
+//! The offline solve at disk speed: `station solve --import i2nav` on a
+//! 16-chip recording in the i2Nav layout the size of the published ones
+//! (about 232 MB), whole process, warm page cache.
+//!
+//! `cargo bench -p station --bench offline -- [--scale S] [--runs N]`
+//!
+//! Writes the recording once (the reference procedure, dwell times scaled by
+//! S so the file grows linearly; kept under the target directory), reads it
+//! once to warm the page cache, then runs the station binary N times (default
+//! 5) and prints the median wall time, the peak resident memory of the child
+//! (`ru_maxrss` from `wait4`, as `/usr/bin/time -v` reports it) and the
+//! phases the solve prints with `STATION_TIMINGS=1` (read, segment,
+//! build+solve, write).
+
+use procedures::device::ArrayConfig;
+use procedures::earth::Site;
+use procedures::import::i2nav;
+use procedures::kinematics::TableGeometry;
+use procedures::plan::Plan;
+use procedures::synth;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+fn plan(scale: f64) -> Plan {
+    let mut p = Plan::reference_i2nav();
+    p.accel.dwell_s *= scale;
+    p.accel.between_s *= scale;
+    p.rate.still_s *= scale;
+    p.verify.poses.clear();
+    p.verify.rotations.clear();
+    p
+}
+
+fn write_recording(dir: &Path, scale: f64) {
+    let p = plan(scale);
+    let table = TableGeometry::rtc3(3);
+    let geometry = i2nav::geometry();
+    let truths = synth::draw_board(7);
+    let t = Instant::now();
+    let run = synth::simulate(&p, &table, &Site::REFERENCE, &geometry, &truths, 7)
+        .expect("the reference plan simulates");
+    i2nav::write_dir(dir, &run, &geometry, &ArrayConfig::DEFAULT).expect("write the recording");
+    std::fs::write(dir.join("plan.toml"), toml::to_string(&p).expect("plan")).expect("plan");
+    eprintln!(
+        "wrote {} ({:.1} s of simulation)",
+        dir.display(),
+        t.elapsed().as_secs_f64()
+    );
+}
+
+fn dir_bytes(dir: &Path) -> u64 {
+    (0..i2nav::CHIPS)
+        .map(|i| {
+            std::fs::metadata(dir.join(i2nav::file_name(i)))
+                .map(|m| m.len())
+                .unwrap_or(0)
+        })
+        .sum()
+}
+
+/// Wall time (s) and peak RSS (KiB) of one child, its stderr.
+fn run_child(mut cmd: Command) -> (f64, u64, String) {
+    let t = Instant::now();
+    let child = cmd
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the station");
+    let pid = child.id() as libc::pid_t;
+    let mut stderr = child.stderr.expect("stderr");
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut err).expect("stderr");
+    let mut status = 0;
+    // SAFETY: plain FFI call with valid out-pointers; `pid` is our child.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+    let wall = t.elapsed().as_secs_f64();
+    assert_eq!(r, pid, "wait4");
+    assert!(
+        libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
+        "the station failed: {err}"
+    );
+    (wall, usage.ru_maxrss as u64, err)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .and_then(|v| v.parse::<f64>().ok())
+    };
+    let scale = arg("--scale").unwrap_or(1.0);
+    let runs = arg("--runs").unwrap_or(5.0).max(1.0) as usize;
+    let root = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("target"))
+        .join("offline-bench");
+    let dir = root.join(format!("rec-x{scale}"));
+    if dir_bytes(&dir) == 0 || !dir.join("plan.toml").is_file() {
+        std::fs::create_dir_all(&dir).expect("bench directory");
+        write_recording(&dir, scale);
+    }
+    let bytes = dir_bytes(&dir);
+    // Warm the page cache and time one plain read of every file.
+    let t = Instant::now();
+    let mut total = 0usize;
+    for i in 0..i2nav::CHIPS {
+        total += std::fs::read(dir.join(i2nav::file_name(i)))
+            .expect("read")
+            .len();
+    }
+    let read_s = t.elapsed().as_secs_f64();
+    let station = env!("CARGO_BIN_EXE_station");
+    let mut walls = Vec::new();
+    let mut peaks = Vec::new();
+    let mut phases = String::new();
+    for k in 0..runs {
+        let out = root.join(format!("cal-{k}.toml"));
+        let _ = std::fs::remove_file(&out);
+        let mut cmd = Command::new(station);
+        cmd.args(["solve", "--import", "i2nav"])
+            .arg(&dir)
+            .args(["--site-lat", "30.53", "--plan"])
+            .arg(dir.join("plan.toml"))
+            .arg("--out")
+            .arg(&out)
+            .env("STATION_TIMINGS", "1");
+        let (wall, peak, err) = run_child(cmd);
+        walls.push(wall);
+        peaks.push(peak);
+        phases = err;
+        let _ = std::fs::remove_file(&out);
+    }
+    walls.sort_by(f64::total_cmp);
+    peaks.sort();
+    println!(
+        "offline solve, 16 chips, {:.1} MB ({} samples per chip), {} runs:",
+        bytes as f64 / 1e6,
+        bytes / (i2nav::CHIPS as u64 * i2nav::SAMPLE_BYTES as u64),
+        runs
+    );
+    println!(
+        "  one plain read of the files (page cache): {read_s:.3} s ({total} bytes)"
+    );
+    println!(
+        "  station solve: median wall {:.3} s (min {:.3}, max {:.3}), peak RSS median {:.1} MiB (max {:.1})",
+        walls[walls.len() / 2],
+        walls[0],
+        walls[walls.len() - 1],
+        peaks[peaks.len() / 2] as f64 / 1024.0,
+        peaks[peaks.len() - 1] as f64 / 1024.0
+    );
+    for l in phases.lines().filter(|l| l.starts_with("timing")) {
+        println!("  {l}");
+    }
+}
