@@ -33,9 +33,11 @@ pub mod i2nav {
     use crate::dataset::{BoardDataset, ChipSeries, RotationWindow, StillWindow};
     use crate::device::{ArrayConfig, LinkCounters};
     use crate::earth::Site;
-    use crate::kinematics::{TableGeometry, TableState};
+    use crate::kinematics::TableGeometry;
     use crate::plan::{Plan, PlanError, PlanLimits, Step, StepAction};
-    use crate::solve::{ChipCalibration, SolveError, solve_board};
+    use crate::solve::{ChipCalibration, SolveError, SolveOptions, solve_chip_with};
+    use nalgebra::{Matrix3, Rotation3};
+    use sha2::{Digest, Sha256};
     use crate::synth::SynthRun;
     use crate::timeline::Purpose;
     use nalgebra::Vector3;
@@ -357,9 +359,45 @@ pub mod i2nav {
         pub rotations: Vec<DetectedRotation>,
         /// Board-mean gyro bias (median over the recording), deg/s.
         pub bias_dps: Vector3<f64>,
+        /// Every motion, rotations and transitions alike: sample ranges
+        /// [start, end), in time order.
+        pub moves: Vec<(usize, usize)>,
     }
 
-    fn board_mean(rec: &I2navRecording) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+    /// The board-mean rate and specific force of every sample (what the
+    /// windows are found from), with chip 0's time column.
+    #[derive(Debug, Clone, Default, PartialEq)]
+    pub struct BoardMean {
+        pub dir: PathBuf,
+        /// s.
+        pub t_s: Vec<f64>,
+        /// Board axes, deg/s.
+        pub gyro_dps: Vec<Vector3<f64>>,
+        /// Board axes, m/s^2.
+        pub accel_mps2: Vec<Vector3<f64>>,
+    }
+
+    impl BoardMean {
+        pub fn samples(&self) -> usize {
+            self.t_s.len()
+        }
+        /// Median sample interval, s.
+        pub fn period_s(&self) -> f64 {
+            median_interval(&self.t_s)
+        }
+    }
+
+    fn median_interval(t: &[f64]) -> f64 {
+        let mut d: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+        if d.is_empty() {
+            return 0.005;
+        }
+        let mid = d.len() / 2;
+        *d.select_nth_unstable_by(mid, f64::total_cmp).1
+    }
+
+    /// The board mean of a recording in memory.
+    pub fn board_mean(rec: &I2navRecording) -> BoardMean {
         let n = rec.samples();
         let k = rec.chips.len() as f64;
         let mut g = vec![Vector3::zeros(); n];
@@ -370,12 +408,20 @@ pub mod i2nav {
                 a[i] += c.accel_mps2[i] / k;
             }
         }
-        (g, a)
+        BoardMean {
+            dir: rec.dir.clone(),
+            t_s: rec.chips.first().map(|c| c.t_s.clone()).unwrap_or_default(),
+            gyro_dps: g,
+            accel_mps2: a,
+        }
     }
 
     fn median(mut v: Vec<f64>) -> f64 {
-        v.sort_by(f64::total_cmp);
-        if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+        if v.is_empty() {
+            return 0.0;
+        }
+        let mid = v.len() / 2;
+        *v.select_nth_unstable_by(mid, f64::total_cmp).1
     }
 
     fn mean(v: &[Vector3<f64>]) -> Vector3<f64> {
@@ -385,9 +431,17 @@ pub mod i2nav {
     /// Find the windows and match them to the plan's steps (resolved on a
     /// three-axis table).
     pub fn detect(rec: &I2navRecording, steps: &[Step]) -> Result<Detection, ImportError> {
-        let n = rec.samples();
-        let dt = rec.period_s();
-        let (g, a) = board_mean(rec);
+        detect_mean(&board_mean(rec), steps)
+    }
+
+    /// [`detect`] from the board mean alone.
+    pub fn detect_mean(bm: &BoardMean, steps: &[Step]) -> Result<Detection, ImportError> {
+        let n = bm.samples();
+        if n == 0 {
+            return Err(ImportError::Detection("the recording holds no samples".into()));
+        }
+        let dt = bm.period_s();
+        let (g, a) = (&bm.gyro_dps, &bm.accel_mps2);
         let bias = Vector3::new(
             median(g.iter().map(|v| v.x).collect()),
             median(g.iter().map(|v| v.y).collect()),
@@ -459,7 +513,7 @@ pub mod i2nav {
             })
             .fold(f64::INFINITY, f64::min);
         let margin = (STILL_MARGIN_S / dt).round() as usize;
-        let at = |i: usize| rec.chips[0].t_s[i.min(n - 1)];
+        let at = |i: usize| bm.t_s[i.min(n - 1)];
         let mut still = Vec::new();
         let mut rotations = Vec::new();
         // The plan's steps each match one window of the data, in any order
@@ -620,6 +674,11 @@ pub mod i2nav {
             still,
             rotations,
             bias_dps: bias,
+            moves: merged
+                .iter()
+                .filter(|r| r.moving)
+                .map(|r| (r.start, r.end))
+                .collect(),
         })
     }
 
@@ -632,24 +691,670 @@ pub mod i2nav {
         (up.dot(&ax.vector()) > 0.999).then_some(ax)
     }
 
-    fn series(rec: &I2navRecording, start: usize, end: usize, t_origin: f64) -> Vec<ChipSeries> {
-        rec.chips
-            .iter()
-            .map(|c| ChipSeries {
-                t_us: c.t_s[start..end]
-                    .iter()
-                    .map(|t| ((t - t_origin) * 1e6).round() as u64)
-                    .collect(),
-                accel_mps2: c.accel_mps2[start..end].to_vec(),
-                gyro_dps: c.gyro_dps[start..end].to_vec(),
-                temp_c: Vec::new(),
-                invalid: 0,
-                saturated: 0,
-            })
-            .collect()
+    /// Data kept on each side of a motion when the gyros carry the attitude
+    /// through it, s (inside the still runs' margins).
+    pub const CARRY_MARGIN_S: f64 = 0.25;
+    /// The attitudes have converged when no window's moves by more than
+    /// this between two iterations, rad (0.2 arcsec).
+    pub const ATTITUDE_TOL_RAD: f64 = 1e-6;
+    /// Most solves per chip while the attitudes converge.
+    pub const MAX_ATTITUDE_ITERATIONS: usize = 6;
+
+    /// A motion the gyros carry the attitude through: samples [start, end)
+    /// (the detected motion widened by [`CARRY_MARGIN_S`]) between the
+    /// still runs `before` and `after` (indices into [`Detection::still`]).
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    pub struct Carry {
+        pub start: usize,
+        pub end: usize,
+        pub before: usize,
+        pub after: usize,
     }
 
-    /// Build the dataset from a recording and its detection.
+    /// The windows of a recording without their samples: the dataset with
+    /// every chip's series empty, where each window's samples are, and the
+    /// motions the attitude is carried through.
+    #[derive(Debug, Clone)]
+    pub struct Layout {
+        /// Windows (truth from the board mean, uncalibrated, until
+        /// [`Layout::set_attitudes`]), chip series empty.
+        pub dataset: BoardDataset,
+        /// Sample range and source still run (index into
+        /// [`Detection::still`]) of each `dataset.still` window.
+        pub still_spans: Vec<(usize, usize, usize)>,
+        /// Sample range of each `dataset.rotations` window, and its motion
+        /// (index into `carries`).
+        pub rot_spans: Vec<(usize, usize, usize)>,
+        /// Every still run of the data: range and the up axis its
+        /// accelerometers show, in time order.
+        pub rests: Vec<(usize, usize, SignedAxis)>,
+        pub carries: Vec<Carry>,
+        /// The still run whose attitude is assumed (the first window's).
+        pub first: usize,
+        /// C_n_b of `first` (the plan's pose there, at the given heading).
+        pub c0: Rotation3<f64>,
+        /// Board-mean gyro over each carry's samples, deg/s.
+        pub carry_gyro_mean: Vec<Vec<Vector3<f64>>>,
+        /// Recording time of board time 0, s.
+        pub t_origin_s: f64,
+        /// Sample period, s.
+        pub dt_s: f64,
+    }
+
+    /// Attitudes from the gyros: C_n_b of every still run it reached, and
+    /// every rotation window's Earth-rate integral (board frame, deg).
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct Attitudes {
+        pub rest: Vec<Option<Rotation3<f64>>>,
+        pub rotation_earth_deg: Vec<Vector3<f64>>,
+    }
+
+    impl Attitudes {
+        /// Largest angle between the two sets' still attitudes, rad.
+        pub fn max_change_rad(&self, other: &Attitudes) -> f64 {
+            self.rest
+                .iter()
+                .zip(&other.rest)
+                .filter_map(|(a, b)| Some(a.as_ref()?.angle_to(b.as_ref()?)))
+                .fold(0.0, f64::max)
+        }
+    }
+
+    /// The heading (deg from north, 0..360) of a board at attitude `c_n_b`:
+    /// the azimuth of its first board axis that is horizontal (x, then y).
+    pub fn board_heading_deg(c_n_b: &Rotation3<f64>) -> f64 {
+        let x = c_n_b * Vector3::x();
+        let v = if x.z.abs() < 0.7 {
+            x
+        } else {
+            c_n_b * Vector3::y()
+        };
+        v.y.atan2(v.x).to_degrees().rem_euclid(360.0)
+    }
+
+    fn has_gap(t: &[f64], from: usize, to: usize, dt: f64) -> Option<usize> {
+        (from + 1..to.min(t.len())).find(|&i| t[i] - t[i - 1] > 1.5 * dt)
+    }
+
+    /// Lay the windows out (see [`Layout`]) and check the gyros can follow
+    /// the attitude through every motion. The truth is set from the board
+    /// mean, uncalibrated (bias from the still data).
+    pub fn layout(
+        bm: &BoardMean,
+        steps: &[Step],
+        det: &Detection,
+        table: &TableGeometry,
+        site: Site,
+        geometry: &BoardGeometry,
+    ) -> Result<Layout, ImportError> {
+        let n = bm.samples();
+        let dt = bm.period_s();
+        let t = &bm.t_s;
+        let chips = geometry.len();
+        // Board time: us since 1 s before the first sample.
+        let t_origin = t[0] - 1.0;
+        let to_us = |i: usize| ((t[i.min(n - 1)] - t_origin) * 1e6).round() as u64;
+        let step_of = |idx: usize| steps.iter().find(|s| s.index == idx);
+        let near = 2 * (STILL_MARGIN_S / dt) as usize + 2;
+        let rot_before = |d: &DetectedStill| {
+            det.rotations
+                .iter()
+                .find(|r| d.end <= r.start && r.start - d.end <= near)
+        };
+        let rot_after = |d: &DetectedStill| {
+            det.rotations
+                .iter()
+                .find(|r| d.start >= r.end && d.start - r.end <= near)
+        };
+        let mut still = Vec::new();
+        let mut still_spans = Vec::new();
+        // The plan's attitude of each window (only the first one's is used).
+        let mut plan_c_n_b = Vec::new();
+        for (di, d) in det.still.iter().enumerate() {
+            let (step, purpose, angles, name, c_n_b) = if let Some(s) = d.step.and_then(step_of) {
+                let StepAction::Still { angles_deg, .. } = &s.action else {
+                    continue;
+                };
+                let c = table.attitude(angles_deg);
+                (s.index, Purpose::Accel, *angles_deg, s.name.clone(), c)
+            } else if let Some((r, after)) = rot_before(d)
+                .map(|r| (r, false))
+                .or_else(|| rot_after(d).map(|r| (r, true)))
+            {
+                let Some(s) = step_of(r.step) else { continue };
+                let StepAction::Rotation {
+                    start_angles_deg,
+                    board_axis,
+                    board_angle_deg,
+                    ..
+                } = &s.action
+                else {
+                    continue;
+                };
+                let mut c = table.attitude(start_angles_deg);
+                if after {
+                    c *= Rotation3::new(board_axis.vector() * board_angle_deg.to_radians());
+                }
+                (
+                    s.index,
+                    Purpose::Gyro,
+                    *start_angles_deg,
+                    format!("{} (still at {:.1} s)", s.name, t[d.start]),
+                    c,
+                )
+            } else {
+                continue;
+            };
+            plan_c_n_b.push(c_n_b);
+            still_spans.push((d.start, d.end, di));
+            still.push(StillWindow {
+                step,
+                name,
+                purpose,
+                angles_deg: angles,
+                c_n_b,
+                f_centre_b_mps2: Vector3::zeros(),
+                omega_b_dps: Vector3::zeros(),
+                f_chip_b_mps2: vec![Vector3::zeros(); chips],
+                t0_us: to_us(d.start).saturating_sub((dt * 1e6) as u64),
+                t1_us: to_us(d.end - 1),
+                chips: vec![ChipSeries::default(); chips],
+                lost_frames: 0,
+            });
+        }
+        let Some(first_window) = (0..still.len()).min_by_key(|&i| still_spans[i].0) else {
+            return Err(ImportError::Detection(
+                "the data shows no still window of the plan".into(),
+            ));
+        };
+        let first = still_spans[first_window].2;
+        let c0 = plan_c_n_b[first_window];
+        let rests: Vec<(usize, usize, SignedAxis)> =
+            det.still.iter().map(|d| (d.start, d.end, d.up)).collect();
+        // Which window (by name) a still run is, for errors.
+        let rest_name = |ri: usize| {
+            still_spans
+                .iter()
+                .position(|s| s.2 == ri)
+                .map(|w| format!("step {} ('{}')", still[w].step, still[w].name))
+                .unwrap_or_else(|| {
+                    format!(
+                        "the still window at {:.1}..{:.1} s",
+                        t[rests[ri].0],
+                        t[rests[ri].1 - 1]
+                    )
+                })
+        };
+        // Motions between consecutive still runs; two motions with no still
+        // run of ours between them are carried through as one.
+        let pad = (CARRY_MARGIN_S / dt).round() as usize;
+        let mut carries: Vec<Carry> = Vec::new();
+        for &(ms, me) in &det.moves {
+            let Some(before) = rests.iter().rposition(|r| r.1 <= ms) else {
+                continue;
+            };
+            let Some(after) = rests.iter().position(|r| r.0 >= me) else {
+                continue;
+            };
+            let start = ms.saturating_sub(pad).max(rests[before].1);
+            let end = (me + pad).min(rests[after].0);
+            match carries.last_mut() {
+                Some(c) if c.before == before && c.after == after => c.end = end,
+                _ => carries.push(Carry {
+                    start,
+                    end,
+                    before,
+                    after,
+                }),
+            }
+        }
+        for c in &carries {
+            // From the end of the still run before to the start of the one
+            // after: every sample the motion may hide in.
+            if let Some(i) = has_gap(t, rests[c.before].1.saturating_sub(1), rests[c.after].0 + 1, dt) {
+                return Err(ImportError::Detection(format!(
+                    "samples missing at {:.3}..{:.3} s during the move at {:.1}..{:.1} s before {}: the gyros cannot follow the attitude through it (the recording is unusable from there; record the procedure again)",
+                    t[i - 1],
+                    t[i],
+                    t[c.start],
+                    t[c.end - 1],
+                    rest_name(c.after)
+                )));
+            }
+        }
+        // A gap inside a still run hides a move when the board's up
+        // direction differs across it.
+        for (ri, r) in rests.iter().enumerate() {
+            let mut from = r.0;
+            while let Some(i) = has_gap(t, from, r.1, dt) {
+                let w = (STILL_MARGIN_S / dt).round() as usize;
+                let before = mean(&bm.accel_mps2[i.saturating_sub(w).max(r.0)..i]);
+                let after = mean(&bm.accel_mps2[i..(i + w).min(r.1)]);
+                if before.angle(&after).to_degrees() > 1.0 {
+                    return Err(ImportError::Detection(format!(
+                        "samples missing at {:.3}..{:.3} s in {}, and the board's up direction differs by {:.1} deg across the gap: it moved unseen (record the procedure again)",
+                        t[i - 1],
+                        t[i],
+                        rest_name(ri),
+                        before.angle(&after).to_degrees()
+                    )));
+                }
+                from = i;
+            }
+        }
+        let margin = (STILL_MARGIN_S / dt).round() as usize;
+        let mut rotations = Vec::new();
+        let mut rot_spans = Vec::new();
+        for r in &det.rotations {
+            let Some(s) = step_of(r.step) else { continue };
+            let StepAction::Rotation {
+                board_axis,
+                board_angle_deg,
+                rate_dps,
+                ..
+            } = &s.action
+            else {
+                continue;
+            };
+            let w0 = r.start.saturating_sub(margin);
+            let w1 = (r.end + margin).min(n);
+            if let Some(i) = has_gap(t, w0, w1, dt) {
+                return Err(ImportError::Detection(format!(
+                    "step {} ('{}'): samples missing at {:.3} s inside the rotation; its integral is unusable",
+                    s.index,
+                    s.name,
+                    t[i - 1]
+                )));
+            }
+            let Some(ci) = carries
+                .iter()
+                .position(|c| c.start <= r.start && c.end >= r.end)
+            else {
+                return Err(ImportError::Detection(format!(
+                    "step {} ('{}'): the rotation at {:.1}..{:.1} s has no still run on both sides",
+                    s.index,
+                    s.name,
+                    t[r.start],
+                    t[r.end - 1]
+                )));
+            };
+            rot_spans.push((w0, w1, ci));
+            let e = board_axis.vector();
+            rotations.push(RotationWindow {
+                step: s.index,
+                name: s.name.clone(),
+                purpose: Purpose::Gyro,
+                board_axis: *board_axis,
+                board_angle_deg: *board_angle_deg,
+                rate_dps: *rate_dps,
+                theta_true_deg: e * *board_angle_deg,
+                theta_earth_deg: Vector3::zeros(),
+                t0_us: to_us(w0).saturating_sub((dt * 1e6) as u64),
+                t1_us: to_us(w1 - 1),
+                dt_s: dt,
+                constant_rate: None,
+                chips: vec![ChipSeries::default(); chips],
+                lost_frames: 0,
+                // Gap-free (checked above): the whole-window truth serves.
+                sample_truth: Vec::new(),
+            });
+        }
+        let carry_gyro_mean = carries
+            .iter()
+            .map(|c| bm.gyro_dps[c.start..c.end].to_vec())
+            .collect();
+        let config = ArrayConfig {
+            rate_hz: (1.0 / dt).round().max(1.0) as u32,
+            ..ArrayConfig::DEFAULT
+        };
+        let mut out = Layout {
+            dataset: BoardDataset {
+                serial: bm
+                    .dir
+                    .file_name()
+                    .map_or("i2nav".into(), |s| s.to_string_lossy().into_owned()),
+                geometry: geometry.clone(),
+                config,
+                site,
+                still,
+                rotations,
+                counters: LinkCounters::default(),
+            },
+            still_spans,
+            rot_spans,
+            rests,
+            carries,
+            first,
+            c0,
+            carry_gyro_mean,
+            t_origin_s: t_origin,
+            dt_s: dt,
+        };
+        let att = out.propagate(&out.carry_gyro_mean, &Matrix3::identity(), &det.bias_dps)?;
+        out.set_attitudes(&att);
+        Ok(out)
+    }
+
+    impl Layout {
+        /// Carry the attitude from the first window through every motion
+        /// with the gyro samples `gyro[carry]` (deg/s) calibrated as
+        /// `K^-1 (meas - b)`, the Earth's rate taken out (the NED frame
+        /// turns with the Earth); at every still run the accelerometers'
+        /// up axis is made exactly vertical (the heading kept).
+        pub fn propagate(
+            &self,
+            gyro: &[Vec<Vector3<f64>>],
+            k_inv: &Matrix3<f64>,
+            b_dps: &Vector3<f64>,
+        ) -> Result<Attitudes, ImportError> {
+            let site = &self.dataset.site;
+            let w_ie_n = site.earth_rate_ned_radps();
+            let up_n = -Vector3::z();
+            let dt = self.dt_s;
+            let earth_step = Rotation3::new(-w_ie_n * dt);
+            let mut rest: Vec<Option<Rotation3<f64>>> = vec![None; self.rests.len()];
+            rest[self.first] = Some(self.c0);
+            let mut carried = vec![None; self.carries.len()];
+            for (ci, c) in self.carries.iter().enumerate() {
+                let Some(mut att) = rest[c.before] else {
+                    continue;
+                };
+                // Earth-rate integral over the motion (trapezoid), rad.
+                let mut earth = Vector3::zeros();
+                for m in &gyro[ci] {
+                    let w = k_inv * (m - b_dps) * dt.to_radians();
+                    let next = earth_step * att * Rotation3::new(w);
+                    earth += (att.inverse() * w_ie_n + next.inverse() * w_ie_n) * 0.5 * dt;
+                    att = next;
+                }
+                let up = self.rests[c.after].2;
+                let seen = SignedAxis::nearest(&(att.inverse() * up_n));
+                if seen != up {
+                    return Err(ImportError::Detection(format!(
+                        "the gyros carry board {seen} up through the move at samples {}..{}, the accelerometers show {up} up after it: the data cannot be followed through that move",
+                        c.start, c.end
+                    )));
+                }
+                let tilt = Rotation3::rotation_between(&(att * up.vector()), &up_n)
+                    .unwrap_or_else(Rotation3::identity);
+                rest[c.after] = Some(tilt * att);
+                carried[ci] = Some(earth);
+            }
+            let mut rotation_earth_deg = Vec::with_capacity(self.rot_spans.len());
+            for &(w0, w1, ci) in &self.rot_spans {
+                let c = &self.carries[ci];
+                let (Some(before), Some(after), Some(mid)) =
+                    (rest[c.before], rest[c.after], carried[ci])
+                else {
+                    return Err(ImportError::Detection(format!(
+                        "the rotation at samples {w0}..{w1} lies before the first window: its attitude is unknown"
+                    )));
+                };
+                let pre = c.start.saturating_sub(w0) as f64 * dt;
+                let post = w1.saturating_sub(c.end) as f64 * dt;
+                let earth = before.inverse() * w_ie_n * pre + mid + after.inverse() * w_ie_n * post;
+                rotation_earth_deg.push(earth.map(f64::to_degrees));
+            }
+            for &(s, e, ri) in &self.still_spans {
+                if rest[ri].is_none() {
+                    return Err(ImportError::Detection(format!(
+                        "the still window at samples {s}..{e} lies before the first window: its attitude is unknown"
+                    )));
+                }
+            }
+            Ok(Attitudes {
+                rest,
+                rotation_earth_deg,
+            })
+        }
+
+        /// Put the attitudes' truth into the windows.
+        pub fn set_attitudes(&mut self, att: &Attitudes) {
+            set_truth(&mut self.dataset, &self.still_spans, att);
+        }
+    }
+
+    fn set_truth(ds: &mut BoardDataset, still_spans: &[(usize, usize, usize)], att: &Attitudes) {
+        let w_ie_n = ds.site.earth_rate_ned_radps();
+        let f_n = ds.site.rest_specific_force_ned_mps2();
+        let positions: Vec<Vector3<f64>> = ds.geometry.chips.iter().map(|c| c.pos_m).collect();
+        for (w, &(_, _, ri)) in ds.still.iter_mut().zip(still_spans) {
+            let Some(c) = att.rest[ri] else { continue };
+            let c_b_n = c.inverse();
+            let w_b = c_b_n * w_ie_n;
+            let f = c_b_n * f_n;
+            w.c_n_b = c;
+            w.f_centre_b_mps2 = f;
+            w.omega_b_dps = w_b.map(f64::to_degrees);
+            // At rest the only motion is the Earth's: its centripetal term.
+            w.f_chip_b_mps2 = positions.iter().map(|r| f + w_b.cross(&w_b.cross(r))).collect();
+        }
+        for (w, e) in ds.rotations.iter_mut().zip(&att.rotation_earth_deg) {
+            w.theta_earth_deg = *e;
+            w.theta_true_deg = w.board_axis.vector() * w.board_angle_deg + e;
+        }
+    }
+
+    /// One chip's samples of every window of a layout, and its gyro over
+    /// every carried motion.
+    #[derive(Debug, Clone, Default)]
+    pub struct ChipWindows {
+        pub still: Vec<ChipSeries>,
+        pub rotations: Vec<ChipSeries>,
+        pub carry_gyro: Vec<Vec<Vector3<f64>>>,
+    }
+
+    /// Where a sample range goes.
+    #[derive(Clone, Copy)]
+    enum Sink {
+        Still(usize),
+        Rotation(usize),
+        Carry(usize),
+    }
+
+    impl Layout {
+        fn sinks(&self) -> Vec<(usize, usize, Sink)> {
+            let mut v: Vec<(usize, usize, Sink)> = self
+                .still_spans
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (s.0, s.1, Sink::Still(i)))
+                .chain(
+                    self.rot_spans
+                        .iter()
+                        .enumerate()
+                        .map(|(i, s)| (s.0, s.1, Sink::Rotation(i))),
+                )
+                .chain(
+                    self.carries
+                        .iter()
+                        .enumerate()
+                        .map(|(i, c)| (c.start, c.end, Sink::Carry(i))),
+                )
+                .collect();
+            v.sort_by_key(|s| s.0);
+            v
+        }
+
+        fn empty_windows(&self) -> ChipWindows {
+            let series = |s: usize, e: usize| ChipSeries {
+                t_us: Vec::with_capacity(e - s),
+                accel_mps2: Vec::with_capacity(e - s),
+                gyro_dps: Vec::with_capacity(e - s),
+                ..ChipSeries::default()
+            };
+            ChipWindows {
+                still: self.still_spans.iter().map(|s| series(s.0, s.1)).collect(),
+                rotations: self.rot_spans.iter().map(|s| series(s.0, s.1)).collect(),
+                carry_gyro: self
+                    .carries
+                    .iter()
+                    .map(|c| Vec::with_capacity(c.end - c.start))
+                    .collect(),
+            }
+        }
+
+        fn push(&self, w: &mut ChipWindows, sink: Sink, t_s: f64, g: Vector3<f64>, a: Vector3<f64>) {
+            let s = match sink {
+                Sink::Still(i) => &mut w.still[i],
+                Sink::Rotation(i) => &mut w.rotations[i],
+                Sink::Carry(i) => {
+                    w.carry_gyro[i].push(g);
+                    return;
+                }
+            };
+            s.t_us.push(((t_s - self.t_origin_s) * 1e6).round() as u64);
+            s.gyro_dps.push(g);
+            s.accel_mps2.push(a);
+        }
+
+        /// A chip's windows from a recording in memory.
+        pub fn chip_windows(&self, c: &ChipRecording) -> ChipWindows {
+            let mut w = self.empty_windows();
+            for (s, e, sink) in self.sinks() {
+                for i in s..e.min(c.t_s.len()) {
+                    self.push(&mut w, sink, c.t_s[i], c.gyro_dps[i], c.accel_mps2[i]);
+                }
+            }
+            w
+        }
+
+        /// A chip's windows streamed from its file (hashed on the way).
+        fn read_chip_windows(
+            &self,
+            path: &Path,
+            hasher: &mut Sha256,
+        ) -> Result<ChipWindows, ImportError> {
+            let io = |e: std::io::Error| ImportError::Io {
+                path: path.into(),
+                detail: e.to_string(),
+            };
+            let mut file = std::fs::File::open(path).map_err(io)?;
+            let sinks = self.sinks();
+            let mut w = self.empty_windows();
+            let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
+            let mut at = 0usize;
+            loop {
+                let got = read_full(&mut file, &mut buf).map_err(io)?;
+                if got == 0 {
+                    break;
+                }
+                hasher.update(&buf[..got]);
+                let k = got / SAMPLE_BYTES;
+                let (c0, c1) = (at, at + k);
+                for &(s, e, sink) in &sinks {
+                    let (lo, hi) = (s.max(c0), e.min(c1));
+                    for i in lo..hi {
+                        let v = sample(&buf, i - c0);
+                        self.push(
+                            &mut w,
+                            sink,
+                            v[0],
+                            Vector3::new(v[1], v[2], v[3]),
+                            Vector3::new(v[4], v[5], v[6]),
+                        );
+                    }
+                }
+                at = c1;
+                if got < buf.len() {
+                    break;
+                }
+            }
+            Ok(w)
+        }
+
+        /// Solve one chip from its windows: the attitudes carried with the
+        /// chip's own gyro, first uncalibrated, then with the calibration
+        /// being solved, until they no longer move.
+        pub fn solve_chip(
+            &self,
+            chip: usize,
+            w: ChipWindows,
+            opts: &SolveOptions,
+        ) -> Result<ChipSolve, ImportError> {
+            let mut ds = self.dataset.clone();
+            let still_samples: usize = w.still.iter().map(|s| s.len()).sum();
+            let b0 = w
+                .still
+                .iter()
+                .flat_map(|s| s.gyro_dps.iter())
+                .sum::<Vector3<f64>>()
+                / still_samples.max(1) as f64;
+            for (win, s) in ds.still.iter_mut().zip(w.still) {
+                win.chips[chip] = s;
+            }
+            for (win, s) in ds.rotations.iter_mut().zip(w.rotations) {
+                win.chips[chip] = s;
+            }
+            let (mut k_inv, mut b) = (Matrix3::identity(), b0);
+            let mut prev: Option<Attitudes> = None;
+            let mut result = None;
+            let mut iterations = 0;
+            let mut change = f64::INFINITY;
+            for _ in 0..MAX_ATTITUDE_ITERATIONS {
+                let att = self.propagate(&w.carry_gyro, &k_inv, &b)?;
+                if let Some(p) = &prev {
+                    change = att.max_change_rad(p);
+                    if change < ATTITUDE_TOL_RAD {
+                        break;
+                    }
+                }
+                set_truth(&mut ds, &self.still_spans, &att);
+                let r = solve_chip_with(&ds, chip, opts);
+                iterations += 1;
+                let next = match &r {
+                    Ok(c) => c.gyro.k.try_inverse().map(|ki| (ki, c.gyro.b)),
+                    Err(_) => None,
+                };
+                result = Some(r);
+                prev = Some(att);
+                let Some((ki, bb)) = next else { break };
+                (k_inv, b) = (ki, bb);
+            }
+            Ok(ChipSolve {
+                calibration: result.expect("at least one solve"),
+                iterations,
+                last_change_rad: change,
+            })
+        }
+    }
+
+    /// One chip's solve from the data's attitudes.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct ChipSolve {
+        pub calibration: Result<ChipCalibration, SolveError>,
+        /// Solves made while the attitudes converged.
+        pub iterations: usize,
+        /// How far the attitudes moved in the last iteration, rad.
+        pub last_change_rad: f64,
+    }
+
+    /// Samples per read.
+    const CHUNK_SAMPLES: usize = 16 * 1024;
+
+    fn read_full(f: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
+        use std::io::Read;
+        let mut got = 0;
+        while got < buf.len() {
+            match f.read(&mut buf[got..]) {
+                Ok(0) => break,
+                Ok(k) => got += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(got)
+    }
+
+    #[inline]
+    fn sample(buf: &[u8], i: usize) -> [f64; COLUMNS] {
+        let s = &buf[i * SAMPLE_BYTES..(i + 1) * SAMPLE_BYTES];
+        std::array::from_fn(|k| f64::from_le_bytes(s[8 * k..8 * k + 8].try_into().expect("8 bytes")))
+    }
+
+    /// Build the dataset (every chip's samples) from a recording in memory
+    /// and its detection; the attitudes are carried with the board-mean
+    /// gyro, uncalibrated.
     pub fn build_dataset(
         rec: &I2navRecording,
         steps: &[Step],
@@ -658,161 +1363,334 @@ pub mod i2nav {
         site: Site,
         geometry: &BoardGeometry,
     ) -> Result<BoardDataset, ImportError> {
-        let n = rec.samples();
-        let dt = rec.period_s();
-        let t = &rec.chips[0].t_s;
-        // Board time: us since 1 s before the first sample.
-        let t_origin = t[0] - 1.0;
-        let to_us = |i: usize| ((t[i.min(n - 1)] - t_origin) * 1e6).round() as u64;
-        let positions: Vec<Vector3<f64>> = geometry.chips.iter().map(|c| c.pos_m).collect();
-        let step_of = |idx: usize| steps.iter().find(|s| s.index == idx);
-        let mut still = Vec::new();
-        // Still windows: matched accel poses with their plan attitude; the
-        // other still runs next to a rotation take the rotation's.
-        let rot_for_still = |d: &DetectedStill| {
-            det.rotations
-                .iter()
-                .find(|r| {
-                    d.end <= r.start && r.start - d.end <= 2 * (STILL_MARGIN_S / dt) as usize + 2
-                })
-                .or_else(|| {
-                    det.rotations.iter().find(|r| {
-                        d.start >= r.end
-                            && d.start - r.end <= 2 * (STILL_MARGIN_S / dt) as usize + 2
-                    })
-                })
-        };
-        for d in &det.still {
-            let (step, purpose, angles, name) = if let Some(s) = d.step.and_then(step_of) {
-                let StepAction::Still { angles_deg, .. } = &s.action else {
-                    continue;
-                };
-                (s.index, Purpose::Accel, *angles_deg, s.name.clone())
-            } else if let Some(r) = rot_for_still(d) {
-                let Some(s) = step_of(r.step) else { continue };
-                let StepAction::Rotation {
-                    start_angles_deg, ..
-                } = &s.action
-                else {
-                    continue;
-                };
-                (
-                    s.index,
-                    Purpose::Gyro,
-                    *start_angles_deg,
-                    format!("{} (still at {:.1} s)", s.name, t[d.start]),
-                )
-            } else {
-                continue;
+        let lay = layout(&board_mean(rec), steps, det, table, site, geometry)?;
+        let mut ds = lay.dataset.clone();
+        for (i, c) in rec.chips.iter().enumerate() {
+            let w = lay.chip_windows(c);
+            for (win, s) in ds.still.iter_mut().zip(w.still) {
+                win.chips[i] = s;
+            }
+            for (win, s) in ds.rotations.iter_mut().zip(w.rotations) {
+                win.chips[i] = s;
+            }
+        }
+        Ok(ds)
+    }
+
+    /// Every file of a recording: (path, samples), checked for length.
+    fn files(dir: &Path) -> Result<Vec<(PathBuf, usize)>, ImportError> {
+        let mut out = Vec::with_capacity(CHIPS);
+        for i in 0..CHIPS {
+            let path = dir.join(file_name(i));
+            let meta = match std::fs::metadata(&path) {
+                Ok(m) if m.is_file() => m,
+                _ => {
+                    return Err(ImportError::MissingChip {
+                        dir: dir.into(),
+                        file: file_name(i),
+                        chip: i,
+                    });
+                }
             };
-            let m = table.motion(&TableState::at_rest(angles), &site);
-            still.push(StillWindow {
-                step,
-                name,
-                purpose,
-                angles_deg: angles,
-                c_n_b: m.c_n_b,
-                f_centre_b_mps2: m.f_centre_b,
-                omega_b_dps: m.omega_ib_b_dps(),
-                f_chip_b_mps2: positions.iter().map(|r| m.specific_force_at(r)).collect(),
-                t0_us: to_us(d.start).saturating_sub((dt * 1e6) as u64),
-                t1_us: to_us(d.end - 1),
-                chips: series(rec, d.start, d.end, t_origin),
-                lost_frames: 0,
+            let bytes = meta.len();
+            if bytes % SAMPLE_BYTES as u64 != 0 {
+                return Err(ImportError::BadLength { path, bytes });
+            }
+            if bytes == 0 {
+                return Err(ImportError::Empty { path });
+            }
+            out.push((path, (bytes / SAMPLE_BYTES as u64) as usize));
+        }
+        let (first, n) = out[0].clone();
+        if let Some((p, k)) = out.iter().find(|(_, k)| *k != n) {
+            return Err(ImportError::SampleCount {
+                path: p.clone(),
+                samples: *k,
+                first,
+                expected: n,
             });
         }
-        let (g, _) = board_mean(rec);
-        let margin = (STILL_MARGIN_S / dt).round() as usize;
-        let w_ie_n = site.earth_rate_ned_radps();
-        let mut rotations = Vec::new();
-        for r in &det.rotations {
-            let Some(s) = step_of(r.step) else { continue };
-            let StepAction::Rotation {
-                board_axis,
-                table_axis,
-                table_angle_deg,
-                board_angle_deg,
-                rate_dps,
-                start_angles_deg,
-                ..
-            } = &s.action
-            else {
-                continue;
-            };
-            let w0 = r.start.saturating_sub(margin);
-            let w1 = (r.end + margin).min(n);
-            if let Some(i) = (w0 + 1..w1).find(|&i| t[i] - t[i - 1] > 1.5 * dt) {
-                return Err(ImportError::Detection(format!(
-                    "step {} ('{}'): samples missing at {:.3} s inside the rotation; its integral is unusable",
-                    s.index,
-                    s.name,
-                    t[i - 1]
-                )));
-            }
-            // Attitude history: the data's own angle about the axis, scaled
-            // to the commanded total (the table is the accurate reference).
-            let bias =
-                mean(&g[w0..r.start.max(w0 + 1)]) * 0.5 + mean(&g[r.end.min(w1 - 1)..w1]) * 0.5;
-            let e = board_axis.vector();
-            let mut angle = Vec::with_capacity(w1 - w0);
-            let mut acc = 0.0;
-            for v in &g[w0..w1] {
-                acc += (v - bias).dot(&e) * dt;
-                angle.push(acc);
-            }
-            let scale = if acc.abs() > 1.0 {
-                board_angle_deg / acc
-            } else {
-                1.0
-            };
-            let k = *table_axis as usize - 1;
-            let table_per_board = table_angle_deg / board_angle_deg;
-            // Each sample's rate is the mean over the interval ending at its
-            // time: integrate the Earth's rate at the interval midpoints.
-            let mut earth = Vector3::zeros();
-            let mut prev = 0.0;
-            for a in angle.iter() {
-                let mid = 0.5 * (prev + a) * scale;
-                prev = *a;
-                let mut pos = *start_angles_deg;
-                pos[k] += mid * table_per_board;
-                earth += table.attitude(&pos).inverse() * w_ie_n * dt;
-            }
-            let theta_earth_deg = earth.map(f64::to_degrees);
-            rotations.push(RotationWindow {
-                step: s.index,
-                name: s.name.clone(),
-                purpose: Purpose::Gyro,
-                board_axis: *board_axis,
-                board_angle_deg: *board_angle_deg,
-                rate_dps: *rate_dps,
-                theta_true_deg: e * *board_angle_deg + theta_earth_deg,
-                theta_earth_deg,
-                t0_us: to_us(w0).saturating_sub((dt * 1e6) as u64),
-                t1_us: to_us(w1 - 1),
-                dt_s: dt,
-                constant_rate: None,
-                chips: series(rec, w0, w1, t_origin),
-                lost_frames: 0,
-                // Gap-free (checked above): the whole-window truth serves.
-                sample_truth: Vec::new(),
-            });
-        }
-        let config = ArrayConfig {
-            rate_hz: (1.0 / dt).round().max(1.0) as u32,
-            ..ArrayConfig::DEFAULT
+        Ok(out)
+    }
+
+    /// Threads the work is spread over.
+    fn workers() -> usize {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
+
+    /// One pass over a recording's files (every value checked: finite,
+    /// time increasing and common to all chips): the board mean. The
+    /// samples are split over the cores; memory is the board mean only.
+    pub fn scan_dir(dir: &Path) -> Result<BoardMean, ImportError> {
+        use std::os::unix::fs::FileExt;
+        let files = files(dir)?;
+        let n = files[0].1;
+        let open = |p: &Path| {
+            std::fs::File::open(p).map_err(|e| ImportError::Io {
+                path: p.into(),
+                detail: e.to_string(),
+            })
         };
-        Ok(BoardDataset {
-            serial: rec
-                .dir
-                .file_name()
-                .map_or("i2nav".into(), |s| s.to_string_lossy().into_owned()),
-            geometry: geometry.clone(),
-            config,
-            site,
-            still,
-            rotations,
-            counters: LinkCounters::default(),
+        let handles: Vec<std::fs::File> =
+            files.iter().map(|(p, _)| open(p)).collect::<Result<_, _>>()?;
+        let read_at = |chip: usize, i: usize, buf: &mut [u8]| {
+            handles[chip]
+                .read_exact_at(buf, (i * SAMPLE_BYTES) as u64)
+                .map_err(|e| ImportError::Io {
+                    path: files[chip].0.clone(),
+                    detail: e.to_string(),
+                })
+        };
+        // The tolerance of the common time: half the mean period.
+        let period = if n > 1 {
+            let mut a = [0u8; SAMPLE_BYTES];
+            let mut b = [0u8; SAMPLE_BYTES];
+            read_at(0, 0, &mut a)?;
+            read_at(0, n - 1, &mut b)?;
+            (sample(&b, 0)[0] - sample(&a, 0)[0]) / (n - 1) as f64
+        } else {
+            1.0
+        };
+        let mut t_s = vec![0.0; n];
+        let mut gyro = vec![Vector3::zeros(); n];
+        let mut accel = vec![Vector3::zeros(); n];
+        let parts = workers().clamp(1, n.div_ceil(CHUNK_SAMPLES).max(1));
+        let per = n.div_ceil(parts);
+        // (chip, sample, error): the first in file order wins.
+        let mut errors: Vec<(usize, usize, ImportError)> = Vec::new();
+        std::thread::scope(|sc| {
+            let mut jobs = Vec::new();
+            let (mut t_rest, mut g_rest, mut a_rest) = (&mut t_s[..], &mut gyro[..], &mut accel[..]);
+            for p in 0..parts {
+                let s0 = p * per;
+                let len = per.min(n - s0);
+                let (t, tr) = t_rest.split_at_mut(len);
+                let (g, gr) = g_rest.split_at_mut(len);
+                let (a, ar) = a_rest.split_at_mut(len);
+                (t_rest, g_rest, a_rest) = (tr, gr, ar);
+                let files = &files;
+                let read_at = &read_at;
+                jobs.push(sc.spawn(move || -> Result<(), (usize, usize, ImportError)> {
+                    let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
+                    for chip in 0..CHIPS {
+                        let path = &files[chip].0;
+                        // The sample before the part, to check time order.
+                        let mut prev = if s0 > 0 {
+                            let mut b = [0u8; SAMPLE_BYTES];
+                            read_at(chip, s0 - 1, &mut b).map_err(|e| (chip, s0, e))?;
+                            Some(sample(&b, 0)[0])
+                        } else {
+                            None
+                        };
+                        let mut i = 0;
+                        while i < len {
+                            let k = CHUNK_SAMPLES.min(len - i);
+                            let bytes = &mut buf[..k * SAMPLE_BYTES];
+                            read_at(chip, s0 + i, bytes).map_err(|e| (chip, s0 + i, e))?;
+                            for j in 0..k {
+                                let v = sample(bytes, j);
+                                let idx = s0 + i + j;
+                                if let Some(c) = v.iter().position(|x| !x.is_finite()) {
+                                    return Err((
+                                        chip,
+                                        idx,
+                                        ImportError::NonFinite {
+                                            path: path.clone(),
+                                            sample: idx,
+                                            column: c,
+                                            name: COLUMN_NAMES[c],
+                                            value: v[c],
+                                        },
+                                    ));
+                                }
+                                if let Some(p) = prev
+                                    && v[0].partial_cmp(&p) != Some(std::cmp::Ordering::Greater)
+                                {
+                                    return Err((
+                                        chip,
+                                        idx,
+                                        ImportError::NonMonotonic {
+                                            path: path.clone(),
+                                            sample: idx,
+                                            prev_s: p,
+                                            t_s: v[0],
+                                        },
+                                    ));
+                                }
+                                prev = Some(v[0]);
+                                let at = i + j;
+                                if chip == 0 {
+                                    t[at] = v[0];
+                                } else if (v[0] - t[at]).abs() > 0.5 * period {
+                                    return Err((
+                                        chip,
+                                        idx,
+                                        ImportError::TimeMismatch {
+                                            path: path.clone(),
+                                            sample: idx,
+                                            t_s: v[0],
+                                            t0_s: t[at],
+                                        },
+                                    ));
+                                }
+                                g[at] += Vector3::new(v[1], v[2], v[3]);
+                                a[at] += Vector3::new(v[4], v[5], v[6]);
+                            }
+                            i += k;
+                        }
+                    }
+                    let k = 1.0 / CHIPS as f64;
+                    g.iter_mut().for_each(|x| *x *= k);
+                    a.iter_mut().for_each(|x| *x *= k);
+                    Ok(())
+                }));
+            }
+            for j in jobs {
+                if let Err(e) = j.join().expect("scan thread") {
+                    errors.push(e);
+                }
+            }
+        });
+        if let Some((_, _, e)) = errors.into_iter().min_by_key(|(c, s, _)| (*c, *s)) {
+            return Err(e);
+        }
+        Ok(BoardMean {
+            dir: dir.into(),
+            t_s,
+            gyro_dps: gyro,
+            accel_mps2: accel,
+        })
+    }
+
+    /// Wall time of each phase of [`solve_recording`], s.
+    #[derive(Debug, Clone, Copy, Default, PartialEq)]
+    pub struct Timings {
+        /// The pass over every file (board mean).
+        pub scan_s: f64,
+        /// Finding the windows, laying them out, the first attitudes.
+        pub segment_s: f64,
+        /// Every chip read, built and solved (spread over the cores).
+        pub chips_s: f64,
+        /// Summed over the chips (CPU time of the workers): reading and
+        /// hashing a chip's file into its windows...
+        pub read_cpu_s: f64,
+        /// ...and solving it (every attitude iteration).
+        pub solve_cpu_s: f64,
+    }
+
+    /// An i2Nav recording solved chip by chip.
+    #[derive(Debug, Clone)]
+    pub struct RecordingSolve {
+        /// The windows with the board's truth (attitudes carried with the
+        /// board-mean gyro under the mean calibration); no chip's samples
+        /// (each chip's were dropped after its solve).
+        pub dataset: BoardDataset,
+        pub chips: Vec<ChipSolve>,
+        /// SHA-256 of each chip's file, chip order.
+        pub file_sha256: Vec<[u8; 32]>,
+        /// Heading (see [`board_heading_deg`]) of every window, deg.
+        pub window_headings_deg: Vec<(String, f64)>,
+        pub timings: Timings,
+    }
+
+    impl RecordingSolve {
+        pub fn calibrations(&self) -> Vec<Result<ChipCalibration, SolveError>> {
+            self.chips.iter().map(|c| c.calibration.clone()).collect()
+        }
+    }
+
+    /// Read, recognise, check and solve an i2Nav recording streamed from
+    /// its files: one pass for the board mean and the windows, then every
+    /// chip on its own (read, its windows built, its attitudes carried,
+    /// solved, its samples dropped), spread over the cores. Memory: the
+    /// board mean and a few chips' windows, never the whole recording.
+    pub fn solve_recording(
+        dir: &Path,
+        plan: Option<&Plan>,
+        site: Site,
+        heading_deg: f64,
+        opts: &SolveOptions,
+    ) -> Result<RecordingSolve, ImportError> {
+        let default_plan = Plan::reference_i2nav();
+        let plan = plan.unwrap_or(&default_plan);
+        let (table, steps) = reference_steps(plan, heading_deg)?;
+        let t = std::time::Instant::now();
+        let bm = scan_dir(dir)?;
+        let scan_s = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        let det = detect_mean(&bm, &steps)?;
+        let mut lay = layout(&bm, &steps, &det, &table, site, &geometry())?;
+        drop(bm);
+        let segment_s = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        type Slot = Result<(ChipSolve, [u8; 32], f64, f64), ImportError>;
+        let slots: Vec<std::sync::Mutex<Option<Slot>>> =
+            (0..CHIPS).map(|_| std::sync::Mutex::new(None)).collect();
+        std::thread::scope(|sc| {
+            for _ in 0..workers().min(CHIPS) {
+                sc.spawn(|| {
+                    loop {
+                        let chip = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if chip >= CHIPS {
+                            break;
+                        }
+                        let r = (|| {
+                            let t0 = std::time::Instant::now();
+                            let mut h = Sha256::new();
+                            let w = lay.read_chip_windows(&dir.join(file_name(chip)), &mut h)?;
+                            let read = t0.elapsed().as_secs_f64();
+                            let t1 = std::time::Instant::now();
+                            let s = lay.solve_chip(chip, w, opts)?;
+                            Ok((s, h.finalize().into(), read, t1.elapsed().as_secs_f64()))
+                        })();
+                        *slots[chip].lock().expect("slot") = Some(r);
+                    }
+                });
+            }
+        });
+        let mut chips = Vec::with_capacity(CHIPS);
+        let mut file_sha256 = Vec::with_capacity(CHIPS);
+        let (mut read_cpu_s, mut solve_cpu_s) = (0.0, 0.0);
+        for s in slots {
+            let (c, h, r, v) = s.into_inner().expect("slot").expect("every chip ran")?;
+            chips.push(c);
+            file_sha256.push(h);
+            read_cpu_s += r;
+            solve_cpu_s += v;
+        }
+        let chips_s = t.elapsed().as_secs_f64();
+        // The board's truth: the mean calibration of the chips solved.
+        let ok: Vec<&ChipCalibration> = chips
+            .iter()
+            .filter_map(|c| c.calibration.as_ref().ok())
+            .collect();
+        if !ok.is_empty() {
+            let k = ok.iter().map(|c| c.gyro.k).sum::<Matrix3<f64>>() / ok.len() as f64;
+            let b = ok.iter().map(|c| c.gyro.b).sum::<Vector3<f64>>() / ok.len() as f64;
+            if let Some(ki) = k.try_inverse() {
+                let att = lay.propagate(&lay.carry_gyro_mean, &ki, &b)?;
+                lay.set_attitudes(&att);
+            }
+        }
+        let window_headings_deg = lay
+            .dataset
+            .still
+            .iter()
+            .map(|w| (w.name.clone(), board_heading_deg(&w.c_n_b)))
+            .collect();
+        Ok(RecordingSolve {
+            dataset: lay.dataset,
+            chips,
+            file_sha256,
+            window_headings_deg,
+            timings: Timings {
+                scan_s,
+                segment_s,
+                chips_s,
+                read_cpu_s,
+                solve_cpu_s,
+            },
         })
     }
 
@@ -843,13 +1721,10 @@ pub mod i2nav {
     ) -> Result<(BoardDataset, Vec<Result<ChipCalibration, SolveError>>), ImportError> {
         let default_plan = Plan::reference_i2nav();
         let plan = plan.unwrap_or(&default_plan);
-        let rec = read_dir(dir)?;
-        let (table, steps) = reference_steps(plan, heading_deg)?;
-        let det = detect(&rec, &steps)?;
-        let ds = build_dataset(&rec, &steps, &det, &table, site, &geometry())?;
-        let cal = solve_board(&ds);
-        Ok((ds, cal))
+        let r = solve_recording(dir, Some(plan), site, heading_deg, &SolveOptions::default())?;
+        let cal = r.calibrations();
+        Ok((r.dataset, cal))
     }
 }
 
-pub use i2nav::{ImportError, read_dir, solve_i2nav, write_dir};
+pub use i2nav::{ImportError, read_dir, solve_i2nav, solve_recording, write_dir};

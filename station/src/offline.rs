@@ -34,15 +34,23 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
     };
     site.validate()
         .map_err(|e| anyhow!("--site-lat/--gravity: {e}"))?;
-    let (ds, cals) = i2nav::solve_i2nav(&args.dir, plan.as_ref(), site, args.heading)
-        .map_err(|e| anyhow!("{e}"))
-        .with_context(|| format!("solving the i2Nav recording in '{}'", args.dir.display()))?;
-    // The recording's bytes, chip by chip, identify what was solved.
-    let mut bytes = Vec::new();
-    for i in 0..ds.geometry.len() {
-        let p = args.dir.join(i2nav::file_name(i));
-        bytes.extend(std::fs::read(&p).with_context(|| format!("cannot read '{}'", p.display()))?);
-    }
+    let t = std::time::Instant::now();
+    let solved = i2nav::solve_recording(
+        &args.dir,
+        plan.as_ref(),
+        site,
+        args.heading,
+        &procedures::solve::SolveOptions::default(),
+    )
+    .map_err(|e| anyhow!("{e}"))
+    .with_context(|| format!("solving the i2Nav recording in '{}'", args.dir.display()))?;
+    let solve_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let cals = solved.calibrations();
+    let ds = &solved.dataset;
+    // The recording's identity: the SHA-256 of its 16 files' SHA-256s, in
+    // chip order (each file hashed while it was read for its chip).
+    let digests: Vec<u8> = solved.file_sha256.iter().flatten().copied().collect();
     let serial = args
         .dir
         .file_name()
@@ -51,7 +59,7 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
         .unwrap_or("i2nav")
         .to_string();
     let verification =
-        reports::verify::verify_board(&ds, &cals, &reports::verify::VerifyLimits::default());
+        reports::verify::verify_board(ds, &cals, &reports::verify::VerifyLimits::default());
     let meta = CalibrationMeta {
         board: reports::calfile::BoardSection {
             model: "i2Nav IMU-Array (imported)".into(),
@@ -70,7 +78,7 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
         plan: plan.unwrap_or_else(procedures::plan::Plan::reference_i2nav),
         capture: CaptureSection {
             file: args.dir.display().to_string(),
-            sha256: reports::calfile::sha256_hex(&bytes),
+            sha256: reports::calfile::sha256_hex(&digests),
         },
     };
     let file = CalibrationFile::assemble(meta, &ds.geometry, &cals, &verification)
@@ -79,6 +87,25 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
         &args.out,
         file.to_toml().map_err(|e| anyhow!("{e}"))?.as_bytes(),
     )?;
+    let write_s = t.elapsed().as_secs_f64();
+    if std::env::var_os("STATION_TIMINGS").is_some() {
+        let tm = &solved.timings;
+        eprintln!(
+            "timing read+check (board mean, one pass): {:.3} s",
+            tm.scan_s
+        );
+        eprintln!("timing segment (windows, first attitudes): {:.3} s", tm.segment_s);
+        eprintln!(
+            "timing chips (read+build+solve, {} chips over the cores): {:.3} s wall; per chip summed: read+hash+build {:.3} s, solve {:.3} s",
+            cals.len(),
+            tm.chips_s,
+            tm.read_cpu_s,
+            tm.solve_cpu_s
+        );
+        eprintln!("timing total solve {solve_s:.3} s, write (verify, assemble, file) {write_s:.3} s");
+        let it: Vec<usize> = solved.chips.iter().map(|c| c.iterations).collect();
+        eprintln!("attitude iterations per chip: {it:?}");
+    }
     let ok = cals.iter().filter(|c| c.is_ok()).count();
     println!(
         "solved {ok} of {} chips from '{}' -> {}",
