@@ -5,7 +5,7 @@
 //!
 //! `cargo bench -p drivers --bench decode`
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group};
 use drivers::array::codec::{Decoded, FrameDecoder, encode_reply, encode_sample};
 use procedures::device::{ChipRaw, MAX_CHIPS, SampleFrame};
 use procedures::rng::SimRng;
@@ -87,4 +87,21 @@ criterion_group! {
         .measurement_time(std::time::Duration::from_secs(3));
     targets = decode
 }
-criterion_main!(benches);
+
+/// Peak resident memory of this process, KiB (Linux `VmHWM`).
+fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let l = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    l.split_whitespace().nth(1)?.parse().ok()
+}
+
+fn main() {
+    let t = std::time::Instant::now();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+    println!(
+        "decode bench: wall {:.1} s, peak RSS {:.1} MiB (the 4 MiB stream included)",
+        t.elapsed().as_secs_f64(),
+        peak_rss_kib().unwrap_or(0) as f64 / 1024.0
+    );
+}

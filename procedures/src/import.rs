@@ -23,11 +23,17 @@ pub mod i2nav {
     //!
     //! Assumptions (the files carry no more): the time column is true time;
     //! every chip's axes are the board's; chips sit on a 2 x 8 grid of
-    //! [`GRID_PITCH_M`] unless a geometry is given; the attitudes for the
-    //! Earth-rate terms are the plan's poses resolved on a three-axis table
-    //! (`ref` directions along the table's reference, whose azimuth is
-    //! `heading_deg`), the rotations' attitude history follows the data's
-    //! own integrated angle.
+    //! [`GRID_PITCH_M`] unless a geometry is given; the poses are exactly
+    //! axis-aligned (the up axis the accelerometers show is vertical) and
+    //! the rotation angles are the plan's. Every window's heading is carried
+    //! by the gyros from the first window's ([`Layout::propagate`]), whose
+    //! attitude is the plan's pose there resolved on a three-axis table at
+    //! `heading_deg`: the only attitude assumed.
+    //!
+    //! [`solve_recording`] streams the files: [`scan_dir`] makes one pass
+    //! for the board mean, [`detect_mean`] and [`layout`] find and lay out
+    //! the windows, then each chip is read, cut, solved and dropped on its
+    //! own, spread over the cores.
 
     use crate::board::{AxisMap, BoardGeometry, ChipGeometry, SignedAxis};
     use crate::dataset::{BoardDataset, ChipSeries, RotationWindow, StillWindow};
@@ -36,11 +42,11 @@ pub mod i2nav {
     use crate::kinematics::TableGeometry;
     use crate::plan::{Plan, PlanError, PlanLimits, Step, StepAction};
     use crate::solve::{ChipCalibration, SolveError, SolveOptions, solve_chip_with};
-    use nalgebra::{Matrix3, Rotation3};
-    use sha2::{Digest, Sha256};
     use crate::synth::SynthRun;
     use crate::timeline::Purpose;
     use nalgebra::Vector3;
+    use nalgebra::{Matrix3, Rotation3};
+    use sha2::{Digest, Sha256};
     use std::path::{Path, PathBuf};
 
     /// Chips of an i2Nav array.
@@ -438,7 +444,9 @@ pub mod i2nav {
     pub fn detect_mean(bm: &BoardMean, steps: &[Step]) -> Result<Detection, ImportError> {
         let n = bm.samples();
         if n == 0 {
-            return Err(ImportError::Detection("the recording holds no samples".into()));
+            return Err(ImportError::Detection(
+                "the recording holds no samples".into(),
+            ));
         }
         let dt = bm.period_s();
         let (g, a) = (&bm.gyro_dps, &bm.accel_mps2);
@@ -695,8 +703,8 @@ pub mod i2nav {
     /// through it, s (inside the still runs' margins).
     pub const CARRY_MARGIN_S: f64 = 0.25;
     /// The attitudes have converged when no window's moves by more than
-    /// this between two iterations, rad (0.2 arcsec).
-    pub const ATTITUDE_TOL_RAD: f64 = 1e-6;
+    /// this between two iterations, rad (2 arcsec: an Earth-rate error under 0.0002 deg/h).
+    pub const ATTITUDE_TOL_RAD: f64 = 1e-5;
     /// Most solves per chip while the attitudes converge.
     pub const MAX_ATTITUDE_ITERATIONS: usize = 6;
 
@@ -871,11 +879,12 @@ pub mod i2nav {
         let c0 = plan_c_n_b[first_window];
         let rests: Vec<(usize, usize, SignedAxis)> =
             det.still.iter().map(|d| (d.start, d.end, d.up)).collect();
-        // Which window (by name) a still run is, for errors.
+        // The first window (by name) at or after a still run, for errors:
+        // the window whose attitude is lost.
         let rest_name = |ri: usize| {
-            still_spans
-                .iter()
-                .position(|s| s.2 == ri)
+            (0..still_spans.len())
+                .filter(|&w| still_spans[w].2 >= ri)
+                .min_by_key(|&w| still_spans[w].0)
                 .map(|w| format!("step {} ('{}')", still[w].step, still[w].name))
                 .unwrap_or_else(|| {
                     format!(
@@ -911,7 +920,12 @@ pub mod i2nav {
         for c in &carries {
             // From the end of the still run before to the start of the one
             // after: every sample the motion may hide in.
-            if let Some(i) = has_gap(t, rests[c.before].1.saturating_sub(1), rests[c.after].0 + 1, dt) {
+            if let Some(i) = has_gap(
+                t,
+                rests[c.before].1.saturating_sub(1),
+                rests[c.after].0 + 1,
+                dt,
+            ) {
                 return Err(ImportError::Detection(format!(
                     "samples missing at {:.3}..{:.3} s during the move at {:.1}..{:.1} s before {}: the gyros cannot follow the attitude through it (the recording is unusable from there; record the procedure again)",
                     t[i - 1],
@@ -1127,7 +1141,10 @@ pub mod i2nav {
             w.f_centre_b_mps2 = f;
             w.omega_b_dps = w_b.map(f64::to_degrees);
             // At rest the only motion is the Earth's: its centripetal term.
-            w.f_chip_b_mps2 = positions.iter().map(|r| f + w_b.cross(&w_b.cross(r))).collect();
+            w.f_chip_b_mps2 = positions
+                .iter()
+                .map(|r| f + w_b.cross(&w_b.cross(r)))
+                .collect();
         }
         for (w, e) in ds.rotations.iter_mut().zip(&att.rotation_earth_deg) {
             w.theta_earth_deg = *e;
@@ -1194,7 +1211,14 @@ pub mod i2nav {
             }
         }
 
-        fn push(&self, w: &mut ChipWindows, sink: Sink, t_s: f64, g: Vector3<f64>, a: Vector3<f64>) {
+        fn push(
+            &self,
+            w: &mut ChipWindows,
+            sink: Sink,
+            t_s: f64,
+            g: Vector3<f64>,
+            a: Vector3<f64>,
+        ) {
             let s = match sink {
                 Sink::Still(i) => &mut w.still[i],
                 Sink::Rotation(i) => &mut w.rotations[i],
@@ -1349,7 +1373,9 @@ pub mod i2nav {
     #[inline]
     fn sample(buf: &[u8], i: usize) -> [f64; COLUMNS] {
         let s = &buf[i * SAMPLE_BYTES..(i + 1) * SAMPLE_BYTES];
-        std::array::from_fn(|k| f64::from_le_bytes(s[8 * k..8 * k + 8].try_into().expect("8 bytes")))
+        std::array::from_fn(|k| {
+            f64::from_le_bytes(s[8 * k..8 * k + 8].try_into().expect("8 bytes"))
+        })
     }
 
     /// Build the dataset (every chip's samples) from a recording in memory
@@ -1431,8 +1457,10 @@ pub mod i2nav {
                 detail: e.to_string(),
             })
         };
-        let handles: Vec<std::fs::File> =
-            files.iter().map(|(p, _)| open(p)).collect::<Result<_, _>>()?;
+        let handles: Vec<std::fs::File> = files
+            .iter()
+            .map(|(p, _)| open(p))
+            .collect::<Result<_, _>>()?;
         let read_at = |chip: usize, i: usize, buf: &mut [u8]| {
             handles[chip]
                 .read_exact_at(buf, (i * SAMPLE_BYTES) as u64)
@@ -1460,7 +1488,8 @@ pub mod i2nav {
         let mut errors: Vec<(usize, usize, ImportError)> = Vec::new();
         std::thread::scope(|sc| {
             let mut jobs = Vec::new();
-            let (mut t_rest, mut g_rest, mut a_rest) = (&mut t_s[..], &mut gyro[..], &mut accel[..]);
+            let (mut t_rest, mut g_rest, mut a_rest) =
+                (&mut t_s[..], &mut gyro[..], &mut accel[..]);
             for p in 0..parts {
                 let s0 = p * per;
                 let len = per.min(n - s0);
@@ -1470,80 +1499,82 @@ pub mod i2nav {
                 (t_rest, g_rest, a_rest) = (tr, gr, ar);
                 let files = &files;
                 let read_at = &read_at;
-                jobs.push(sc.spawn(move || -> Result<(), (usize, usize, ImportError)> {
-                    let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
-                    for chip in 0..CHIPS {
-                        let path = &files[chip].0;
-                        // The sample before the part, to check time order.
-                        let mut prev = if s0 > 0 {
-                            let mut b = [0u8; SAMPLE_BYTES];
-                            read_at(chip, s0 - 1, &mut b).map_err(|e| (chip, s0, e))?;
-                            Some(sample(&b, 0)[0])
-                        } else {
-                            None
-                        };
-                        let mut i = 0;
-                        while i < len {
-                            let k = CHUNK_SAMPLES.min(len - i);
-                            let bytes = &mut buf[..k * SAMPLE_BYTES];
-                            read_at(chip, s0 + i, bytes).map_err(|e| (chip, s0 + i, e))?;
-                            for j in 0..k {
-                                let v = sample(bytes, j);
-                                let idx = s0 + i + j;
-                                if let Some(c) = v.iter().position(|x| !x.is_finite()) {
-                                    return Err((
-                                        chip,
-                                        idx,
-                                        ImportError::NonFinite {
-                                            path: path.clone(),
-                                            sample: idx,
-                                            column: c,
-                                            name: COLUMN_NAMES[c],
-                                            value: v[c],
-                                        },
-                                    ));
+                jobs.push(
+                    sc.spawn(move || -> Result<(), (usize, usize, ImportError)> {
+                        let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
+                        for chip in 0..CHIPS {
+                            let path = &files[chip].0;
+                            // The sample before the part, to check time order.
+                            let mut prev = if s0 > 0 {
+                                let mut b = [0u8; SAMPLE_BYTES];
+                                read_at(chip, s0 - 1, &mut b).map_err(|e| (chip, s0, e))?;
+                                Some(sample(&b, 0)[0])
+                            } else {
+                                None
+                            };
+                            let mut i = 0;
+                            while i < len {
+                                let k = CHUNK_SAMPLES.min(len - i);
+                                let bytes = &mut buf[..k * SAMPLE_BYTES];
+                                read_at(chip, s0 + i, bytes).map_err(|e| (chip, s0 + i, e))?;
+                                for j in 0..k {
+                                    let v = sample(bytes, j);
+                                    let idx = s0 + i + j;
+                                    if let Some(c) = v.iter().position(|x| !x.is_finite()) {
+                                        return Err((
+                                            chip,
+                                            idx,
+                                            ImportError::NonFinite {
+                                                path: path.clone(),
+                                                sample: idx,
+                                                column: c,
+                                                name: COLUMN_NAMES[c],
+                                                value: v[c],
+                                            },
+                                        ));
+                                    }
+                                    if let Some(p) = prev
+                                        && v[0].partial_cmp(&p) != Some(std::cmp::Ordering::Greater)
+                                    {
+                                        return Err((
+                                            chip,
+                                            idx,
+                                            ImportError::NonMonotonic {
+                                                path: path.clone(),
+                                                sample: idx,
+                                                prev_s: p,
+                                                t_s: v[0],
+                                            },
+                                        ));
+                                    }
+                                    prev = Some(v[0]);
+                                    let at = i + j;
+                                    if chip == 0 {
+                                        t[at] = v[0];
+                                    } else if (v[0] - t[at]).abs() > 0.5 * period {
+                                        return Err((
+                                            chip,
+                                            idx,
+                                            ImportError::TimeMismatch {
+                                                path: path.clone(),
+                                                sample: idx,
+                                                t_s: v[0],
+                                                t0_s: t[at],
+                                            },
+                                        ));
+                                    }
+                                    g[at] += Vector3::new(v[1], v[2], v[3]);
+                                    a[at] += Vector3::new(v[4], v[5], v[6]);
                                 }
-                                if let Some(p) = prev
-                                    && v[0].partial_cmp(&p) != Some(std::cmp::Ordering::Greater)
-                                {
-                                    return Err((
-                                        chip,
-                                        idx,
-                                        ImportError::NonMonotonic {
-                                            path: path.clone(),
-                                            sample: idx,
-                                            prev_s: p,
-                                            t_s: v[0],
-                                        },
-                                    ));
-                                }
-                                prev = Some(v[0]);
-                                let at = i + j;
-                                if chip == 0 {
-                                    t[at] = v[0];
-                                } else if (v[0] - t[at]).abs() > 0.5 * period {
-                                    return Err((
-                                        chip,
-                                        idx,
-                                        ImportError::TimeMismatch {
-                                            path: path.clone(),
-                                            sample: idx,
-                                            t_s: v[0],
-                                            t0_s: t[at],
-                                        },
-                                    ));
-                                }
-                                g[at] += Vector3::new(v[1], v[2], v[3]);
-                                a[at] += Vector3::new(v[4], v[5], v[6]);
+                                i += k;
                             }
-                            i += k;
                         }
-                    }
-                    let k = 1.0 / CHIPS as f64;
-                    g.iter_mut().for_each(|x| *x *= k);
-                    a.iter_mut().for_each(|x| *x *= k);
-                    Ok(())
-                }));
+                        let k = 1.0 / CHIPS as f64;
+                        g.iter_mut().for_each(|x| *x *= k);
+                        a.iter_mut().for_each(|x| *x *= k);
+                        Ok(())
+                    }),
+                );
             }
             for j in jobs {
                 if let Err(e) = j.join().expect("scan thread") {

@@ -142,9 +142,7 @@ fn main() {
         bytes / (i2nav::CHIPS as u64 * i2nav::SAMPLE_BYTES as u64),
         runs
     );
-    println!(
-        "  one plain read of the files (page cache): {read_s:.3} s ({total} bytes)"
-    );
+    println!("  one plain read of the files (page cache): {read_s:.3} s ({total} bytes)");
     println!(
         "  station solve: median wall {:.3} s (min {:.3}, max {:.3}), peak RSS median {:.1} MiB (max {:.1})",
         walls[walls.len() / 2],

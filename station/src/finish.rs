@@ -16,6 +16,7 @@ use procedures::solve::{self, ChipCalibration};
 use procedures::timeline::{Purpose, StepKind, StepRecord};
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
 use reports::verify::BoardVerification;
+use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use tokio::sync::mpsc;
 
@@ -62,8 +63,19 @@ impl RunResults {
 
 /// Decode a capture file back into frames (exactly what the live decoder saw).
 pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
-    let bytes = match std::fs::read(path) {
-        Ok(b) => b,
+    decode_capture_hashed(path, None)
+}
+
+/// [`decode_capture`] streamed from the file in fixed-size reads, feeding
+/// the same bytes to `hasher` on the way (the file is read once, and never
+/// whole into memory). A missing file is an empty capture.
+pub fn decode_capture_hashed(
+    path: &Path,
+    mut hasher: Option<&mut Sha256>,
+) -> Result<(Vec<SampleFrame>, LinkCounters)> {
+    use std::io::Read;
+    let mut file = match std::fs::File::open(path) {
+        Ok(f) => f,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Ok((Vec::new(), LinkCounters::default()));
         }
@@ -71,14 +83,30 @@ pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
             return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
         }
     };
+    // A frame is 256 bytes: size the frames once from the file's length.
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let mut frames = Vec::with_capacity((len / 256) as usize + 1);
     let mut dec = FrameDecoder::new();
     dec.expect_restart();
-    let mut frames = Vec::new();
-    dec.push(&bytes, &mut |d| {
-        if let Decoded::Sample(f) = d {
-            frames.push(*f);
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let got = match file.read(&mut buf) {
+            Ok(0) => break,
+            Ok(k) => k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
+            }
+        };
+        if let Some(h) = hasher.as_deref_mut() {
+            h.update(&buf[..got]);
         }
-    });
+        dec.push(&buf[..got], &mut |d| {
+            if let Decoded::Sample(f) = d {
+                frames.push(*f);
+            }
+        });
+    }
     Ok((frames, dec.counters()))
 }
 
@@ -124,14 +152,14 @@ pub fn board_dataset(
     let entry = manifest.boards[b].clone();
     let mut frames_by_session = Vec::new();
     let mut counters = LinkCounters::default();
-    let mut hasher_input = Vec::new();
+    // The captures' SHA-256, session after session, hashed as they are read.
+    let mut hasher = Sha256::new();
     let mut files = Vec::new();
     for s in &manifest.sessions {
         let path = run_dir.capture_path(&entry.serial, s.session);
-        let (frames, c) = decode_capture(&path)?;
+        let (frames, c) = decode_capture_hashed(&path, Some(&mut hasher))?;
         add(&mut counters, &c);
         if path.exists() {
-            hasher_input.extend(std::fs::read(&path)?);
             files.push(path.file_name().unwrap().to_string_lossy().into_owned());
         }
         frames_by_session.push((
@@ -166,7 +194,11 @@ pub fn board_dataset(
     Ok(BoardData {
         entry,
         dataset,
-        capture_sha256: reports::calfile::sha256_hex(&hasher_input),
+        capture_sha256: hasher
+            .finalize()
+            .iter()
+            .map(|x| format!("{x:02x}"))
+            .collect(),
         capture_files: files,
     })
 }

@@ -94,7 +94,10 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
             "timing read+check (board mean, one pass): {:.3} s",
             tm.scan_s
         );
-        eprintln!("timing segment (windows, first attitudes): {:.3} s", tm.segment_s);
+        eprintln!(
+            "timing segment (windows, first attitudes): {:.3} s",
+            tm.segment_s
+        );
         eprintln!(
             "timing chips (read+build+solve, {} chips over the cores): {:.3} s wall; per chip summed: read+hash+build {:.3} s, solve {:.3} s",
             cals.len(),
@@ -102,7 +105,9 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
             tm.read_cpu_s,
             tm.solve_cpu_s
         );
-        eprintln!("timing total solve {solve_s:.3} s, write (verify, assemble, file) {write_s:.3} s");
+        eprintln!(
+            "timing total solve {solve_s:.3} s, write (verify, assemble, file) {write_s:.3} s"
+        );
         let it: Vec<usize> = solved.chips.iter().map(|c| c.iterations).collect();
         eprintln!("attitude iterations per chip: {it:?}");
     }
