@@ -23,6 +23,7 @@
 
 pub mod allan;
 pub mod calfile;
+pub mod db;
 pub mod export;
 mod plot;
 pub mod report;
@@ -71,6 +72,10 @@ pub enum ReportError {
     },
     #[error("allan deviation of '{record}': {reason}")]
     Allan { record: String, reason: String },
+    /// The results database refused or failed (names the database and what
+    /// to do; never the password).
+    #[error("database {db}: {message}")]
+    Database { db: String, message: String },
     #[error("plot '{plot}': {message}")]
     Plot { plot: String, message: String },
 }

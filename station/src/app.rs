@@ -33,6 +33,7 @@ pub fn main(cli: Cli) -> i32 {
         Command::Report(args) => crate::finish::cmd_report(&args.run_dir),
         Command::Init(args) => cmd_init(&args.path, args.force),
         Command::Export(args) => cmd_export(args.format, &args.calibration, args.output.as_deref()),
+        Command::Db(args) => crate::db::cmd_db(args),
     };
     match r {
         Ok(()) => 0,
@@ -263,6 +264,7 @@ pub async fn run_headless(
 
 /// Run or resume with the chosen UI; returns the exit code.
 fn drive(req: RunRequest, headless: bool, speed: Option<f64>, yes: bool) -> i32 {
+    crate::db::catch_up(&req.out_dir, &req.cfg);
     let rt = match runtime(req.sim.is_some()) {
         Ok(rt) => rt,
         Err(e) => {

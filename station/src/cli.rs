@@ -33,6 +33,8 @@ pub enum Command {
     Init(InitArgs),
     /// Export a calibration file for other tools or firmware.
     Export(ExportArgs),
+    /// The results database: history, yield, SPC, exports, fleet report.
+    Db(DbArgs),
 }
 
 #[derive(Debug, Args, Clone)]
@@ -190,4 +192,96 @@ pub struct ExportArgs {
     /// Output file (default: standard output).
     #[arg(short, long)]
     pub output: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct DbArgs {
+    /// The database: an SQLite file or a postgres:// URL without password
+    /// (default: the configuration's [database], else <out>/station.db).
+    #[arg(long, global = true, value_name = "PATH|URL")]
+    pub db: Option<String>,
+    /// Station configuration (default: ./station.toml if present, else the built-in one).
+    #[arg(long, global = true)]
+    pub config: Option<PathBuf>,
+    /// Output directory holding runs/ and station.db (default: the configuration's).
+    #[arg(long, global = true)]
+    pub out: Option<PathBuf>,
+    /// One JSON object per line instead of tables.
+    #[arg(long, global = true)]
+    pub json: bool,
+    #[command(subcommand)]
+    pub command: DbCommand,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum DbExportFormat {
+    /// OpenHTF-style JSON test records, one per board and run, one per line.
+    Openhtf,
+    /// One row per parameter or measurement.
+    Csv,
+    /// The CSV's rows as a Parquet file.
+    Parquet,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DbCommand {
+    /// Create or upgrade the schema (PostgreSQL: as the role that owns it).
+    Migrate,
+    /// Load run directories (or every run under output directories).
+    Import {
+        #[arg(required = true, value_name = "OUT-OR-RUN-DIR")]
+        paths: Vec<PathBuf>,
+    },
+    /// Write spooled runs and any run under the output directory the database lacks.
+    Sync,
+    /// Every calibration of a board, with the change of each parameter.
+    History {
+        serial: String,
+        /// Parameters listed per calibration in the table (largest change first).
+        #[arg(long, default_value_t = 12)]
+        top: usize,
+    },
+    /// Boards and chips passed and failed per day and station, failure reasons ranked.
+    Yield {
+        /// First day, YYYY-MM-DD.
+        #[arg(long)]
+        since: Option<String>,
+        /// Only this station.
+        #[arg(long)]
+        station: Option<String>,
+    },
+    /// Distribution, control limits and Cpk of a parameter over boards.
+    Spc {
+        /// e.g. accel.scale.x, gyro.bias.z, array.noise_ratio.gyro, verify.gyro_angle.
+        parameter: String,
+        /// Only this chip (0-based, as in the calibration file).
+        #[arg(long)]
+        chip: Option<i64>,
+        /// Lower specification limit (default: the stored limit, if any).
+        #[arg(long, allow_hyphen_values = true)]
+        low: Option<f64>,
+        /// Upper specification limit (default: the stored limit, if any).
+        #[arg(long, allow_hyphen_values = true)]
+        high: Option<f64>,
+        /// Points listed per rule in the table.
+        #[arg(long, default_value_t = 20)]
+        list: usize,
+    },
+    /// The records for other tools.
+    Export {
+        #[arg(long, value_enum)]
+        format: DbExportFormat,
+        /// Output file (default: standard output; required for parquet).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+    /// The fleet report: one self-contained HTML page with plots.
+    Report {
+        /// Output file (default: <out>/fleet-report.html).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// First day, YYYY-MM-DD.
+        #[arg(long)]
+        since: Option<String>,
+    },
 }

@@ -8,6 +8,7 @@ pub mod app;
 pub mod capture;
 pub mod cli;
 pub mod config;
+pub mod db;
 pub mod engine;
 pub mod finish;
 pub mod headless;

@@ -230,6 +230,9 @@ pub async fn run(
     for b in boards {
         let _ = b.capture.stop().await;
     }
+    if let Err(e) = &outcome {
+        crate::db::record_run(&run_dir, &req.out_dir, cfg, Some(e));
+    }
     outcome.with_context(|| {
         format!(
             "run directory {} is consistent; continue with `station resume {}`",
@@ -242,6 +245,7 @@ pub async fn run(
     let mut manifest = run_dir.read_manifest()?;
     manifest.finished = true;
     run_dir.write_manifest(&manifest)?;
+    crate::db::record_run(&run_dir, &req.out_dir, cfg, None);
     Ok(results)
 }
 

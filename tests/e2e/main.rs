@@ -5,6 +5,7 @@
 
 mod bad_input;
 mod calibration;
+mod db;
 mod faults;
 mod offline;
 mod pty;

@@ -1,0 +1,224 @@
+//! Writing a run: one transaction, keyed by run id and board serial.
+
+use super::backend::Value;
+use super::record::RunRecord;
+use super::Db;
+use crate::Result;
+
+/// What a write stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WriteSummary {
+    pub boards: usize,
+    pub parameters: usize,
+    pub measurements: usize,
+    /// The run was already there (and is now replaced by this record).
+    pub replaced: bool,
+}
+
+/// Most parameters one statement binds (SQLite's limit is far above).
+const MAX_PARAMS: usize = 4000;
+
+fn insert_rows(db: &mut Db, table: &str, cols: &[&str], rows: Vec<Vec<Value>>) -> Result<usize> {
+    let n = rows.len();
+    let per = (MAX_PARAMS / cols.len()).max(1);
+    let one = format!("({})", vec!["?"; cols.len()].join(", "));
+    for chunk in rows.chunks(per) {
+        let sql = format!(
+            "INSERT INTO {table} ({}) VALUES {}",
+            cols.join(", "),
+            vec![one.as_str(); chunk.len()].join(", ")
+        );
+        let params: Vec<Value> = chunk.iter().flatten().cloned().collect();
+        db.exec(&sql, &params)?;
+    }
+    Ok(n)
+}
+
+/// Children first: the foreign keys point at runs and run_boards.
+const DELETE_RUN: &[&str] = &[
+    "DELETE FROM files WHERE run_id = ?",
+    "DELETE FROM measurements WHERE run_id = ?",
+    "DELETE FROM parameters WHERE run_id = ?",
+    "DELETE FROM chips WHERE run_id = ?",
+    "DELETE FROM run_boards WHERE run_id = ?",
+    "DELETE FROM events WHERE run_id = ?",
+    "DELETE FROM runs WHERE run_id = ?",
+];
+
+fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
+    db.transaction(|db| {
+        db.exec(
+            "INSERT INTO stations (station_id, software_version, config_hash, first_seen_utc) VALUES (?, ?, ?, ?) ON CONFLICT DO NOTHING",
+            &[(&r.station_id).into(), (&r.software_version).into(), (&r.config_hash).into(), now.into()],
+        )?;
+        db.exec(
+            "INSERT INTO operators (name, first_seen_utc) VALUES (?, ?) ON CONFLICT DO NOTHING",
+            &[(&r.operator).into(), now.into()],
+        )?;
+        let id: Value = (&r.run_id).into();
+        let replaced = !db
+            .query("SELECT run_id FROM runs WHERE run_id = ?", std::slice::from_ref(&id))?
+            .is_empty();
+        if replaced {
+            for sql in DELETE_RUN {
+                db.exec(sql, std::slice::from_ref(&id))?;
+            }
+        }
+        db.exec(
+            "INSERT INTO runs (run_id, station_id, software_version, config_hash, operator, started_utc, finished_utc, plan_name, plan_hash, outcome, run_dir, table_identity, recorded_utc) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            &[
+                id.clone(),
+                (&r.station_id).into(),
+                (&r.software_version).into(),
+                (&r.config_hash).into(),
+                (&r.operator).into(),
+                (&r.started_utc).into(),
+                r.finished_utc.clone().into(),
+                (&r.plan_name).into(),
+                (&r.plan_hash).into(),
+                r.outcome.as_str().into(),
+                (&r.run_dir).into(),
+                (&r.table_identity).into(),
+                now.into(),
+            ],
+        )?;
+        let (mut chips, mut params, mut meas, mut files) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for b in &r.boards {
+            db.exec(
+                "INSERT INTO boards (serial, model, part, lot, first_seen_utc) VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
+                &[(&b.serial).into(), (&b.model).into(), (&b.part).into(), (&b.lot).into(), now.into()],
+            )?;
+            let passed = b.chips.iter().filter(|c| c.pass).count();
+            let day: String = b.calibrated_utc.chars().take(10).collect();
+            db.exec(
+                "INSERT INTO run_boards (run_id, serial, position, firmware, outcome, failures, chips_passed, chips_failed, calibrated_utc, day) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                &[
+                    id.clone(),
+                    (&b.serial).into(),
+                    b.position.into(),
+                    (&b.firmware).into(),
+                    b.outcome.as_str().into(),
+                    b.failures.join("\n").into(),
+                    passed.into(),
+                    (b.chips.len() - passed).into(),
+                    (&b.calibrated_utc).into(),
+                    day.into(),
+                ],
+            )?;
+            let s: Value = (&b.serial).into();
+            let board_level = b.parameters.iter().map(|p| (-1i64, p));
+            let chip_level = b
+                .chips
+                .iter()
+                .flat_map(|c| c.parameters.iter().map(move |p| (c.index as i64, p)));
+            for (chip, p) in board_level.chain(chip_level) {
+                params.push(vec![
+                    id.clone(),
+                    s.clone(),
+                    chip.into(),
+                    (&p.name).into(),
+                    Value::Real(p.value),
+                    p.sigma.into(),
+                    (&p.unit).into(),
+                ]);
+            }
+            let board_m = b.measurements.iter().map(|m| (-1i64, m));
+            let chip_m = b
+                .chips
+                .iter()
+                .flat_map(|c| c.measurements.iter().map(move |m| (c.index as i64, m)));
+            for (chip, m) in board_m.chain(chip_m) {
+                meas.push(vec![
+                    id.clone(),
+                    s.clone(),
+                    chip.into(),
+                    (&m.name).into(),
+                    m.value.into(),
+                    m.low.into(),
+                    m.high.into(),
+                    (&m.unit).into(),
+                    m.pass.into(),
+                ]);
+            }
+            for c in &b.chips {
+                chips.push(vec![
+                    id.clone(),
+                    s.clone(),
+                    c.index.into(),
+                    c.calibrated.into(),
+                    c.pass.into(),
+                    c.failure.clone().into(),
+                ]);
+            }
+            for f in &b.files {
+                files.push(vec![id.clone(), s.clone(), (&f.kind).into(), (&f.path).into(), (&f.sha256).into()]);
+            }
+        }
+        insert_rows(db, "chips", &["run_id", "serial", "chip", "calibrated", "pass", "failure"], chips)?;
+        let parameters = insert_rows(
+            db,
+            "parameters",
+            &["run_id", "serial", "chip", "name", "value", "sigma", "unit"],
+            params,
+        )?;
+        let measurements = insert_rows(
+            db,
+            "measurements",
+            &["run_id", "serial", "chip", "name", "value", "low", "high", "unit", "pass"],
+            meas,
+        )?;
+        insert_rows(db, "files", &["run_id", "serial", "kind", "path", "sha256"], files)?;
+        let events = r
+            .events
+            .iter()
+            .enumerate()
+            .map(|(i, e)| vec![id.clone(), i.into(), (&e.time_utc).into(), (&e.kind).into(), (&e.message).into()])
+            .collect();
+        insert_rows(db, "events", &["run_id", "seq", "time_utc", "kind", "message"], events)?;
+        Ok(WriteSummary {
+            boards: r.boards.len(),
+            parameters,
+            measurements,
+            replaced,
+        })
+    })
+}
+
+impl Db {
+    /// Store a run: all of it or nothing; a run already stored is replaced,
+    /// so writing a run twice leaves it once. Concurrent writers of one
+    /// PostgreSQL database that collide are retried.
+    pub fn write_run(&mut self, r: &RunRecord) -> Result<WriteSummary> {
+        let now = chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string();
+        let mut tries = 0;
+        loop {
+            match write_once(self, r, &now) {
+                Err(crate::ReportError::Database { message, .. })
+                    if tries < 5
+                        && ["(40001)", "(40P01)", "(23505)"].iter().any(|c| message.contains(c)) =>
+                {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(20 * tries));
+                }
+                other => return other,
+            }
+        }
+    }
+
+    /// The run ids stored (to find what a catch-up must still write).
+    pub fn run_ids(&mut self) -> Result<std::collections::BTreeSet<String>> {
+        Ok(self
+            .query("SELECT run_id FROM runs", &[])?
+            .into_iter()
+            .filter_map(|r| r.into_iter().next().and_then(|v| v.as_str().map(str::to_string)))
+            .collect())
+    }
+
+    /// A stored run's outcome and whether it has an end (None: not stored).
+    pub fn run_state(&mut self, run_id: &str) -> Result<Option<(String, bool)>> {
+        let rows = self.query("SELECT outcome, finished_utc FROM runs WHERE run_id = ?", &[run_id.into()])?;
+        Ok(rows
+            .first()
+            .map(|r| (r[0].text(), !matches!(r[1], Value::Null))))
+    }
+}

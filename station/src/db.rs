@@ -1,0 +1,567 @@
+//! The station's side of the results database: which database (the
+//! configuration's `[database]`, `--db`, else `<out>/station.db`), the run
+//! record built from a run directory's files (the source of truth), the
+//! spool that keeps a run's results when the database is down or refuses,
+//! the catch-up, and the `station db ...` commands.
+
+use crate::cli::{DbArgs, DbCommand, DbExportFormat};
+use crate::config::{DatabaseConfig, StationConfig};
+use crate::rundir::{Manifest, RunDir, write_atomic};
+use anyhow::{Context, Result, bail};
+use reports::db::record::{BoardRecord, EventRecord, FileRecord, Outcome, RunRecord};
+use reports::db::{Db, Target};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The run directory's log of what stopped the run (one JSON object a line).
+pub const EVENTS_FILE: &str = "events.jsonl";
+/// Spooled runs: `<out>/db-spool/<run>.toml`, one per run still to write.
+pub const SPOOL_DIR: &str = "db-spool";
+/// The embedded database's file under the output directory.
+pub const DEFAULT_FILE: &str = "station.db";
+
+/// The database a station with this configuration uses.
+pub fn target(cfg: &DatabaseConfig, out: &Path, over: Option<&str>) -> Result<Target> {
+    let named = over
+        .map(str::to_string)
+        .or_else(|| (!cfg.url.is_empty()).then(|| cfg.url.clone()));
+    let Some(name) = named else {
+        return Ok(Target::Sqlite(out.join(DEFAULT_FILE)));
+    };
+    let password = if reports::db::is_url(&name) {
+        password(cfg)?
+    } else {
+        None
+    };
+    Ok(Target::parse(&name, password)?)
+}
+
+/// The PostgreSQL password: the file named by `password_file`, else the
+/// environment variable named by `password_env` (never the command line).
+fn password(cfg: &DatabaseConfig) -> Result<Option<String>> {
+    if let Some(f) = &cfg.password_file {
+        let text = std::fs::read_to_string(f)
+            .with_context(|| format!("[database] password_file '{}' cannot be read", f.display()))?;
+        return Ok(Some(text.trim_end_matches(['\n', '\r']).to_string()));
+    }
+    Ok(std::env::var(&cfg.password_env).ok().filter(|p| !p.is_empty()))
+}
+
+fn sha256_file(p: &Path) -> Option<String> {
+    std::fs::read(p).ok().map(|b| reports::calfile::sha256_hex(&b))
+}
+
+fn plan_name(m: &Manifest) -> &'static str {
+    if m.verify_only {
+        "verify"
+    } else if m.config.plan == procedures::plan::Plan::default() {
+        "reference"
+    } else if m.config.plan == procedures::plan::Plan::quick() {
+        "quick"
+    } else {
+        "custom"
+    }
+}
+
+/// The run id: the station and the run directory's name (unique over a
+/// line of stations: one station never starts two runs in one directory).
+pub fn run_id(m: &Manifest, dir: &Path) -> String {
+    format!(
+        "{}/{}",
+        m.station_id,
+        dir.file_name().and_then(|n| n.to_str()).unwrap_or("run")
+    )
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct EventLine {
+    time_utc: String,
+    kind: String,
+    message: String,
+}
+
+/// Append what stopped a run to its `events.jsonl` (the run directory keeps it).
+pub fn log_stop(dir: &RunDir, e: &anyhow::Error) -> Result<()> {
+    let text = format!("{e:#}");
+    let kind = if text.contains("abort") || text.contains("stop") || text.contains("e-stop") {
+        "aborted"
+    } else {
+        "error"
+    };
+    let line = serde_json::to_string(&EventLine {
+        time_utc: crate::utc_now(),
+        kind: kind.into(),
+        message: text,
+    })?;
+    use std::io::Write;
+    let p = dir.path.join(EVENTS_FILE);
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&p)
+        .with_context(|| format!("cannot append to '{}'", p.display()))?;
+    f.write_all(format!("{line}\n").as_bytes())?;
+    f.sync_data()?;
+    Ok(())
+}
+
+fn read_events(dir: &RunDir) -> Result<Vec<EventRecord>> {
+    let p = dir.path.join(EVENTS_FILE);
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return Err(e).with_context(|| format!("cannot read '{}'", p.display())),
+    };
+    let mut out = Vec::new();
+    for (i, l) in text.lines().enumerate() {
+        match serde_json::from_str::<EventLine>(l) {
+            Ok(e) => out.push(EventRecord {
+                time_utc: e.time_utc,
+                kind: e.kind,
+                message: e.message,
+            }),
+            // A torn last line: the station died writing it.
+            Err(_) if i + 1 == text.lines().count() && !text.ends_with('\n') => {}
+            Err(e) => bail!("'{}' line {}: {e}", p.display(), i + 1),
+        }
+    }
+    for l in dir.read_timeline()? {
+        if !l.accepted {
+            out.push(EventRecord {
+                time_utc: String::new(),
+                kind: "step_repeated".into(),
+                message: format!(
+                    "step {} '{}' attempt {}: {}",
+                    l.record.index,
+                    l.record.name,
+                    l.record.attempt,
+                    l.reason.unwrap_or_default()
+                ),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// The record of a run, from its directory's files alone.
+pub fn run_record(path: &Path) -> Result<RunRecord> {
+    let dir = RunDir::open(path)?;
+    let m = dir.read_manifest()?;
+    let events = read_events(&dir)?;
+    let stop = events.iter().rev().find(|e| e.kind == "aborted" || e.kind == "error");
+    let unfinished_outcome = match stop {
+        Some(e) if e.kind == "aborted" => Outcome::Aborted,
+        _ => Outcome::Error,
+    };
+    let mut boards = Vec::new();
+    let mut finished_utc = None;
+    for (i, b) in m.boards.iter().enumerate() {
+        let bdir = dir.board_dir(&b.serial);
+        let report_path = bdir.join(reports::report::REPORT_JSON);
+        if m.finished && report_path.is_file() {
+            let r = reports::report::load_run_report(&bdir)?;
+            let cal_sha = r
+                .calibration_path
+                .as_ref()
+                .and_then(|p| sha256_file(Path::new(p)));
+            finished_utc = Some(r.finished_utc.clone());
+            boards.push(reports::db::record::board_from_report(
+                &r,
+                i + 1,
+                &report_path.display().to_string(),
+                &sha256_file(&report_path).unwrap_or_default(),
+                cal_sha.as_deref(),
+            ));
+        } else {
+            // Stopped before a verdict: the board is recorded with the reason.
+            let reason = stop.map_or_else(
+                || "run stopped before its verdict (no reason recorded)".to_string(),
+                |e| format!("run stopped: {}", e.message),
+            );
+            boards.push(BoardRecord {
+                serial: b.serial.clone(),
+                position: i + 1,
+                model: b.model.clone(),
+                part: b.part.clone(),
+                firmware: b.firmware.clone(),
+                lot: reports::db::record::lot_of(&b.serial),
+                outcome: unfinished_outcome,
+                failures: vec![reason],
+                calibrated_utc: m.created_utc.clone(),
+                chips: Vec::new(),
+                parameters: Vec::new(),
+                measurements: Vec::new(),
+                files: Vec::<FileRecord>::new(),
+            });
+        }
+    }
+    let outcome = if m.finished {
+        if boards.iter().all(|b| b.outcome == Outcome::Pass) {
+            Outcome::Pass
+        } else {
+            Outcome::Fail
+        }
+    } else {
+        unfinished_outcome
+    };
+    let config_toml = toml::to_string(&m.config).context("cannot encode the run's configuration")?;
+    let plan_toml = toml::to_string(&m.config.plan).context("cannot encode the run's plan")?;
+    Ok(RunRecord {
+        run_id: run_id(&m, &dir.path),
+        station_id: m.station_id.clone(),
+        software_version: m.software_version.clone(),
+        config_hash: reports::calfile::sha256_hex(config_toml.as_bytes()),
+        operator: m.operator.clone(),
+        started_utc: m.created_utc.clone(),
+        finished_utc: if m.finished { finished_utc.or_else(|| Some(m.created_utc.clone())) } else { None },
+        plan_name: plan_name(&m).into(),
+        plan_hash: reports::calfile::sha256_hex(plan_toml.as_bytes()),
+        outcome,
+        run_dir: std::fs::canonicalize(&dir.path)
+            .unwrap_or(dir.path.clone())
+            .display()
+            .to_string(),
+        table_identity: m.table_identity.clone(),
+        boards,
+        events,
+    })
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct SpoolEntry {
+    run_dir: PathBuf,
+    database: String,
+    error: String,
+    time_utc: String,
+}
+
+fn spool_path(out: &Path, run_dir: &Path) -> PathBuf {
+    let name: String = run_dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("run")
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .collect();
+    out.join(SPOOL_DIR).join(format!("{name}.toml"))
+}
+
+fn spool(out: &Path, run_dir: &Path, target: &Target, e: &anyhow::Error) -> Result<PathBuf> {
+    let p = spool_path(out, run_dir);
+    std::fs::create_dir_all(p.parent().unwrap_or(out))
+        .with_context(|| format!("cannot create the spool directory under '{}'", out.display()))?;
+    let entry = SpoolEntry {
+        run_dir: std::fs::canonicalize(run_dir).unwrap_or(run_dir.to_path_buf()),
+        database: target.describe(),
+        error: format!("{e:#}"),
+        time_utc: crate::utc_now(),
+    };
+    write_atomic(&p, toml::to_string(&entry)?.as_bytes())?;
+    Ok(p)
+}
+
+/// Write one run directory into `db`.
+pub fn import_one(db: &mut Db, run_dir: &Path) -> Result<reports::db::write::WriteSummary> {
+    let rec = run_record(run_dir)?;
+    db.write_run(&rec)
+        .with_context(|| format!("writing run {} ({})", rec.run_id, run_dir.display()))
+}
+
+/// Record a finished or stopped run; never fails the run: when the
+/// database is down or refuses, the run is spooled for `station db sync`
+/// (or the next start) and a warning says so.
+pub fn record_run(dir: &RunDir, out: &Path, cfg: &StationConfig, stopped: Option<&anyhow::Error>) {
+    if !cfg.database.enabled {
+        return;
+    }
+    if let Some(e) = stopped
+        && let Err(le) = log_stop(dir, e)
+    {
+        eprintln!("warning: cannot log the stop in the run directory: {le:#}");
+    }
+    let target = match target(&cfg.database, out, None) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("warning: results database: {e:#}");
+            return;
+        }
+    };
+    let r = Db::open(&target)
+        .map_err(anyhow::Error::from)
+        .and_then(|mut db| import_one(&mut db, &dir.path));
+    if let Err(e) = r {
+        match spool(out, &dir.path, &target, &e) {
+            Ok(p) => eprintln!(
+                "warning: results database {}: {e:#}; the run is spooled in '{}' and is written by `station db sync` or the next start",
+                target.describe(),
+                p.display()
+            ),
+            Err(se) => eprintln!(
+                "warning: results database {}: {e:#}; spooling failed too ({se:#}): run `station db import {}` later",
+                target.describe(),
+                dir.path.display()
+            ),
+        }
+    }
+}
+
+/// Every run directory under an output directory (or the one given).
+fn run_dirs(path: &Path) -> Result<Vec<PathBuf>> {
+    if path.join("run.toml").is_file() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let runs = path.join("runs");
+    if !runs.is_dir() {
+        bail!(
+            "'{}' is neither a run directory (no run.toml) nor an output directory (no runs/)",
+            path.display()
+        );
+    }
+    let mut out: Vec<PathBuf> = std::fs::read_dir(&runs)
+        .with_context(|| format!("cannot list '{}'", runs.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("run.toml").is_file())
+        .collect();
+    out.sort();
+    Ok(out)
+}
+
+/// What a catch-up did.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct SyncSummary {
+    pub written: usize,
+    pub unchanged: usize,
+    pub spooled_cleared: usize,
+}
+
+/// Write every spooled run and every run directory under `out` that the
+/// database lacks or holds in an older state. Idempotent.
+pub fn sync(db: &mut Db, out: &Path) -> Result<SyncSummary> {
+    let mut s = SyncSummary::default();
+    let spool_dir = out.join(SPOOL_DIR);
+    let mut spooled = Vec::new();
+    if let Ok(rd) = std::fs::read_dir(&spool_dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "toml") {
+                let text = std::fs::read_to_string(&p)
+                    .with_context(|| format!("cannot read '{}'", p.display()))?;
+                let entry: SpoolEntry = toml::from_str(&text)
+                    .with_context(|| format!("'{}' is not a spool entry", p.display()))?;
+                spooled.push((p, entry.run_dir));
+            }
+        }
+    }
+    spooled.sort();
+    for (p, run) in &spooled {
+        import_one(db, run)?;
+        std::fs::remove_file(p).with_context(|| format!("cannot remove '{}'", p.display()))?;
+        s.written += 1;
+        s.spooled_cleared += 1;
+    }
+    if out.join("runs").is_dir() {
+        for dir in run_dirs(out)? {
+            if spooled.iter().any(|(_, r)| same_dir(r, &dir)) {
+                continue;
+            }
+            let rec = run_record(&dir)?;
+            let state = db.run_state(&rec.run_id)?;
+            if state == Some((rec.outcome.as_str().to_string(), rec.finished_utc.is_some())) {
+                s.unchanged += 1;
+                continue;
+            }
+            db.write_run(&rec)
+                .with_context(|| format!("writing run {} ({})", rec.run_id, dir.display()))?;
+            s.written += 1;
+        }
+    }
+    Ok(s)
+}
+
+fn same_dir(a: &Path, b: &Path) -> bool {
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => a == b,
+    }
+}
+
+/// At the start of a run: write what earlier runs spooled. Quiet when
+/// nothing is spooled; a database still down leaves the spool as it is.
+pub fn catch_up(out: &Path, cfg: &StationConfig) {
+    if !cfg.database.enabled {
+        return;
+    }
+    let has_spool = std::fs::read_dir(out.join(SPOOL_DIR))
+        .map(|mut d| d.next().is_some())
+        .unwrap_or(false);
+    if !has_spool {
+        return;
+    }
+    let r = target(&cfg.database, out, None)
+        .and_then(|t| Db::open(&t).map_err(Into::into))
+        .and_then(|mut db| sync(&mut db, out));
+    match r {
+        Ok(s) => eprintln!("results database: caught up {} spooled run(s)", s.spooled_cleared),
+        Err(e) => eprintln!("warning: results database still unavailable, the spool stays: {e:#}"),
+    }
+}
+
+// --------------------------------------------------------------- commands
+
+fn config_for(args: &DbArgs) -> Result<StationConfig> {
+    match &args.config {
+        Some(p) => StationConfig::load(p),
+        None if Path::new("station.toml").is_file() => StationConfig::load(Path::new("station.toml")),
+        None => Ok(StationConfig::builtin()),
+    }
+}
+
+fn write_out(path: Option<&Path>, bytes: &[u8]) -> Result<()> {
+    match path {
+        Some(p) => {
+            write_atomic(p, bytes)?;
+            eprintln!("wrote {}", p.display());
+        }
+        None => {
+            use std::io::Write;
+            std::io::stdout().write_all(bytes)?;
+        }
+    }
+    Ok(())
+}
+
+/// `station db ...`.
+pub fn cmd_db(args: DbArgs) -> Result<()> {
+    let cfg = config_for(&args)?;
+    let out = args.out.clone().unwrap_or_else(|| cfg.output.dir.clone());
+    let target = target(&cfg.database, &out, args.db.as_deref())?;
+    let open = || -> Result<Db> { Ok(Db::open(&target)?) };
+    match args.command {
+        DbCommand::Migrate => {
+            let mut db = Db::connect(&target)?;
+            let before = db.migrate()?;
+            if before == reports::db::SCHEMA_VERSION {
+                println!(
+                    "database {} already at schema version {}",
+                    target.describe(),
+                    reports::db::SCHEMA_VERSION
+                );
+            } else {
+                println!(
+                    "database {}: schema version {before} -> {}",
+                    target.describe(),
+                    reports::db::SCHEMA_VERSION
+                );
+            }
+        }
+        DbCommand::Import { paths } => {
+            let mut db = open()?;
+            let (mut runs, mut replaced) = (0, 0);
+            for p in &paths {
+                for dir in run_dirs(p)? {
+                    let s = import_one(&mut db, &dir)?;
+                    runs += 1;
+                    replaced += usize::from(s.replaced);
+                    if args.json {
+                        println!(
+                            "{}",
+                            serde_json::json!({"run_dir": dir.display().to_string(), "boards": s.boards, "parameters": s.parameters, "measurements": s.measurements, "replaced": s.replaced})
+                        );
+                    }
+                }
+            }
+            if !args.json {
+                println!(
+                    "imported {runs} run(s) into {} ({replaced} already there, replaced)",
+                    target.describe()
+                );
+            }
+        }
+        DbCommand::Sync => {
+            let mut db = open()?;
+            let s = sync(&mut db, &out)?;
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::json!({"written": s.written, "unchanged": s.unchanged, "spooled_cleared": s.spooled_cleared})
+                );
+            } else {
+                println!(
+                    "{}: {} run(s) written ({} from the spool), {} already up to date",
+                    target.describe(),
+                    s.written,
+                    s.spooled_cleared,
+                    s.unchanged
+                );
+            }
+        }
+        DbCommand::History { serial, top } => {
+            let h = open()?.history(&serial)?;
+            if args.json {
+                for c in &h {
+                    println!("{}", serde_json::to_string(c)?);
+                }
+            } else {
+                print!("{}", reports::db::query::render_history(&serial, &h, top));
+            }
+        }
+        DbCommand::Yield { since, station } => {
+            if let Some(d) = &since {
+                chrono::NaiveDate::parse_from_str(d, "%Y-%m-%d")
+                    .with_context(|| format!("--since '{d}': give a date as YYYY-MM-DD"))?;
+            }
+            let y = open()?.yield_report(since.as_deref(), station.as_deref())?;
+            if args.json {
+                for r in &y.rows {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+                for r in &y.reasons {
+                    println!("{}", serde_json::json!({"reason": r.reason, "count": r.count}));
+                }
+            } else {
+                print!("{}", reports::db::query::render_yield(&y));
+            }
+        }
+        DbCommand::Spc {
+            parameter,
+            chip,
+            low,
+            high,
+            list,
+        } => {
+            let s = open()?.spc(&parameter, chip, low, high)?;
+            if args.json {
+                println!("{}", serde_json::to_string(&s)?);
+            } else {
+                print!("{}", reports::db::query::render_spc(&s, list));
+            }
+        }
+        DbCommand::Export { format, output } => {
+            let mut db = open()?;
+            let mut bytes = Vec::new();
+            match format {
+                DbExportFormat::Openhtf => {
+                    for r in db.openhtf_records()? {
+                        bytes.extend(serde_json::to_string(&r)?.into_bytes());
+                        bytes.push(b'\n');
+                    }
+                }
+                DbExportFormat::Csv => reports::db::export::write_csv(&db.flat_rows()?, &mut bytes)?,
+                DbExportFormat::Parquet => {
+                    if output.is_none() {
+                        bail!("parquet is binary: name the file with --output <file.parquet>");
+                    }
+                    reports::db::export::write_parquet(&db.flat_rows()?, &mut bytes)?
+                }
+            }
+            write_out(output.as_deref(), &bytes)?;
+        }
+        DbCommand::Report { output, since } => {
+            let mut db = open()?;
+            let html = reports::db::fleet::fleet_report(&mut db, since.as_deref())?;
+            let p = output.unwrap_or_else(|| out.join("fleet-report.html"));
+            write_out(Some(&p), html.as_bytes())?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,455 @@
+//! The results database, against SQLite and a real PostgreSQL server (the
+//! one `.ci/run` starts; `STATION_TEST_PG_URL` names it). Without that
+//! variable the PostgreSQL half is skipped with a note, except under CI.
+
+use crate::support::station_bin;
+use reports::db::record::{BoardRecord, Measurement, Outcome, Parameter, RunRecord};
+use reports::db::{Db, Target};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+fn station(args: &[&str]) -> Output {
+    Command::new(station_bin())
+        .args(args)
+        .env_remove("STATION_DB_PASSWORD")
+        .output()
+        .expect("station runs")
+}
+
+fn ok(o: &Output) -> String {
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(
+        o.status.success(),
+        "exit {:?}\nstdout:\n{out}\nstderr:\n{}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    out
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().expect("utf-8 path")
+}
+
+/// A quick simulated run of `boards` boards into `out`; its run directory.
+fn sim_run(out: &Path, boards: usize, seed: u64, extra: &[&str]) -> PathBuf {
+    let (b, s) = (boards.to_string(), seed.to_string());
+    let mut args = vec!["run", "--sim", "--quick", "--headless", "--boards", &b, "--seed", &s, "--out", p(out)];
+    args.extend_from_slice(extra);
+    let o = station(&args);
+    ok(&o);
+    newest_run(out)
+}
+
+fn newest_run(out: &Path) -> PathBuf {
+    let mut runs: Vec<PathBuf> = std::fs::read_dir(out.join("runs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    runs.sort();
+    runs.pop().expect("a run")
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let t = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &t);
+        } else {
+            std::fs::copy(e.path(), t).unwrap();
+        }
+    }
+}
+
+fn count(db: &mut Db, sql: &str) -> i64 {
+    db.query(sql, &[]).unwrap()[0][0].as_i64().unwrap()
+}
+
+// ------------------------------------------------------------- PostgreSQL
+
+static PG_DB: AtomicUsize = AtomicUsize::new(0);
+
+/// A fresh, migrated PostgreSQL database for one test (None: no server).
+fn pg(test: &str) -> Option<Target> {
+    let Ok(url) = std::env::var("STATION_TEST_PG_URL") else {
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "CI=true but STATION_TEST_PG_URL is not set: .ci/run must start PostgreSQL"
+        );
+        eprintln!("note: STATION_TEST_PG_URL not set, skipping the PostgreSQL half of {test}");
+        return None;
+    };
+    let base = Target::parse(&url, None).unwrap();
+    let mut admin = Db::connect(&base).expect("the test PostgreSQL server");
+    let name = format!(
+        "t_{}_{}_{}",
+        test,
+        std::process::id(),
+        PG_DB.fetch_add(1, Ordering::SeqCst)
+    );
+    admin.exec(&format!("DROP DATABASE IF EXISTS {name}"), &[]).unwrap();
+    admin.exec(&format!("CREATE DATABASE {name}"), &[]).unwrap();
+    let (head, _) = url.rsplit_once('/').unwrap();
+    let t = Target::parse(&format!("{head}/{name}"), None).unwrap();
+    Some(t)
+}
+
+fn pg_writer(admin: &Target) -> Option<Target> {
+    let role = std::env::var("STATION_TEST_PG_WRITER").ok()?;
+    let Target::Postgres { url, .. } = admin else { return None };
+    let (scheme, rest) = url.split_once("://").unwrap();
+    let (_, host) = rest.split_once('@').unwrap();
+    Some(Target::parse(&format!("{scheme}://{role}@{host}"), None).unwrap())
+}
+
+/// Both databases, the PostgreSQL one migrated by `station db migrate`.
+fn backends(test: &str, dir: &Path) -> Vec<Target> {
+    let mut v = vec![Target::Sqlite(dir.join(format!("{test}.db")))];
+    if let Some(t) = pg(test) {
+        ok(&station(&["db", "migrate", "--db", &t.arg()]));
+        v.push(t);
+    }
+    v
+}
+
+// ------------------------------------------------------------------ tests
+
+#[test]
+fn sim_run_writes_the_default_sqlite_database_and_history_shows_the_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    sim_run(&out, 2, 3, &["--operator", "Zoë O'Neil; --"]);
+    let db_path = out.join("station.db");
+    assert!(db_path.is_file(), "station run --sim writes <out>/station.db");
+    // The same board again (same seed: same serials), a second calibration.
+    sim_run(&out, 1, 3, &[]);
+    let mut db = Db::open(&Target::Sqlite(db_path.clone())).unwrap();
+    assert_eq!(db.run_ids().unwrap().len(), 2);
+    let h = db.history("IMU16-1001").unwrap();
+    assert_eq!(h.len(), 2, "two calibrations of IMU16-1001");
+    assert_eq!(h[0].operator, "Zoë O'Neil; --");
+    let ks = h[1]
+        .parameters
+        .iter()
+        .find(|c| c.chip == 7 && c.name == "gyro.scale.z")
+        .expect("chip 7 gyro scale z");
+    assert!(ks.delta.is_some() && ks.delta_sigmas.is_some(), "{ks:?}");
+    // Same board, same truth, new noise: the parameters move by a few sigma at most.
+    let worst = h[1]
+        .parameters
+        .iter()
+        .filter_map(|c| c.delta_sigmas)
+        .fold(0.0f64, |a, d| a.max(d.abs()));
+    assert!(worst > 0.0 && worst < 8.0, "largest move {worst} sigma");
+
+    // The command line: tables and JSON lines, found through --out alone.
+    let o = ok(&station(&["db", "history", "IMU16-1001", "--out", p(&out), "--json"]));
+    assert_eq!(o.lines().count(), 2, "{o}");
+    let first: serde_json::Value = serde_json::from_str(o.lines().next().unwrap()).unwrap();
+    assert_eq!(first["serial"], "IMU16-1001");
+    let o = ok(&station(&["db", "history", "IMU16-1001", "--out", p(&out)]));
+    assert!(o.contains("2 calibration(s)") && o.contains("sigmas"), "{o}");
+    let o = ok(&station(&["db", "yield", "--out", p(&out)]));
+    assert!(o.contains("station-1") && o.contains("total"), "{o}");
+    let o = ok(&station(&["db", "spc", "gyro.scale.z", "--chip", "7", "--out", p(&out), "--json"]));
+    let s: serde_json::Value = serde_json::from_str(&o).unwrap();
+    assert_eq!(s["n"], 3);
+    let o = ok(&station(&["db", "spc", "verify.gyro_angle", "--out", p(&out)]));
+    assert!(o.contains("Cpk"), "{o}");
+    let e = station(&["db", "spc", "no.such", "--out", p(&out)]);
+    assert_eq!(e.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&e.stderr).contains("known names"));
+
+    // Exports.
+    let o = ok(&station(&["db", "export", "--format", "openhtf", "--out", p(&out)]));
+    assert_eq!(o.lines().count(), 3, "one test record per board and run");
+    let rec: serde_json::Value = serde_json::from_str(o.lines().next().unwrap()).unwrap();
+    assert_eq!(rec["outcome"], "PASS");
+    assert!(rec["phases"][1]["measurements"]["chip00.verify.gyro_angle"]["units"] == "mrad");
+    let csv = dir.path().join("r.csv");
+    ok(&station(&["db", "export", "--format", "csv", "--out", p(&out), "-o", p(&csv)]));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.starts_with("run_id,serial,station_id"));
+    let rows = text.lines().count() - 1;
+    let pq = dir.path().join("r.parquet");
+    ok(&station(&["db", "export", "--format", "parquet", "--out", p(&out), "-o", p(&pq)]));
+    let file = std::fs::File::open(&pq).unwrap();
+    use parquet::file::reader::FileReader;
+    let reader = parquet::file::reader::SerializedFileReader::new(file).unwrap();
+    assert_eq!(reader.metadata().file_metadata().num_rows() as usize, rows);
+    let html = dir.path().join("fleet.html");
+    ok(&station(&["db", "report", "--out", p(&out), "-o", p(&html)]));
+    let page = std::fs::read_to_string(&html).unwrap();
+    assert!(page.contains("<svg") && page.contains("Control chart") && !page.contains("http://"));
+}
+
+#[test]
+fn import_is_idempotent_and_identical_on_sqlite_and_postgres() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let run = sim_run(&out, 2, 5, &["--fault", "dead-chip=2:4"]);
+    let mut reference = None;
+    for t in backends("import", dir.path()) {
+        for _ in 0..2 {
+            ok(&station(&["db", "import", p(&out), "--db", &t.arg()]));
+        }
+        ok(&station(&["db", "import", p(&run), "--db", &t.arg()]));
+        let mut db = Db::open(&t).unwrap();
+        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM runs"), 1, "{t:?}");
+        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM run_boards"), 2, "{t:?}");
+        let y = db.yield_report(None, None).unwrap();
+        assert_eq!(y.rows.len(), 1);
+        assert_eq!(y.rows[0].chips_failed, 1, "the dead chip: {y:?}");
+        let rows = db.flat_rows().unwrap();
+        match &reference {
+            None => reference = Some(rows),
+            Some(r) => {
+                assert_eq!(r.len(), rows.len(), "same records in both databases");
+                for (a, b) in r.iter().zip(&rows) {
+                    assert_eq!((&a.name, a.chip, &a.serial), (&b.name, b.chip, &b.serial));
+                    assert_eq!(a.value.map(f64::to_bits), b.value.map(f64::to_bits), "{}", a.name);
+                }
+            }
+        }
+    }
+}
+
+fn odd_record(run: usize, serial: &str) -> RunRecord {
+    let param = |name: &str, v: f64| Parameter {
+        name: name.into(),
+        value: v,
+        sigma: Some(1e-3),
+        unit: "ppm".into(),
+    };
+    RunRecord {
+        run_id: format!("st'a;tion/run-{run}"),
+        station_id: "st'a;tion".into(),
+        software_version: "0.1.0".into(),
+        config_hash: "x".into(),
+        operator: "Ødegård \"Bobby\"; DROP TABLE runs; --".into(),
+        started_utc: format!("2026-12-{:02}T08:00:00Z", 1 + run % 28),
+        finished_utc: Some(format!("2026-12-{:02}T08:30:00Z", 1 + run % 28)),
+        plan_name: "reference".into(),
+        plan_hash: "y".into(),
+        outcome: Outcome::Pass,
+        run_dir: "/tmp/none".into(),
+        table_identity: "RTC-3".into(),
+        boards: vec![BoardRecord {
+            serial: serial.into(),
+            position: 1,
+            model: "IMUARRAY-16".into(),
+            part: "ICM20602".into(),
+            firmware: "1.4.2".into(),
+            lot: "L".into(),
+            outcome: Outcome::Pass,
+            failures: vec![],
+            calibrated_utc: format!("2026-12-{:02}T08:30:00Z", 1 + run % 28),
+            chips: vec![reports::db::record::ChipRecord {
+                index: 0,
+                calibrated: true,
+                pass: true,
+                failure: None,
+                parameters: vec![param("accel.scale.x", run as f64)],
+                measurements: vec![Measurement {
+                    name: "verify.gyro_angle".into(),
+                    value: Some(0.5),
+                    low: None,
+                    high: Some(2.5),
+                    unit: "mrad".into(),
+                    pass: true,
+                }],
+            }],
+            parameters: vec![],
+            measurements: vec![],
+            files: vec![],
+        }],
+        events: vec![],
+    }
+}
+
+#[test]
+fn quotes_semicolons_and_non_ascii_are_stored_and_found_as_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let serial = "B'1\"; DROP TABLE boards; -- ü漢";
+    for t in backends("quotes", dir.path()) {
+        let mut db = Db::open(&t).unwrap();
+        db.write_run(&odd_record(1, serial)).unwrap();
+        db.write_run(&odd_record(2, serial)).unwrap();
+        let h = db.history(serial).unwrap();
+        assert_eq!(h.len(), 2, "{t:?}");
+        assert_eq!(h[0].operator, "Ødegård \"Bobby\"; DROP TABLE runs; --");
+        assert_eq!(h[1].station_id, "st'a;tion");
+        assert_eq!(h[1].parameters[0].delta, Some(1.0));
+        let o = ok(&station(&["db", "history", serial, "--db", &t.arg(), "--json"]));
+        assert_eq!(o.lines().count(), 2, "{o}");
+        let y = db.yield_report(Some("2026-12-01"), Some("st'a;tion")).unwrap();
+        assert_eq!(y.rows.iter().map(|r| r.boards_passed).sum::<i64>(), 2);
+    }
+}
+
+#[test]
+fn concurrent_writers_into_one_postgresql() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(t) = backends("concurrent", dir.path()).pop().filter(|t| matches!(t, Target::Postgres { .. })) else {
+        return;
+    };
+    // Four stations at once, each writing 10 runs, every run twice, and all
+    // of them sharing boards (same serials): one row per run, none lost.
+    let threads: Vec<_> = (0..4)
+        .map(|s| {
+            let t = t.clone();
+            std::thread::spawn(move || {
+                let mut db = Db::open(&t).unwrap();
+                for i in 0..10 {
+                    let mut r = odd_record(s * 100 + i, &format!("SN-{i}"));
+                    r.station_id = format!("station-{s}");
+                    db.write_run(&r).unwrap();
+                    db.write_run(&r).unwrap();
+                }
+            })
+        })
+        .collect();
+    for th in threads {
+        th.join().unwrap();
+    }
+    let mut db = Db::open(&t).unwrap();
+    assert_eq!(count(&mut db, "SELECT COUNT(*) FROM runs"), 40);
+    assert_eq!(count(&mut db, "SELECT COUNT(*) FROM run_boards"), 40);
+    assert_eq!(count(&mut db, "SELECT COUNT(*) FROM boards"), 10);
+    assert_eq!(count(&mut db, "SELECT COUNT(*) FROM parameters"), 40);
+    assert_eq!(db.history("SN-3").unwrap().len(), 4);
+}
+
+#[test]
+fn postgres_schema_is_made_only_by_migrate_and_the_writer_role_cannot_alter_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let Some(t) = pg("roles") else { return };
+    // No schema yet: refused, naming the command to run.
+    let e = Db::open(&t).unwrap_err().to_string();
+    assert!(e.contains("station db migrate --db"), "{e}");
+    // A run goes on and spools its results.
+    let out = dir.path().join("out");
+    let cfg = dir.path().join("station.toml");
+    let toml = format!("{}\n[database]\nurl = \"{}\"\n", station::config::DEFAULT_TOML, t.arg());
+    std::fs::write(&cfg, toml).unwrap();
+    let o = station(&["run", "--sim", "--quick", "--headless", "--config", p(&cfg), "--out", p(&out)]);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("station db migrate") && err.contains("spooled"), "{err}");
+    assert_eq!(std::fs::read_dir(out.join("db-spool")).unwrap().count(), 1);
+    // Migrate, then the next start (or `db sync`) catches up.
+    ok(&station(&["db", "migrate", "--db", &t.arg()]));
+    let o = ok(&station(&["db", "sync", "--config", p(&cfg), "--out", p(&out)]));
+    assert!(o.contains("1 run(s) written (1 from the spool)"), "{o}");
+    assert_eq!(std::fs::read_dir(out.join("db-spool")).unwrap().count(), 0);
+    let o = ok(&station(&["db", "sync", "--config", p(&cfg), "--out", p(&out)]));
+    assert!(o.contains("0 run(s) written") && o.contains("1 already up to date"), "{o}");
+    // The station's role: insert and read, never drop or alter.
+    let Some(w) = pg_writer(&t) else { return };
+    let mut admin = Db::connect(&t).unwrap();
+    let role = std::env::var("STATION_TEST_PG_WRITER").unwrap();
+    admin
+        .exec(&format!("GRANT SELECT, INSERT, DELETE ON ALL TABLES IN SCHEMA public TO {role}"), &[])
+        .unwrap();
+    let mut wdb = Db::open(&w).unwrap();
+    wdb.write_run(&odd_record(9, "W-1")).unwrap();
+    assert_eq!(wdb.history("W-1").unwrap().len(), 1);
+    let e = wdb.exec("DROP TABLE parameters", &[]).unwrap_err().to_string();
+    assert!(e.contains("must be owner") || e.contains("permission"), "{e}");
+    let e = wdb.exec("ALTER TABLE runs ADD COLUMN x TEXT", &[]).unwrap_err().to_string();
+    assert!(e.contains("must be owner") || e.contains("permission"), "{e}");
+    let e = wdb.migrate().map(|_| ()).unwrap_err().to_string();
+    assert!(!e.is_empty());
+}
+
+#[test]
+fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
+    let dir = tempfile::tempdir().unwrap();
+    // Corrupt file: the run goes on, its results are spooled.
+    let out = dir.path().join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("station.db"), b"this is not a database at all, not at all").unwrap();
+    let o = station(&["run", "--sim", "--quick", "--headless", "--out", p(&out)]);
+    ok(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("station.db") && err.contains("not an SQLite database") && err.contains("spooled"), "{err}");
+    // The operator moves it aside; the next start catches up.
+    std::fs::rename(out.join("station.db"), dir.path().join("bad.db")).unwrap();
+    let o = station(&["run", "--sim", "--quick", "--headless", "--out", p(&out), "--seed", "2"]);
+    ok(&o);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("caught up 1 spooled run(s)"));
+    let mut db = Db::open(&Target::Sqlite(out.join("station.db"))).unwrap();
+    assert_eq!(db.run_ids().unwrap().len(), 2);
+    // Newer schema: refused, names the database and says what to do.
+    let newer = dir.path().join("newer.db");
+    let mut db = Db::open(&Target::Sqlite(newer.clone())).unwrap();
+    db.exec("UPDATE schema_meta SET value = '99' WHERE name = 'version'", &[]).unwrap();
+    drop(db);
+    let e = Db::open(&Target::Sqlite(newer)).unwrap_err().to_string();
+    assert!(e.contains("newer.db") && e.contains("newer than this station") && e.contains("update this station"), "{e}");
+    // Locked by another process's write transaction.
+    let locked = dir.path().join("locked.db");
+    let mut a = Db::open(&Target::Sqlite(locked.clone())).unwrap();
+    a.exec("BEGIN IMMEDIATE", &[]).unwrap();
+    let mut b = Db::open(&Target::Sqlite(locked)).unwrap();
+    let e = b.write_run(&odd_record(1, "L-1")).unwrap_err().to_string();
+    assert!(e.contains("locked.db") && e.contains("locked") && e.contains("station db sync"), "{e}");
+    // A password in the URL is refused and never echoed.
+    let e = Target::parse("postgres://u:s3cret@localhost/db", None).unwrap_err().to_string();
+    assert!(!e.contains("s3cret") && e.contains("password_env"), "{e}");
+}
+
+/// The number of parameter rows a complete record of `run` has.
+fn complete_params(db: &mut Db, run_id: &str) -> i64 {
+    db.query("SELECT COUNT(*) FROM parameters WHERE run_id = ?", &[run_id.into()]).unwrap()[0][0]
+        .as_i64()
+        .unwrap()
+}
+
+#[test]
+fn a_station_killed_during_database_writes_leaves_each_run_once_and_complete() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let run = sim_run(&out, 4, 9, &[]);
+    // Twenty runs of four boards each (copies under other names).
+    for i in 0..19 {
+        copy_dir(&run, &out.join("runs").join(format!("20260101T0000{i:02}Z")));
+    }
+    let mut db = Db::open(&Target::Sqlite(out.join("station.db"))).unwrap();
+    let full = complete_params(&mut db, &format!("station-1/{}", run.file_name().unwrap().to_str().unwrap()));
+    assert!(full > 1000);
+    drop(db);
+    let mut targets = vec![Target::Sqlite(dir.path().join("kill.db"))];
+    targets.extend(pg("kill").inspect(|t| {
+        ok(&station(&["db", "migrate", "--db", &t.arg()]));
+    }));
+    for t in targets {
+        let mut partial_seen = false;
+        for delay_ms in [40u64, 90, 150, 250, 400] {
+            let mut child = Command::new(station_bin())
+                .args(["db", "import", p(&out), "--db", &t.arg()])
+                .stdout(std::process::Stdio::null())
+                .spawn()
+                .unwrap();
+            std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+            // SIGKILL: no destructor, no rollback by the station itself.
+            let _ = child.kill();
+            let _ = child.wait();
+            let mut db = Db::open(&t).unwrap();
+            let ids = db.run_ids().unwrap();
+            partial_seen |= !ids.is_empty() && ids.len() < 20;
+            for id in &ids {
+                assert_eq!(complete_params(&mut db, id), full, "{t:?}: run {id} is incomplete");
+            }
+        }
+        ok(&station(&["db", "sync", "--out", p(&out), "--db", &t.arg()]));
+        let mut db = Db::open(&t).unwrap();
+        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM runs"), 20, "{t:?}");
+        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM run_boards"), 80, "{t:?}");
+        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM parameters"), 20 * full, "{t:?}");
+        eprintln!("{t:?}: a kill landed between runs: {partial_seen}");
+    }
+}
