@@ -34,39 +34,97 @@ fn full_chip(rng: &mut Rng, index: usize) -> ChipRecord {
     for sensor in ["accel", "gyro"] {
         for r in AXES {
             for c in AXES {
-                parameters.push(Parameter { name: format!("{sensor}.k.{r}{c}"), value: rng.gauss() * 1e-3, sigma: Some(1e-5), unit: "1".into() });
+                parameters.push(Parameter {
+                    name: format!("{sensor}.k.{r}{c}"),
+                    value: rng.gauss() * 1e-3,
+                    sigma: Some(1e-5),
+                    unit: "1".into(),
+                });
             }
         }
         for a in AXES {
-            for (what, unit) in [("bias", "m/s^2"), ("scale", "ppm"), ("misalignment", "mrad"), ("nonorthogonality", "mrad"), ("residual_rms", "m/s^2")] {
-                parameters.push(Parameter { name: format!("{sensor}.{what}.{a}"), value: rng.gauss(), sigma: Some(0.01), unit: unit.into() });
+            for (what, unit) in [
+                ("bias", "m/s^2"),
+                ("scale", "ppm"),
+                ("misalignment", "mrad"),
+                ("nonorthogonality", "mrad"),
+                ("residual_rms", "m/s^2"),
+            ] {
+                parameters.push(Parameter {
+                    name: format!("{sensor}.{what}.{a}"),
+                    value: rng.gauss(),
+                    sigma: Some(0.01),
+                    unit: unit.into(),
+                });
             }
         }
     }
-    parameters.push(Parameter { name: "temperature.mean".into(), value: 30.0 + rng.gauss(), sigma: None, unit: "degC".into() });
-    ChipRecord { index, calibrated: true, pass: true, failure: None, parameters, measurements: measurements(rng) }
+    parameters.push(Parameter {
+        name: "temperature.mean".into(),
+        value: 30.0 + rng.gauss(),
+        sigma: None,
+        unit: "degC".into(),
+    });
+    ChipRecord {
+        index,
+        calibrated: true,
+        pass: true,
+        failure: None,
+        parameters,
+        measurements: measurements(rng),
+    }
 }
 
 fn measurements(rng: &mut Rng) -> Vec<Measurement> {
-    [("verify.accel_magnitude", 2.0, "mg"), ("verify.accel_direction", 2.0, "mrad"), ("verify.gyro_bias", 0.05, "deg/s"), ("verify.gyro_angle", 2.5, "mrad"), ("verify.gyro_rate", 2000.0, "ppm")]
-        .iter()
-        .map(|(n, h, u)| {
-            let v = (rng.gauss() * 0.4 * h).abs();
-            Measurement { name: (*n).into(), value: Some(v), low: None, high: Some(*h), unit: (*u).into(), pass: v <= *h }
-        })
-        .collect()
+    [
+        ("verify.accel_magnitude", 2.0, "mg"),
+        ("verify.accel_direction", 2.0, "mrad"),
+        ("verify.gyro_bias", 0.05, "deg/s"),
+        ("verify.gyro_angle", 2.5, "mrad"),
+        ("verify.gyro_rate", 2000.0, "ppm"),
+    ]
+    .iter()
+    .map(|(n, h, u)| {
+        let v = (rng.gauss() * 0.4 * h).abs();
+        Measurement {
+            name: (*n).into(),
+            value: Some(v),
+            low: None,
+            high: Some(*h),
+            unit: (*u).into(),
+            pass: v <= *h,
+        }
+    })
+    .collect()
 }
 
 /// The key parameters only (what `spc` reads), for the 10,000-board fleet.
 fn lean_chip(rng: &mut Rng, index: usize, drift: f64) -> ChipRecord {
     let mut parameters = Vec::new();
     for a in AXES {
-        parameters.push(Parameter { name: format!("accel.scale.{a}"), value: 300.0 + 50.0 * rng.gauss() + drift, sigma: Some(5.0), unit: "ppm".into() });
-        parameters.push(Parameter { name: format!("gyro.bias.{a}"), value: 0.1 * rng.gauss(), sigma: Some(0.001), unit: "deg/s".into() });
+        parameters.push(Parameter {
+            name: format!("accel.scale.{a}"),
+            value: 300.0 + 50.0 * rng.gauss() + drift,
+            sigma: Some(5.0),
+            unit: "ppm".into(),
+        });
+        parameters.push(Parameter {
+            name: format!("gyro.bias.{a}"),
+            value: 0.1 * rng.gauss(),
+            sigma: Some(0.001),
+            unit: "deg/s".into(),
+        });
     }
     let mut measurements = measurements(rng);
     measurements.truncate(2);
-    ChipRecord { index, calibrated: true, pass: measurements.iter().all(|m| m.pass), failure: None, parameters, measurements }
+    ChipRecord {
+        index,
+        calibrated: true,
+        pass: measurements.iter().all(|m| m.pass),
+        failure: None,
+        parameters,
+        measurements,
+    }
 }
 
 fn board(serial: String, position: usize, day: u32, chips: Vec<ChipRecord>) -> BoardRecord {
@@ -82,13 +140,33 @@ fn board(serial: String, position: usize, day: u32, chips: Vec<ChipRecord>) -> B
         model: "IMUARRAY-16".into(),
         part: "ICM20602".into(),
         firmware: "1.4.2".into(),
-        outcome: if failed.is_empty() { Outcome::Pass } else { Outcome::Fail },
+        outcome: if failed.is_empty() {
+            Outcome::Pass
+        } else {
+            Outcome::Fail
+        },
         failures: failed,
         calibrated_utc: format!("2026-11-{:02}T10:00:00Z", 1 + day % 30),
         chips,
-        parameters: vec![Parameter { name: "link.lost_frames".into(), value: 0.0, sigma: None, unit: "frames".into() }],
-        measurements: vec![Measurement { name: "array.noise_ratio.gyro".into(), value: Some(3.6), low: Some(3.3), high: None, unit: "1".into(), pass: true }],
-        files: vec![FileRecord { kind: "calibration".into(), path: "c.toml".into(), sha256: "00".into() }],
+        parameters: vec![Parameter {
+            name: "link.lost_frames".into(),
+            value: 0.0,
+            sigma: None,
+            unit: "frames".into(),
+        }],
+        measurements: vec![Measurement {
+            name: "array.noise_ratio.gyro".into(),
+            value: Some(3.6),
+            low: Some(3.3),
+            high: None,
+            unit: "1".into(),
+            pass: true,
+        }],
+        files: vec![FileRecord {
+            kind: "calibration".into(),
+            path: "c.toml".into(),
+            sha256: "00".into(),
+        }],
     }
 }
 
@@ -118,7 +196,14 @@ fn bench(name: &str, target: &Target) {
     let mut times = Vec::new();
     for i in 0..5 {
         let boards = (0..4)
-            .map(|b| board(format!("FULL-{i}-{b}"), b + 1, 0, (0..16).map(|c| full_chip(&mut rng, c)).collect()))
+            .map(|b| {
+                board(
+                    format!("FULL-{i}-{b}"),
+                    b + 1,
+                    0,
+                    (0..16).map(|c| full_chip(&mut rng, c)).collect(),
+                )
+            })
             .collect();
         let r = run(format!("full/{i}"), 1, 0, boards);
         let t = Instant::now();
@@ -138,14 +223,29 @@ fn bench(name: &str, target: &Target) {
     for i in 0..2500u32 {
         let drift = if i > 2200 { 60.0 } else { 0.0 };
         let boards = (0..4)
-            .map(|b| board(format!("LOT{}-{:05}", i / 250, i * 4 + b as u32), b + 1, i / 84, (0..16).map(|c| lean_chip(&mut rng, c, drift)).collect()))
+            .map(|b| {
+                board(
+                    format!("LOT{}-{:05}", i / 250, i * 4 + b as u32),
+                    b + 1,
+                    i / 84,
+                    (0..16).map(|c| lean_chip(&mut rng, c, drift)).collect(),
+                )
+            })
             .collect();
-        db.write_run(&run(format!("fleet/{i}"), (i % 3) as usize, i / 84, boards)).expect("write");
+        db.write_run(&run(format!("fleet/{i}"), (i % 3) as usize, i / 84, boards))
+            .expect("write");
     }
-    println!("{name}: generated 10,000 boards (160,000 chips) in {:.1} s", t.elapsed().as_secs_f64());
+    println!(
+        "{name}: generated 10,000 boards (160,000 chips) in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
     let y = db.yield_report(None, None).expect("yield");
-    println!("{name}: yield over {} day x station rows: {:.3} s", y.rows.len(), t.elapsed().as_secs_f64());
+    println!(
+        "{name}: yield over {} day x station rows: {:.3} s",
+        y.rows.len(),
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
     let s = db.spc("accel.scale.x", Some(7), None, None).expect("spc");
     println!(
@@ -157,10 +257,19 @@ fn bench(name: &str, target: &Target) {
     );
     let t = Instant::now();
     let s = db.spc("gyro.bias.z", None, None, None).expect("spc");
-    println!("{name}: spc gyro.bias.z (all chips) over {} points: {:.3} s", s.n, t.elapsed().as_secs_f64());
+    println!(
+        "{name}: spc gyro.bias.z (all chips) over {} points: {:.3} s",
+        s.n,
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
     let s = db.spc("verify.gyro_bias", None, None, None).expect("spc");
-    println!("{name}: spc verify.gyro_bias over {} points, Cpk {:?}: {:.3} s", s.n, s.cpk, t.elapsed().as_secs_f64());
+    println!(
+        "{name}: spc verify.gyro_bias over {} points, Cpk {:?}: {:.3} s",
+        s.n,
+        s.cpk,
+        t.elapsed().as_secs_f64()
+    );
 }
 
 fn main() {
@@ -170,12 +279,27 @@ fn main() {
         Ok(url) => {
             let t = Target::parse(&url, std::env::var("STATION_DB_PASSWORD").ok()).expect("url");
             let mut db = Db::connect(&t).expect("connect");
-            for table in ["events", "files", "measurements", "parameters", "chips", "run_boards", "runs", "boards", "operators", "stations", "schema_meta"] {
-                db.exec(&format!("DROP TABLE IF EXISTS {table}"), &[]).expect("drop");
+            for table in [
+                "events",
+                "files",
+                "measurements",
+                "parameters",
+                "chips",
+                "run_boards",
+                "runs",
+                "boards",
+                "operators",
+                "stations",
+                "schema_meta",
+            ] {
+                db.exec(&format!("DROP TABLE IF EXISTS {table}"), &[])
+                    .expect("drop");
             }
             db.migrate().expect("migrate");
             bench("postgres", &t);
         }
-        Err(_) => println!("postgres: skipped (set STATION_BENCH_PG_URL to a scratch database; its tables are dropped)"),
+        Err(_) => println!(
+            "postgres: skipped (set STATION_BENCH_PG_URL to a scratch database; its tables are dropped)"
+        ),
     }
 }

@@ -40,15 +40,20 @@ pub fn target(cfg: &DatabaseConfig, out: &Path, over: Option<&str>) -> Result<Ta
 /// environment variable named by `password_env` (never the command line).
 fn password(cfg: &DatabaseConfig) -> Result<Option<String>> {
     if let Some(f) = &cfg.password_file {
-        let text = std::fs::read_to_string(f)
-            .with_context(|| format!("[database] password_file '{}' cannot be read", f.display()))?;
+        let text = std::fs::read_to_string(f).with_context(|| {
+            format!("[database] password_file '{}' cannot be read", f.display())
+        })?;
         return Ok(Some(text.trim_end_matches(['\n', '\r']).to_string()));
     }
-    Ok(std::env::var(&cfg.password_env).ok().filter(|p| !p.is_empty()))
+    Ok(std::env::var(&cfg.password_env)
+        .ok()
+        .filter(|p| !p.is_empty()))
 }
 
 fn sha256_file(p: &Path) -> Option<String> {
-    std::fs::read(p).ok().map(|b| reports::calfile::sha256_hex(&b))
+    std::fs::read(p)
+        .ok()
+        .map(|b| reports::calfile::sha256_hex(&b))
 }
 
 fn plan_name(m: &Manifest) -> &'static str {
@@ -148,7 +153,10 @@ pub fn run_record(path: &Path) -> Result<RunRecord> {
     let dir = RunDir::open(path)?;
     let m = dir.read_manifest()?;
     let events = read_events(&dir)?;
-    let stop = events.iter().rev().find(|e| e.kind == "aborted" || e.kind == "error");
+    let stop = events
+        .iter()
+        .rev()
+        .find(|e| e.kind == "aborted" || e.kind == "error");
     let unfinished_outcome = match stop {
         Some(e) if e.kind == "aborted" => Outcome::Aborted,
         _ => Outcome::Error,
@@ -204,7 +212,8 @@ pub fn run_record(path: &Path) -> Result<RunRecord> {
     } else {
         unfinished_outcome
     };
-    let config_toml = toml::to_string(&m.config).context("cannot encode the run's configuration")?;
+    let config_toml =
+        toml::to_string(&m.config).context("cannot encode the run's configuration")?;
     let plan_toml = toml::to_string(&m.config.plan).context("cannot encode the run's plan")?;
     Ok(RunRecord {
         run_id: run_id(&m, &dir.path),
@@ -213,7 +222,11 @@ pub fn run_record(path: &Path) -> Result<RunRecord> {
         config_hash: reports::calfile::sha256_hex(config_toml.as_bytes()),
         operator: m.operator.clone(),
         started_utc: m.created_utc.clone(),
-        finished_utc: if m.finished { finished_utc.or_else(|| Some(m.created_utc.clone())) } else { None },
+        finished_utc: if m.finished {
+            finished_utc.or_else(|| Some(m.created_utc.clone()))
+        } else {
+            None
+        },
         plan_name: plan_name(&m).into(),
         plan_hash: reports::calfile::sha256_hex(plan_toml.as_bytes()),
         outcome,
@@ -241,15 +254,25 @@ fn spool_path(out: &Path, run_dir: &Path) -> PathBuf {
         .and_then(|n| n.to_str())
         .unwrap_or("run")
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     out.join(SPOOL_DIR).join(format!("{name}.toml"))
 }
 
 fn spool(out: &Path, run_dir: &Path, target: &Target, e: &anyhow::Error) -> Result<PathBuf> {
     let p = spool_path(out, run_dir);
-    std::fs::create_dir_all(p.parent().unwrap_or(out))
-        .with_context(|| format!("cannot create the spool directory under '{}'", out.display()))?;
+    std::fs::create_dir_all(p.parent().unwrap_or(out)).with_context(|| {
+        format!(
+            "cannot create the spool directory under '{}'",
+            out.display()
+        )
+    })?;
     let entry = SpoolEntry {
         run_dir: std::fs::canonicalize(run_dir).unwrap_or(run_dir.to_path_buf()),
         database: target.describe(),
@@ -401,7 +424,10 @@ pub fn catch_up(out: &Path, cfg: &StationConfig) {
         .and_then(|t| Db::open(&t).map_err(Into::into))
         .and_then(|mut db| sync(&mut db, out));
     match r {
-        Ok(s) => eprintln!("results database: caught up {} spooled run(s)", s.spooled_cleared),
+        Ok(s) => eprintln!(
+            "results database: caught up {} spooled run(s)",
+            s.spooled_cleared
+        ),
         Err(e) => eprintln!("warning: results database still unavailable, the spool stays: {e:#}"),
     }
 }
@@ -411,7 +437,9 @@ pub fn catch_up(out: &Path, cfg: &StationConfig) {
 fn config_for(args: &DbArgs) -> Result<StationConfig> {
     match &args.config {
         Some(p) => StationConfig::load(p),
-        None if Path::new("station.toml").is_file() => StationConfig::load(Path::new("station.toml")),
+        None if Path::new("station.toml").is_file() => {
+            StationConfig::load(Path::new("station.toml"))
+        }
         None => Ok(StationConfig::builtin()),
     }
 }
@@ -516,7 +544,10 @@ pub fn cmd_db(args: DbArgs) -> Result<()> {
                     println!("{}", serde_json::to_string(r)?);
                 }
                 for r in &y.reasons {
-                    println!("{}", serde_json::json!({"reason": r.reason, "count": r.count}));
+                    println!(
+                        "{}",
+                        serde_json::json!({"reason": r.reason, "count": r.count})
+                    );
                 }
             } else {
                 print!("{}", reports::db::query::render_yield(&y));
@@ -546,7 +577,9 @@ pub fn cmd_db(args: DbArgs) -> Result<()> {
                         bytes.push(b'\n');
                     }
                 }
-                DbExportFormat::Csv => reports::db::export::write_csv(&db.flat_rows()?, &mut bytes)?,
+                DbExportFormat::Csv => {
+                    reports::db::export::write_csv(&db.flat_rows()?, &mut bytes)?
+                }
                 DbExportFormat::Parquet => {
                     if output.is_none() {
                         bail!("parquet is binary: name the file with --output <file.parquet>");

@@ -35,7 +35,18 @@ fn p(path: &Path) -> &str {
 /// A quick simulated run of `boards` boards into `out`; its run directory.
 fn sim_run(out: &Path, boards: usize, seed: u64, extra: &[&str]) -> PathBuf {
     let (b, s) = (boards.to_string(), seed.to_string());
-    let mut args = vec!["run", "--sim", "--quick", "--headless", "--boards", &b, "--seed", &s, "--out", p(out)];
+    let mut args = vec![
+        "run",
+        "--sim",
+        "--quick",
+        "--headless",
+        "--boards",
+        &b,
+        "--seed",
+        &s,
+        "--out",
+        p(out),
+    ];
     args.extend_from_slice(extra);
     let o = station(&args);
     ok(&o);
@@ -90,7 +101,9 @@ fn pg(test: &str) -> Option<Target> {
         std::process::id(),
         PG_DB.fetch_add(1, Ordering::SeqCst)
     );
-    admin.exec(&format!("DROP DATABASE IF EXISTS {name}"), &[]).unwrap();
+    admin
+        .exec(&format!("DROP DATABASE IF EXISTS {name}"), &[])
+        .unwrap();
     admin.exec(&format!("CREATE DATABASE {name}"), &[]).unwrap();
     let (head, _) = url.rsplit_once('/').unwrap();
     let t = Target::parse(&format!("{head}/{name}"), None).unwrap();
@@ -99,7 +112,9 @@ fn pg(test: &str) -> Option<Target> {
 
 fn pg_writer(admin: &Target) -> Option<Target> {
     let role = std::env::var("STATION_TEST_PG_WRITER").ok()?;
-    let Target::Postgres { url, .. } = admin else { return None };
+    let Target::Postgres { url, .. } = admin else {
+        return None;
+    };
     let (scheme, rest) = url.split_once("://").unwrap();
     let (_, host) = rest.split_once('@').unwrap();
     Some(Target::parse(&format!("{scheme}://{role}@{host}"), None).unwrap())
@@ -123,7 +138,10 @@ fn sim_run_writes_the_default_sqlite_database_and_history_shows_the_change() {
     let out = dir.path().join("out");
     sim_run(&out, 2, 3, &["--operator", "Zoë O'Neil; --"]);
     let db_path = out.join("station.db");
-    assert!(db_path.is_file(), "station run --sim writes <out>/station.db");
+    assert!(
+        db_path.is_file(),
+        "station run --sim writes <out>/station.db"
+    );
     // The same board again (same seed: same serials), a second calibration.
     sim_run(&out, 1, 3, &[]);
     let mut db = Db::open(&Target::Sqlite(db_path.clone())).unwrap();
@@ -146,42 +164,99 @@ fn sim_run_writes_the_default_sqlite_database_and_history_shows_the_change() {
     assert!(worst > 0.0 && worst < 8.0, "largest move {worst} sigma");
 
     // The command line: tables and JSON lines, found through --out alone.
-    let o = ok(&station(&["db", "history", "IMU16-1001", "--out", p(&out), "--json"]));
+    let o = ok(&station(&[
+        "db",
+        "history",
+        "IMU16-1001",
+        "--out",
+        p(&out),
+        "--json",
+    ]));
     assert_eq!(o.lines().count(), 2, "{o}");
     let first: serde_json::Value = serde_json::from_str(o.lines().next().unwrap()).unwrap();
     assert_eq!(first["serial"], "IMU16-1001");
     let o = ok(&station(&["db", "history", "IMU16-1001", "--out", p(&out)]));
-    assert!(o.contains("2 calibration(s)") && o.contains("sigmas"), "{o}");
+    assert!(
+        o.contains("2 calibration(s)") && o.contains("sigmas"),
+        "{o}"
+    );
     let o = ok(&station(&["db", "yield", "--out", p(&out)]));
     assert!(o.contains("station-1") && o.contains("total"), "{o}");
-    let o = ok(&station(&["db", "spc", "gyro.scale.z", "--chip", "7", "--out", p(&out), "--json"]));
+    let o = ok(&station(&[
+        "db",
+        "spc",
+        "gyro.scale.z",
+        "--chip",
+        "7",
+        "--out",
+        p(&out),
+        "--json",
+    ]));
     let s: serde_json::Value = serde_json::from_str(&o).unwrap();
     assert_eq!(s["n"], 3);
-    let o = ok(&station(&["db", "spc", "verify.gyro_angle", "--out", p(&out)]));
+    let o = ok(&station(&[
+        "db",
+        "spc",
+        "verify.gyro_angle",
+        "--out",
+        p(&out),
+    ]));
     assert!(o.contains("Cpk"), "{o}");
     let e = station(&["db", "spc", "no.such", "--out", p(&out)]);
     assert_eq!(e.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&e.stderr).contains("known names"));
 
     // Exports.
-    let o = ok(&station(&["db", "export", "--format", "openhtf", "--out", p(&out)]));
+    let o = ok(&station(&[
+        "db",
+        "export",
+        "--format",
+        "openhtf",
+        "--out",
+        p(&out),
+    ]));
     assert_eq!(o.lines().count(), 3, "one test record per board and run");
     let rec: serde_json::Value = serde_json::from_str(o.lines().next().unwrap()).unwrap();
     assert_eq!(rec["outcome"], "PASS");
     assert!(rec["phases"][1]["measurements"]["chip00.verify.gyro_angle"]["units"] == "mrad");
     let csv = dir.path().join("r.csv");
-    ok(&station(&["db", "export", "--format", "csv", "--out", p(&out), "-o", p(&csv)]));
+    ok(&station(&[
+        "db",
+        "export",
+        "--format",
+        "csv",
+        "--out",
+        p(&out),
+        "-o",
+        p(&csv),
+    ]));
     let text = std::fs::read_to_string(&csv).unwrap();
     assert!(text.starts_with("run_id,serial,station_id"));
     let rows = text.lines().count() - 1;
     let pq = dir.path().join("r.parquet");
-    ok(&station(&["db", "export", "--format", "parquet", "--out", p(&out), "-o", p(&pq)]));
+    ok(&station(&[
+        "db",
+        "export",
+        "--format",
+        "parquet",
+        "--out",
+        p(&out),
+        "-o",
+        p(&pq),
+    ]));
     let file = std::fs::File::open(&pq).unwrap();
     use parquet::file::reader::FileReader;
     let reader = parquet::file::reader::SerializedFileReader::new(file).unwrap();
     assert_eq!(reader.metadata().file_metadata().num_rows() as usize, rows);
     let html = dir.path().join("fleet.html");
-    ok(&station(&["db", "report", "--out", p(&out), "-o", p(&html)]));
+    ok(&station(&[
+        "db",
+        "report",
+        "--out",
+        p(&out),
+        "-o",
+        p(&html),
+    ]));
     let page = std::fs::read_to_string(&html).unwrap();
     assert!(page.contains("<svg") && page.contains("Control chart") && !page.contains("http://"));
 }
@@ -199,7 +274,11 @@ fn import_is_idempotent_and_identical_on_sqlite_and_postgres() {
         ok(&station(&["db", "import", p(&run), "--db", &t.arg()]));
         let mut db = Db::open(&t).unwrap();
         assert_eq!(count(&mut db, "SELECT COUNT(*) FROM runs"), 1, "{t:?}");
-        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM run_boards"), 2, "{t:?}");
+        assert_eq!(
+            count(&mut db, "SELECT COUNT(*) FROM run_boards"),
+            2,
+            "{t:?}"
+        );
         let y = db.yield_report(None, None).unwrap();
         assert_eq!(y.rows.len(), 1);
         assert_eq!(y.rows[0].chips_failed, 1, "the dead chip: {y:?}");
@@ -210,7 +289,12 @@ fn import_is_idempotent_and_identical_on_sqlite_and_postgres() {
                 assert_eq!(r.len(), rows.len(), "same records in both databases");
                 for (a, b) in r.iter().zip(&rows) {
                     assert_eq!((&a.name, a.chip, &a.serial), (&b.name, b.chip, &b.serial));
-                    assert_eq!(a.value.map(f64::to_bits), b.value.map(f64::to_bits), "{}", a.name);
+                    assert_eq!(
+                        a.value.map(f64::to_bits),
+                        b.value.map(f64::to_bits),
+                        "{}",
+                        a.name
+                    );
                 }
             }
         }
@@ -283,9 +367,18 @@ fn quotes_semicolons_and_non_ascii_are_stored_and_found_as_they_are() {
         assert_eq!(h[0].operator, "Ødegård \"Bobby\"; DROP TABLE runs; --");
         assert_eq!(h[1].station_id, "st'a;tion");
         assert_eq!(h[1].parameters[0].delta, Some(1.0));
-        let o = ok(&station(&["db", "history", serial, "--db", &t.arg(), "--json"]));
+        let o = ok(&station(&[
+            "db",
+            "history",
+            serial,
+            "--db",
+            &t.arg(),
+            "--json",
+        ]));
         assert_eq!(o.lines().count(), 2, "{o}");
-        let y = db.yield_report(Some("2026-12-01"), Some("st'a;tion")).unwrap();
+        let y = db
+            .yield_report(Some("2026-12-01"), Some("st'a;tion"))
+            .unwrap();
         assert_eq!(y.rows.iter().map(|r| r.boards_passed).sum::<i64>(), 2);
     }
 }
@@ -293,7 +386,10 @@ fn quotes_semicolons_and_non_ascii_are_stored_and_found_as_they_are() {
 #[test]
 fn concurrent_writers_into_one_postgresql() {
     let dir = tempfile::tempdir().unwrap();
-    let Some(t) = backends("concurrent", dir.path()).pop().filter(|t| matches!(t, Target::Postgres { .. })) else {
+    let Some(t) = backends("concurrent", dir.path())
+        .pop()
+        .filter(|t| matches!(t, Target::Postgres { .. }))
+    else {
         return;
     };
     // Four stations at once, each writing 10 runs, every run twice, and all
@@ -333,34 +429,82 @@ fn postgres_schema_is_made_only_by_migrate_and_the_writer_role_cannot_alter_it()
     // A run goes on and spools its results.
     let out = dir.path().join("out");
     let cfg = dir.path().join("station.toml");
-    let toml = format!("{}\n[database]\nurl = \"{}\"\n", station::config::DEFAULT_TOML, t.arg());
+    let toml = format!(
+        "{}\n[database]\nurl = \"{}\"\n",
+        station::config::DEFAULT_TOML,
+        t.arg()
+    );
     std::fs::write(&cfg, toml).unwrap();
-    let o = station(&["run", "--sim", "--quick", "--headless", "--config", p(&cfg), "--out", p(&out)]);
+    let o = station(&[
+        "run",
+        "--sim",
+        "--quick",
+        "--headless",
+        "--config",
+        p(&cfg),
+        "--out",
+        p(&out),
+    ]);
     ok(&o);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("station db migrate") && err.contains("spooled"), "{err}");
+    assert!(
+        err.contains("station db migrate") && err.contains("spooled"),
+        "{err}"
+    );
     assert_eq!(std::fs::read_dir(out.join("db-spool")).unwrap().count(), 1);
     // Migrate, then the next start (or `db sync`) catches up.
     ok(&station(&["db", "migrate", "--db", &t.arg()]));
-    let o = ok(&station(&["db", "sync", "--config", p(&cfg), "--out", p(&out)]));
+    let o = ok(&station(&[
+        "db",
+        "sync",
+        "--config",
+        p(&cfg),
+        "--out",
+        p(&out),
+    ]));
     assert!(o.contains("1 run(s) written (1 from the spool)"), "{o}");
     assert_eq!(std::fs::read_dir(out.join("db-spool")).unwrap().count(), 0);
-    let o = ok(&station(&["db", "sync", "--config", p(&cfg), "--out", p(&out)]));
-    assert!(o.contains("0 run(s) written") && o.contains("1 already up to date"), "{o}");
+    let o = ok(&station(&[
+        "db",
+        "sync",
+        "--config",
+        p(&cfg),
+        "--out",
+        p(&out),
+    ]));
+    assert!(
+        o.contains("0 run(s) written") && o.contains("1 already up to date"),
+        "{o}"
+    );
     // The station's role: insert and read, never drop or alter.
     let Some(w) = pg_writer(&t) else { return };
     let mut admin = Db::connect(&t).unwrap();
     let role = std::env::var("STATION_TEST_PG_WRITER").unwrap();
     admin
-        .exec(&format!("GRANT SELECT, INSERT, DELETE ON ALL TABLES IN SCHEMA public TO {role}"), &[])
+        .exec(
+            &format!("GRANT SELECT, INSERT, DELETE ON ALL TABLES IN SCHEMA public TO {role}"),
+            &[],
+        )
         .unwrap();
     let mut wdb = Db::open(&w).unwrap();
     wdb.write_run(&odd_record(9, "W-1")).unwrap();
     assert_eq!(wdb.history("W-1").unwrap().len(), 1);
-    let e = wdb.exec("DROP TABLE parameters", &[]).unwrap_err().to_string();
-    assert!(e.contains("must be owner") || e.contains("permission"), "{e}");
-    let e = wdb.exec("ALTER TABLE runs ADD COLUMN x TEXT", &[]).unwrap_err().to_string();
-    assert!(e.contains("must be owner") || e.contains("permission"), "{e}");
+    let e = wdb
+        .exec("DROP TABLE parameters", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("must be owner") || e.contains("permission"),
+        "{e}"
+    );
+    let e = wdb
+        .exec("ALTER TABLE runs ADD COLUMN x TEXT", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("must be owner") || e.contains("permission"),
+        "{e}"
+    );
     let e = wdb.migrate().map(|_| ()).unwrap_err().to_string();
     assert!(!e.is_empty());
 }
@@ -371,14 +515,32 @@ fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
     // Corrupt file: the run goes on, its results are spooled.
     let out = dir.path().join("out");
     std::fs::create_dir_all(&out).unwrap();
-    std::fs::write(out.join("station.db"), b"this is not a database at all, not at all").unwrap();
+    std::fs::write(
+        out.join("station.db"),
+        b"this is not a database at all, not at all",
+    )
+    .unwrap();
     let o = station(&["run", "--sim", "--quick", "--headless", "--out", p(&out)]);
     ok(&o);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("station.db") && err.contains("not an SQLite database") && err.contains("spooled"), "{err}");
+    assert!(
+        err.contains("station.db")
+            && err.contains("not an SQLite database")
+            && err.contains("spooled"),
+        "{err}"
+    );
     // The operator moves it aside; the next start catches up.
     std::fs::rename(out.join("station.db"), dir.path().join("bad.db")).unwrap();
-    let o = station(&["run", "--sim", "--quick", "--headless", "--out", p(&out), "--seed", "2"]);
+    let o = station(&[
+        "run",
+        "--sim",
+        "--quick",
+        "--headless",
+        "--out",
+        p(&out),
+        "--seed",
+        "2",
+    ]);
     ok(&o);
     assert!(String::from_utf8_lossy(&o.stderr).contains("caught up 1 spooled run(s)"));
     let mut db = Db::open(&Target::Sqlite(out.join("station.db"))).unwrap();
@@ -386,25 +548,43 @@ fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
     // Newer schema: refused, names the database and says what to do.
     let newer = dir.path().join("newer.db");
     let mut db = Db::open(&Target::Sqlite(newer.clone())).unwrap();
-    db.exec("UPDATE schema_meta SET value = '99' WHERE name = 'version'", &[]).unwrap();
+    db.exec(
+        "UPDATE schema_meta SET value = '99' WHERE name = 'version'",
+        &[],
+    )
+    .unwrap();
     drop(db);
     let e = Db::open(&Target::Sqlite(newer)).unwrap_err().to_string();
-    assert!(e.contains("newer.db") && e.contains("newer than this station") && e.contains("update this station"), "{e}");
+    assert!(
+        e.contains("newer.db")
+            && e.contains("newer than this station")
+            && e.contains("update this station"),
+        "{e}"
+    );
     // Locked by another process's write transaction.
     let locked = dir.path().join("locked.db");
     let mut a = Db::open(&Target::Sqlite(locked.clone())).unwrap();
     a.exec("BEGIN IMMEDIATE", &[]).unwrap();
     let mut b = Db::open(&Target::Sqlite(locked)).unwrap();
     let e = b.write_run(&odd_record(1, "L-1")).unwrap_err().to_string();
-    assert!(e.contains("locked.db") && e.contains("locked") && e.contains("station db sync"), "{e}");
+    assert!(
+        e.contains("locked.db") && e.contains("locked") && e.contains("station db sync"),
+        "{e}"
+    );
     // A password in the URL is refused and never echoed.
-    let e = Target::parse("postgres://u:s3cret@localhost/db", None).unwrap_err().to_string();
+    let e = Target::parse("postgres://u:s3cret@localhost/db", None)
+        .unwrap_err()
+        .to_string();
     assert!(!e.contains("s3cret") && e.contains("password_env"), "{e}");
 }
 
 /// The number of parameter rows a complete record of `run` has.
 fn complete_params(db: &mut Db, run_id: &str) -> i64 {
-    db.query("SELECT COUNT(*) FROM parameters WHERE run_id = ?", &[run_id.into()]).unwrap()[0][0]
+    db.query(
+        "SELECT COUNT(*) FROM parameters WHERE run_id = ?",
+        &[run_id.into()],
+    )
+    .unwrap()[0][0]
         .as_i64()
         .unwrap()
 }
@@ -416,10 +596,16 @@ fn a_station_killed_during_database_writes_leaves_each_run_once_and_complete() {
     let run = sim_run(&out, 4, 9, &[]);
     // Twenty runs of four boards each (copies under other names).
     for i in 0..19 {
-        copy_dir(&run, &out.join("runs").join(format!("20260101T0000{i:02}Z")));
+        copy_dir(
+            &run,
+            &out.join("runs").join(format!("20260101T0000{i:02}Z")),
+        );
     }
     let mut db = Db::open(&Target::Sqlite(out.join("station.db"))).unwrap();
-    let full = complete_params(&mut db, &format!("station-1/{}", run.file_name().unwrap().to_str().unwrap()));
+    let full = complete_params(
+        &mut db,
+        &format!("station-1/{}", run.file_name().unwrap().to_str().unwrap()),
+    );
     assert!(full > 1000);
     drop(db);
     let mut targets = vec![Target::Sqlite(dir.path().join("kill.db"))];
@@ -442,14 +628,33 @@ fn a_station_killed_during_database_writes_leaves_each_run_once_and_complete() {
             let ids = db.run_ids().unwrap();
             partial_seen |= !ids.is_empty() && ids.len() < 20;
             for id in &ids {
-                assert_eq!(complete_params(&mut db, id), full, "{t:?}: run {id} is incomplete");
+                assert_eq!(
+                    complete_params(&mut db, id),
+                    full,
+                    "{t:?}: run {id} is incomplete"
+                );
             }
         }
-        ok(&station(&["db", "sync", "--out", p(&out), "--db", &t.arg()]));
+        ok(&station(&[
+            "db",
+            "sync",
+            "--out",
+            p(&out),
+            "--db",
+            &t.arg(),
+        ]));
         let mut db = Db::open(&t).unwrap();
         assert_eq!(count(&mut db, "SELECT COUNT(*) FROM runs"), 20, "{t:?}");
-        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM run_boards"), 80, "{t:?}");
-        assert_eq!(count(&mut db, "SELECT COUNT(*) FROM parameters"), 20 * full, "{t:?}");
+        assert_eq!(
+            count(&mut db, "SELECT COUNT(*) FROM run_boards"),
+            80,
+            "{t:?}"
+        );
+        assert_eq!(
+            count(&mut db, "SELECT COUNT(*) FROM parameters"),
+            20 * full,
+            "{t:?}"
+        );
         eprintln!("{t:?}: a kill landed between runs: {partial_seen}");
     }
 }

@@ -78,7 +78,11 @@ impl From<bool> for Value {
 }
 impl From<f64> for Value {
     fn from(r: f64) -> Self {
-        if r.is_finite() { Value::Real(r) } else { Value::Null }
+        if r.is_finite() {
+            Value::Real(r)
+        } else {
+            Value::Null
+        }
     }
 }
 impl<T: Into<Value>> From<Option<T>> for Value {
@@ -134,7 +138,9 @@ fn sqlite_cell(v: rusqlite::types::ValueRef<'_>) -> Value {
         ValueRef::Null => Value::Null,
         ValueRef::Integer(i) => Value::Int(i),
         ValueRef::Real(r) => Value::Real(r),
-        ValueRef::Text(t) | ValueRef::Blob(t) => Value::Text(String::from_utf8_lossy(t).into_owned()),
+        ValueRef::Text(t) | ValueRef::Blob(t) => {
+            Value::Text(String::from_utf8_lossy(t).into_owned())
+        }
     }
 }
 
@@ -230,13 +236,17 @@ fn pg_cell(row: &postgres::Row, i: usize) -> Result<Value, String> {
     let ty = row.columns()[i].type_().clone();
     let e = |e: postgres::Error| pg_err(e);
     Ok(if ty == Type::INT8 {
-        row.try_get::<_, Option<i64>>(i).map_err(e)?.map_or(Value::Null, Value::Int)
+        row.try_get::<_, Option<i64>>(i)
+            .map_err(e)?
+            .map_or(Value::Null, Value::Int)
     } else if ty == Type::INT4 {
         row.try_get::<_, Option<i32>>(i)
             .map_err(e)?
             .map_or(Value::Null, |v| Value::Int(v.into()))
     } else if ty == Type::FLOAT8 {
-        row.try_get::<_, Option<f64>>(i).map_err(e)?.map_or(Value::Null, Value::Real)
+        row.try_get::<_, Option<f64>>(i)
+            .map_err(e)?
+            .map_or(Value::Null, Value::Real)
     } else if ty == Type::FLOAT4 {
         row.try_get::<_, Option<f32>>(i)
             .map_err(e)?
@@ -257,14 +267,23 @@ impl Backend for Postgres {
         Kind::Postgres
     }
     fn exec(&mut self, sql: &str, params: &[Value]) -> Result<u64, String> {
-        let refs: Vec<&(dyn postgres::types::ToSql + Sync)> =
-            params.iter().map(|v| v as &(dyn postgres::types::ToSql + Sync)).collect();
-        self.client.execute(numbered(sql).as_str(), &refs).map_err(pg_err)
+        let refs: Vec<&(dyn postgres::types::ToSql + Sync)> = params
+            .iter()
+            .map(|v| v as &(dyn postgres::types::ToSql + Sync))
+            .collect();
+        self.client
+            .execute(numbered(sql).as_str(), &refs)
+            .map_err(pg_err)
     }
     fn query(&mut self, sql: &str, params: &[Value]) -> Result<Vec<Row>, String> {
-        let refs: Vec<&(dyn postgres::types::ToSql + Sync)> =
-            params.iter().map(|v| v as &(dyn postgres::types::ToSql + Sync)).collect();
-        let rows = self.client.query(numbered(sql).as_str(), &refs).map_err(pg_err)?;
+        let refs: Vec<&(dyn postgres::types::ToSql + Sync)> = params
+            .iter()
+            .map(|v| v as &(dyn postgres::types::ToSql + Sync))
+            .collect();
+        let rows = self
+            .client
+            .query(numbered(sql).as_str(), &refs)
+            .map_err(pg_err)?;
         rows.iter()
             .map(|r| (0..r.len()).map(|i| pg_cell(r, i)).collect())
             .collect()

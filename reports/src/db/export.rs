@@ -2,8 +2,8 @@
 //! board and run, one per line), CSV and Parquet (one row per parameter or
 //! measurement).
 
-use super::backend::Value;
 use super::Db;
+use super::backend::Value;
 use crate::{ReportError, Result};
 use serde_json::json;
 use std::collections::BTreeMap;
@@ -31,8 +31,20 @@ pub struct FlatRow {
 }
 
 pub const COLUMNS: [&str; 14] = [
-    "run_id", "serial", "station_id", "calibrated_utc", "outcome", "chip", "kind", "name", "value",
-    "sigma", "low", "high", "unit", "pass",
+    "run_id",
+    "serial",
+    "station_id",
+    "calibrated_utc",
+    "outcome",
+    "chip",
+    "kind",
+    "name",
+    "value",
+    "sigma",
+    "low",
+    "high",
+    "unit",
+    "pass",
 ];
 
 impl Db {
@@ -80,7 +92,8 @@ impl Db {
             ..base(r, "measurement")
         }));
         out.sort_by(|a, b| {
-            (&a.run_id, &a.serial, a.chip, a.kind, &a.name).cmp(&(&b.run_id, &b.serial, b.chip, b.kind, &b.name))
+            (&a.run_id, &a.serial, a.chip, a.kind, &a.name)
+                .cmp(&(&b.run_id, &b.serial, b.chip, b.kind, &b.name))
         });
         Ok(out)
     }
@@ -92,11 +105,20 @@ impl Db {
              FROM run_boards rb JOIN runs r ON r.run_id = rb.run_id ORDER BY rb.calibrated_utc, rb.run_id, rb.serial",
             &[],
         )?;
-        let files = self.query("SELECT run_id, serial, kind, path, sha256 FROM files ORDER BY run_id, serial, path", &[])?;
-        let events = self.query("SELECT run_id, time_utc, kind, message FROM events ORDER BY run_id, seq", &[])?;
+        let files = self.query(
+            "SELECT run_id, serial, kind, path, sha256 FROM files ORDER BY run_id, serial, path",
+            &[],
+        )?;
+        let events = self.query(
+            "SELECT run_id, time_utc, kind, message FROM events ORDER BY run_id, seq",
+            &[],
+        )?;
         let mut by_board: BTreeMap<(String, String), Vec<FlatRow>> = BTreeMap::new();
         for r in self.flat_rows()? {
-            by_board.entry((r.run_id.clone(), r.serial.clone())).or_default().push(r);
+            by_board
+                .entry((r.run_id.clone(), r.serial.clone()))
+                .or_default()
+                .push(r);
         }
         let millis = |s: &Value| {
             chrono::DateTime::parse_from_rfc3339(&s.text())
@@ -110,7 +132,11 @@ impl Db {
             let phase = |kind: &str| {
                 let mut m = serde_json::Map::new();
                 for r in rows.iter().filter(|r| r.kind == kind) {
-                    let name = if r.chip < 0 { format!("board.{}", r.name) } else { format!("chip{:02}.{}", r.chip, r.name) };
+                    let name = if r.chip < 0 {
+                        format!("board.{}", r.name)
+                    } else {
+                        format!("chip{:02}.{}", r.chip, r.name)
+                    };
                     let mut validators = Vec::new();
                     if let Some(l) = r.low {
                         validators.push(format!("x >= {l}"));
@@ -132,7 +158,12 @@ impl Db {
                 }
                 m
             };
-            let fails: Vec<String> = b[6].text().lines().filter(|l| !l.is_empty()).map(str::to_string).collect();
+            let fails: Vec<String> = b[6]
+                .text()
+                .lines()
+                .filter(|l| !l.is_empty())
+                .map(str::to_string)
+                .collect();
             out.push(json!({
                 "dut_id": key.1,
                 "station_id": b[2].text(),
@@ -232,13 +263,16 @@ pub fn write_parquet<W: std::io::Write + Send>(rows: &[FlatRow], out: W) -> Resu
         field: "output".into(),
         reason: e.to_string(),
     };
-    let schema = Arc::new(parquet::schema::parser::parse_message_type(PARQUET_SCHEMA).map_err(err)?);
+    let schema =
+        Arc::new(parquet::schema::parser::parse_message_type(PARQUET_SCHEMA).map_err(err)?);
     let props = Arc::new(WriterProperties::builder().build());
     let mut w = SerializedFileWriter::new(out, schema, props).map_err(err)?;
     let mut rg = w.next_row_group().map_err(err)?;
     let mut col = 0;
     while let Some(mut c) = rg.next_column().map_err(err)? {
-        let text = |f: &dyn Fn(&FlatRow) -> &str| -> Vec<ByteArray> { rows.iter().map(|r| ByteArray::from(f(r))).collect() };
+        let text = |f: &dyn Fn(&FlatRow) -> &str| -> Vec<ByteArray> {
+            rows.iter().map(|r| ByteArray::from(f(r))).collect()
+        };
         let opt = |f: &dyn Fn(&FlatRow) -> Option<f64>| -> (Vec<f64>, Vec<i16>) {
             let vals = rows.iter().filter_map(f).collect();
             let defs = rows.iter().map(|r| i16::from(f(r).is_some())).collect();
@@ -256,11 +290,15 @@ pub fn write_parquet<W: std::io::Write + Send>(rows: &[FlatRow], out: W) -> Resu
                     7 => text(&|r| &r.name),
                     _ => text(&|r| &r.unit),
                 };
-                c.typed::<ByteArrayType>().write_batch(&v, None, None).map_err(err)?;
+                c.typed::<ByteArrayType>()
+                    .write_batch(&v, None, None)
+                    .map_err(err)?;
             }
             5 => {
                 let v: Vec<i64> = rows.iter().map(|r| r.chip).collect();
-                c.typed::<Int64Type>().write_batch(&v, None, None).map_err(err)?;
+                c.typed::<Int64Type>()
+                    .write_batch(&v, None, None)
+                    .map_err(err)?;
             }
             8..=11 => {
                 let (v, d) = match col {
@@ -269,12 +307,16 @@ pub fn write_parquet<W: std::io::Write + Send>(rows: &[FlatRow], out: W) -> Resu
                     10 => opt(&|r| r.low),
                     _ => opt(&|r| r.high),
                 };
-                c.typed::<DoubleType>().write_batch(&v, Some(&d), None).map_err(err)?;
+                c.typed::<DoubleType>()
+                    .write_batch(&v, Some(&d), None)
+                    .map_err(err)?;
             }
             _ => {
                 let v: Vec<bool> = rows.iter().filter_map(|r| r.pass).collect();
                 let d: Vec<i16> = rows.iter().map(|r| i16::from(r.pass.is_some())).collect();
-                c.typed::<BoolType>().write_batch(&v, Some(&d), None).map_err(err)?;
+                c.typed::<BoolType>()
+                    .write_batch(&v, Some(&d), None)
+                    .map_err(err)?;
             }
         }
         c.close().map_err(err)?;

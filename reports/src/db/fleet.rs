@@ -2,11 +2,11 @@
 //! network) with the yield per day, control charts of the key parameters
 //! and their distributions per station and per lot.
 
-use super::query::{Spc, Yield};
 use super::Db;
+use super::query::{Spc, Yield};
+use crate::Result;
 use crate::plot::{GREY, Mark, PALETTE, PlotSpec, Series, render};
 use crate::report::esc;
-use crate::Result;
 use plotters::prelude::{RGBColor, SeriesLabelPosition};
 use std::collections::BTreeMap;
 
@@ -54,7 +54,11 @@ fn yield_plot(y: &Yield) -> Result<Option<String>> {
             name: Some(format!("station {st}")),
             points: pts,
             color: PALETTE[i % PALETTE.len()],
-            mark: if days.len() > 1 { Mark::Line { width: 2 } } else { Mark::Points },
+            mark: if days.len() > 1 {
+                Mark::Line { width: 2 }
+            } else {
+                Mark::Points
+            },
         })
         .collect();
     render(&PlotSpec {
@@ -80,13 +84,21 @@ fn control_chart(s: &Spc) -> Result<String> {
     };
     let mut series = vec![Series {
         name: None,
-        points: s.points.iter().enumerate().map(|(i, p)| ((i + 1) as f64, p.value)).collect(),
+        points: s
+            .points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ((i + 1) as f64, p.value))
+            .collect(),
         color: PALETTE[0],
         mark: Mark::Points,
     }];
     series.push(line(s.mean, PALETTE[2], "mean"));
     series.push(line(s.ucl, PALETTE[1], "control limits"));
-    series.push(Series { name: None, ..line(s.lcl, PALETTE[1], "") });
+    series.push(Series {
+        name: None,
+        ..line(s.lcl, PALETTE[1], "")
+    });
     for (lim, name) in [(s.high, "spec limit"), (s.low, "spec limit")] {
         if let Some(l) = lim {
             series.push(line(l, GREY, name));
@@ -109,13 +121,23 @@ fn control_chart(s: &Spc) -> Result<String> {
 }
 
 /// Histogram outlines, one per group (station or lot), on shared bins.
-fn distribution(s: &Spc, by: &str, group: impl Fn(&super::query::SpcPoint) -> String) -> Result<String> {
+fn distribution(
+    s: &Spc,
+    by: &str,
+    group: impl Fn(&super::query::SpcPoint) -> String,
+) -> Result<String> {
     let (lo, hi) = s
         .points
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.value), b.max(p.value)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.value), b.max(p.value))
+        });
     let bins = 20usize;
-    let w = if hi > lo { (hi - lo) / bins as f64 } else { 1.0 };
+    let w = if hi > lo {
+        (hi - lo) / bins as f64
+    } else {
+        1.0
+    };
     let mut groups: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for p in &s.points {
         let g = groups.entry(group(p)).or_insert_with(|| vec![0.0; bins]);
@@ -163,7 +185,10 @@ pub fn fleet_report(db: &mut Db, since: Option<&str>) -> Result<String> {
     let mut out = format!(
         "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n<title>Fleet report</title>\n<style>{CSS}</style>\n</head>\n<body>\n<h1>Fleet report</h1>\n<p>Database {}{}.</p>\n",
         esc(&db.target().describe()),
-        since.map_or(String::new(), |s| format!(", calibrations since {}", esc(s)))
+        since.map_or(String::new(), |s| format!(
+            ", calibrations since {}",
+            esc(s)
+        ))
     );
     out += "<h2>Yield</h2>\n<table>\n<tr><th>day</th><th>station</th><th>boards</th><th>failed</th><th>chips</th><th>failed</th></tr>\n";
     for r in &y.rows {
@@ -184,7 +209,11 @@ pub fn fleet_report(db: &mut Db, since: Option<&str>) -> Result<String> {
     if !y.reasons.is_empty() {
         out += "<h3>Failure reasons</h3>\n<table>\n<tr><th>boards</th><th>reason</th></tr>\n";
         for r in &y.reasons {
-            out += &format!("<tr><td>{}</td><td style=\"text-align:left\">{}</td></tr>\n", r.count, esc(&r.reason));
+            out += &format!(
+                "<tr><td>{}</td><td style=\"text-align:left\">{}</td></tr>\n",
+                r.count,
+                esc(&r.reason)
+            );
         }
         out += "</table>\n";
     }
@@ -209,7 +238,9 @@ pub fn fleet_report(db: &mut Db, since: Option<&str>) -> Result<String> {
         );
         out += &figure(&control_chart(&s)?);
         out += &figure(&distribution(&s, "station", |p| p.station_id.clone())?);
-        out += &figure(&distribution(&s, "lot", |p| super::record::lot_of(&p.serial))?);
+        out += &figure(&distribution(&s, "lot", |p| {
+            super::record::lot_of(&p.serial)
+        })?);
     }
     out += "</body>\n</html>\n";
     Ok(out)

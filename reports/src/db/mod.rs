@@ -37,7 +37,10 @@ pub enum Target {
     Sqlite(PathBuf),
     /// A PostgreSQL server: the URL (no password in it) and the password
     /// read from an environment variable or a file.
-    Postgres { url: String, password: Option<String> },
+    Postgres {
+        url: String,
+        password: Option<String>,
+    },
 }
 
 impl std::fmt::Debug for Target {
@@ -199,7 +202,8 @@ impl Db {
 
     /// The schema version the database holds (0: none yet).
     pub fn schema_version(&mut self) -> Result<u32> {
-        schema::version(self.backend.as_mut()).map_err(|m| self.err("reading the schema version", explain(&m)))
+        schema::version(self.backend.as_mut())
+            .map_err(|m| self.err("reading the schema version", explain(&m)))
     }
 
     fn check_version(&mut self) -> Result<()> {
@@ -268,13 +272,19 @@ impl Db {
 fn explain(m: &str) -> String {
     let l = m.to_lowercase();
     if l.contains("database is locked") || l.contains("database is busy") {
-        format!("{m}; another process holds the database locked: let it finish or stop it, then run `station db sync`")
+        format!(
+            "{m}; another process holds the database locked: let it finish or stop it, then run `station db sync`"
+        )
     } else if l.contains("disk is full") || l.contains("no space") {
         format!("{m}; the disk is full: free space, then run `station db sync`")
     } else if l.contains("not a database") || l.contains("malformed") {
-        format!("{m}; the file is corrupt: move it aside and rebuild it with `station db sync` (the run directories hold every record)")
+        format!(
+            "{m}; the file is corrupt: move it aside and rebuild it with `station db sync` (the run directories hold every record)"
+        )
     } else if l.contains("permission denied") {
-        format!("{m}; this role may not do that: the station writes with the insert/read role, `station db migrate` needs the schema owner")
+        format!(
+            "{m}; this role may not do that: the station writes with the insert/read role, `station db migrate` needs the schema owner"
+        )
     } else {
         m.to_string()
     }
@@ -294,9 +304,11 @@ fn open_sqlite(path: &Path, target: &Target) -> Result<Sqlite> {
         ));
     }
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| refuse(format!("cannot create its directory: {e}")))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| refuse(format!("cannot create its directory: {e}")))?;
     }
-    let conn = rusqlite::Connection::open(path).map_err(|e| refuse(format!("cannot open: {}", explain(&e.to_string()))))?;
+    let conn = rusqlite::Connection::open(path)
+        .map_err(|e| refuse(format!("cannot open: {}", explain(&e.to_string()))))?;
     conn.busy_timeout(std::time::Duration::from_secs(5))
         .map_err(|e| refuse(e.to_string()))?;
     conn.execute_batch("PRAGMA foreign_keys = ON;")

@@ -1,7 +1,7 @@
 //! What the station answers: a board's history, the yield, SPC.
 
-use super::backend::Value;
 use super::Db;
+use super::backend::Value;
 use crate::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -42,7 +42,11 @@ pub struct Calibration {
 }
 
 fn lines(s: &Value) -> Vec<String> {
-    s.text().lines().filter(|l| !l.is_empty()).map(str::to_string).collect()
+    s.text()
+        .lines()
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect()
 }
 
 impl Db {
@@ -135,7 +139,10 @@ pub fn render_history(serial: &str, h: &[Calibration], top: usize) -> String {
             s.push_str(&format!("   failure: {f}\n"));
         }
         if i == 0 {
-            s.push_str(&format!("   {} parameters recorded (first calibration)\n", c.parameters.len()));
+            s.push_str(&format!(
+                "   {} parameters recorded (first calibration)\n",
+                c.parameters.len()
+            ));
             continue;
         }
         let mut moved: Vec<&Change> = c.parameters.iter().filter(|p| p.delta.is_some()).collect();
@@ -150,16 +157,24 @@ pub fn render_history(serial: &str, h: &[Calibration], top: usize) -> String {
         for p in moved.iter().take(top) {
             s.push_str(&format!(
                 "   {:<6} {:<26} {:>14.6e} {:>+14.3e} {:>10}  {}\n",
-                if p.chip < 0 { "board".to_string() } else { p.chip.to_string() },
+                if p.chip < 0 {
+                    "board".to_string()
+                } else {
+                    p.chip.to_string()
+                },
                 p.name,
                 p.value,
                 p.delta.unwrap_or(0.0),
-                p.delta_sigmas.map_or("-".to_string(), |d| format!("{d:+.2}")),
+                p.delta_sigmas
+                    .map_or("-".to_string(), |d| format!("{d:+.2}")),
                 p.unit
             ));
         }
         if moved.len() > top {
-            s.push_str(&format!("   ... {} more (--json lists every parameter)\n", moved.len() - top));
+            s.push_str(&format!(
+                "   ... {} more (--json lists every parameter)\n",
+                moved.len() - top
+            ));
         }
     }
     s
@@ -259,7 +274,11 @@ impl Db {
 }
 
 fn pct(p: i64, f: i64) -> String {
-    if p + f == 0 { "-".into() } else { format!("{:.1} %", 100.0 * p as f64 / (p + f) as f64) }
+    if p + f == 0 {
+        "-".into()
+    } else {
+        format!("{:.1} %", 100.0 * p as f64 / (p + f) as f64)
+    }
 }
 
 pub fn render_yield(y: &Yield) -> String {
@@ -361,7 +380,13 @@ pub const RUN_LENGTH: usize = 8;
 impl Db {
     /// The distribution of a parameter (or verification measurement) over
     /// boards. `low` / `high` override the stored specification limits.
-    pub fn spc(&mut self, parameter: &str, chip: Option<i64>, low: Option<f64>, high: Option<f64>) -> Result<Spc> {
+    pub fn spc(
+        &mut self,
+        parameter: &str,
+        chip: Option<i64>,
+        low: Option<f64>,
+        high: Option<f64>,
+    ) -> Result<Spc> {
         let chip_v: Value = chip.map_or(Value::Int(i64::MIN), Value::Int);
         let any: Value = i64::from(chip.is_none()).into();
         let sql = |table: &str| {
@@ -371,7 +396,11 @@ impl Db {
                  JOIN runs r ON r.run_id = t.run_id \
                  WHERE t.name = ? AND (? = 1 OR t.chip = ?) AND t.value IS NOT NULL \
                  ORDER BY rb.calibrated_utc, t.run_id, t.serial, t.chip",
-                if table == "measurements" { ", t.low, t.high" } else { ", NULL, NULL" }
+                if table == "measurements" {
+                    ", t.low, t.high"
+                } else {
+                    ", NULL, NULL"
+                }
             )
         };
         let params = [parameter.into(), any, chip_v];
@@ -390,7 +419,11 @@ impl Db {
                 format!(
                     "no values of '{parameter}'{}; known names: {}",
                     chip.map_or(String::new(), |c| format!(" for chip {c}")),
-                    if names.is_empty() { "none (the database is empty)".into() } else { names.join(", ") }
+                    if names.is_empty() {
+                        "none (the database is empty)".into()
+                    } else {
+                        names.join(", ")
+                    }
                 ),
             ));
         }
@@ -413,7 +446,14 @@ impl Db {
 }
 
 /// The statistics and control-chart rules over points in time order.
-pub fn spc_of(parameter: &str, chip: Option<i64>, unit: String, points: Vec<SpcPoint>, low: Option<f64>, high: Option<f64>) -> Spc {
+pub fn spc_of(
+    parameter: &str,
+    chip: Option<i64>,
+    unit: String,
+    points: Vec<SpcPoint>,
+    low: Option<f64>,
+    high: Option<f64>,
+) -> Spc {
     let n = points.len();
     let mean = points.iter().map(|p| p.value).sum::<f64>() / n as f64;
     let sigma = if n > 1 {
@@ -422,7 +462,11 @@ pub fn spc_of(parameter: &str, chip: Option<i64>, unit: String, points: Vec<SpcP
         0.0
     };
     let mr = if n > 1 {
-        points.windows(2).map(|w| (w[1].value - w[0].value).abs()).sum::<f64>() / (n - 1) as f64
+        points
+            .windows(2)
+            .map(|w| (w[1].value - w[0].value).abs())
+            .sum::<f64>()
+            / (n - 1) as f64
     } else {
         0.0
     };
@@ -494,7 +538,8 @@ pub fn render_spc(s: &Spc, list: usize) -> String {
     let mut o = format!(
         "{}{} ({}): {} points\n  mean {:.6e}  sigma {:.6e}  sigma within (MR/1.128) {:.6e}\n  control limits {:.6e} .. {:.6e}\n  spec limits {} .. {}  Cpk {}\n",
         s.parameter,
-        s.chip.map_or(" (all chips)".to_string(), |c| format!(" chip {c}")),
+        s.chip
+            .map_or(" (all chips)".to_string(), |c| format!(" chip {c}")),
         s.unit,
         s.n,
         s.mean,
@@ -515,12 +560,18 @@ pub fn render_spc(s: &Spc, list: usize) -> String {
             ));
         }
         if pts.len() > list {
-            o.push_str(&format!("  ... {} more (--json lists all)\n", pts.len() - list));
+            o.push_str(&format!(
+                "  ... {} more (--json lists all)\n",
+                pts.len() - list
+            ));
         }
     };
     list_points(&mut o, "beyond the control limits", &s.beyond_control);
     list_points(&mut o, "outside the spec limits", &s.outside_spec);
-    o.push_str(&format!("runs of {RUN_LENGTH}+ points on one side of the mean: {}\n", s.runs.len()));
+    o.push_str(&format!(
+        "runs of {RUN_LENGTH}+ points on one side of the mean: {}\n",
+        s.runs.len()
+    ));
     for r in s.runs.iter().take(list) {
         o.push_str(&format!(
             "  {} points {} from #{}: {}\n",

@@ -169,20 +169,45 @@ fn sensor_params(
 ) {
     for (r, ra) in AXES.iter().enumerate() {
         for (c, ca) in AXES.iter().enumerate() {
-            out.push(param(format!("{sensor}.k.{ra}{ca}"), k[r][c], Some(k_sigma[r][c]), "1"));
+            out.push(param(
+                format!("{sensor}.k.{ra}{ca}"),
+                k[r][c],
+                Some(k_sigma[r][c]),
+                "1",
+            ));
         }
     }
     for (i, a) in AXES.iter().enumerate() {
-        out.push(param(format!("{sensor}.bias.{a}"), bias[i], Some(bias_sigma[i]), bias_unit));
+        out.push(param(
+            format!("{sensor}.bias.{a}"),
+            bias[i],
+            Some(bias_sigma[i]),
+            bias_unit,
+        ));
         out.push(param(
             format!("{sensor}.scale.{a}"),
             scale_ppm[i],
             Some(k_sigma[i][i] * 1e6),
             "ppm",
         ));
-        out.push(param(format!("{sensor}.misalignment.{a}"), misalign_mrad[i], None, "mrad"));
-        out.push(param(format!("{sensor}.nonorthogonality.{a}"), nonortho_mrad[i], None, "mrad"));
-        out.push(param(format!("{sensor}.residual_rms.{a}"), residual[i], None, bias_unit));
+        out.push(param(
+            format!("{sensor}.misalignment.{a}"),
+            misalign_mrad[i],
+            None,
+            "mrad",
+        ));
+        out.push(param(
+            format!("{sensor}.nonorthogonality.{a}"),
+            nonortho_mrad[i],
+            None,
+            "mrad",
+        ));
+        out.push(param(
+            format!("{sensor}.residual_rms.{a}"),
+            residual[i],
+            None,
+            bias_unit,
+        ));
     }
 }
 
@@ -242,10 +267,30 @@ fn worst_measurements(
     };
     let _ = failures;
     vec![
-        m("verify.accel_magnitude", w.accel_magnitude_mg, l.accel_magnitude_mg, "mg"),
-        m("verify.accel_direction", w.accel_direction_mrad, l.accel_direction_mrad, "mrad"),
-        m("verify.gyro_bias", w.gyro_bias_dps, l.gyro_bias_dps, "deg/s"),
-        m("verify.gyro_angle", w.gyro_angle_mrad, l.gyro_angle_mrad, "mrad"),
+        m(
+            "verify.accel_magnitude",
+            w.accel_magnitude_mg,
+            l.accel_magnitude_mg,
+            "mg",
+        ),
+        m(
+            "verify.accel_direction",
+            w.accel_direction_mrad,
+            l.accel_direction_mrad,
+            "mrad",
+        ),
+        m(
+            "verify.gyro_bias",
+            w.gyro_bias_dps,
+            l.gyro_bias_dps,
+            "deg/s",
+        ),
+        m(
+            "verify.gyro_angle",
+            w.gyro_angle_mrad,
+            l.gyro_angle_mrad,
+            "mrad",
+        ),
         m("verify.gyro_rate", w.gyro_rate_ppm, l.gyro_rate_ppm, "ppm"),
     ]
 }
@@ -268,7 +313,10 @@ pub fn board_from_report(
         let v = verification.and_then(|v| v.chips.iter().find(|cv| cv.index == Some(c.index)));
         let (pass, worst) = match v {
             Some(v) => (v.verdict.pass && c.calibrated, Some(v.worst)),
-            None => (c.verification.pass && c.calibrated, Some(c.verification.worst)),
+            None => (
+                c.verification.pass && c.calibrated,
+                Some(c.verification.worst),
+            ),
         };
         let failure = c.failure.clone().or_else(|| {
             let f = v.map_or(&c.verification.failures, |v| &v.verdict.failures);
@@ -290,7 +338,10 @@ pub fn board_from_report(
     let mut parameters = Vec::new();
     if let Some(v) = verification {
         if let Some(n) = &v.noise {
-            for (name, ratio) in [("array.noise_ratio.accel", n.accel_ratio), ("array.noise_ratio.gyro", n.gyro_ratio)] {
+            for (name, ratio) in [
+                ("array.noise_ratio.accel", n.accel_ratio),
+                ("array.noise_ratio.gyro", n.gyro_ratio),
+            ] {
                 measurements.push(Measurement {
                     name: name.into(),
                     value: ratio.is_finite().then_some(ratio),
@@ -300,10 +351,30 @@ pub fn board_from_report(
                     pass: ratio.is_finite() && ratio >= n.required_ratio,
                 });
             }
-            parameters.push(param("array.noise.single_gyro".into(), n.single_gyro_dps, None, "deg/s"));
-            parameters.push(param("array.noise.fused_gyro".into(), n.fused_gyro_dps, None, "deg/s"));
-            parameters.push(param("array.noise.single_accel".into(), n.single_accel_mps2, None, "m/s^2"));
-            parameters.push(param("array.noise.fused_accel".into(), n.fused_accel_mps2, None, "m/s^2"));
+            parameters.push(param(
+                "array.noise.single_gyro".into(),
+                n.single_gyro_dps,
+                None,
+                "deg/s",
+            ));
+            parameters.push(param(
+                "array.noise.fused_gyro".into(),
+                n.fused_gyro_dps,
+                None,
+                "deg/s",
+            ));
+            parameters.push(param(
+                "array.noise.single_accel".into(),
+                n.single_accel_mps2,
+                None,
+                "m/s^2",
+            ));
+            parameters.push(param(
+                "array.noise.fused_accel".into(),
+                n.fused_accel_mps2,
+                None,
+                "m/s^2",
+            ));
         }
         if let Some(a) = &v.array {
             for mut m in worst_measurements(&a.worst, &limits, &[]) {
@@ -344,7 +415,11 @@ pub fn board_from_report(
         part: cal.board.part.clone(),
         firmware: cal.board.firmware.clone(),
         lot: lot_of(&cal.board.serial),
-        outcome: if verdict.pass { Outcome::Pass } else { Outcome::Fail },
+        outcome: if verdict.pass {
+            Outcome::Pass
+        } else {
+            Outcome::Fail
+        },
         failures: verdict.failures.clone(),
         calibrated_utc: cal.station.time_utc.clone(),
         chips,

@@ -133,7 +133,11 @@ pub(crate) fn version(b: &mut dyn Backend) -> Result<u32, String> {
         return Ok(0);
     }
     let rows = b.query("SELECT value FROM schema_meta WHERE name = 'version'", &[])?;
-    match rows.first().and_then(|r| r.first()).and_then(|v| v.as_str()) {
+    match rows
+        .first()
+        .and_then(|r| r.first())
+        .and_then(|v| v.as_str())
+    {
         None => Ok(0),
         Some(s) => s
             .parse()

@@ -1,8 +1,8 @@
 //! Writing a run: one transaction, keyed by run id and board serial.
 
+use super::Db;
 use super::backend::Value;
 use super::record::RunRecord;
-use super::Db;
 use crate::Result;
 
 /// What a write stored.
@@ -195,7 +195,9 @@ impl Db {
             match write_once(self, r, &now) {
                 Err(crate::ReportError::Database { message, .. })
                     if tries < 5
-                        && ["(40001)", "(40P01)", "(23505)"].iter().any(|c| message.contains(c)) =>
+                        && ["(40001)", "(40P01)", "(23505)"]
+                            .iter()
+                            .any(|c| message.contains(c)) =>
                 {
                     tries += 1;
                     std::thread::sleep(std::time::Duration::from_millis(20 * tries));
@@ -210,13 +212,20 @@ impl Db {
         Ok(self
             .query("SELECT run_id FROM runs", &[])?
             .into_iter()
-            .filter_map(|r| r.into_iter().next().and_then(|v| v.as_str().map(str::to_string)))
+            .filter_map(|r| {
+                r.into_iter()
+                    .next()
+                    .and_then(|v| v.as_str().map(str::to_string))
+            })
             .collect())
     }
 
     /// A stored run's outcome and whether it has an end (None: not stored).
     pub fn run_state(&mut self, run_id: &str) -> Result<Option<(String, bool)>> {
-        let rows = self.query("SELECT outcome, finished_utc FROM runs WHERE run_id = ?", &[run_id.into()])?;
+        let rows = self.query(
+            "SELECT outcome, finished_utc FROM runs WHERE run_id = ?",
+            &[run_id.into()],
+        )?;
         Ok(rows
             .first()
             .map(|r| (r[0].text(), !matches!(r[1], Value::Null))))
