@@ -309,9 +309,16 @@ pub fn record_run(dir: &RunDir, out: &Path, cfg: &StationConfig, stopped: Option
             return;
         }
     };
-    let r = Db::open(&target)
-        .map_err(anyhow::Error::from)
-        .and_then(|mut db| import_one(&mut db, &dir.path));
+    // The blocking PostgreSQL client runs its own runtime: never inside the
+    // run's, so the write goes on a thread of its own (the run waits for it).
+    let (t, path) = (target.clone(), dir.path.clone());
+    let r = std::thread::spawn(move || {
+        Db::open(&t)
+            .map_err(anyhow::Error::from)
+            .and_then(|mut db| import_one(&mut db, &path))
+    })
+    .join()
+    .unwrap_or_else(|_| Err(anyhow::anyhow!("the database writer panicked")));
     if let Err(e) = r {
         match spool(out, &dir.path, &target, &e) {
             Ok(p) => eprintln!(
