@@ -33,6 +33,7 @@ pub fn main(cli: Cli) -> i32 {
         Command::Report(args) => crate::finish::cmd_report(&args.run_dir),
         Command::Init(args) => cmd_init(&args.path, args.force),
         Command::Export(args) => cmd_export(args.format, &args.calibration, args.output.as_deref()),
+        Command::Db(args) => crate::db::cmd_db(args),
     };
     match r {
         Ok(()) => 0,
@@ -379,6 +380,7 @@ fn drive(
     yes: bool,
     clear_faults: bool,
 ) -> i32 {
+    crate::db::catch_up(&req.out_dir, &req.cfg);
     let rt = match runtime(req.sim.is_some()) {
         Ok(rt) => rt,
         Err(e) => {
