@@ -4,16 +4,29 @@
 use drivers::array::codec::{Decoded, FrameDecoder, encode_reply, encode_sample};
 use procedures::device::{ChipRaw, MAX_CHIPS, SampleFrame};
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 struct Counting;
 
 static ALLOCS: AtomicU64 = AtomicU64::new(0);
 
+thread_local! {
+    // Only the decoding thread's calls count: the test harness allocates on
+    // its own threads (output capture, timing notes under load).
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTING.with(Cell::get) {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
 // SAFETY: forwards to the system allocator; only counts the calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as ours.
         unsafe { System.alloc(layout) }
     }
@@ -22,7 +35,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         // SAFETY: same contract as ours.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -56,6 +69,7 @@ fn decoding_allocates_nothing_per_frame() {
     let mut d = FrameDecoder::new();
     let (mut samples, mut replies) = (0u32, 0u32);
     let before = ALLOCS.load(Ordering::Relaxed);
+    COUNTING.with(|c| c.set(true));
     // Pieces of 1, 7, 255, 256, 257 and 4096 bytes, in turn.
     let sizes = [1usize, 7, 255, 256, 257, 4096];
     let mut at = 0;
@@ -75,6 +89,7 @@ fn decoding_allocates_nothing_per_frame() {
         at = end;
         i += 1;
     }
+    COUNTING.with(|c| c.set(false));
     let allocs = ALLOCS.load(Ordering::Relaxed) - before;
     assert_eq!((samples, replies), (5000, 50));
     assert_eq!(allocs, 0, "{allocs} allocations while decoding");
