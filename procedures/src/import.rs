@@ -703,8 +703,9 @@ pub mod i2nav {
     /// through it, s (inside the still runs' margins).
     pub const CARRY_MARGIN_S: f64 = 0.25;
     /// The attitudes have converged when no window's moves by more than
-    /// this between two iterations, rad (2 arcsec: an Earth-rate error under 0.0002 deg/h).
-    pub const ATTITUDE_TOL_RAD: f64 = 1e-5;
+    /// this between two iterations, rad (10 arcsec: an Earth-rate error under
+    /// 0.001 deg/h, a few thousandths of a chip's gyro-bias uncertainty).
+    pub const ATTITUDE_TOL_RAD: f64 = 5e-5;
     /// Most solves per chip while the attitudes converge.
     pub const MAX_ATTITUDE_ITERATIONS: usize = 6;
 
@@ -1502,8 +1503,7 @@ pub mod i2nav {
                 jobs.push(
                     sc.spawn(move || -> Result<(), (usize, usize, ImportError)> {
                         let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
-                        for chip in 0..CHIPS {
-                            let path = &files[chip].0;
+                        for (chip, (path, _)) in files.iter().enumerate() {
                             // The sample before the part, to check time order.
                             let mut prev = if s0 > 0 {
                                 let mut b = [0u8; SAMPLE_BYTES];

@@ -60,6 +60,8 @@ fn dir_bytes(dir: &Path) -> u64 {
 }
 
 /// Wall time (s) and peak RSS (KiB) of one child, its stderr.
+// The child is reaped by `wait4` (for its rusage), not `Child::wait`.
+#[allow(clippy::zombie_processes)]
 fn run_child(mut cmd: Command) -> (f64, u64, String) {
     let t = Instant::now();
     let child = cmd

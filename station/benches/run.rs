@@ -9,6 +9,8 @@ use std::process::Command;
 use std::time::Instant;
 
 /// Wall time (s) and peak RSS (KiB) of one child.
+// The child is reaped by `wait4` (for its rusage), not `Child::wait`.
+#[allow(clippy::zombie_processes)]
 fn run_child(mut cmd: Command) -> (f64, u64) {
     let t = Instant::now();
     let child = cmd

@@ -340,7 +340,12 @@ fn every_window_takes_its_attitude_from_the_data() {
                 .collect::<Vec<_>>()
         );
         assert!(z < 4.5, "seed {seed}: {what} is {z:.2} sigma from truth");
-        assert!(solved.chips.iter().all(|c| c.last_change_rad < 1e-5));
+        assert!(
+            solved
+                .chips
+                .iter()
+                .all(|c| c.last_change_rad < i2nav::ATTITUDE_TOL_RAD)
+        );
     }
 }
 
