@@ -630,7 +630,8 @@ fn campaign_drive_fault_mid_rotation_is_cleared_only_by_the_operator() {
     let (r, events) = resume_on(&dir, &faulted, None);
     let e = format!(
         "{:#}",
-        r.err().expect("a resume that clears nothing by itself")
+        r.map(drop)
+            .expect_err("a resume that clears nothing by itself")
     );
     assert!(
         e.contains("latched faults") && e.contains("DRIVE_FAULT") && e.contains("--clear-faults"),

@@ -123,6 +123,9 @@ fn a_replugged_rig_resumes_on_new_ports_over_pseudo_terminals() {
             break;
         }
     }
+    // The rig comes back on other ports (started first, so that the kernel
+    // cannot hand out the old pseudo-terminal numbers again).
+    let (_sim2, table2, array2) = start_sim();
     let _ = sim.0.kill();
     let _ = sim.0.wait();
     seen.extend(out.map_while(|l| l.ok()));
@@ -136,8 +139,6 @@ fn a_replugged_rig_resumes_on_new_ports_over_pseudo_terminals() {
         .unwrap()
         .unwrap()
         .path();
-    // The rig is back, on other ports.
-    let (_sim2, table2, array2) = start_sim();
     assert_ne!((&table, &array), (&table2, &array2));
     let new_cfg = dir.path().join("replugged.toml");
     write_short_config(&new_cfg, &table2, &array2);
