@@ -77,9 +77,34 @@ fn one_board_default_plan_matches_truth() {
     let res = run.results();
     assert_eq!(res.boards[0].counters.crc_failures, 0);
     assert_eq!(res.boards[0].counters.lost_frames, 0);
-    // The simulated board warms from 30 degC towards 32.5 (time constant
-    // 20 min, chips spread by 0.4): the file keeps each chip's range over
-    // the 22 minutes of calibration steps.
+    // The realistic board warms 6 degC from about 25 (time constant 10
+    // min, chips spread by 0.4): the file keeps each chip's range over the
+    // 22 minutes of calibration steps, states the model at its mean, and
+    // holds the temperature coefficients and G it estimated from them.
+    let file = load_latest(run.out.path(), &run.serials[0]);
+    for c in &file.chip {
+        let t = c.temperature.expect("temperature recorded");
+        assert!(
+            23.5 < t.min_c && t.max_c < 32.5 && t.max_c - t.min_c > 3.0,
+            "chip {}: {t:?}",
+            c.index
+        );
+        let g = c.gyro.as_ref().unwrap();
+        assert_eq!(g.model, Some(procedures::sensor::ModelKind::Thermal));
+        assert_eq!(g.reference_temperature_c, Some(t.mean_c));
+        assert_eq!(g.bias_tc, Some(procedures::solve::Estimate::Estimated));
+        assert_eq!(g.g, Some(procedures::solve::Estimate::Estimated));
+    }
+}
+
+#[test]
+fn one_ideal_board_default_plan_matches_truth() {
+    // `--fault model=ideal`: today's chips (meas = K u + b, white noise).
+    let run = run_sim(base_config(false), spec(1, &["model=ideal"]), |_, _| None);
+    check_run(&run);
+    // The ideal board warms from 30 degC towards 32.5 (time constant 20
+    // min); its chips do not care, and the tempcos come out at zero within
+    // their sigma.
     let file = load_latest(run.out.path(), &run.serials[0]);
     for c in &file.chip {
         let t = c.temperature.expect("temperature recorded");
@@ -88,7 +113,22 @@ fn one_board_default_plan_matches_truth() {
             "chip {}: {t:?}",
             c.index
         );
+        let g = c.gyro.as_ref().unwrap();
+        let (tc, s) = (
+            g.bias_tc_dps_per_c.unwrap(),
+            g.bias_tc_sigma_dps_per_c.unwrap(),
+        );
+        assert!(
+            (0..3).all(|i| tc[i].abs() < 4.5 * s[i]),
+            "chip {}: {tc:?} {s:?}",
+            c.index
+        );
     }
+    assert!(
+        run.truths[0]
+            .iter()
+            .all(|t| t.gyro.g == nalgebra::Matrix3::zeros())
+    );
 }
 
 #[test]

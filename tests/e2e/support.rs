@@ -162,6 +162,21 @@ pub fn worst_sigma(file: &CalibrationFile, truths: &[ChipTruth]) -> (f64, String
     };
     for (i, t) in truths.iter().enumerate() {
         let Some(c) = file.chip(i) else { continue };
+        // The truth restated at the calibration's reference temperature.
+        let at = |m: &procedures::signal::SensorModel, t_ref: Option<f64>| {
+            m.at_reference(t_ref.unwrap_or(m.t_ref_c))
+        };
+        let t = &ChipTruth {
+            accel: at(
+                &t.accel,
+                c.accel.as_ref().and_then(|a| a.reference_temperature_c),
+            ),
+            gyro: at(
+                &t.gyro,
+                c.gyro.as_ref().and_then(|g| g.reference_temperature_c),
+            ),
+            ..*t
+        };
         if let Some(a) = &c.accel {
             for r in 0..3 {
                 for cc in 0..3 {
