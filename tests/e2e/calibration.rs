@@ -95,6 +95,18 @@ fn one_board_default_plan_matches_truth() {
         assert_eq!(g.bias_tc, Some(procedures::solve::Estimate::Estimated));
         assert_eq!(g.g, Some(procedures::solve::Estimate::Estimated));
     }
+    // The report says what the temperature model changed.
+    let md = res.boards[0]
+        .report_files
+        .iter()
+        .find(|r| r.ends_with(".md"))
+        .expect("markdown report");
+    let text = std::fs::read_to_string(md).unwrap();
+    assert!(text.contains("Temperature model"), "{md}");
+    assert!(
+        text.contains("Gyro bias moved over the run (deg/h)"),
+        "{md}"
+    );
 }
 
 #[test]
