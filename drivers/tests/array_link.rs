@@ -89,7 +89,7 @@ async fn handshake_reports_identity_config_and_geometry() {
 
 #[tokio::test(start_paused = true)]
 async fn ten_seconds_at_200_hz_match_the_truth() {
-    let mut r = rig(SimBoardConfig::new(11));
+    let mut r = rig(SimBoardConfig::ideal(11));
     r.client.start().await.unwrap();
     let b = collect(&mut r.client, 2000).await.unwrap();
     let frames = &b.frames[..2000];

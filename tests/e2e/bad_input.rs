@@ -136,7 +136,11 @@ fn calibration_file_tampered_future_or_nan_is_rejected() {
     assert!(e.contains("checksum"), "{e}");
     let e = reports::calfile::load(&write(
         "future.toml",
-        &text.replacen("schema_version = 1", "schema_version = 7", 1),
+        &text.replacen(
+            &format!("schema_version = {}", reports::calfile::SCHEMA_VERSION),
+            "schema_version = 7",
+            1,
+        ),
     ))
     .unwrap_err()
     .to_string();

@@ -22,8 +22,19 @@ fn solve_an_i2nav_recording_and_export_it() {
     plan.verify.rotations.clear();
     let table = TableGeometry::rtc3(3);
     let geometry = i2nav::geometry();
-    let truths = synth::draw_board(11);
-    let run = synth::simulate(&plan, &table, &Site::REFERENCE, &geometry, &truths, 11).unwrap();
+    // The i2Nav layout carries no temperature: chips without a temperature
+    // model (and without a warm-up), as that layout can describe them.
+    let truths = synth::draw_board_ideal(11);
+    let run = synth::simulate_with(
+        &plan,
+        &table,
+        &Site::REFERENCE,
+        &geometry,
+        &truths,
+        11,
+        &synth::SynthOptions::ideal(),
+    )
+    .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("group1");
     std::fs::create_dir(&rec).unwrap();
