@@ -75,17 +75,17 @@ fn add_errors(
     only_linear: bool,
 ) {
     let truth = truth.at_reference(est.t_ref_c);
-    for i in 0..3 {
+    for (i, axis_bound) in bound.iter().enumerate() {
         let (e, s, t) = (est.params(i), sigma.params(i), truth.params(i));
         for (g, (_, cols)) in groups.iter_mut().zip(GROUPS.iter()) {
             for j in cols.clone() {
                 if only_linear && j > col::B {
                     continue;
                 }
-                if bound[i].cov[j][j] == 0.0 && j > col::B {
+                if axis_bound.cov[j][j] == 0.0 && j > col::B {
                     continue; // not estimated
                 }
-                g.add(e[j] - t[j], bound[i].cov[j][j], s[j]);
+                g.add(e[j] - t[j], axis_bound.cov[j][j], s[j]);
             }
         }
     }

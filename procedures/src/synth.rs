@@ -164,7 +164,7 @@ pub fn draw_chips_of(seed: u64, n: usize, class: ChipClass) -> Vec<ChipTruth> {
         .collect();
     if class.max_tilt_rad() > 0.0 {
         let tilt = draw_tilt(
-            &mut SimRng::derive(seed, 0x0054_494C_54),
+            &mut SimRng::derive(seed, 0x0000_5449_4C54),
             class.max_tilt_rad(),
         );
         chips.iter().map(|c| c.tilted(&tilt)).collect()
@@ -545,7 +545,7 @@ pub fn simulate_with(
         };
         n
     ];
-    let mut temp_rng = SimRng::derive(seed, 0x0054_454D_50);
+    let mut temp_rng = SimRng::derive(seed, 0x0000_5445_4D50);
     let temp_offsets: Vec<f64> = (0..n)
         .map(|_| opts.warmup.chip_spread_c * temp_rng.normal())
         .collect();
