@@ -231,24 +231,9 @@ pub fn parse_nrf(s: &str) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
-/// A number as the host sends it: fixed point, at most 6 decimals, no
-/// exponent. `None` for NaN and infinities.
-pub fn format_number(v: f64) -> Option<String> {
-    if !v.is_finite() {
-        return None;
-    }
-    let mut s = format!("{v:.6}");
-    while s.ends_with('0') {
-        s.pop();
-    }
-    if s.ends_with('.') {
-        s.pop();
-    }
-    if s == "-0" {
-        s = "0".into();
-    }
-    Some(s)
-}
+/// Numbers go out as on the RTC-3 link: fixed point, at most 6 decimals, no
+/// exponent (ACL takes the same form). `None` for NaN and infinities.
+pub use crate::turntable::protocol::format_number;
 
 // ------------------------------------------------------------ the command tree
 
