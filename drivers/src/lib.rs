@@ -1,5 +1,7 @@
 //! Device adapters for the calibration station.
 //!
+//! - [`chamber`]: thermal chambers: the [`chamber::Chamber`] trait, the
+//!   ESPEC P300 / SCP-220 client (TCP or RS-232) and its simulator;
 //! - [`acutrol`]: the ACUTROL3000 client (ACL over TCP or RS-232) and its
 //!   simulator;
 //! - [`turntable`]: the RTC-3 rate-table client ([`turntable::Rtc3Client`],
@@ -14,6 +16,7 @@
 
 pub mod acutrol;
 pub mod array;
+pub mod chamber;
 pub mod sim;
 pub mod transport;
 pub mod turntable;
