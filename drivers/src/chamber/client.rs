@@ -63,6 +63,9 @@ pub struct P300Client {
     lines: VecDeque<String>,
     lost: Option<String>,
     in_flight: bool,
+    /// A P300 reply came: from then on bad bytes are a broken link, not
+    /// another device.
+    answered: bool,
     controller: Option<Controller>,
 }
 
@@ -80,6 +83,7 @@ impl P300Client {
             lines: VecDeque::new(),
             lost: None,
             in_flight: false,
+            answered: false,
             controller: None,
         }
     }
@@ -163,7 +167,12 @@ impl P300Client {
                 Err(e) => return Err(Failure::Lost(format!("read failed: {e}"))),
             };
             if let Err(e) = self.dec.push(&buf[..n], &mut out) {
-                return Err(match diagnose(self.dec.head()) {
+                let other = if self.answered {
+                    None
+                } else {
+                    diagnose(self.dec.head())
+                };
+                return Err(match other {
                     Some(d) => Failure::Wrong(d),
                     None => Failure::Lost(format!("not a P300 reply stream: {e}")),
                 });
@@ -213,7 +222,7 @@ impl P300Client {
                     "no reply to '{text}' within {} ms; later replies cannot be matched",
                     limit.as_millis()
                 ));
-                if let Some(detail) = diagnose(&head) {
+                if let Some(detail) = diagnose(&head).filter(|_| !self.answered) {
                     return Err(DeviceError::WrongDevice {
                         port: self.port.clone(),
                         command: text.into(),
@@ -238,6 +247,9 @@ impl P300Client {
             Ok(Ok(l)) => l,
         };
         self.in_flight = false;
+        if !self.answered && diagnose(line.as_bytes()).is_none() {
+            self.answered = true;
+        }
         match p300::parse_reply(&line) {
             Reply::Na(reason) => Err(refused(&self.port, text, &reason)),
             r => Ok(r),

@@ -192,7 +192,7 @@ impl NaReason {
             NaReason::PrgmWriteErr(n) => format!("program editing refused (case {n})"),
             NaReason::InvalidReq => "the function is not supported".into(),
             NaReason::ChbNotReady => {
-                "the chamber cannot act now (an alarm is active or the door is open)".into()
+                "the chamber cannot act now: an alarm is active or the door is open".into()
             }
             NaReason::Other(_) => "reason not in the station's table".into(),
         }
