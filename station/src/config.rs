@@ -45,6 +45,206 @@ pub struct StationConfig {
     pub simulator: SimulatorConfig,
     #[serde(default, skip_serializing_if = "DatabaseConfig::is_default")]
     pub database: DatabaseConfig,
+    /// `[chamber]`: the thermal chamber the table stands in (none: no
+    /// thermal plan can run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub chamber: Option<ChamberConfig>,
+}
+
+/// `[chamber]`: the thermal chamber around the table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChamberConfig {
+    /// The make of controller: `p300` or `scp220` (ESPEC).
+    pub make: ChamberMake,
+    /// `host:port` of the serial-to-Ethernet adapter (the port defaults to 10001).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub host: Option<String>,
+    /// Or the RS-232 port.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub port: Option<String>,
+    /// RS-232 speed (8N1): 4800, 9600 (the controller's default) or 19200.
+    #[serde(default = "default_chamber_baud")]
+    pub baud: u32,
+    /// The controller's RS-485 address, when on a bus (1..16).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rs485_address: Option<u8>,
+    /// The temperatures a run may ask for (what the boards and the table
+    /// tolerate), degC.
+    #[serde(default = "default_chamber_min_c")]
+    pub min_c: f64,
+    #[serde(default = "default_chamber_max_c")]
+    pub max_c: f64,
+    /// Fastest set-point ramp, degC/min (limits the boards' thermal stress).
+    #[serde(default = "default_chamber_ramp")]
+    pub max_ramp_c_per_min: f64,
+    /// Where the chamber goes on every way out of a run; none: standby.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub safe_setpoint_c: Option<f64>,
+    #[serde(default)]
+    pub soak: SoakCriteria,
+}
+
+fn default_chamber_baud() -> u32 {
+    9600
+}
+fn default_chamber_min_c() -> f64 {
+    -20.0
+}
+fn default_chamber_max_c() -> f64 {
+    70.0
+}
+fn default_chamber_ramp() -> f64 {
+    1.0
+}
+
+/// `[chamber.soak]`: when a temperature point counts as reached, judged
+/// from the chips' own temperatures in the frames (not the chamber's sensor).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SoakCriteria {
+    /// Every chip's temperature stays within this band, degC ...
+    pub band_c: f64,
+    /// ... for this long, s.
+    pub stable_s: f64,
+    /// Give up (and stop the run safely) after this long at a point, s.
+    pub timeout_s: f64,
+}
+
+impl Default for SoakCriteria {
+    fn default() -> Self {
+        SoakCriteria {
+            band_c: 0.2,
+            stable_s: 300.0,
+            timeout_s: 7200.0,
+        }
+    }
+}
+
+/// The makes of chamber controller the station drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ChamberMake {
+    #[serde(rename = "p300")]
+    P300,
+    #[serde(rename = "scp220")]
+    Scp220,
+}
+
+impl ChamberMake {
+    pub const NAMES: [&str; 2] = ["p300", "scp220"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ChamberMake::P300 => "p300",
+            ChamberMake::Scp220 => "scp220",
+        }
+    }
+}
+
+impl std::str::FromStr for ChamberMake {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "p300" => Ok(ChamberMake::P300),
+            "scp220" => Ok(ChamberMake::Scp220),
+            _ => Err(format!(
+                "unknown chamber make '{s}' (known: {})",
+                ChamberMake::NAMES.join(", ")
+            )),
+        }
+    }
+}
+
+impl ChamberConfig {
+    /// A chamber on the simulator's adapter at `addr` (`host:port`).
+    pub fn simulated(make: ChamberMake, addr: &str) -> Self {
+        ChamberConfig {
+            make,
+            host: Some(addr.to_string()),
+            port: None,
+            baud: default_chamber_baud(),
+            rs485_address: None,
+            min_c: default_chamber_min_c(),
+            max_c: default_chamber_max_c(),
+            max_ramp_c_per_min: default_chamber_ramp(),
+            safe_setpoint_c: None,
+            soak: SoakCriteria::default(),
+        }
+    }
+
+    /// Range checks serde cannot express. Names the field.
+    pub fn validate(&self) -> Result<(), String> {
+        match (&self.host, &self.port) {
+            (None, None) => {
+                return Err(
+                    "chamber: set chamber.host (\"host:port\" of the serial-to-Ethernet adapter) \
+                     or chamber.port (the RS-232 port)"
+                        .into(),
+                );
+            }
+            (Some(_), Some(_)) => {
+                return Err("chamber.host and chamber.port are both set: keep one".into());
+            }
+            (Some(h), None) if h.trim().is_empty() || h.contains(char::is_whitespace) => {
+                return Err(format!(
+                    "chamber.host = '{h}' is not host:port (e.g. \"192.168.53.20:10001\")"
+                ));
+            }
+            _ => {}
+        }
+        if ![4800, 9600, 19_200].contains(&self.baud) {
+            return Err(format!(
+                "chamber.baud = {} (the controller takes 4800, 9600 or 19200)",
+                self.baud
+            ));
+        }
+        if let Some(a) = self.rs485_address
+            && !(1..=16).contains(&a)
+        {
+            return Err(format!("chamber.rs485_address = {a} is outside 1..16"));
+        }
+        let t = |v: f64| v.is_finite() && (-100.0..=200.0).contains(&v);
+        if !t(self.min_c) || !t(self.max_c) || self.min_c >= self.max_c {
+            return Err(format!(
+                "chamber.min_c = {} and chamber.max_c = {}: need -100 <= min_c < max_c <= 200 degC",
+                self.min_c, self.max_c
+            ));
+        }
+        let r = self.max_ramp_c_per_min;
+        if !(r.is_finite() && r > 0.0 && r <= 20.0) {
+            return Err(format!(
+                "chamber.max_ramp_c_per_min = {r} is outside (0, 20] degC/min"
+            ));
+        }
+        if let Some(sp) = self.safe_setpoint_c
+            && !(sp.is_finite() && (self.min_c..=self.max_c).contains(&sp))
+        {
+            return Err(format!(
+                "chamber.safe_setpoint_c = {sp} is outside chamber.min_c..max_c ({}..{} degC)",
+                self.min_c, self.max_c
+            ));
+        }
+        let s = &self.soak;
+        if !(s.band_c.is_finite() && s.band_c > 0.0 && s.band_c <= 5.0) {
+            return Err(format!(
+                "chamber.soak.band_c = {} is outside (0, 5] degC",
+                s.band_c
+            ));
+        }
+        if !(s.stable_s.is_finite() && (10.0..=7200.0).contains(&s.stable_s)) {
+            return Err(format!(
+                "chamber.soak.stable_s = {} is outside 10..7200 s",
+                s.stable_s
+            ));
+        }
+        if !(s.timeout_s.is_finite() && s.timeout_s > s.stable_s && s.timeout_s <= 86_400.0) {
+            return Err(format!(
+                "chamber.soak.timeout_s = {} must be longer than chamber.soak.stable_s ({} s) and at most 86400 s",
+                s.timeout_s, s.stable_s
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// `[simulator]`: what the simulated rig simulates.
@@ -392,9 +592,22 @@ impl StationConfig {
         Ok(cfg)
     }
 
+    /// The chamber a thermal plan needs, or the error that says it is missing.
+    pub fn chamber(&self) -> Result<&ChamberConfig, String> {
+        self.chamber.as_ref().ok_or_else(|| {
+            "a thermal plan needs a chamber, and station.toml has no [chamber] section: \
+             add one with make (\"p300\" or \"scp220\") and host or port (see the README, \
+             'A thermal chamber')"
+                .to_string()
+        })
+    }
+
     /// Range checks that serde cannot express. Names the field.
     pub fn validate(&self) -> Result<(), String> {
         self.site.validate()?;
+        if let Some(c) = &self.chamber {
+            c.validate()?;
+        }
         let t = &self.turntable;
         if t.model == TableModel::Rtc3 && t.host.is_some() {
             return Err(
@@ -494,5 +707,88 @@ impl StationConfig {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod chamber_tests {
+    use super::*;
+
+    fn with(chamber: &str) -> Result<StationConfig, String> {
+        let text = format!("{DEFAULT_TOML}\n{chamber}");
+        let cfg: StationConfig = parse_toml(&text, "station.toml").map_err(|e| e.text.clone())?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    #[test]
+    fn a_chamber_section_with_its_defaults() {
+        let cfg = with("[chamber]\nmake = \"p300\"\nhost = \"192.168.53.20\"\n").unwrap();
+        let c = cfg.chamber().unwrap();
+        assert_eq!(c.make, ChamberMake::P300);
+        assert_eq!((c.min_c, c.max_c, c.max_ramp_c_per_min), (-20.0, 70.0, 1.0));
+        assert_eq!(c.soak, SoakCriteria::default());
+        assert_eq!(c.baud, 9600);
+        let cfg = with(
+            "[chamber]\nmake = \"scp220\"\nport = \"/dev/ttyUSB3\"\nbaud = 19200\n\
+             rs485_address = 2\nsafe_setpoint_c = 23.0\n\
+             [chamber.soak]\nband_c = 0.1\nstable_s = 600.0\ntimeout_s = 5400.0\n",
+        )
+        .unwrap();
+        let c = cfg.chamber().unwrap();
+        assert_eq!(c.make, ChamberMake::Scp220);
+        assert_eq!(c.soak.band_c, 0.1);
+        assert_eq!(c.safe_setpoint_c, Some(23.0));
+    }
+
+    #[test]
+    fn no_chamber_no_thermal_plan() {
+        let cfg = StationConfig::builtin();
+        assert_eq!(cfg.chamber, None);
+        let e = cfg.chamber().unwrap_err();
+        assert!(e.contains("no [chamber] section"), "{e}");
+    }
+
+    #[test]
+    fn bad_chamber_settings_name_the_field() {
+        let cases = [
+            (
+                "make = \"vt4002\"\nhost = \"h\"",
+                "unknown variant `vt4002`",
+            ),
+            ("make = \"p300\"", "set chamber.host"),
+            (
+                "make = \"p300\"\nhost = \"h\"\nport = \"/dev/ttyUSB3\"",
+                "both set",
+            ),
+            (
+                "make = \"p300\"\nhost = \"h\"\nbaud = 115200",
+                "chamber.baud = 115200",
+            ),
+            (
+                "make = \"p300\"\nhost = \"h\"\nmin_c = 80.0",
+                "chamber.min_c = 80",
+            ),
+            (
+                "make = \"p300\"\nhost = \"h\"\nmax_ramp_c_per_min = 0.0",
+                "chamber.max_ramp_c_per_min = 0",
+            ),
+            (
+                "make = \"p300\"\nhost = \"h\"\nsafe_setpoint_c = 90.0",
+                "chamber.safe_setpoint_c = 90",
+            ),
+            (
+                "make = \"p300\"\nhost = \"h\"\n[chamber.soak]\nstable_s = 5.0",
+                "chamber.soak.stable_s = 5",
+            ),
+            (
+                "make = \"p300\"\nhost = \"h\"\nramp = 2.0",
+                "unknown field `ramp`",
+            ),
+        ];
+        for (body, want) in cases {
+            let e = with(&format!("[chamber]\n{body}\n")).unwrap_err();
+            assert!(e.contains(want), "{body}: {e}");
+        }
     }
 }
