@@ -121,6 +121,10 @@ pub struct SimArgs {
     /// Table build: 1, 2 (standard) or 3 axes.
     #[arg(long, default_value_t = 2)]
     pub axes: usize,
+    /// Also serve a simulated thermal chamber of this make (`p300` or
+    /// `scp220`) on a localhost TCP port, as its serial-to-Ethernet adapter.
+    #[arg(long, value_name = "MAKE")]
+    pub chamber: Option<crate::config::ChamberMake>,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

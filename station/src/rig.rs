@@ -753,6 +753,16 @@ pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
                 let _ = board.serve(stream, motion, sync).await;
             }));
         }
+        if let Some(make) = args.chamber {
+            let config = match make {
+                crate::config::ChamberMake::P300 => drivers::chamber::P300Config::standard(),
+                crate::config::ChamberMake::Scp220 => drivers::chamber::P300Config::scp220(),
+            };
+            let chamber = drivers::chamber::P300Sim::new(config);
+            let (addr, task) = chamber.serve_tcp(0).await.map_err(|e| anyhow!("{e}"))?;
+            println!("chamber tcp://{addr}");
+            tasks.push(task);
+        }
         use std::io::Write;
         let _ = std::io::stdout().flush();
         eprintln!("station sim: serving until Ctrl-C");
