@@ -6,6 +6,7 @@
 mod acutrol;
 mod bad_input;
 mod calibration;
+mod chamber;
 mod db;
 mod faults;
 mod offline;
