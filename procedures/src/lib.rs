@@ -13,7 +13,9 @@
 //! - [`fusion`]: compensation, size effect and averaging of the array;
 //! - [`import`]: offline data (the public i2Nav IMU-Array format);
 //! - [`sensor`]: the one sensor model ([`sensor::SensorModel`]): measure, compensate, regressor;
-//! - [`signal`]: the chips' measurement model and ground truth, for simulation.
+//! - [`signal`]: the chips' measurement model and ground truth, for simulation;
+//! - [`thermal`]: the thermal model: per parameter a polynomial in temperature
+//!   fitted to calibrations at several temperature points ([`thermal::fit`]).
 //!
 //! Nothing here touches a serial port or a terminal, and nothing prints.
 
@@ -31,4 +33,5 @@ pub mod sensor;
 pub mod signal;
 pub mod solve;
 pub mod synth;
+pub mod thermal;
 pub mod timeline;
