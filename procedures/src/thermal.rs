@@ -358,9 +358,9 @@ mod tests {
         let f = fit(&points(truth, &TEMPS, 0.005, 7), &FitOptions::default()).unwrap();
         assert_eq!(f.order(), 3, "{:?}", f.heldout);
         let want = [3.0, 0.15, 2e-3, -6e-5];
-        for k in 0..4 {
+        for (k, w) in want.iter().enumerate() {
             assert!(
-                (f.coeffs[k] - want[k]).abs() < 4.0 * f.sigmas[k],
+                (f.coeffs[k] - w).abs() < 4.0 * f.sigmas[k],
                 "c{k} = {} +- {}",
                 f.coeffs[k],
                 f.sigmas[k]
