@@ -167,6 +167,7 @@ fn board(serial: String, position: usize, day: u32, chips: Vec<ChipRecord>) -> B
             path: "c.toml".into(),
             sha256: "00".into(),
         }],
+        verifies: None,
     }
 }
 
@@ -218,9 +219,11 @@ fn bench(name: &str, target: &Target) {
         times[2],
         times[4]
     );
-    // 2. The fleet: 10,000 boards in 2,500 runs over 30 days and 3 stations.
+    // 2. The fleet: 10,000 boards in 2,500 runs over 30 days and 3 stations
+    // (kept when the database already holds it: STATION_BENCH_SQLITE).
     let t = Instant::now();
-    for i in 0..2500u32 {
+    let have = db.run_ids().expect("run ids").len();
+    for i in (0..2500u32).filter(|_| have < 2505) {
         let drift = if i > 2200 { 60.0 } else { 0.0 };
         let boards = (0..4)
             .map(|b| {
@@ -274,12 +277,17 @@ fn bench(name: &str, target: &Target) {
 
 fn main() {
     let dir = tempfile::tempdir().expect("tempdir");
-    bench("sqlite", &Target::Sqlite(dir.path().join("bench.db")));
+    // A file of an earlier run of this bench skips the generation (to
+    // profile the queries).
+    let file = std::env::var("STATION_BENCH_SQLITE")
+        .map_or_else(|_| dir.path().join("bench.db"), std::path::PathBuf::from);
+    bench("sqlite", &Target::Sqlite(file));
     match std::env::var("STATION_BENCH_PG_URL") {
         Ok(url) => {
             let t = Target::parse(&url, std::env::var("STATION_DB_PASSWORD").ok()).expect("url");
             let mut db = Db::connect(&t).expect("connect");
             for table in [
+                "verifications",
                 "events",
                 "files",
                 "measurements",

@@ -8,7 +8,9 @@ use crate::cli::{DbArgs, DbCommand, DbExportFormat};
 use crate::config::{DatabaseConfig, StationConfig};
 use crate::rundir::{Manifest, RunDir, write_atomic};
 use anyhow::{Context, Result, bail};
-use reports::db::record::{BoardRecord, EventRecord, FileRecord, Outcome, RunRecord};
+use reports::db::record::{
+    BoardRecord, EventRecord, FileRecord, Outcome, RunRecord, VerifiedCalibration,
+};
 use reports::db::{Db, Target};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -19,6 +21,48 @@ pub const EVENTS_FILE: &str = "events.jsonl";
 pub const SPOOL_DIR: &str = "db-spool";
 /// The embedded database's file under the output directory.
 pub const DEFAULT_FILE: &str = "station.db";
+/// A verification run's note of the calibration file it judged.
+pub const VERIFY_LINK_FILE: &str = "verified-calibration.toml";
+/// Sequence numbers of the timeline's repeated steps, after any number of
+/// `events.jsonl` lines (both files only grow, so the numbers are stable).
+const TIMELINE_SEQ: i64 = 1_000_000;
+
+/// What a `station verify` run judged: the board and its calibration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerifyLink {
+    pub serial: String,
+    pub calibration_path: PathBuf,
+    pub calibration_sha256: String,
+}
+
+/// Note in a verification run's directory which calibration file it
+/// judges (its path and sha256), so the run's record links to it.
+pub fn write_verify_link(dir: &RunDir, serial: &str, calibration: &Path) -> Result<()> {
+    let bytes = std::fs::read(calibration)
+        .with_context(|| format!("cannot read '{}'", calibration.display()))?;
+    let link = VerifyLink {
+        serial: serial.to_string(),
+        calibration_path: std::fs::canonicalize(calibration)
+            .unwrap_or_else(|_| calibration.to_path_buf()),
+        calibration_sha256: reports::calfile::sha256_hex(&bytes),
+    };
+    write_atomic(
+        &dir.path.join(VERIFY_LINK_FILE),
+        toml::to_string(&link)?.as_bytes(),
+    )
+}
+
+fn read_verify_link(dir: &RunDir) -> Result<Option<VerifyLink>> {
+    let p = dir.path.join(VERIFY_LINK_FILE);
+    match std::fs::read_to_string(&p) {
+        Ok(t) => Ok(Some(toml::from_str(&t).with_context(|| {
+            format!("'{}' is not a verification link", p.display())
+        })?)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("cannot read '{}'", p.display())),
+    }
+}
 
 /// The database a station with this configuration uses.
 pub fn target(cfg: &DatabaseConfig, out: &Path, over: Option<&str>) -> Result<Target> {
@@ -121,6 +165,7 @@ fn read_events(dir: &RunDir) -> Result<Vec<EventRecord>> {
     for (i, l) in text.lines().enumerate() {
         match serde_json::from_str::<EventLine>(l) {
             Ok(e) => out.push(EventRecord {
+                seq: i as i64,
                 time_utc: e.time_utc,
                 kind: e.kind,
                 message: e.message,
@@ -130,9 +175,10 @@ fn read_events(dir: &RunDir) -> Result<Vec<EventRecord>> {
             Err(e) => bail!("'{}' line {}: {e}", p.display(), i + 1),
         }
     }
-    for l in dir.read_timeline()? {
+    for (j, l) in dir.read_timeline()?.into_iter().enumerate() {
         if !l.accepted {
             out.push(EventRecord {
+                seq: TIMELINE_SEQ + j as i64,
                 time_utc: String::new(),
                 kind: "step_repeated".into(),
                 message: format!(
@@ -163,21 +209,61 @@ pub fn run_record(path: &Path) -> Result<RunRecord> {
     };
     let mut boards = Vec::new();
     let mut finished_utc = None;
+    // A verification run's DUT is the board its calibration is for; the
+    // other boards on the table were carried, not tested.
+    let link = if m.verify_only {
+        read_verify_link(&dir)?
+    } else {
+        None
+    };
     for (i, b) in m.boards.iter().enumerate() {
-        let bdir = dir.board_dir(&b.serial);
+        let bdir = if m.verify_only {
+            crate::offline::verify_report_dir(&dir.path, &b.serial)
+        } else {
+            dir.board_dir(&b.serial)
+        };
         let report_path = bdir.join(reports::report::REPORT_JSON);
+        if m.verify_only
+            && link
+                .as_ref()
+                .map_or(!report_path.is_file(), |l| l.serial != b.serial)
+        {
+            continue;
+        }
         if m.finished && report_path.is_file() {
             let r = reports::report::load_run_report(&bdir)?;
+            finished_utc = Some(r.finished_utc.clone());
+            let report_sha = sha256_file(&report_path).unwrap_or_default();
+            let shown = report_path.display().to_string();
+            if m.verify_only {
+                let verifies = VerifiedCalibration {
+                    calibration_path: link
+                        .as_ref()
+                        .map_or(String::new(), |l| l.calibration_path.display().to_string()),
+                    calibration_sha256: link
+                        .as_ref()
+                        .map_or(String::new(), |l| l.calibration_sha256.clone()),
+                    calibrated_utc: r.calibration.station.time_utc.clone(),
+                    capture_sha256: r.calibration.capture.sha256.clone(),
+                };
+                boards.push(reports::db::record::board_from_verify_report(
+                    &r,
+                    i + 1,
+                    &shown,
+                    &report_sha,
+                    verifies,
+                ));
+                continue;
+            }
             let cal_sha = r
                 .calibration_path
                 .as_ref()
                 .and_then(|p| sha256_file(Path::new(p)));
-            finished_utc = Some(r.finished_utc.clone());
             boards.push(reports::db::record::board_from_report(
                 &r,
                 i + 1,
-                &report_path.display().to_string(),
-                &sha256_file(&report_path).unwrap_or_default(),
+                &shown,
+                &report_sha,
                 cal_sha.as_deref(),
             ));
         } else {
@@ -200,6 +286,7 @@ pub fn run_record(path: &Path) -> Result<RunRecord> {
                 parameters: Vec::new(),
                 measurements: Vec::new(),
                 files: Vec::<FileRecord>::new(),
+                verifies: None,
             });
         }
     }
@@ -292,21 +379,30 @@ pub fn import_one(db: &mut Db, run_dir: &Path) -> Result<reports::db::write::Wri
 
 /// Record a finished or stopped run; never fails the run: when the
 /// database is down or refuses, the run is spooled for `station db sync`
-/// (or the next start) and a warning says so.
-pub fn record_run(dir: &RunDir, out: &Path, cfg: &StationConfig, stopped: Option<&anyhow::Error>) {
+/// (or the next start). Returns the warnings to show: the caller puts them
+/// into the run's event stream (the terminal UI's log, the headless JSON
+/// lines), never straight onto the terminal under the UI.
+#[must_use]
+pub fn record_run(
+    dir: &RunDir,
+    out: &Path,
+    cfg: &StationConfig,
+    stopped: Option<&anyhow::Error>,
+) -> Vec<String> {
+    let mut warnings = Vec::new();
     if !cfg.database.enabled {
-        return;
+        return warnings;
     }
     if let Some(e) = stopped
         && let Err(le) = log_stop(dir, e)
     {
-        eprintln!("warning: cannot log the stop in the run directory: {le:#}");
+        warnings.push(format!("cannot log the stop in the run directory: {le:#}"));
     }
     let target = match target(&cfg.database, out, None) {
         Ok(t) => t,
         Err(e) => {
-            eprintln!("warning: results database: {e:#}");
-            return;
+            warnings.push(format!("results database: {e:#}"));
+            return warnings;
         }
     };
     // The blocking PostgreSQL client runs its own runtime: never inside the
@@ -320,19 +416,20 @@ pub fn record_run(dir: &RunDir, out: &Path, cfg: &StationConfig, stopped: Option
     .join()
     .unwrap_or_else(|_| Err(anyhow::anyhow!("the database writer panicked")));
     if let Err(e) = r {
-        match spool(out, &dir.path, &target, &e) {
-            Ok(p) => eprintln!(
-                "warning: results database {}: {e:#}; the run is spooled in '{}' and is written by `station db sync` or the next start",
+        warnings.push(match spool(out, &dir.path, &target, &e) {
+            Ok(p) => format!(
+                "results database {}: {e:#}; the run is spooled in '{}' and is written by `station db sync` or the next start",
                 target.describe(),
                 p.display()
             ),
-            Err(se) => eprintln!(
-                "warning: results database {}: {e:#}; spooling failed too ({se:#}): run `station db import {}` later",
+            Err(se) => format!(
+                "results database {}: {e:#}; spooling failed too ({se:#}): run `station db import {}` later",
                 target.describe(),
                 dir.path.display()
             ),
-        }
+        });
     }
+    warnings
 }
 
 /// Every run directory under an output directory (or the one given).

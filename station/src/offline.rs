@@ -143,6 +143,7 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
 pub fn cmd_verify(args: &VerifyArgs) -> i32 {
     let r = (|| -> Result<i32> {
         let file = reports::calfile::load(&args.calibration).map_err(|e| anyhow!("{e}"))?;
+        let calibration_file = args.calibration.clone();
         let run_args = crate::cli::RunArgs {
             sim: args.sim,
             speed: None,
@@ -183,6 +184,7 @@ pub fn cmd_verify(args: &VerifyArgs) -> i32 {
                 tx,
                 crate::engine::StopControl::default(),
                 file,
+                &calibration_file,
             )
             .await;
             let _ = printer.await;

@@ -6,7 +6,7 @@ use crate::engine::{self, Devices, SetupInfo, StopControl, UiEvent};
 use crate::finish::{self, RunResults};
 use crate::rundir::{RunDir, SimSpec};
 use anyhow::{Context, Result, bail};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use tokio::sync::{mpsc, oneshot};
 
 /// How the operator's go-ahead arrives.
@@ -347,7 +347,9 @@ pub async fn run(
         let _ = b.capture.stop().await;
     }
     if let Err(e) = &outcome {
-        crate::db::record_run(&run_dir, &req.out_dir, cfg, Some(e));
+        for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
+            let _ = ui.send(UiEvent::Warning(w)).await;
+        }
     }
     outcome.with_context(|| {
         format!(
@@ -361,7 +363,9 @@ pub async fn run(
     let mut manifest = run_dir.read_manifest()?;
     manifest.finished = true;
     run_dir.write_manifest(&manifest)?;
-    crate::db::record_run(&run_dir, &req.out_dir, cfg, None);
+    for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, None) {
+        let _ = ui.send(UiEvent::Warning(w)).await;
+    }
     Ok(results)
 }
 
@@ -382,6 +386,7 @@ pub async fn verify_only(
     ui: mpsc::Sender<UiEvent>,
     stop: StopControl,
     calibration: reports::calfile::CalibrationFile,
+    calibration_file: &Path,
 ) -> Result<VerifyOutcome> {
     let cfg = &req.cfg;
     let (mut table, info, mut links, steps) = connect_and_plan(devices, cfg, &stop).await?;
@@ -400,6 +405,7 @@ pub async fn verify_only(
     let mut manifest = engine::new_manifest(cfg, &info, &links, req.sim.clone());
     manifest.verify_only = true;
     run_dir.write_manifest(&manifest)?;
+    crate::db::write_verify_link(&run_dir, &serial, calibration_file)?;
     let boards = engine::start_captures(links, &run_dir, 1, &stop).await?;
     manifest.sessions.push(engine::session_entry(1, &boards));
     run_dir.write_manifest(&manifest)?;
@@ -420,6 +426,11 @@ pub async fn verify_only(
     .await;
     for bd in boards {
         let _ = bd.capture.stop().await;
+    }
+    if let Err(e) = &outcome {
+        for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
+            let _ = ui.send(UiEvent::Warning(w)).await;
+        }
     }
     outcome.with_context(|| {
         format!(
@@ -456,6 +467,9 @@ pub async fn verify_only(
     .map_err(|e| anyhow::anyhow!("{e}"))?;
     manifest.finished = true;
     run_dir.write_manifest(&manifest)?;
+    for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, None) {
+        let _ = ui.send(UiEvent::Warning(w)).await;
+    }
     Ok(VerifyOutcome {
         serial,
         pass: verification.verdict.pass,

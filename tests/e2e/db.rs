@@ -136,6 +136,28 @@ fn backends(test: &str, dir: &Path) -> Vec<Target> {
     v
 }
 
+/// The writer role's grants, as the README gives them.
+fn writer_grants(role: &str) -> Vec<String> {
+    vec![
+        format!("GRANT SELECT, INSERT ON ALL TABLES IN SCHEMA public TO {role}"),
+        format!("GRANT UPDATE (finished_utc, outcome, recorded_utc) ON runs TO {role}"),
+        format!(
+            "GRANT UPDATE (outcome, failures, chips_passed, chips_failed, calibrated_utc, day) ON run_boards TO {role}"
+        ),
+    ]
+}
+
+/// The message of the headless JSON `warning` line that mentions `what`.
+fn warning(stdout: &str, what: &str) -> String {
+    stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["event"] == "warning")
+        .map(|v| v["message"].as_str().unwrap_or_default().to_string())
+        .find(|m| m.contains(what))
+        .unwrap_or_else(|| panic!("no warning about '{what}' in:\n{stdout}"))
+}
+
 // ------------------------------------------------------------------ tests
 
 #[test]
@@ -359,6 +381,7 @@ fn odd_record(run: usize, serial: &str) -> RunRecord {
             parameters: vec![],
             measurements: vec![],
             files: vec![],
+            verifies: None,
         }],
         events: vec![],
     }
@@ -436,6 +459,10 @@ fn postgres_schema_is_made_only_by_migrate_and_the_writer_role_cannot_alter_it()
     // No schema yet: refused, naming the command to run.
     let e = Db::open(&t).unwrap_err().to_string();
     assert!(e.contains("station db migrate --db"), "{e}");
+    insta::assert_snapshot!(
+        "db_refuses_a_postgres_database_without_schema",
+        e.replace(&t.arg(), "<url>")
+    );
     // A run goes on and spools its results.
     let out = dir.path().join("out");
     let cfg = dir.path().join("station.toml");
@@ -455,15 +482,27 @@ fn postgres_schema_is_made_only_by_migrate_and_the_writer_role_cannot_alter_it()
         "--out",
         p(&out),
     ]);
-    ok(&o);
-    let err = String::from_utf8_lossy(&o.stderr);
+    let lines = ok(&o);
+    let w = warning(&lines, "spooled");
+    assert!(w.contains("station db migrate"), "{w}");
     assert!(
-        err.contains("station db migrate") && err.contains("spooled"),
-        "{err}"
+        !String::from_utf8_lossy(&o.stderr).contains("spooled"),
+        "the warning goes into the run's event stream, not onto the terminal"
     );
     assert_eq!(std::fs::read_dir(out.join("db-spool")).unwrap().count(), 1);
-    // Migrate, then the next start (or `db sync`) catches up.
-    ok(&station(&["db", "migrate", "--db", &t.arg()]));
+    // A schema older than the station's (what a station of the previous
+    // release made) is refused too, naming the command; `station db
+    // migrate` upgrades it, then the next start (or `db sync`) catches up.
+    Db::connect(&t).unwrap().migrate_to(1).unwrap();
+    let e = station(&["db", "history", "X", "--db", &t.arg()]);
+    assert_eq!(e.status.code(), Some(2));
+    let url = t.arg();
+    insta::assert_snapshot!(
+        "db_refuses_an_older_postgres_schema",
+        String::from_utf8_lossy(&e.stderr).replace(&url, "<url>")
+    );
+    let o = ok(&station(&["db", "migrate", "--db", &t.arg()]));
+    assert!(o.contains("schema version 1 -> 2"), "{o}");
     let o = ok(&station(&[
         "db",
         "sync",
@@ -486,19 +525,52 @@ fn postgres_schema_is_made_only_by_migrate_and_the_writer_role_cannot_alter_it()
         o.contains("0 run(s) written") && o.contains("1 already up to date"),
         "{o}"
     );
-    // The station's role: insert and read, never drop or alter.
+    // The station's role, granted as the README says: insert and read,
+    // update a run's verdict columns, never delete, drop or alter.
     let Some(w) = pg_writer(&t) else { return };
     let mut admin = Db::connect(&t).unwrap();
     let role = std::env::var("STATION_TEST_PG_WRITER").unwrap();
-    admin
-        .exec(
-            &format!("GRANT SELECT, INSERT, DELETE ON ALL TABLES IN SCHEMA public TO {role}"),
-            &[],
-        )
-        .unwrap();
+    for sql in writer_grants(&role) {
+        admin.exec(&sql, &[]).unwrap();
+    }
     let mut wdb = Db::open(&w).unwrap();
-    wdb.write_run(&odd_record(9, "W-1")).unwrap();
-    assert_eq!(wdb.history("W-1").unwrap().len(), 1);
+    // A run that stopped, then its finished record, then again: one run
+    // with the finished verdict and its parameters, written without DELETE.
+    let mut stopped = odd_record(9, "W-1");
+    stopped.outcome = Outcome::Aborted;
+    stopped.finished_utc = None;
+    stopped.boards[0].outcome = Outcome::Aborted;
+    stopped.boards[0].failures = vec!["run stopped: aborted by the operator".into()];
+    stopped.boards[0].chips.clear();
+    stopped.events = vec![reports::db::record::EventRecord {
+        seq: 0,
+        time_utc: "2026-12-10T08:10:00Z".into(),
+        kind: "aborted".into(),
+        message: "aborted by the operator".into(),
+    }];
+    wdb.write_run(&stopped).unwrap();
+    assert_eq!(wdb.run_state(&stopped.run_id).unwrap(), Some(("ABORTED".into(), false)));
+    let mut finished = odd_record(9, "W-1");
+    finished.events = stopped.events.clone();
+    for _ in 0..2 {
+        let s = wdb.write_run(&finished).unwrap();
+        assert!(s.replaced);
+    }
+    assert_eq!(wdb.run_state(&finished.run_id).unwrap(), Some(("PASS".into(), true)));
+    let h = wdb.history("W-1").unwrap();
+    assert_eq!(h.len(), 1);
+    assert_eq!((h[0].outcome.as_str(), h[0].parameters.len()), ("PASS", 1));
+    assert_eq!(count(&mut wdb, "SELECT COUNT(*) FROM events"), 1);
+    let e = wdb
+        .exec("DELETE FROM parameters", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("permission denied"), "{e}");
+    let e = wdb
+        .exec("UPDATE parameters SET value = 0", &[])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("permission denied"), "{e}");
     let e = wdb
         .exec("DROP TABLE parameters", &[])
         .unwrap_err()
@@ -529,13 +601,10 @@ fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
     )
     .unwrap();
     let o = station(&["run", "--sim", "--quick", "--headless", "--out", p(&out)]);
-    ok(&o);
-    let err = String::from_utf8_lossy(&o.stderr);
+    let w = warning(&ok(&o), "spooled");
     assert!(
-        err.contains("station.db")
-            && err.contains("not an SQLite database")
-            && err.contains("spooled"),
-        "{err}"
+        w.contains("station.db") && w.contains("not an SQLite database"),
+        "{w}"
     );
     // The operator moves it aside; the next start catches up.
     std::fs::rename(out.join("station.db"), dir.path().join("bad.db")).unwrap();
@@ -569,6 +638,12 @@ fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
             && e.contains("update this station"),
         "{e}"
     );
+    let shown = station(&["db", "yield", "--db", p(&dir.path().join("newer.db"))]);
+    assert_eq!(shown.status.code(), Some(2));
+    insta::assert_snapshot!(
+        "db_refuses_a_newer_schema",
+        String::from_utf8_lossy(&shown.stderr).replace(p(dir.path()), "<tmp>")
+    );
     // Locked by another process's write transaction.
     let locked = dir.path().join("locked.db");
     let mut a = Db::open(&Target::Sqlite(locked.clone())).unwrap();
@@ -584,6 +659,50 @@ fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
         .unwrap_err()
         .to_string();
     assert!(!e.contains("s3cret") && e.contains("password_env"), "{e}");
+}
+
+/// Every table's row count (runs, run_boards, chips, parameters,
+/// measurements, files, events, boards).
+fn tables(t: &Target) -> Vec<i64> {
+    let mut db = Db::open(t).unwrap();
+    [
+        "runs",
+        "run_boards",
+        "chips",
+        "parameters",
+        "measurements",
+        "files",
+        "events",
+        "boards",
+    ]
+    .iter()
+    .map(|table| count(&mut db, &format!("SELECT COUNT(*) FROM {table}")))
+    .collect()
+}
+
+/// `station db import <run>` killed (SIGKILL) while it waits inside its
+/// write transaction, after every row is written and before the commit.
+fn kill_inside_write(t: &Target, run: &Path) {
+    use std::io::BufRead;
+    let mut child = Command::new(station_bin())
+        .args(["db", "import", p(run), "--db", &t.arg()])
+        .env(reports::db::write::PAUSE_ENV, "60000")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        let n = err.read_line(&mut line).unwrap();
+        assert!(n > 0, "the import ended before pausing inside its write");
+        if line.contains("paused inside the write transaction") {
+            break;
+        }
+    }
+    child.kill().unwrap();
+    let _ = child.wait();
 }
 
 /// The number of parameter rows a complete record of `run` has.
@@ -621,6 +740,45 @@ fn a_station_killed_during_database_writes_leaves_each_run_once_and_complete() {
         ok(&station(&["db", "migrate", "--db", &t.arg()]));
     }));
     for t in targets {
+        // Killed inside the write transaction (paused after every row is
+        // written, before the commit): the database is as it was before.
+        let first = run.clone();
+        let before = tables(&t);
+        kill_inside_write(&t, &first);
+        assert_eq!(tables(&t), before, "{t:?}: a killed first write left rows");
+        // The run as it was when it stopped (no verdict), stored; then its
+        // finished record killed mid-write: the stopped record stays.
+        let stopped = dir.path().join("stopped");
+        copy_dir(&first, &stopped);
+        let manifest = std::fs::read_to_string(stopped.join("run.toml")).unwrap();
+        assert!(manifest.contains("finished = true"));
+        std::fs::write(
+            stopped.join("run.toml"),
+            manifest.replace("finished = true", "finished = false"),
+        )
+        .unwrap();
+        ok(&station(&["db", "import", p(&stopped), "--db", &t.arg()]));
+        let id = format!("station-1/{}", stopped.file_name().unwrap().to_str().unwrap());
+        let before = tables(&t);
+        assert_eq!(before[3], 0, "a stopped run has no parameters yet");
+        std::fs::write(stopped.join("run.toml"), &manifest).unwrap();
+        kill_inside_write(&t, &stopped);
+        assert_eq!(tables(&t), before, "{t:?}: a killed re-write changed the record");
+        let mut db = Db::open(&t).unwrap();
+        assert_eq!(db.run_state(&id).unwrap(), Some(("ERROR".into(), false)));
+        drop(db);
+        ok(&station(&["db", "import", p(&stopped), "--db", &t.arg()]));
+        let mut db = Db::open(&t).unwrap();
+        assert_eq!(db.run_state(&id).unwrap().map(|s| s.1), Some(true));
+        assert_eq!(complete_params(&mut db, &id), full);
+        db.exec("DELETE FROM parameters", &[]).unwrap();
+        db.exec("DELETE FROM measurements", &[]).unwrap();
+        db.exec("DELETE FROM chips", &[]).unwrap();
+        db.exec("DELETE FROM files", &[]).unwrap();
+        db.exec("DELETE FROM events", &[]).unwrap();
+        db.exec("DELETE FROM run_boards", &[]).unwrap();
+        db.exec("DELETE FROM runs", &[]).unwrap();
+        drop(db);
         let mut partial_seen = false;
         for delay_ms in [40u64, 90, 150, 250, 400] {
             let mut child = Command::new(station_bin())
@@ -665,4 +823,89 @@ fn a_station_killed_during_database_writes_leaves_each_run_once_and_complete() {
         );
         eprintln!("{t:?}: a kill landed between runs: {partial_seen}");
     }
+}
+
+#[test]
+fn verification_runs_are_recorded_with_their_limits_and_the_calibration_they_judged() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    sim_run(&out, 1, 4, &[]);
+    let target = Target::Sqlite(out.join("station.db"));
+    let mut db = Db::open(&target).unwrap();
+    let rows = db
+        .query(
+            "SELECT path, run_id, serial FROM files WHERE kind = 'calibration'",
+            &[],
+        )
+        .unwrap();
+    let (cal_path, cal_run, serial) = (rows[0][0].text(), rows[0][1].text(), rows[0][2].text());
+    drop(db);
+    let o = station(&[
+        "verify", &cal_path, "--sim", "--quick", "--seed", "4", "--boards", "1", "--out",
+        p(&out),
+    ]);
+    assert!(
+        matches!(o.status.code(), Some(0 | 1)),
+        "exit {:?}: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let mut db = Db::open(&target).unwrap();
+    let h = db.history(&serial).unwrap();
+    assert_eq!(h.len(), 2, "the calibration and its verification");
+    assert_eq!(h[1].plan, "verify");
+    let v = h[1].verifies.as_ref().expect("the verification names its calibration");
+    assert_eq!(v.calibration_run_id.as_deref(), Some(cal_run.as_str()));
+    assert_eq!(
+        std::fs::canonicalize(&v.calibration_path).unwrap(),
+        std::fs::canonicalize(&cal_path).unwrap()
+    );
+    // The metrics with their limits and verdicts, no calibration parameters.
+    let id: reports::db::backend::Value = h[1].run_id.clone().into();
+    let m = db
+        .query(
+            "SELECT name, value, high, pass FROM measurements WHERE run_id = ? AND chip = 0 ORDER BY name",
+            std::slice::from_ref(&id),
+        )
+        .unwrap();
+    let angle = m
+        .iter()
+        .find(|r| r[0].text() == "verify.gyro_angle")
+        .expect("gyro angle metric");
+    let (value, high) = (angle[1].as_f64().unwrap(), angle[2].as_f64().unwrap());
+    assert_eq!(angle[3].as_i64() == Some(1), value.abs() <= high);
+    let chip_params = db
+        .query(
+            "SELECT COUNT(*) FROM parameters WHERE run_id = ? AND chip >= 0",
+            std::slice::from_ref(&id),
+        )
+        .unwrap();
+    assert_eq!(chip_params[0][0].as_i64(), Some(0));
+    // People read it in the history; the verification's metrics feed spc.
+    let o = ok(&station(&["db", "history", &serial, "--out", p(&out)]));
+    assert!(
+        o.contains("1 calibration(s), 1 verification run(s)")
+            && o.contains("verification of the calibration made")
+            && o.contains(&cal_run),
+        "{o}"
+    );
+    let s = db.spc("verify.gyro_angle", Some(0), None, None).unwrap();
+    assert_eq!(s.n, 2, "the calibration's own verification and the later one");
+}
+
+#[test]
+fn an_older_sqlite_file_is_upgraded_on_first_use_and_keeps_its_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("old.db");
+    let t = Target::Sqlite(file.clone());
+    let mut db = Db::connect(&t).unwrap();
+    db.migrate_to(1).unwrap();
+    assert_eq!(db.schema_version().unwrap(), 1);
+    db.write_run(&odd_record(1, "OLD-1")).unwrap();
+    drop(db);
+    let o = ok(&station(&["db", "history", "OLD-1", "--db", p(&file)]));
+    assert!(o.contains("1 calibration(s)"), "{o}");
+    let mut db = Db::connect(&t).unwrap();
+    assert_eq!(db.schema_version().unwrap(), reports::db::SCHEMA_VERSION);
+    assert_eq!(db.history("OLD-1").unwrap().len(), 1);
 }

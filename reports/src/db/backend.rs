@@ -112,6 +112,22 @@ pub(crate) trait Backend: Send {
     fn begin(&mut self) -> Result<(), String> {
         self.batch("BEGIN")
     }
+    /// Insert many rows of plain values into `table` (a run's thousands of
+    /// parameters): inside the caller's transaction, all or none.
+    fn insert_rows(&mut self, table: &str, cols: &[&str], rows: &[Row]) -> Result<u64, String> {
+        // One prepared single-row statement, stepped per row: SQLite's
+        // fastest way in (no parsing per row, no statement size limit).
+        let sql = format!(
+            "INSERT INTO {table} ({}) VALUES ({})",
+            cols.join(", "),
+            vec!["?"; cols.len()].join(", ")
+        );
+        let mut n = 0;
+        for r in rows {
+            n += self.exec(&sql, r)?;
+        }
+        Ok(n)
+    }
 }
 
 // ---------------------------------------------------------------- SQLite
@@ -290,6 +306,54 @@ impl Backend for Postgres {
     }
     fn batch(&mut self, sql: &str) -> Result<(), String> {
         self.client.batch_execute(sql).map_err(pg_err)
+    }
+    /// COPY ... FROM STDIN: one stream, no statement to parse and plan.
+    /// Multi-row INSERTs of 4,000 parameters spent most of a run's write
+    /// parsing, binding and executing those statements (measured with
+    /// `log_min_duration_statement = 0`); COPY takes a third of that.
+    fn insert_rows(&mut self, table: &str, cols: &[&str], rows: &[Row]) -> Result<u64, String> {
+        use std::io::Write;
+        if rows.is_empty() {
+            return Ok(0);
+        }
+        let mut text = String::with_capacity(rows.len() * 64);
+        for r in rows {
+            for (i, v) in r.iter().enumerate() {
+                if i > 0 {
+                    text.push('\t');
+                }
+                copy_field(&mut text, v);
+            }
+            text.push('\n');
+        }
+        let mut w = self
+            .client
+            .copy_in(format!("COPY {table} ({}) FROM STDIN", cols.join(", ")).as_str())
+            .map_err(pg_err)?;
+        w.write_all(text.as_bytes()).map_err(|e| e.to_string())?;
+        w.finish().map_err(pg_err)
+    }
+}
+
+/// One value in COPY's text format: `\N` for NULL, the escapes for
+/// backslash, tab, newline and carriage return; reals in Rust's shortest
+/// round-trip form, which PostgreSQL reads back to the same bits.
+fn copy_field(out: &mut String, v: &Value) {
+    match v {
+        Value::Null => out.push_str("\\N"),
+        Value::Int(i) => out.push_str(&i.to_string()),
+        Value::Real(r) => out.push_str(&format!("{r:?}")),
+        Value::Text(s) => {
+            for c in s.chars() {
+                match c {
+                    '\\' => out.push_str("\\\\"),
+                    '\t' => out.push_str("\\t"),
+                    '\n' => out.push_str("\\n"),
+                    '\r' => out.push_str("\\r"),
+                    c => out.push(c),
+                }
+            }
+        }
     }
 }
 

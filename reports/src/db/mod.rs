@@ -200,6 +200,13 @@ impl Db {
             .map_err(|m| self.err("query failed", explain(&m)))
     }
 
+    /// Many rows into one table, the fastest way each database takes them.
+    pub(crate) fn insert_rows(&mut self, table: &str, cols: &[&str], rows: &[Row]) -> Result<u64> {
+        self.backend
+            .insert_rows(table, cols, rows)
+            .map_err(|m| self.err(&format!("writing {table}"), explain(&m)))
+    }
+
     /// The schema version the database holds (0: none yet).
     pub fn schema_version(&mut self) -> Result<u32> {
         schema::version(self.backend.as_mut())
@@ -245,6 +252,15 @@ impl Db {
         schema::migrate(self.backend.as_mut())
             .map_err(|m| self.err("migrating the schema", explain(&m)))?;
         Ok(before)
+    }
+
+    /// Create or upgrade the schema only up to `version` (an older
+    /// station's schema: for the tests of the upgrade path).
+    #[doc(hidden)]
+    pub fn migrate_to(&mut self, version: u32) -> Result<()> {
+        let version = version.min(SCHEMA_VERSION);
+        schema::migrate_to(self.backend.as_mut(), version)
+            .map_err(|m| self.err("migrating the schema", explain(&m)))
     }
 
     /// Run `f` in one transaction: all of it or nothing.
@@ -325,6 +341,11 @@ fn open_sqlite(path: &Path, target: &Target) -> Result<Sqlite> {
     // crash of the station (only a power loss can lose the last commit,
     // which the run directory still holds and `db sync` restores).
     conn.execute_batch("PRAGMA synchronous = NORMAL;")
+        .map_err(|e| refuse(explain(&e.to_string())))?;
+    // Queries over a fleet read a hundred thousand index entries: mapped
+    // pages and a 64 MiB cache instead of a read() call per 4 KiB page
+    // (what the profile of `spc` over every chip showed first).
+    conn.execute_batch("PRAGMA mmap_size = 268435456; PRAGMA cache_size = -65536;")
         .map_err(|e| refuse(explain(&e.to_string())))?;
     Ok(Sqlite { conn })
 }

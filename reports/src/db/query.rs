@@ -38,7 +38,23 @@ pub struct Calibration {
     pub failures: Vec<String>,
     pub chips_passed: i64,
     pub chips_failed: i64,
+    /// "reference", "quick", "custom", or "verify" for a verification run.
+    pub plan: String,
+    /// A verification run: the calibration it judged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub verifies: Option<Verified>,
     pub parameters: Vec<Change>,
+}
+
+/// The calibration a verification run judged, and the run that made it
+/// (found by the calibration file's sha256, else by its capture's).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Verified {
+    pub calibration_path: String,
+    pub calibration_sha256: String,
+    pub calibrated_utc: String,
+    /// None: the calibrating run is not in this database.
+    pub calibration_run_id: Option<String>,
 }
 
 fn lines(s: &Value) -> Vec<String> {
@@ -54,8 +70,13 @@ impl Db {
     /// change from the calibration before.
     pub fn history(&mut self, serial: &str) -> Result<Vec<Calibration>> {
         let rows = self.query(
-            "SELECT rb.run_id, rb.calibrated_utc, r.station_id, r.software_version, r.operator, rb.firmware, rb.outcome, rb.failures, rb.chips_passed, rb.chips_failed \
-             FROM run_boards rb JOIN runs r ON r.run_id = rb.run_id WHERE rb.serial = ? ORDER BY rb.calibrated_utc, rb.run_id",
+            "SELECT rb.run_id, rb.calibrated_utc, r.station_id, r.software_version, r.operator, rb.firmware, rb.outcome, rb.failures, rb.chips_passed, rb.chips_failed, \
+               r.plan_name, v.calibration_path, v.calibration_sha256, v.calibrated_utc, \
+               COALESCE((SELECT MIN(f.run_id) FROM files f WHERE f.sha256 = v.calibration_sha256 AND f.kind = 'calibration'), \
+                        (SELECT MIN(f.run_id) FROM files f WHERE f.sha256 = v.capture_sha256 AND f.kind = 'capture' AND f.serial = rb.serial)) \
+             FROM run_boards rb JOIN runs r ON r.run_id = rb.run_id \
+             LEFT JOIN verifications v ON v.run_id = rb.run_id AND v.serial = rb.serial \
+             WHERE rb.serial = ? ORDER BY rb.calibrated_utc, rb.run_id",
             &[serial.into()],
         )?;
         let params = self.query(
@@ -105,6 +126,13 @@ impl Db {
                 failures: lines(&r[7]),
                 chips_passed: r[8].as_i64().unwrap_or(0),
                 chips_failed: r[9].as_i64().unwrap_or(0),
+                plan: r[10].text(),
+                verifies: r[11].as_str().map(|path| Verified {
+                    calibration_path: path.to_string(),
+                    calibration_sha256: r[12].text(),
+                    calibrated_utc: r[13].text(),
+                    calibration_run_id: r[14].as_str().map(str::to_string),
+                }),
                 parameters: changes,
             });
         }
@@ -120,7 +148,16 @@ pub fn render_history(serial: &str, h: &[Calibration], top: usize) -> String {
         s.push_str(&format!("board '{serial}': no calibration recorded\n"));
         return s;
     }
-    s.push_str(&format!("board '{serial}': {} calibration(s)\n", h.len()));
+    let verifications = h.iter().filter(|c| c.verifies.is_some()).count();
+    s.push_str(&format!(
+        "board '{serial}': {} calibration(s){}\n",
+        h.len() - verifications,
+        if verifications > 0 {
+            format!(", {verifications} verification run(s)")
+        } else {
+            String::new()
+        }
+    ));
     for (i, c) in h.iter().enumerate() {
         s.push_str(&format!(
             "\n#{} {}  {}  station {} (software {})  operator '{}'  firmware {}  chips {} pass / {} fail  run {}\n",
@@ -138,7 +175,17 @@ pub fn render_history(serial: &str, h: &[Calibration], top: usize) -> String {
         for f in &c.failures {
             s.push_str(&format!("   failure: {f}\n"));
         }
-        if i == 0 {
+        if let Some(v) = &c.verifies {
+            s.push_str(&format!(
+                "   verification of the calibration made {} ('{}', sha256 {}), calibrated by run {}\n",
+                v.calibrated_utc,
+                v.calibration_path,
+                v.calibration_sha256.get(..12).unwrap_or(&v.calibration_sha256),
+                v.calibration_run_id.as_deref().unwrap_or("(not in this database)")
+            ));
+            continue;
+        }
+        if c.parameters.iter().all(|p| p.previous.is_none()) {
             s.push_str(&format!(
                 "   {} parameters recorded (first calibration)\n",
                 c.parameters.len()
@@ -387,26 +434,24 @@ impl Db {
         low: Option<f64>,
         high: Option<f64>,
     ) -> Result<Spc> {
-        let chip_v: Value = chip.map_or(Value::Int(i64::MIN), Value::Int);
-        let any: Value = i64::from(chip.is_none()).into();
-        let sql = |table: &str| {
-            format!(
-                "SELECT t.serial, t.run_id, t.chip, rb.calibrated_utc, r.station_id, t.value, t.unit{} \
-                 FROM {table} t JOIN run_boards rb ON rb.run_id = t.run_id AND rb.serial = t.serial \
-                 JOIN runs r ON r.run_id = t.run_id \
-                 WHERE t.name = ? AND (? = 1 OR t.chip = ?) AND t.value IS NOT NULL \
-                 ORDER BY rb.calibrated_utc, t.run_id, t.serial, t.chip",
-                if table == "measurements" {
-                    ", t.low, t.high"
-                } else {
-                    ", NULL, NULL"
-                }
-            )
-        };
-        let params = [parameter.into(), any, chip_v];
-        let mut rows = self.query(&sql("parameters"), &params)?;
+        // Two statements whatever the chip selection, never one per chip:
+        // the values straight from the (name, chip, run_id, serial, value)
+        // index, and each board's time and station. Joining 160,000 points
+        // to their boards inside SQLite (no hash join: one index look-up
+        // per point, then a sort) took ten times longer than doing it here.
+        let (lo, hi) = chip.map_or((i64::MIN, i64::MAX), |c| (c, c));
+        let params = [parameter.into(), lo.into(), hi.into()];
+        let mut rows = self.query(
+            "SELECT run_id, serial, chip, value FROM parameters WHERE name = ? AND chip >= ? AND chip <= ?",
+            &params,
+        )?;
+        let mut table = "parameters";
         if rows.is_empty() {
-            rows = self.query(&sql("measurements"), &params)?;
+            table = "measurements";
+            rows = self.query(
+                "SELECT run_id, serial, chip, value, low, high FROM measurements WHERE name = ? AND chip >= ? AND chip <= ? AND value IS NOT NULL",
+                &params,
+            )?;
         }
         if rows.is_empty() {
             let known = self.query(
@@ -427,20 +472,74 @@ impl Db {
                 ),
             ));
         }
-        let unit = rows[0][6].text();
-        let low = low.or_else(|| rows.last().and_then(|r| r[7].as_f64()));
-        let high = high.or_else(|| rows.last().and_then(|r| r[8].as_f64()));
-        let points: Vec<SpcPoint> = rows
+        let unit = self
+            .query(
+                &format!("SELECT unit FROM {table} WHERE name = ? LIMIT 1"),
+                &[parameter.into()],
+            )?
+            .first()
+            .map_or(String::new(), |r| r[0].text());
+        // Every board's time and station, and its place in time order
+        // (calibration time, then run and serial), keyed by (run, serial).
+        let mut boards: Vec<(String, String, String, String)> = self
+            .query(
+                "SELECT rb.run_id, rb.serial, rb.calibrated_utc, r.station_id FROM run_boards rb JOIN runs r ON r.run_id = rb.run_id",
+                &[],
+            )?
             .into_iter()
-            .map(|r| SpcPoint {
-                serial: r[0].text(),
-                run_id: r[1].text(),
-                chip: r[2].as_i64().unwrap_or(-1),
-                calibrated_utc: r[3].text(),
-                station_id: r[4].text(),
-                value: r[5].as_f64().unwrap_or(f64::NAN),
+            .map(|b| {
+                let mut it = b.into_iter().map(|v| v.text());
+                let mut next = || it.next().unwrap_or_default();
+                (next(), next(), next(), next())
             })
             .collect();
+        boards.sort_by(|a, b| (&a.2, &a.0, &a.1).cmp(&(&b.2, &b.0, &b.1)));
+        let mut place: std::collections::HashMap<(String, String), usize> =
+            std::collections::HashMap::with_capacity(boards.len());
+        for (i, b) in boards.iter().enumerate() {
+            place.insert((b.0.clone(), b.1.clone()), i);
+        }
+        let mut points: Vec<(usize, SpcPoint, Option<f64>, Option<f64>)> = rows
+            .into_iter()
+            .map(|r| {
+                let mut it = r.into_iter();
+                let key = (
+                    it.next().map(|v| v.text()).unwrap_or_default(),
+                    it.next().map(|v| v.text()).unwrap_or_default(),
+                );
+                let chip = it.next().and_then(|v| v.as_i64()).unwrap_or(-1);
+                let value = it.next().and_then(|v| v.as_f64()).unwrap_or(f64::NAN);
+                let (low, high) = (
+                    it.next().and_then(|v| v.as_f64()),
+                    it.next().and_then(|v| v.as_f64()),
+                );
+                let at = place.get(&key).copied().unwrap_or(usize::MAX);
+                let (calibrated_utc, station_id) = boards
+                    .get(at)
+                    .map(|b| (b.2.clone(), b.3.clone()))
+                    .unwrap_or_default();
+                let (run_id, serial) = key;
+                (
+                    at,
+                    SpcPoint {
+                        serial,
+                        run_id,
+                        chip,
+                        calibrated_utc,
+                        station_id,
+                        value,
+                    },
+                    low,
+                    high,
+                )
+            })
+            .collect();
+        // Time order (the control chart's), a board's chips in order.
+        points.sort_unstable_by_key(|p| (p.0, p.1.chip));
+        // The specification limits the newest record was judged with.
+        let low = low.or_else(|| points.last().and_then(|p| p.2));
+        let high = high.or_else(|| points.last().and_then(|p| p.3));
+        let points: Vec<SpcPoint> = points.into_iter().map(|p| p.1).collect();
         Ok(spc_of(parameter, chip, unit, points, low, high))
     }
 }

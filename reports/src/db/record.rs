@@ -83,6 +83,20 @@ pub struct BoardRecord {
     /// Board-level measurements (the fused array).
     pub measurements: Vec<Measurement>,
     pub files: Vec<FileRecord>,
+    /// A verification run (`station verify`): the calibration it judged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verifies: Option<VerifiedCalibration>,
+}
+
+/// The calibration a verification run judged: its file (path and sha256,
+/// the same hash the calibrating run stored among its files) and what the
+/// file says of itself (when it was made, the capture it was solved from).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VerifiedCalibration {
+    pub calibration_path: String,
+    pub calibration_sha256: String,
+    pub calibrated_utc: String,
+    pub capture_sha256: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,6 +140,10 @@ pub struct FileRecord {
 /// What stopped a run (or any other notable event).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EventRecord {
+    /// Its place in the run's logs, stable as they grow (the same event
+    /// has the same number in every later record of the run).
+    #[serde(default)]
+    pub seq: i64,
     pub time_utc: String,
     pub kind: String,
     pub message: String,
@@ -305,6 +323,31 @@ pub fn board_from_report(
     report_sha256: &str,
     calibration_sha256: Option<&str>,
 ) -> BoardRecord {
+    board_record(r, position, report_path, report_sha256, calibration_sha256, None)
+}
+
+/// A verification run's board: the verification metrics with their limits
+/// and verdict, linked to the calibration they judged; no calibration
+/// parameters (the calibration is the one it verified, stored with the run
+/// that made it).
+pub fn board_from_verify_report(
+    r: &RunReport,
+    position: usize,
+    report_path: &str,
+    report_sha256: &str,
+    verifies: VerifiedCalibration,
+) -> BoardRecord {
+    board_record(r, position, report_path, report_sha256, None, Some(verifies))
+}
+
+fn board_record(
+    r: &RunReport,
+    position: usize,
+    report_path: &str,
+    report_sha256: &str,
+    calibration_sha256: Option<&str>,
+    verifies: Option<VerifiedCalibration>,
+) -> BoardRecord {
     let cal = &r.calibration;
     let verification = r.verification.as_ref();
     let limits = verification.map(|v| v.limits).unwrap_or_default();
@@ -327,7 +370,11 @@ pub fn board_from_report(
             calibrated: c.calibrated,
             pass,
             failure,
-            parameters: chip_parameters(cal, c.index),
+            parameters: if verifies.is_some() {
+                Vec::new()
+            } else {
+                chip_parameters(cal, c.index)
+            },
             measurements: worst
                 .filter(|_| c.calibrated)
                 .map(|w| worst_measurements(&w, &limits, &[]))
@@ -403,11 +450,15 @@ pub fn board_from_report(
             sha256: h.into(),
         });
     }
-    files.push(FileRecord {
-        kind: "capture".into(),
-        path: cal.capture.file.clone(),
-        sha256: cal.capture.sha256.clone(),
-    });
+    if verifies.is_none() {
+        // A verification run's embedded calibration names the capture the
+        // calibration was solved from, not this run's.
+        files.push(FileRecord {
+            kind: "capture".into(),
+            path: cal.capture.file.clone(),
+            sha256: cal.capture.sha256.clone(),
+        });
+    }
     BoardRecord {
         serial: cal.board.serial.clone(),
         position,
@@ -421,10 +472,16 @@ pub fn board_from_report(
             Outcome::Fail
         },
         failures: verdict.failures.clone(),
-        calibrated_utc: cal.station.time_utc.clone(),
+        // A verification is dated when it ran, a calibration when it was made.
+        calibrated_utc: if verifies.is_some() {
+            r.finished_utc.clone()
+        } else {
+            cal.station.time_utc.clone()
+        },
         chips,
         parameters,
         measurements,
         files,
+        verifies,
     }
 }

@@ -3,7 +3,7 @@
 use super::backend::Backend;
 
 /// The schema this station writes and reads.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Migration `n` takes the schema from version `n - 1` to `n`.
 const MIGRATIONS: &[&str] = &[
@@ -111,6 +111,27 @@ CREATE INDEX run_boards_day ON run_boards (day, run_id);
 CREATE INDEX parameters_name ON parameters (name, chip);
 CREATE INDEX measurements_name ON measurements (name, chip);
 "#,
+    // 2: `spc` reads one parameter over every board from an index alone
+    // (name, chip, then the board and the value: no table look-up per
+    // point), and a verification run names the calibration it verified.
+    r#"
+DROP INDEX parameters_name;
+DROP INDEX measurements_name;
+CREATE INDEX parameters_spc ON parameters (name, chip, run_id, serial, value);
+CREATE INDEX measurements_spc ON measurements (name, chip, run_id, serial, value, low, high);
+CREATE TABLE verifications (
+    run_id TEXT NOT NULL,
+    serial TEXT NOT NULL,
+    calibration_path TEXT NOT NULL,
+    calibration_sha256 TEXT NOT NULL,
+    calibrated_utc TEXT NOT NULL,
+    capture_sha256 TEXT NOT NULL,
+    PRIMARY KEY (run_id, serial),
+    FOREIGN KEY (run_id, serial) REFERENCES run_boards (run_id, serial)
+);
+CREATE INDEX verifications_capture ON verifications (capture_sha256);
+CREATE INDEX files_sha256 ON files (sha256);
+"#,
 ];
 
 const META: &str =
@@ -147,6 +168,11 @@ pub(crate) fn version(b: &mut dyn Backend) -> Result<u32, String> {
 
 /// Apply every migration past the current version, in one transaction.
 pub(crate) fn migrate(b: &mut dyn Backend) -> Result<(), String> {
+    migrate_to(b, SCHEMA_VERSION)
+}
+
+/// Apply the migrations past the current version up to `target`.
+pub(crate) fn migrate_to(b: &mut dyn Backend, target: u32) -> Result<(), String> {
     b.begin()?;
     let r = (|| {
         b.batch(META)?;
@@ -157,13 +183,13 @@ pub(crate) fn migrate(b: &mut dyn Backend) -> Result<(), String> {
             .and_then(|v| v.as_str())
             .and_then(|s| s.parse().ok())
             .unwrap_or(0);
-        for sql in MIGRATIONS.iter().skip(from) {
+        for sql in MIGRATIONS.iter().take(target as usize).skip(from) {
             b.batch(sql)?;
         }
         b.exec("DELETE FROM schema_meta WHERE name = 'version'", &[])?;
         b.exec(
             "INSERT INTO schema_meta (name, value) VALUES ('version', ?)",
-            &[SCHEMA_VERSION.to_string().into()],
+            &[target.to_string().into()],
         )?;
         Ok(())
     })();

@@ -1,30 +1,46 @@
-//! Writing a run: one transaction, keyed by run id and board serial.
+//! Writing a run: one transaction, keyed by run id and board serial, that
+//! only inserts, and updates nothing but a run's verdict.
+//!
+//! A run is written more than once: when it stops (ABORTED / ERROR, no
+//! measurements yet), again when it is resumed and finished, and again by
+//! every `db import` / `db sync` of its directory. Each write inserts what
+//! the database lacks and moves the run's and its boards' verdict columns
+//! (outcome, end, failures, chip counts) to the record's; the measured
+//! facts (chips, parameters, measurements, files) of a board are written
+//! once, with its verdict, and never changed or deleted. So the station's
+//! role needs INSERT and an UPDATE of those verdict columns only, never
+//! DELETE.
 
 use super::Db;
 use super::backend::Value;
 use super::record::RunRecord;
 use crate::Result;
+use std::collections::BTreeSet;
 
 /// What a write stored.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WriteSummary {
     pub boards: usize,
+    /// Parameter and measurement rows this write added (0 when the run's
+    /// facts were already stored).
     pub parameters: usize,
     pub measurements: usize,
-    /// The run was already there (and is now replaced by this record).
+    /// The run was already there (its verdict is now this record's).
     pub replaced: bool,
 }
 
 /// Most parameters one statement binds (SQLite's limit is far above).
 const MAX_PARAMS: usize = 4000;
 
-fn insert_rows(db: &mut Db, table: &str, cols: &[&str], rows: Vec<Vec<Value>>) -> Result<usize> {
+/// Multi-row INSERTs with a conflict clause, for the few rows that may
+/// already be there (events).
+fn insert_new(db: &mut Db, table: &str, cols: &[&str], rows: Vec<Vec<Value>>) -> Result<usize> {
     let n = rows.len();
     let per = (MAX_PARAMS / cols.len()).max(1);
     let one = format!("({})", vec!["?"; cols.len()].join(", "));
     for chunk in rows.chunks(per) {
         let sql = format!(
-            "INSERT INTO {table} ({}) VALUES {}",
+            "INSERT INTO {table} ({}) VALUES {} ON CONFLICT DO NOTHING",
             cols.join(", "),
             vec![one.as_str(); chunk.len()].join(", ")
         );
@@ -34,16 +50,30 @@ fn insert_rows(db: &mut Db, table: &str, cols: &[&str], rows: Vec<Vec<Value>>) -
     Ok(n)
 }
 
-/// Children first: the foreign keys point at runs and run_boards.
-const DELETE_RUN: &[&str] = &[
-    "DELETE FROM files WHERE run_id = ?",
-    "DELETE FROM measurements WHERE run_id = ?",
-    "DELETE FROM parameters WHERE run_id = ?",
-    "DELETE FROM chips WHERE run_id = ?",
-    "DELETE FROM run_boards WHERE run_id = ?",
-    "DELETE FROM events WHERE run_id = ?",
-    "DELETE FROM runs WHERE run_id = ?",
-];
+/// Pause inside the write transaction, after every row is written and
+/// before the commit, when the environment says so: the kill test's way
+/// of killing a station in the middle of a write. Says so on stderr first.
+pub const PAUSE_ENV: &str = "STATION_DB_TEST_PAUSE_IN_WRITE_MS";
+
+fn test_pause(run_id: &str) {
+    if let Some(ms) = std::env::var(PAUSE_ENV)
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        eprintln!("db: paused inside the write transaction of run {run_id}");
+        std::thread::sleep(std::time::Duration::from_millis(ms));
+    }
+}
+
+/// The serials of `run_id` whose measured facts are stored.
+fn boards_with_facts(db: &mut Db, run_id: &Value) -> Result<BTreeSet<String>> {
+    let rows = db.query(
+        "SELECT serial FROM chips WHERE run_id = ? UNION SELECT serial FROM parameters WHERE run_id = ? \
+         UNION SELECT serial FROM measurements WHERE run_id = ? UNION SELECT serial FROM files WHERE run_id = ?",
+        &[run_id.clone(), run_id.clone(), run_id.clone(), run_id.clone()],
+    )?;
+    Ok(rows.into_iter().map(|r| r[0].text()).collect())
+}
 
 fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
     db.transaction(|db| {
@@ -59,13 +89,10 @@ fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
         let replaced = !db
             .query("SELECT run_id FROM runs WHERE run_id = ?", std::slice::from_ref(&id))?
             .is_empty();
-        if replaced {
-            for sql in DELETE_RUN {
-                db.exec(sql, std::slice::from_ref(&id))?;
-            }
-        }
+        let stored = if replaced { boards_with_facts(db, &id)? } else { BTreeSet::new() };
         db.exec(
-            "INSERT INTO runs (run_id, station_id, software_version, config_hash, operator, started_utc, finished_utc, plan_name, plan_hash, outcome, run_dir, table_identity, recorded_utc) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "INSERT INTO runs (run_id, station_id, software_version, config_hash, operator, started_utc, finished_utc, plan_name, plan_hash, outcome, run_dir, table_identity, recorded_utc) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
+             ON CONFLICT (run_id) DO UPDATE SET finished_utc = excluded.finished_utc, outcome = excluded.outcome, recorded_utc = excluded.recorded_utc",
             &[
                 id.clone(),
                 (&r.station_id).into(),
@@ -82,7 +109,8 @@ fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
                 now.into(),
             ],
         )?;
-        let (mut chips, mut params, mut meas, mut files) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut chips, mut params, mut meas, mut files, mut verifs) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for b in &r.boards {
             db.exec(
                 "INSERT INTO boards (serial, model, part, lot, first_seen_utc) VALUES (?, ?, ?, ?, ?) ON CONFLICT DO NOTHING",
@@ -91,7 +119,9 @@ fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
             let passed = b.chips.iter().filter(|c| c.pass).count();
             let day: String = b.calibrated_utc.chars().take(10).collect();
             db.exec(
-                "INSERT INTO run_boards (run_id, serial, position, firmware, outcome, failures, chips_passed, chips_failed, calibrated_utc, day) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO run_boards (run_id, serial, position, firmware, outcome, failures, chips_passed, chips_failed, calibrated_utc, day) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) \
+                 ON CONFLICT (run_id, serial) DO UPDATE SET outcome = excluded.outcome, failures = excluded.failures, chips_passed = excluded.chips_passed, \
+                 chips_failed = excluded.chips_failed, calibrated_utc = excluded.calibrated_utc, day = excluded.day",
                 &[
                     id.clone(),
                     (&b.serial).into(),
@@ -105,7 +135,20 @@ fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
                     day.into(),
                 ],
             )?;
+            if stored.contains(&b.serial) {
+                continue;
+            }
             let s: Value = (&b.serial).into();
+            if let Some(v) = &b.verifies {
+                verifs.push(vec![
+                    id.clone(),
+                    s.clone(),
+                    (&v.calibration_path).into(),
+                    (&v.calibration_sha256).into(),
+                    (&v.calibrated_utc).into(),
+                    (&v.capture_sha256).into(),
+                ]);
+            }
             let board_level = b.parameters.iter().map(|p| (-1i64, p));
             let chip_level = b
                 .chips
@@ -154,27 +197,29 @@ fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
                 files.push(vec![id.clone(), s.clone(), (&f.kind).into(), (&f.path).into(), (&f.sha256).into()]);
             }
         }
-        insert_rows(db, "chips", &["run_id", "serial", "chip", "calibrated", "pass", "failure"], chips)?;
-        let parameters = insert_rows(
-            db,
-            "parameters",
-            &["run_id", "serial", "chip", "name", "value", "sigma", "unit"],
-            params,
-        )?;
-        let measurements = insert_rows(
-            db,
+        db.insert_rows("chips", &["run_id", "serial", "chip", "calibrated", "pass", "failure"], &chips)?;
+        let (parameters, measurements) = (params.len(), meas.len());
+        db.insert_rows("parameters", &["run_id", "serial", "chip", "name", "value", "sigma", "unit"], &params)?;
+        db.insert_rows(
             "measurements",
             &["run_id", "serial", "chip", "name", "value", "low", "high", "unit", "pass"],
-            meas,
+            &meas,
         )?;
-        insert_rows(db, "files", &["run_id", "serial", "kind", "path", "sha256"], files)?;
+        db.insert_rows("files", &["run_id", "serial", "kind", "path", "sha256"], &files)?;
+        db.insert_rows(
+            "verifications",
+            &["run_id", "serial", "calibration_path", "calibration_sha256", "calibrated_utc", "capture_sha256"],
+            &verifs,
+        )?;
+        // Events are appended to a run's logs only, each with a stable
+        // sequence number: a later record holds the earlier ones.
         let events = r
             .events
             .iter()
-            .enumerate()
-            .map(|(i, e)| vec![id.clone(), i.into(), (&e.time_utc).into(), (&e.kind).into(), (&e.message).into()])
+            .map(|e| vec![id.clone(), e.seq.into(), (&e.time_utc).into(), (&e.kind).into(), (&e.message).into()])
             .collect();
-        insert_rows(db, "events", &["run_id", "seq", "time_utc", "kind", "message"], events)?;
+        insert_new(db, "events", &["run_id", "seq", "time_utc", "kind", "message"], events)?;
+        test_pause(&r.run_id);
         Ok(WriteSummary {
             boards: r.boards.len(),
             parameters,
@@ -185,9 +230,10 @@ fn write_once(db: &mut Db, r: &RunRecord, now: &str) -> Result<WriteSummary> {
 }
 
 impl Db {
-    /// Store a run: all of it or nothing; a run already stored is replaced,
-    /// so writing a run twice leaves it once. Concurrent writers of one
-    /// PostgreSQL database that collide are retried.
+    /// Store a run: all of it or nothing; a run already stored takes this
+    /// record's verdict and whatever facts it lacked, so writing a run
+    /// twice leaves it once. Concurrent writers of one PostgreSQL database
+    /// that collide are retried.
     pub fn write_run(&mut self, r: &RunRecord) -> Result<WriteSummary> {
         let now = chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string();
         let mut tries = 0;
