@@ -265,6 +265,25 @@ pub enum DbCommand {
         #[arg(long)]
         station: Option<String>,
     },
+    /// The boards calibrated or verified with a software version, on a
+    /// table, at a station, between two days (one line per board and run).
+    Boards {
+        /// Only runs of this station software version (e.g. 0.1.0).
+        #[arg(long)]
+        software: Option<String>,
+        /// Only runs on a table whose identity contains this text.
+        #[arg(long)]
+        table: Option<String>,
+        /// Only this station.
+        #[arg(long)]
+        station: Option<String>,
+        /// First day, YYYY-MM-DD.
+        #[arg(long)]
+        since: Option<String>,
+        /// Last day, YYYY-MM-DD (inclusive).
+        #[arg(long)]
+        until: Option<String>,
+    },
     /// Distribution, control limits and Cpk of a parameter over boards.
     Spc {
         /// e.g. accel.scale.x, gyro.bias.z, array.noise_ratio.gyro, verify.gyro_angle.

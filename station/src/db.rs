@@ -657,6 +657,32 @@ pub fn cmd_db(args: DbArgs) -> Result<()> {
                 print!("{}", reports::db::query::render_yield(&y));
             }
         }
+        DbCommand::Boards {
+            software,
+            table,
+            station,
+            since,
+            until,
+        } => {
+            for d in since.iter().chain(until.iter()) {
+                chrono::NaiveDate::parse_from_str(d, "%Y-%m-%d")
+                    .with_context(|| format!("--since/--until '{d}': give a date as YYYY-MM-DD"))?;
+            }
+            let b = open()?.boards(&reports::db::query::BoardFilter {
+                software,
+                table,
+                station,
+                since,
+                until,
+            })?;
+            if args.json {
+                for r in &b {
+                    println!("{}", serde_json::to_string(r)?);
+                }
+            } else {
+                print!("{}", reports::db::query::render_boards(&b));
+            }
+        }
         DbCommand::Spc {
             parameter,
             chip,

@@ -136,6 +136,10 @@ fn backends(test: &str, dir: &Path) -> Vec<Target> {
     v
 }
 
+fn db_boards(t: &Target, f: &reports::db::query::BoardFilter) -> Vec<reports::db::query::BoardRun> {
+    Db::open(t).unwrap().boards(f).unwrap()
+}
+
 /// The writer role's grants, as the README gives them.
 fn writer_grants(role: &str) -> Vec<String> {
     vec![
@@ -222,6 +226,15 @@ fn sim_run_writes_the_default_sqlite_database_and_history_shows_the_change() {
     ]));
     let s: serde_json::Value = serde_json::from_str(&o).unwrap();
     assert_eq!(s["n"], 3);
+    let lots: Vec<&serde_json::Value> = s["groups"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["by"] == "lot")
+        .collect();
+    assert_eq!(lots.len(), 1, "one lot: {lots:?}");
+    assert_eq!(lots[0]["name"], "IMU16");
+    assert_eq!(lots[0]["n"], 3);
     let o = ok(&station(&[
         "db",
         "spc",
@@ -413,6 +426,49 @@ fn quotes_semicolons_and_non_ascii_are_stored_and_found_as_they_are() {
             .yield_report(Some("2026-12-01"), Some("st'a;tion"))
             .unwrap();
         assert_eq!(y.rows.iter().map(|r| r.boards_passed).sum::<i64>(), 2);
+        // Which boards a software version, a table, a station calibrated.
+        use reports::db::query::BoardFilter;
+        let by = |f: BoardFilter| db_boards(&t, &f);
+        let all = by(BoardFilter {
+            software: Some("0.1.0".into()),
+            table: Some("RTC".into()),
+            station: Some("st'a;tion".into()),
+            ..Default::default()
+        });
+        assert_eq!(all.len(), 2, "{t:?}");
+        assert!(all.iter().all(|b| b.serial == serial));
+        assert!(
+            by(BoardFilter {
+                software: Some("0.2.0".into()),
+                ..Default::default()
+            })
+            .is_empty()
+        );
+        assert!(
+            by(BoardFilter {
+                table: Some("ACUTROL".into()),
+                ..Default::default()
+            })
+            .is_empty()
+        );
+        let one = by(BoardFilter {
+            since: Some("2026-12-03".into()),
+            until: Some("2026-12-03".into()),
+            ..Default::default()
+        });
+        assert_eq!(one.len(), 1, "run 2 is on 2026-12-03");
+        let o = ok(&station(&[
+            "db",
+            "boards",
+            "--software",
+            "0.1.0",
+            "--table",
+            "RTC",
+            "--db",
+            &t.arg(),
+            "--json",
+        ]));
+        assert_eq!(o.lines().count(), 2, "{o}");
     }
 }
 
@@ -549,14 +605,20 @@ fn postgres_schema_is_made_only_by_migrate_and_the_writer_role_cannot_alter_it()
         message: "aborted by the operator".into(),
     }];
     wdb.write_run(&stopped).unwrap();
-    assert_eq!(wdb.run_state(&stopped.run_id).unwrap(), Some(("ABORTED".into(), false)));
+    assert_eq!(
+        wdb.run_state(&stopped.run_id).unwrap(),
+        Some(("ABORTED".into(), false))
+    );
     let mut finished = odd_record(9, "W-1");
     finished.events = stopped.events.clone();
     for _ in 0..2 {
         let s = wdb.write_run(&finished).unwrap();
         assert!(s.replaced);
     }
-    assert_eq!(wdb.run_state(&finished.run_id).unwrap(), Some(("PASS".into(), true)));
+    assert_eq!(
+        wdb.run_state(&finished.run_id).unwrap(),
+        Some(("PASS".into(), true))
+    );
     let h = wdb.history("W-1").unwrap();
     assert_eq!(h.len(), 1);
     assert_eq!((h[0].outcome.as_str(), h[0].parameters.len()), ("PASS", 1));
@@ -758,12 +820,19 @@ fn a_station_killed_during_database_writes_leaves_each_run_once_and_complete() {
         )
         .unwrap();
         ok(&station(&["db", "import", p(&stopped), "--db", &t.arg()]));
-        let id = format!("station-1/{}", stopped.file_name().unwrap().to_str().unwrap());
+        let id = format!(
+            "station-1/{}",
+            stopped.file_name().unwrap().to_str().unwrap()
+        );
         let before = tables(&t);
         assert_eq!(before[3], 0, "a stopped run has no parameters yet");
         std::fs::write(stopped.join("run.toml"), &manifest).unwrap();
         kill_inside_write(&t, &stopped);
-        assert_eq!(tables(&t), before, "{t:?}: a killed re-write changed the record");
+        assert_eq!(
+            tables(&t),
+            before,
+            "{t:?}: a killed re-write changed the record"
+        );
         let mut db = Db::open(&t).unwrap();
         assert_eq!(db.run_state(&id).unwrap(), Some(("ERROR".into(), false)));
         drop(db);
@@ -841,7 +910,15 @@ fn verification_runs_are_recorded_with_their_limits_and_the_calibration_they_jud
     let (cal_path, cal_run, serial) = (rows[0][0].text(), rows[0][1].text(), rows[0][2].text());
     drop(db);
     let o = station(&[
-        "verify", &cal_path, "--sim", "--quick", "--seed", "4", "--boards", "1", "--out",
+        "verify",
+        &cal_path,
+        "--sim",
+        "--quick",
+        "--seed",
+        "4",
+        "--boards",
+        "1",
+        "--out",
         p(&out),
     ]);
     assert!(
@@ -854,7 +931,10 @@ fn verification_runs_are_recorded_with_their_limits_and_the_calibration_they_jud
     let h = db.history(&serial).unwrap();
     assert_eq!(h.len(), 2, "the calibration and its verification");
     assert_eq!(h[1].plan, "verify");
-    let v = h[1].verifies.as_ref().expect("the verification names its calibration");
+    let v = h[1]
+        .verifies
+        .as_ref()
+        .expect("the verification names its calibration");
     assert_eq!(v.calibration_run_id.as_deref(), Some(cal_run.as_str()));
     assert_eq!(
         std::fs::canonicalize(&v.calibration_path).unwrap(),
@@ -890,7 +970,10 @@ fn verification_runs_are_recorded_with_their_limits_and_the_calibration_they_jud
         "{o}"
     );
     let s = db.spc("verify.gyro_angle", Some(0), None, None).unwrap();
-    assert_eq!(s.n, 2, "the calibration's own verification and the later one");
+    assert_eq!(
+        s.n, 2,
+        "the calibration's own verification and the later one"
+    );
 }
 
 #[test]

@@ -371,6 +371,107 @@ pub fn render_yield(y: &Yield) -> String {
     s
 }
 
+// ----------------------------------------------------------------- boards
+
+/// Which runs `boards` lists; empty fields match every run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BoardFilter {
+    pub software: Option<String>,
+    /// Text the table identity contains.
+    pub table: Option<String>,
+    pub station: Option<String>,
+    /// Days, YYYY-MM-DD, inclusive.
+    pub since: Option<String>,
+    pub until: Option<String>,
+}
+
+/// One board in one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BoardRun {
+    pub serial: String,
+    pub run_id: String,
+    pub calibrated_utc: String,
+    pub station_id: String,
+    pub software_version: String,
+    pub table_identity: String,
+    pub operator: String,
+    pub plan: String,
+    pub outcome: String,
+}
+
+impl Db {
+    /// The boards of the runs a filter selects, in time order: which boards
+    /// a software version calibrated, which ones a table did before it was
+    /// replaced.
+    pub fn boards(&mut self, f: &BoardFilter) -> Result<Vec<BoardRun>> {
+        let o = |v: &Option<String>| -> Value { v.clone().unwrap_or_default().into() };
+        let (sw, table, station) = (o(&f.software), o(&f.table), o(&f.station));
+        let until = f.until.clone().unwrap_or_else(|| "9999-12-31".into());
+        let rows = self.query(
+            "SELECT rb.serial, rb.run_id, rb.calibrated_utc, r.station_id, r.software_version, r.table_identity, r.operator, r.plan_name, rb.outcome \
+             FROM run_boards rb JOIN runs r ON r.run_id = rb.run_id \
+             WHERE (? = '' OR r.software_version = ?) AND (? = '' OR r.table_identity LIKE '%' || ? || '%') \
+               AND (? = '' OR r.station_id = ?) AND rb.day >= ? AND rb.day <= ? \
+             ORDER BY rb.calibrated_utc, rb.run_id, rb.serial",
+            &[
+                sw.clone(),
+                sw,
+                table.clone(),
+                table,
+                station.clone(),
+                station,
+                o(&f.since),
+                until.into(),
+            ],
+        )?;
+        Ok(rows
+            .into_iter()
+            .map(|r| {
+                let mut it = r.into_iter().map(|v| v.text());
+                let mut next = || it.next().unwrap_or_default();
+                BoardRun {
+                    serial: next(),
+                    run_id: next(),
+                    calibrated_utc: next(),
+                    station_id: next(),
+                    software_version: next(),
+                    table_identity: next(),
+                    operator: next(),
+                    plan: next(),
+                    outcome: next(),
+                }
+            })
+            .collect())
+    }
+}
+
+pub fn render_boards(b: &[BoardRun]) -> String {
+    let mut s = format!(
+        "{:<20} {:<20} {:<7} {:<9} {:<16} {:<9} {:<24} run\n",
+        "serial", "time", "outcome", "plan", "station", "software", "table"
+    );
+    for r in b {
+        s.push_str(&format!(
+            "{:<20} {:<20} {:<7} {:<9} {:<16} {:<9} {:<24} {}\n",
+            r.serial,
+            r.calibrated_utc,
+            r.outcome,
+            r.plan,
+            r.station_id,
+            r.software_version,
+            r.table_identity,
+            r.run_id
+        ));
+    }
+    let distinct: std::collections::BTreeSet<&str> = b.iter().map(|r| r.serial.as_str()).collect();
+    s.push_str(&format!(
+        "{} board(s) in {} record(s)\n",
+        distinct.len(),
+        b.len()
+    ));
+    s
+}
+
 // -------------------------------------------------------------------- SPC
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -417,8 +518,53 @@ pub struct Spc {
     pub outside_spec: Vec<SpcPoint>,
     /// Rule 2: `RUN_LENGTH` or more points in a row on one side.
     pub runs: Vec<SideRun>,
+    /// The distribution per lot and per station (drift across lots shows
+    /// as moving means), in name order.
+    pub groups: Vec<SpcGroup>,
     /// Every point in time order (for the control chart).
     pub points: Vec<SpcPoint>,
+}
+
+/// A parameter's distribution over one lot or one station.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SpcGroup {
+    /// "lot" or "station".
+    pub by: String,
+    pub name: String,
+    pub n: usize,
+    pub mean: f64,
+    pub sigma: f64,
+}
+
+fn groups_of(points: &[SpcPoint]) -> Vec<SpcGroup> {
+    let mut out = Vec::new();
+    for by in ["lot", "station"] {
+        let mut acc: BTreeMap<String, (usize, f64, f64)> = BTreeMap::new();
+        for p in points {
+            let key = if by == "lot" {
+                super::record::lot_of(&p.serial)
+            } else {
+                p.station_id.clone()
+            };
+            // Welford: K elements near 1 keep their spread in the sums.
+            let e = acc.entry(key).or_default();
+            e.0 += 1;
+            let d = p.value - e.1;
+            e.1 += d / e.0 as f64;
+            e.2 += d * (p.value - e.1);
+        }
+        for (name, (n, mean, m2)) in acc {
+            let var = if n > 1 { m2 / (n - 1) as f64 } else { 0.0 };
+            out.push(SpcGroup {
+                by: by.into(),
+                name,
+                n,
+                mean,
+                sigma: var.sqrt(),
+            });
+        }
+    }
+    out
 }
 
 /// Points in a row on one side of the centre that break rule 2.
@@ -625,6 +771,7 @@ pub fn spc_of(
         beyond_control,
         outside_spec,
         runs,
+        groups: groups_of(&points),
         points,
     }
 }
@@ -679,6 +826,22 @@ pub fn render_spc(s: &Spc, list: usize) -> String {
             r.first + 1,
             r.serials.join(", ")
         ));
+    }
+    for by in ["lot", "station"] {
+        let g: Vec<&SpcGroup> = s.groups.iter().filter(|g| g.by == by).collect();
+        o.push_str(&format!("per {by}: {}\n", g.len()));
+        for g in g.iter().take(list) {
+            o.push_str(&format!(
+                "  {:<20} {:>7} points  mean {:.6e}  sigma {:.6e}\n",
+                g.name, g.n, g.mean, g.sigma
+            ));
+        }
+        if g.len() > list {
+            o.push_str(&format!(
+                "  ... {} more (--json lists all)\n",
+                g.len() - list
+            ));
+        }
     }
     o
 }

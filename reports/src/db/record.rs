@@ -323,7 +323,14 @@ pub fn board_from_report(
     report_sha256: &str,
     calibration_sha256: Option<&str>,
 ) -> BoardRecord {
-    board_record(r, position, report_path, report_sha256, calibration_sha256, None)
+    board_record(
+        r,
+        position,
+        report_path,
+        report_sha256,
+        calibration_sha256,
+        None,
+    )
 }
 
 /// A verification run's board: the verification metrics with their limits
@@ -337,7 +344,14 @@ pub fn board_from_verify_report(
     report_sha256: &str,
     verifies: VerifiedCalibration,
 ) -> BoardRecord {
-    board_record(r, position, report_path, report_sha256, None, Some(verifies))
+    board_record(
+        r,
+        position,
+        report_path,
+        report_sha256,
+        None,
+        Some(verifies),
+    )
 }
 
 fn board_record(
