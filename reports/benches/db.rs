@@ -10,6 +10,24 @@ use reports::db::record::{
 use reports::db::{Db, Target};
 use std::time::Instant;
 
+/// This thread's CPU time, s (Linux's schedstat: time on a CPU, ns). On a
+/// shared, loaded machine the wall time is mostly waiting for a core; the
+/// CPU time is what the query costs. (PostgreSQL's own work is in its
+/// server process: wall time only there.)
+fn cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|t| t.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(f64::NAN, |ns| ns * 1e-9)
+}
+
+/// Wall and CPU time of `f`.
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64, f64) {
+    let (t, c) = (Instant::now(), cpu_s());
+    let v = f();
+    (v, t.elapsed().as_secs_f64(), cpu_s() - c)
+}
+
 const AXES: [&str; 3] = ["x", "y", "z"];
 
 /// A deterministic generator (no dependency): splitmix64.
@@ -194,7 +212,7 @@ fn bench(name: &str, target: &Target) {
     let mut rng = Rng(42);
     let mut db = Db::open(target).expect("open");
     // 1. A 4-board run, full records (as `station run` writes it).
-    let mut times = Vec::new();
+    let (mut times, mut rewrites) = (Vec::new(), 0);
     for i in 0..5 {
         let boards = (0..4)
             .map(|b| {
@@ -210,12 +228,18 @@ fn bench(name: &str, target: &Target) {
         let t = Instant::now();
         let s = db.write_run(&r).expect("write");
         times.push(t.elapsed().as_secs_f64());
+        rewrites += usize::from(s.replaced);
         assert_eq!(s.boards, 4);
     }
     times.sort_by(f64::total_cmp);
     println!(
-        "{name}: write one 4-board run ({} parameter rows): median {:.3} s, worst {:.3} s",
+        "{name}: write one 4-board run ({} parameter rows){}: median {:.3} s, worst {:.3} s",
         64 * 49 + 4,
+        if rewrites > 0 {
+            " (re-writes of stored runs: nothing new to insert)"
+        } else {
+            ""
+        },
         times[2],
         times[4]
     );
@@ -242,36 +266,27 @@ fn bench(name: &str, target: &Target) {
         "{name}: generated 10,000 boards (160,000 chips) in {:.1} s",
         t.elapsed().as_secs_f64()
     );
-    let t = Instant::now();
-    let y = db.yield_report(None, None).expect("yield");
+    let (y, wall, cpu) = timed(|| db.yield_report(None, None).expect("yield"));
     println!(
-        "{name}: yield over {} day x station rows: {:.3} s",
-        y.rows.len(),
-        t.elapsed().as_secs_f64()
+        "{name}: yield over {} day x station rows: {wall:.3} s (CPU {cpu:.3} s)",
+        y.rows.len()
     );
-    let t = Instant::now();
-    let s = db.spc("accel.scale.x", Some(7), None, None).expect("spc");
+    let (s, wall, cpu) = timed(|| db.spc("accel.scale.x", Some(7), None, None).expect("spc"));
     println!(
-        "{name}: spc accel.scale.x --chip 7 over {} boards: {:.3} s ({} beyond control, {} runs)",
+        "{name}: spc accel.scale.x --chip 7 over {} boards: {wall:.3} s (CPU {cpu:.3} s; {} beyond control, {} runs)",
         s.n,
-        t.elapsed().as_secs_f64(),
         s.beyond_control.len(),
         s.runs.len()
     );
-    let t = Instant::now();
-    let s = db.spc("gyro.bias.z", None, None, None).expect("spc");
+    let (s, wall, cpu) = timed(|| db.spc("gyro.bias.z", None, None, None).expect("spc"));
     println!(
-        "{name}: spc gyro.bias.z (all chips) over {} points: {:.3} s",
-        s.n,
-        t.elapsed().as_secs_f64()
+        "{name}: spc gyro.bias.z (all chips) over {} points: {wall:.3} s (CPU {cpu:.3} s)",
+        s.n
     );
-    let t = Instant::now();
-    let s = db.spc("verify.gyro_bias", None, None, None).expect("spc");
+    let (s, wall, cpu) = timed(|| db.spc("verify.gyro_bias", None, None, None).expect("spc"));
     println!(
-        "{name}: spc verify.gyro_bias over {} points, Cpk {:?}: {:.3} s",
-        s.n,
-        s.cpk,
-        t.elapsed().as_secs_f64()
+        "{name}: spc verify.gyro_bias over {} points, Cpk {:?}: {wall:.3} s (CPU {cpu:.3} s)",
+        s.n, s.cpk
     );
 }
 
@@ -286,6 +301,8 @@ fn main() {
         Ok(url) => {
             let t = Target::parse(&url, std::env::var("STATION_DB_PASSWORD").ok()).expect("url");
             let mut db = Db::connect(&t).expect("connect");
+            // STATION_BENCH_PG_KEEP: keep the fleet an earlier run generated.
+            let keep = std::env::var("STATION_BENCH_PG_KEEP").is_ok();
             for table in [
                 "verifications",
                 "events",
@@ -299,7 +316,10 @@ fn main() {
                 "operators",
                 "stations",
                 "schema_meta",
-            ] {
+            ]
+            .iter()
+            .filter(|_| !keep)
+            {
                 db.exec(&format!("DROP TABLE IF EXISTS {table}"), &[])
                     .expect("drop");
             }

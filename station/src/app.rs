@@ -380,7 +380,7 @@ fn drive(
     yes: bool,
     clear_faults: bool,
 ) -> i32 {
-    crate::db::catch_up(&req.out_dir, &req.cfg);
+    let caught_up = crate::db::catch_up(&req.out_dir, &req.cfg);
     let rt = match runtime(req.sim.is_some()) {
         Ok(rt) => rt,
         Err(e) => {
@@ -417,6 +417,9 @@ fn drive(
             }
         };
         let (ui_tx, ui_rx) = mpsc::channel::<UiEvent>(1024);
+        for e in caught_up {
+            let _ = ui_tx.send(e).await;
+        }
         if headless {
             run_headless(req, devices, ui_tx, ui_rx, stop).await
         } else {

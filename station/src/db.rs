@@ -514,26 +514,32 @@ fn same_dir(a: &Path, b: &Path) -> bool {
 
 /// At the start of a run: write what earlier runs spooled. Quiet when
 /// nothing is spooled; a database still down leaves the spool as it is.
-pub fn catch_up(out: &Path, cfg: &StationConfig) {
+/// Returns what to tell the operator, for the run's event stream (the
+/// terminal UI is not up yet: printing would be lost under its screen).
+#[must_use]
+pub fn catch_up(out: &Path, cfg: &StationConfig) -> Vec<crate::engine::UiEvent> {
+    use crate::engine::UiEvent;
     if !cfg.database.enabled {
-        return;
+        return Vec::new();
     }
     let has_spool = std::fs::read_dir(out.join(SPOOL_DIR))
         .map(|mut d| d.next().is_some())
         .unwrap_or(false);
     if !has_spool {
-        return;
+        return Vec::new();
     }
     let r = target(&cfg.database, out, None)
         .and_then(|t| Db::open(&t).map_err(Into::into))
         .and_then(|mut db| sync(&mut db, out));
-    match r {
-        Ok(s) => eprintln!(
+    vec![match r {
+        Ok(s) => UiEvent::Log(format!(
             "results database: caught up {} spooled run(s)",
             s.spooled_cleared
-        ),
-        Err(e) => eprintln!("warning: results database still unavailable, the spool stays: {e:#}"),
-    }
+        )),
+        Err(e) => UiEvent::Warning(format!(
+            "results database still unavailable, the spool stays: {e:#}"
+        )),
+    }]
 }
 
 // --------------------------------------------------------------- commands

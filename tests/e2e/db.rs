@@ -680,8 +680,10 @@ fn bad_databases_are_refused_with_what_to_do_and_the_run_is_spooled() {
         "--seed",
         "2",
     ]);
-    ok(&o);
-    assert!(String::from_utf8_lossy(&o.stderr).contains("caught up 1 spooled run(s)"));
+    assert!(
+        ok(&o).contains("caught up 1 spooled run(s)"),
+        "the catch-up is told in the run's event stream"
+    );
     let mut db = Db::open(&Target::Sqlite(out.join("station.db"))).unwrap();
     assert_eq!(db.run_ids().unwrap().len(), 2);
     // Newer schema: refused, names the database and says what to do.

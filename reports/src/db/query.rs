@@ -539,12 +539,14 @@ pub struct SpcGroup {
 fn groups_of(points: &[SpcPoint]) -> Vec<SpcGroup> {
     let mut out = Vec::new();
     for by in ["lot", "station"] {
-        let mut acc: BTreeMap<String, (usize, f64, f64)> = BTreeMap::new();
+        let mut acc: BTreeMap<&str, (usize, f64, f64)> = BTreeMap::new();
         for p in points {
             let key = if by == "lot" {
-                super::record::lot_of(&p.serial)
+                p.serial
+                    .rsplit_once('-')
+                    .map_or(p.serial.as_str(), |(l, _)| l)
             } else {
-                p.station_id.clone()
+                p.station_id.as_str()
             };
             // Welford: K elements near 1 keep their spread in the sums.
             let e = acc.entry(key).or_default();
@@ -557,7 +559,7 @@ fn groups_of(points: &[SpcPoint]) -> Vec<SpcGroup> {
             let var = if n > 1 { m2 / (n - 1) as f64 } else { 0.0 };
             out.push(SpcGroup {
                 by: by.into(),
-                name,
+                name: name.to_string(),
                 n,
                 mean,
                 sigma: var.sqrt(),
