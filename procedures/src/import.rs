@@ -41,7 +41,10 @@ pub mod i2nav {
     use crate::earth::Site;
     use crate::kinematics::TableGeometry;
     use crate::plan::{Plan, PlanError, PlanLimits, Step, StepAction};
-    use crate::solve::{ChipCalibration, SolveError, SolveOptions, solve_chip_with};
+    use crate::solve::{
+        ChipCalibration, ChipSums, Rails, RotationSums, SolveError, SolveOptions, WindowSums,
+        solve_chip_from,
+    };
     use crate::synth::SynthRun;
     use crate::timeline::Purpose;
     use nalgebra::Vector3;
@@ -1155,12 +1158,12 @@ pub mod i2nav {
         }
     }
 
-    /// One chip's samples of every window of a layout, and its gyro over
-    /// every carried motion.
-    #[derive(Debug, Clone, Default)]
+    /// One chip's windows reduced to their sums, and its gyro over every
+    /// carried motion (the only samples kept: the attitude is carried
+    /// through them at every iteration).
+    #[derive(Debug, Clone)]
     pub struct ChipWindows {
-        pub still: Vec<ChipSeries>,
-        pub rotations: Vec<ChipSeries>,
+        pub sums: ChipSums,
         pub carry_gyro: Vec<Vec<Vector3<f64>>>,
     }
 
@@ -1170,6 +1173,51 @@ pub mod i2nav {
         Still(usize),
         Rotation(usize),
         Carry(usize),
+    }
+
+    /// A chip's windows being filled, sample by sample.
+    struct WindowsBuilder<'a> {
+        lay: &'a Layout,
+        rails: Rails,
+        still: Vec<WindowSums>,
+        rotations: Vec<WindowSums>,
+        /// The rotation windows' sample times (for their received truth).
+        rot_t_us: Vec<Vec<u64>>,
+        carry_gyro: Vec<Vec<Vector3<f64>>>,
+    }
+
+    impl WindowsBuilder<'_> {
+        #[inline]
+        fn push(&mut self, sink: Sink, t_s: f64, g: Vector3<f64>, a: Vector3<f64>) {
+            let t_us = || ((t_s - self.lay.t_origin_s) * 1e6).round() as u64;
+            match sink {
+                Sink::Still(i) => self.still[i].push(t_us(), &a, &g, &self.rails),
+                Sink::Rotation(i) => {
+                    let t = t_us();
+                    self.rotations[i].push(t, &a, &g, &self.rails);
+                    self.rot_t_us[i].push(t);
+                }
+                Sink::Carry(i) => self.carry_gyro[i].push(g),
+            }
+        }
+
+        fn finish(self, chip: usize) -> ChipWindows {
+            let rotations = self
+                .rotations
+                .into_iter()
+                .zip(&self.rot_t_us)
+                .zip(&self.lay.dataset.rotations)
+                .map(|((s, t), w)| RotationSums::new(s, w, t))
+                .collect();
+            ChipWindows {
+                sums: ChipSums {
+                    chip,
+                    still: self.still,
+                    rotations,
+                },
+                carry_gyro: self.carry_gyro,
+            }
+        }
     }
 
     impl Layout {
@@ -1196,16 +1244,17 @@ pub mod i2nav {
             v
         }
 
-        fn empty_windows(&self) -> ChipWindows {
-            let series = |s: usize, e: usize| ChipSeries {
-                t_us: Vec::with_capacity(e - s),
-                accel_mps2: Vec::with_capacity(e - s),
-                gyro_dps: Vec::with_capacity(e - s),
-                ..ChipSeries::default()
-            };
-            ChipWindows {
-                still: self.still_spans.iter().map(|s| series(s.0, s.1)).collect(),
-                rotations: self.rot_spans.iter().map(|s| series(s.0, s.1)).collect(),
+        fn builder(&self) -> WindowsBuilder<'_> {
+            WindowsBuilder {
+                lay: self,
+                rails: Rails::of(&self.dataset.config),
+                still: vec![WindowSums::default(); self.still_spans.len()],
+                rotations: vec![WindowSums::default(); self.rot_spans.len()],
+                rot_t_us: self
+                    .rot_spans
+                    .iter()
+                    .map(|s| Vec::with_capacity(s.1 - s.0))
+                    .collect(),
                 carry_gyro: self
                     .carries
                     .iter()
@@ -1214,41 +1263,42 @@ pub mod i2nav {
             }
         }
 
-        fn push(
-            &self,
-            w: &mut ChipWindows,
-            sink: Sink,
-            t_s: f64,
-            g: Vector3<f64>,
-            a: Vector3<f64>,
-        ) {
-            let s = match sink {
-                Sink::Still(i) => &mut w.still[i],
-                Sink::Rotation(i) => &mut w.rotations[i],
-                Sink::Carry(i) => {
-                    w.carry_gyro[i].push(g);
-                    return;
+        /// A chip's still and rotation series from a recording in memory
+        /// (for a dataset that holds the samples).
+        fn chip_series(&self, c: &ChipRecording) -> (Vec<ChipSeries>, Vec<ChipSeries>) {
+            let series = |s: usize, e: usize| {
+                let r = s..e.min(c.t_s.len());
+                ChipSeries {
+                    t_us: c.t_s[r.clone()]
+                        .iter()
+                        .map(|t| ((t - self.t_origin_s) * 1e6).round() as u64)
+                        .collect(),
+                    accel_mps2: c.accel_mps2[r.clone()].to_vec(),
+                    gyro_dps: c.gyro_dps[r].to_vec(),
+                    ..ChipSeries::default()
                 }
             };
-            s.t_us.push(((t_s - self.t_origin_s) * 1e6).round() as u64);
-            s.gyro_dps.push(g);
-            s.accel_mps2.push(a);
+            (
+                self.still_spans.iter().map(|s| series(s.0, s.1)).collect(),
+                self.rot_spans.iter().map(|s| series(s.0, s.1)).collect(),
+            )
         }
 
         /// A chip's windows from a recording in memory.
-        pub fn chip_windows(&self, c: &ChipRecording) -> ChipWindows {
-            let mut w = self.empty_windows();
+        pub fn chip_windows(&self, chip: usize, c: &ChipRecording) -> ChipWindows {
+            let mut w = self.builder();
             for (s, e, sink) in self.sinks() {
                 for i in s..e.min(c.t_s.len()) {
-                    self.push(&mut w, sink, c.t_s[i], c.gyro_dps[i], c.accel_mps2[i]);
+                    w.push(sink, c.t_s[i], c.gyro_dps[i], c.accel_mps2[i]);
                 }
             }
-            w
+            w.finish(chip)
         }
 
         /// A chip's windows streamed from its file (hashed on the way).
         fn read_chip_windows(
             &self,
+            chip: usize,
             path: &Path,
             hasher: &mut Sha256,
         ) -> Result<ChipWindows, ImportError> {
@@ -1258,7 +1308,7 @@ pub mod i2nav {
             };
             let mut file = std::fs::File::open(path).map_err(io)?;
             let sinks = self.sinks();
-            let mut w = self.empty_windows();
+            let mut w = self.builder();
             let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
             let mut at = 0usize;
             loop {
@@ -1273,8 +1323,7 @@ pub mod i2nav {
                     let (lo, hi) = (s.max(c0), e.min(c1));
                     for i in lo..hi {
                         let v = sample(&buf, i - c0);
-                        self.push(
-                            &mut w,
+                        w.push(
                             sink,
                             v[0],
                             Vector3::new(v[1], v[2], v[3]),
@@ -1287,32 +1336,27 @@ pub mod i2nav {
                     break;
                 }
             }
-            Ok(w)
+            Ok(w.finish(chip))
         }
 
         /// Solve one chip from its windows: the attitudes carried with the
         /// chip's own gyro, first uncalibrated, then with the calibration
-        /// being solved, until they no longer move.
+        /// being solved, until they no longer move. Each iteration costs the
+        /// carried motions' samples and O(windows) for the solve.
         pub fn solve_chip(
             &self,
-            chip: usize,
-            w: ChipWindows,
+            w: &ChipWindows,
             opts: &SolveOptions,
         ) -> Result<ChipSolve, ImportError> {
             let mut ds = self.dataset.clone();
-            let still_samples: usize = w.still.iter().map(|s| s.len()).sum();
+            let still_samples: usize = w.sums.still.iter().map(|s| s.n).sum();
             let b0 = w
+                .sums
                 .still
                 .iter()
-                .flat_map(|s| s.gyro_dps.iter())
+                .map(|s| s.gyro.sum)
                 .sum::<Vector3<f64>>()
                 / still_samples.max(1) as f64;
-            for (win, s) in ds.still.iter_mut().zip(w.still) {
-                win.chips[chip] = s;
-            }
-            for (win, s) in ds.rotations.iter_mut().zip(w.rotations) {
-                win.chips[chip] = s;
-            }
             let (mut k_inv, mut b) = (Matrix3::identity(), b0);
             let mut prev: Option<Attitudes> = None;
             let mut result = None;
@@ -1327,7 +1371,7 @@ pub mod i2nav {
                     }
                 }
                 set_truth(&mut ds, &self.still_spans, &att);
-                let r = solve_chip_with(&ds, chip, opts);
+                let r = solve_chip_from(&ds, &w.sums, opts);
                 iterations += 1;
                 let next = match &r {
                     Ok(c) => c.gyro.k.try_inverse().map(|ki| (ki, c.gyro.b)),
@@ -1395,11 +1439,11 @@ pub mod i2nav {
         let lay = layout(&board_mean(rec), steps, det, table, site, geometry)?;
         let mut ds = lay.dataset.clone();
         for (i, c) in rec.chips.iter().enumerate() {
-            let w = lay.chip_windows(c);
-            for (win, s) in ds.still.iter_mut().zip(w.still) {
+            let (still, rotations) = lay.chip_series(c);
+            for (win, s) in ds.still.iter_mut().zip(still) {
                 win.chips[i] = s;
             }
-            for (win, s) in ds.rotations.iter_mut().zip(w.rotations) {
+            for (win, s) in ds.rotations.iter_mut().zip(rotations) {
                 win.chips[i] = s;
             }
         }
@@ -1671,10 +1715,11 @@ pub mod i2nav {
                         let r = (|| {
                             let t0 = std::time::Instant::now();
                             let mut h = Sha256::new();
-                            let w = lay.read_chip_windows(&dir.join(file_name(chip)), &mut h)?;
+                            let w =
+                                lay.read_chip_windows(chip, &dir.join(file_name(chip)), &mut h)?;
                             let read = t0.elapsed().as_secs_f64();
                             let t1 = std::time::Instant::now();
-                            let s = lay.solve_chip(chip, w, opts)?;
+                            let s = lay.solve_chip(&w, opts)?;
                             Ok((s, h.finalize().into(), read, t1.elapsed().as_secs_f64()))
                         })();
                         *slots[chip].lock().expect("slot") = Some(r);

@@ -27,6 +27,15 @@
 //!   MotionStart mark to 0.5 s after its MotionEnd mark, the rest of the step
 //!   being still windows.
 //!
+//! - Sums ([`ChipSums`]): a window's design row is constant over the window
+//!   (its truth, its mean temperature), so each window is reduced, as its
+//!   samples arrive, to its count, sums and scatter ([`WindowSums`]); the
+//!   designs are built from those ([`accel_design_from`],
+//!   [`gyro_design_from`], [`solve_chip_from`]), in O(windows) whatever the
+//!   windows' length, with the same estimates and 1-sigma as per-sample
+//!   rows (the tests compare both). The importer streams a recording into
+//!   them and never holds a chip's samples.
+//!
 //! Both designs are decoupled per output axis (same 4-column design, three
 //! right-hand sides) and solved by QR (faer). The 1-sigma of every parameter
 //! is `sqrt(s^2 (A^T A)^-1)` with `s^2` the residual variance; the condition
@@ -113,39 +122,15 @@ impl TempRange {
     /// Over every finite temperature sample of `chip` in the calibration
     /// windows (still and rotation, not the verification drive).
     pub fn of_calibration(ds: &BoardDataset, chip: usize) -> Option<TempRange> {
-        let still = ds
-            .still
-            .iter()
-            .filter(|w| w.purpose != Purpose::Verify)
-            .filter_map(|w| w.chips.get(chip));
-        let rot = ds
-            .rotations
-            .iter()
-            .filter(|w| w.purpose != Purpose::Verify)
-            .filter_map(|w| w.chips.get(chip));
-        let (mut n, mut sum, mut lo, mut hi) = (0usize, 0.0, f64::INFINITY, f64::NEG_INFINITY);
-        for t in still
-            .chain(rot)
-            .flat_map(|c| c.temp_c.iter())
-            .filter(|t| t.is_finite())
-        {
-            n += 1;
-            sum += t;
-            lo = lo.min(*t);
-            hi = hi.max(*t);
-        }
-        (n > 0).then(|| TempRange {
-            // The rounding of a long sum must not put the mean outside.
-            mean_c: (sum / n as f64).clamp(lo, hi),
-            min_c: lo,
-            max_c: hi,
-        })
+        ChipSums::of(ds, chip).temperature(ds)
     }
 }
 
 // ---------------------------------------------------------------- solving
 
-use crate::dataset::{BoardDataset, ChipSeries, GapLimits};
+use crate::dataset::{
+    BoardDataset, ChipSeries, GapLimits, ReceivedTruth, RotationWindow, TruthError,
+};
 use crate::earth::STANDARD_GRAVITY_MPS2;
 use crate::timeline::Purpose;
 use nalgebra::Rotation3;
@@ -272,54 +257,368 @@ pub const MIN_ACCEL_WINDOWS: usize = 4;
 /// Fewest rotation windows of the gyro solve.
 pub const MIN_ROTATIONS: usize = 3;
 
-fn check_finite(
-    c: &ChipSeries,
-    sensor: Sensor,
-    chip: usize,
-    window: &str,
-) -> Result<(), SolveError> {
-    let v = match sensor {
-        Sensor::Accel => &c.accel_mps2,
-        Sensor::Gyro => &c.gyro_dps,
-    };
-    if v.iter().all(|x| x.iter().all(|e| e.is_finite())) {
-        Ok(())
-    } else {
-        Err(SolveError::NonFinite {
-            chip,
-            sensor,
-            window: window.to_string(),
+// ---------------------------------------------------------------- window sums
+
+/// Where a sensor's int16 output saturates, in physical units: a value at
+/// or beyond it is at the rail.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rails {
+    /// m/s^2.
+    pub accel_mps2: f64,
+    /// deg/s.
+    pub gyro_dps: f64,
+}
+
+impl Rails {
+    /// The rails of a board configured as `config`.
+    pub fn of(config: &crate::device::ArrayConfig) -> Rails {
+        let top = i16::MAX as f64 - 0.5;
+        Rails {
+            accel_mps2: top * STANDARD_GRAVITY_MPS2 / config.accel_lsb_per_g,
+            gyro_dps: top / config.gyro_lsb_per_dps,
+        }
+    }
+}
+
+/// One sensor's samples of one window, added up as they arrive.
+///
+/// The mean is `sum / n` (the samples added in order, as a per-sample
+/// design would); the scatter about it comes from the sums shifted by the
+/// window's first sample, `sum((x - x0)^2) - sum(x - x0)^2 / n`, which keeps
+/// the precision of the two-pass form (the shift is within the noise of the
+/// mean, so nothing large cancels).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AxisSums {
+    /// Sum of the samples.
+    pub sum: Vector3<f64>,
+    /// The window's first sample (the shift of the second moment).
+    pub first: Vector3<f64>,
+    /// Sum of (x - first).
+    pub sum_d: Vector3<f64>,
+    /// Sum of (x - first)^2, per axis.
+    pub sum_d2: Vector3<f64>,
+    /// Samples at or beyond the rail, per axis.
+    pub at_rail: [usize; 3],
+    /// A sample had a non-finite value.
+    pub non_finite: bool,
+    /// Some sample differs from the first.
+    pub varies: bool,
+}
+
+impl AxisSums {
+    #[inline]
+    fn push(&mut self, first_sample: bool, x: &Vector3<f64>, rail: f64) {
+        if first_sample {
+            self.first = *x;
+        } else if *x != self.first {
+            self.varies = true;
+        }
+        self.sum += x;
+        let d = x - self.first;
+        self.sum_d += d;
+        self.sum_d2 += d.component_mul(&d);
+        for k in 0..3 {
+            if !x[k].is_finite() {
+                self.non_finite = true;
+            }
+            if x[k].abs() >= rail {
+                self.at_rail[k] += 1;
+            }
+        }
+    }
+
+    /// Sum over the samples of (x - mean)^2, per axis (`n` samples).
+    pub fn ss_within(&self, n: usize) -> Vector3<f64> {
+        let nn = n.max(1) as f64;
+        (self.sum_d2 - self.sum_d.component_mul(&self.sum_d) / nn).map(|v| v.max(0.0))
+    }
+}
+
+/// One chip's samples of one window reduced to what the solvers use. A
+/// window's design row is constant over the window (its truth, its mean
+/// temperature), so these sums carry all the information the per-sample
+/// rows did: the solve from them is the same estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct WindowSums {
+    /// Samples (valid ones).
+    pub n: usize,
+    /// Board time of the first and last sample, us.
+    pub first_t_us: u64,
+    pub last_t_us: u64,
+    pub accel: AxisSums,
+    pub gyro: AxisSums,
+    /// Finite temperature samples: count, sum, lowest, highest, degC.
+    pub temp_n: usize,
+    pub temp_sum_c: f64,
+    pub temp_min_c: f64,
+    pub temp_max_c: f64,
+    /// Samples flagged invalid by the chip (not in the sums).
+    pub invalid: usize,
+    /// Samples with a raw channel at the int16 rails.
+    pub saturated: usize,
+}
+
+impl WindowSums {
+    /// Add one sample (board us, m/s^2, deg/s).
+    #[inline]
+    pub fn push(&mut self, t_us: u64, accel: &Vector3<f64>, gyro: &Vector3<f64>, rails: &Rails) {
+        let first = self.n == 0;
+        if first {
+            self.first_t_us = t_us;
+        }
+        self.last_t_us = t_us;
+        self.accel.push(first, accel, rails.accel_mps2);
+        self.gyro.push(first, gyro, rails.gyro_dps);
+        self.n += 1;
+    }
+
+    /// Add one temperature sample (degC; non-finite ones are skipped).
+    #[inline]
+    pub fn push_temp(&mut self, t_c: f64) {
+        if !t_c.is_finite() {
+            return;
+        }
+        if self.temp_n == 0 {
+            (self.temp_min_c, self.temp_max_c) = (t_c, t_c);
+        } else {
+            self.temp_min_c = self.temp_min_c.min(t_c);
+            self.temp_max_c = self.temp_max_c.max(t_c);
+        }
+        self.temp_n += 1;
+        self.temp_sum_c += t_c;
+    }
+
+    /// The sums of a series.
+    pub fn of_series(c: &ChipSeries, rails: &Rails) -> WindowSums {
+        let mut s = WindowSums::default();
+        for ((t, a), g) in c.t_us.iter().zip(&c.accel_mps2).zip(&c.gyro_dps) {
+            s.push(*t, a, g, rails);
+        }
+        for t in &c.temp_c {
+            s.push_temp(*t);
+        }
+        s.invalid = c.invalid;
+        s.saturated = c.saturated;
+        s
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    fn sensor(&self, sensor: Sensor) -> &AxisSums {
+        match sensor {
+            Sensor::Accel => &self.accel,
+            Sensor::Gyro => &self.gyro,
+        }
+    }
+
+    /// Mean temperature less `t_ref` (0 without temperature), degC.
+    fn mean_temp(&self, t_ref: f64) -> f64 {
+        if self.temp_n == 0 {
+            0.0
+        } else {
+            self.temp_sum_c / self.temp_n as f64 - t_ref
+        }
+    }
+
+    /// The span, board s: from the start of the first averaging period to
+    /// the last sample.
+    fn span_s(&self, dt_s: f64) -> (f64, f64) {
+        (
+            self.first_t_us as f64 * 1e-6 - dt_s,
+            self.last_t_us as f64 * 1e-6,
+        )
+    }
+}
+
+/// A rotation window's sums and what the received samples saw of its truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotationSums {
+    pub sums: WindowSums,
+    /// [`crate::dataset::RotationWindow::received_truth`] of the samples.
+    pub truth: Result<ReceivedTruth, TruthError>,
+    /// The truth of the periods without a sample (the window's truth less
+    /// the received samples'), deg: the attitude-independent part, kept
+    /// when the window's truth is later refined.
+    pub theta_missing_deg: Vector3<f64>,
+    pub earth_missing_deg: Vector3<f64>,
+}
+
+impl RotationSums {
+    /// `sums` of the samples at `t_us` of window `w`.
+    pub fn new(sums: WindowSums, w: &RotationWindow, t_us: &[u64]) -> RotationSums {
+        let truth = w.received_truth(t_us);
+        let (theta_missing_deg, earth_missing_deg) = match &truth {
+            Ok(t) => (
+                w.theta_true_deg - t.theta_true_deg,
+                w.theta_earth_deg - t.theta_earth_deg,
+            ),
+            Err(_) => (Vector3::zeros(), Vector3::zeros()),
+        };
+        RotationSums {
+            sums,
+            truth,
+            theta_missing_deg,
+            earth_missing_deg,
+        }
+    }
+
+    /// The received truth against the window's current truth.
+    fn received(&self, w: &RotationWindow) -> Result<ReceivedTruth, TruthError> {
+        self.truth.clone().map(|t| ReceivedTruth {
+            theta_true_deg: w.theta_true_deg - self.theta_missing_deg,
+            theta_earth_deg: w.theta_earth_deg - self.earth_missing_deg,
+            ..t
         })
     }
 }
 
-/// Board-axis values at the int16 rails of `sensor`, if any sample has one.
-fn check_saturation(
-    ds: &BoardDataset,
-    c: &ChipSeries,
+/// One chip's data reduced to window sums, window for window as the
+/// dataset's `still` and `rotations` (an empty sum where the chip has no
+/// sample). Memory: a few hundred bytes per window, whatever its length.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChipSums {
+    pub chip: usize,
+    pub still: Vec<WindowSums>,
+    pub rotations: Vec<RotationSums>,
+}
+
+impl ChipSums {
+    /// The sums of chip `chip`'s series of `ds`.
+    pub fn of(ds: &BoardDataset, chip: usize) -> ChipSums {
+        let rails = Rails::of(&ds.config);
+        let empty = ChipSeries::default();
+        ChipSums {
+            chip,
+            still: ds
+                .still
+                .iter()
+                .map(|w| WindowSums::of_series(w.chips.get(chip).unwrap_or(&empty), &rails))
+                .collect(),
+            rotations: ds
+                .rotations
+                .iter()
+                .map(|w| {
+                    let c = w.chips.get(chip).unwrap_or(&empty);
+                    RotationSums::new(WindowSums::of_series(c, &rails), w, &c.t_us)
+                })
+                .collect(),
+        }
+    }
+
+    /// The chip's temperature over the calibration windows (see
+    /// [`TempRange::of_calibration`]).
+    pub fn temperature(&self, ds: &BoardDataset) -> Option<TempRange> {
+        let still = ds.still.iter().zip(&self.still);
+        let rot = ds
+            .rotations
+            .iter()
+            .zip(self.rotations.iter().map(|r| &r.sums));
+        let (mut n, mut sum, mut lo, mut hi) = (0usize, 0.0, f64::INFINITY, f64::NEG_INFINITY);
+        let windows = still
+            .filter(|(w, _)| w.purpose != Purpose::Verify)
+            .map(|(_, s)| s)
+            .chain(
+                rot.filter(|(w, _)| w.purpose != Purpose::Verify)
+                    .map(|(_, s)| s),
+            );
+        for s in windows.filter(|s| s.temp_n > 0) {
+            n += s.temp_n;
+            sum += s.temp_sum_c;
+            lo = lo.min(s.temp_min_c);
+            hi = hi.max(s.temp_max_c);
+        }
+        (n > 0).then(|| TempRange {
+            // The rounding of a long sum must not put the mean outside.
+            mean_c: (sum / n as f64).clamp(lo, hi),
+            min_c: lo,
+            max_c: hi,
+        })
+    }
+
+    fn check(&self, ds: &BoardDataset) -> Result<(), SolveError> {
+        let chip = self.chip;
+        if chip >= ds.geometry.len() {
+            return Err(SolveError::NoChip {
+                chip,
+                chips: ds.geometry.len(),
+            });
+        }
+        if self.still.len() != ds.still.len() || self.rotations.len() != ds.rotations.len() {
+            return Err(SolveError::DeadChip {
+                chip,
+                detail: format!(
+                    "the data has {} still and {} rotation windows, the dataset {} and {}",
+                    self.still.len(),
+                    self.rotations.len(),
+                    ds.still.len(),
+                    ds.rotations.len()
+                ),
+            });
+        }
+        let series = || {
+            ds.still
+                .iter()
+                .zip(&self.still)
+                .filter(|(w, _)| w.purpose != Purpose::Verify)
+                .map(|(_, s)| s)
+        };
+        let valid: usize = series().map(|s| s.n).sum();
+        if valid == 0 {
+            let invalid: usize = series().map(|s| s.invalid).sum();
+            return Err(SolveError::DeadChip {
+                chip,
+                detail: format!(
+                    "no valid samples in the still windows ({invalid} flagged invalid)"
+                ),
+            });
+        }
+        // A chip whose every output is one value is stuck, not calibrated.
+        let mut first: Option<(Vector3<f64>, Vector3<f64>)> = None;
+        let mut varies = false;
+        for s in series().filter(|s| !s.is_empty()) {
+            if s.accel.varies || s.gyro.varies {
+                varies = true;
+                break;
+            }
+            match first {
+                None => first = Some((s.accel.first, s.gyro.first)),
+                Some((a0, g0)) if a0 != s.accel.first || g0 != s.gyro.first => {
+                    varies = true;
+                    break;
+                }
+                _ => {}
+            }
+        }
+        if !varies {
+            return Err(SolveError::DeadChip {
+                chip,
+                detail: format!("constant output over all {valid} still samples"),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn check_window(
+    s: &WindowSums,
     sensor: Sensor,
     chip: usize,
     window: &str,
 ) -> Result<(), SolveError> {
-    if c.saturated == 0 {
+    let a = s.sensor(sensor);
+    if a.non_finite {
+        return Err(SolveError::NonFinite {
+            chip,
+            sensor,
+            window: window.to_string(),
+        });
+    }
+    if s.saturated == 0 {
         return Ok(());
     }
-    let (v, lsb) = match sensor {
-        Sensor::Accel => (
-            &c.accel_mps2,
-            STANDARD_GRAVITY_MPS2 / ds.config.accel_lsb_per_g,
-        ),
-        Sensor::Gyro => (&c.gyro_dps, 1.0 / ds.config.gyro_lsb_per_dps),
-    };
-    let rail = (i16::MAX as f64 - 0.5) * lsb;
-    let mut count = [0usize; 3];
-    for x in v {
-        for k in 0..3 {
-            if x[k].abs() >= rail {
-                count[k] += 1;
-            }
-        }
-    }
+    let count = a.at_rail;
     if let Some(k) = (0..3).max_by_key(|k| count[*k]).filter(|k| count[*k] > 0) {
         return Err(SolveError::Saturated {
             chip,
@@ -327,51 +626,6 @@ fn check_saturation(
             axis: ['X', 'Y', 'Z'][k],
             samples: count[k],
             window: window.to_string(),
-        });
-    }
-    Ok(())
-}
-
-fn check_chip(ds: &BoardDataset, chip: usize) -> Result<(), SolveError> {
-    if chip >= ds.geometry.len() {
-        return Err(SolveError::NoChip {
-            chip,
-            chips: ds.geometry.len(),
-        });
-    }
-    let series = || {
-        ds.still
-            .iter()
-            .filter(|w| w.purpose != Purpose::Verify)
-            .filter_map(|w| w.chips.get(chip))
-    };
-    let valid: usize = series().map(|c| c.len()).sum();
-    if valid == 0 {
-        let invalid: usize = series().map(|c| c.invalid).sum();
-        return Err(SolveError::DeadChip {
-            chip,
-            detail: format!("no valid samples in the still windows ({invalid} flagged invalid)"),
-        });
-    }
-    // A chip whose every output is one value is stuck, not calibrated.
-    let mut first: Option<(Vector3<f64>, Vector3<f64>)> = None;
-    let mut varies = false;
-    'outer: for c in series() {
-        for (a, g) in c.accel_mps2.iter().zip(&c.gyro_dps) {
-            match first {
-                None => first = Some((*a, *g)),
-                Some((a0, g0)) if a0 != *a || g0 != *g => {
-                    varies = true;
-                    break 'outer;
-                }
-                _ => {}
-            }
-        }
-    }
-    if !varies {
-        return Err(SolveError::DeadChip {
-            chip,
-            detail: format!("constant output over all {valid} still samples"),
         });
     }
     Ok(())
@@ -509,53 +763,32 @@ impl Design {
     }
 }
 
-/// A sample series' span, board s: from the start of its first averaging
-/// period to its last sample.
-fn span_s(c: &ChipSeries, dt_s: f64) -> (f64, f64) {
-    let first = c.t_us.first().copied().unwrap_or(0) as f64 * 1e-6;
-    let last = c.t_us.last().copied().unwrap_or(0) as f64 * 1e-6;
-    (first - dt_s, last)
-}
-
-fn mean_temp(c: &ChipSeries, t_ref: f64) -> f64 {
-    let t: Vec<f64> = c.temp_c.iter().copied().filter(|t| t.is_finite()).collect();
-    if t.is_empty() {
-        0.0
-    } else {
-        t.iter().sum::<f64>() / t.len() as f64 - t_ref
-    }
-}
-
 fn sample_period_s(ds: &BoardDataset) -> f64 {
     1.0 / ds.config.rate_hz.max(1) as f64
 }
 
 /// A still window's observation against the true input `u` (and specific
-/// force `f`), from the samples `m`.
+/// force `f`), from the sensor's sums.
 fn still_obs(
-    c: &ChipSeries,
-    m: &[Vector3<f64>],
+    s: &WindowSums,
+    sensor: Sensor,
     u: &Vector3<f64>,
     f: &Vector3<f64>,
     t_ref: f64,
     dt_s: f64,
 ) -> Obs {
-    let n = m.len();
-    let mean: Vector3<f64> = m.iter().sum::<Vector3<f64>>() / n as f64;
-    let ss_within = m
-        .iter()
-        .map(|x| (x - mean).component_mul(&(x - mean)))
-        .sum::<Vector3<f64>>();
-    let dtc = mean_temp(c, t_ref);
-    let (t0_s, t1_s) = span_s(c, dt_s);
+    let a = s.sensor(sensor);
+    let n = s.n;
+    let dtc = s.mean_temp(t_ref);
+    let (t0_s, t1_s) = s.span_s(dt_s);
     Obs {
         t0_s,
         t1_s,
         n,
         integral_dt_s: None,
         rows: [0, 1, 2].map(|i| SensorModel::regressor(i, u, f, dtc)),
-        y: mean,
-        ss_within,
+        y: a.sum / n as f64,
+        ss_within: a.ss_within(n),
     }
 }
 
@@ -569,29 +802,39 @@ fn pooled_sigma(obs: &[Obs]) -> Vector3<f64> {
     (ss / dof.max(1) as f64).map(f64::sqrt)
 }
 
-fn still_windows(ds: &BoardDataset) -> impl Iterator<Item = &crate::dataset::StillWindow> {
-    ds.still.iter().filter(|w| w.purpose != Purpose::Verify)
+/// The calibration's still windows (not the verification's) and the chip's
+/// sums of each.
+fn still_windows<'a>(
+    ds: &'a BoardDataset,
+    sums: &'a ChipSums,
+) -> impl Iterator<Item = (&'a crate::dataset::StillWindow, &'a WindowSums)> {
+    ds.still
+        .iter()
+        .zip(&sums.still)
+        .filter(|(w, s)| w.purpose != Purpose::Verify && !s.is_empty())
 }
 
 /// The accelerometer's design: the mean of every still window of the
 /// calibration (the poses and the still parts of the rotation steps)
 /// against the true specific force at the chip, at the window's temperature.
 pub fn accel_design(ds: &BoardDataset, chip: usize) -> Result<Design, SolveError> {
-    check_chip(ds, chip)?;
+    accel_design_from(ds, &ChipSums::of(ds, chip))
+}
+
+/// [`accel_design`] from a chip's window sums (the windows' truth from
+/// `ds`, whose chip series are not read).
+pub fn accel_design_from(ds: &BoardDataset, sums: &ChipSums) -> Result<Design, SolveError> {
+    sums.check(ds)?;
+    let chip = sums.chip;
     let sensor = Sensor::Accel;
-    let temperature = TempRange::of_calibration(ds, chip);
+    let temperature = sums.temperature(ds);
     let t_ref = temperature.map_or(crate::signal::TRUTH_T_REF_C, |t| t.mean_c);
     let dt_s = sample_period_s(ds);
     let mut obs = Vec::new();
     let mut accel_windows = 0;
     let mut samples = 0;
-    for w in still_windows(ds) {
-        let Some(c) = w.chips.get(chip) else { continue };
-        if c.is_empty() {
-            continue;
-        }
-        check_finite(c, sensor, chip, &w.name)?;
-        check_saturation(ds, c, sensor, chip, &w.name)?;
+    for (w, s) in still_windows(ds, sums) {
+        check_window(s, sensor, chip, &w.name)?;
         let f = w
             .f_chip_b_mps2
             .get(chip)
@@ -607,8 +850,8 @@ pub fn accel_design(ds: &BoardDataset, chip: usize) -> Result<Design, SolveError
         if w.purpose == Purpose::Accel {
             accel_windows += 1;
         }
-        samples += c.len();
-        obs.push(still_obs(c, &c.accel_mps2, &f, &f, t_ref, dt_s));
+        samples += s.n;
+        obs.push(still_obs(s, sensor, &f, &f, t_ref, dt_s));
     }
     if accel_windows < MIN_ACCEL_WINDOWS {
         return Err(SolveError::TooFewWindows {
@@ -648,9 +891,19 @@ pub fn gyro_design(
     chip: usize,
     opts: &SolveOptions,
 ) -> Result<Design, SolveError> {
-    check_chip(ds, chip)?;
+    gyro_design_from(ds, &ChipSums::of(ds, chip), opts)
+}
+
+/// [`gyro_design`] from a chip's window sums.
+pub fn gyro_design_from(
+    ds: &BoardDataset,
+    sums: &ChipSums,
+    opts: &SolveOptions,
+) -> Result<Design, SolveError> {
+    sums.check(ds)?;
+    let chip = sums.chip;
     let sensor = Sensor::Gyro;
-    let temperature = TempRange::of_calibration(ds, chip);
+    let temperature = sums.temperature(ds);
     let t_ref = temperature.map_or(crate::signal::TRUTH_T_REF_C, |t| t.mean_c);
     let dt_out = sample_period_s(ds);
     let mut obs = Vec::new();
@@ -658,11 +911,13 @@ pub fn gyro_design(
     let mut n_rot = 0;
     let mut force_truth = true;
     let mut samples = 0;
-    for w in ds.rotations_for(Purpose::Gyro) {
-        let Some(c) = w.chips.get(chip) else { continue };
-        if c.is_empty() {
-            continue;
-        }
+    let rotations = ds
+        .rotations
+        .iter()
+        .zip(&sums.rotations)
+        .filter(|(w, r)| w.purpose == Purpose::Gyro && !r.sums.is_empty());
+    for (w, r) in rotations {
+        let s = &r.sums;
         // The truth over the samples the chip delivered: its gaps (lost
         // frames, its own invalid samples) taken out along the table's
         // trajectory, never filled from the measurements.
@@ -670,18 +925,17 @@ pub fn gyro_design(
             chip,
             step: w.step,
             name: w.name.clone(),
-            invalid: c.invalid,
+            invalid: s.invalid,
             missing,
             detail,
         };
-        let truth = w
-            .received_truth(&c.t_us)
-            .map_err(|e| incomplete(c.invalid, e.to_string()))?;
+        let truth = r
+            .received(w)
+            .map_err(|e| incomplete(s.invalid, e.to_string()))?;
         opts.gap_limits
             .check(&truth)
             .map_err(|d| incomplete(truth.missing, d))?;
-        check_finite(c, sensor, chip, &w.name)?;
-        check_saturation(ds, c, sensor, chip, &w.name)?;
+        check_window(s, sensor, chip, &w.name)?;
         let theta = if opts.earth_rate {
             truth.theta_true_deg
         } else {
@@ -694,11 +948,11 @@ pub fn gyro_design(
                 window: w.name.clone(),
             });
         }
-        let n = c.len() as f64;
+        let n = s.n as f64;
         let dt = w.dt_s;
-        let sum: Vector3<f64> = c.gyro_dps.iter().sum::<Vector3<f64>>() * dt;
+        let sum: Vector3<f64> = s.gyro.sum * dt;
         let t = n * dt;
-        let dtc = mean_temp(c, t_ref);
+        let dtc = s.mean_temp(t_ref);
         let f_int = match w.f_integral_chip_b.get(chip) {
             Some(f) if f.iter().all(|x| x.is_finite()) => *f,
             _ => {
@@ -706,7 +960,7 @@ pub fn gyro_design(
                 Vector3::zeros()
             }
         };
-        let (t0_s, t1_s) = span_s(c, dt_out);
+        let (t0_s, t1_s) = s.span_s(dt_out);
         let row = |i: usize| {
             let mut r = SensorModel::regressor(i, &theta, &f_int, dtc);
             // The bias and its temperature part integrate over the time.
@@ -717,13 +971,13 @@ pub fn gyro_design(
         obs.push(Obs {
             t0_s,
             t1_s,
-            n: c.len(),
+            n: s.n,
             integral_dt_s: Some(dt),
             rows: [row(0), row(1), row(2)],
             y: sum,
             ss_within: Vector3::zeros(),
         });
-        samples += c.len();
+        samples += s.n;
         let table = w.theta_true_deg - w.theta_earth_deg;
         if table.norm() > 0.0 {
             let u = table.normalize();
@@ -750,13 +1004,8 @@ pub fn gyro_design(
     }
     let integral_rows = obs.len();
     let mut statics = 0;
-    for w in still_windows(ds) {
-        let Some(c) = w.chips.get(chip) else { continue };
-        if c.is_empty() {
-            continue;
-        }
-        check_finite(c, sensor, chip, &w.name)?;
-        check_saturation(ds, c, sensor, chip, &w.name)?;
+    for (w, s) in still_windows(ds, sums) {
+        check_window(s, sensor, chip, &w.name)?;
         let e = if opts.earth_rate {
             w.omega_b_dps
         } else {
@@ -767,8 +1016,8 @@ pub fn gyro_design(
             .get(chip)
             .copied()
             .unwrap_or(w.f_centre_b_mps2);
-        obs.push(still_obs(c, &c.gyro_dps, &e, &f, t_ref, dt_out));
-        statics += c.len();
+        obs.push(still_obs(s, sensor, &e, &f, t_ref, dt_out));
+        statics += s.n;
     }
     if statics < MIN_SAMPLES {
         return Err(SolveError::TooFewSamples {
@@ -1199,13 +1448,25 @@ pub fn solve_chip_with(
     chip: usize,
     opts: &SolveOptions,
 ) -> Result<ChipCalibration, SolveError> {
-    let accel = solve_design(&accel_design(ds, chip)?, chip, opts)?;
-    let gyro = solve_design(&gyro_design(ds, chip, opts)?, chip, opts)?;
+    solve_chip_from(ds, &ChipSums::of(ds, chip), opts)
+}
+
+/// Calibrate one chip from its window sums ([`ChipSums`]) against the
+/// windows' truth in `ds` (whose chip series are not read): O(windows),
+/// whatever the windows' length.
+pub fn solve_chip_from(
+    ds: &BoardDataset,
+    sums: &ChipSums,
+    opts: &SolveOptions,
+) -> Result<ChipCalibration, SolveError> {
+    let chip = sums.chip;
+    let accel = solve_design(&accel_design_from(ds, sums)?, chip, opts)?;
+    let gyro = solve_design(&gyro_design_from(ds, sums, opts)?, chip, opts)?;
     Ok(ChipCalibration {
         index: chip,
         accel,
         gyro,
-        temperature: TempRange::of_calibration(ds, chip),
+        temperature: sums.temperature(ds),
     })
 }
 

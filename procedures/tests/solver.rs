@@ -1308,3 +1308,221 @@ fn the_calibration_temperature_covers_the_calibration_windows_only() {
     }
     assert_eq!(solve::TempRange::of_calibration(&ds, 1), None);
 }
+
+// ------------------------------------------------- sums against per-sample
+
+/// The per-sample design as the solver built it before window sums: every
+/// window's samples held, the mean and the scatter in two passes, the
+/// rotation integrals summed from the samples (the oracle of the test
+/// below; the checks of bad input are tested on their own).
+fn per_sample_design(
+    ds: &BoardDataset,
+    chip: usize,
+    sensor: procedures::sensor::Sensor,
+    opts: &solve::SolveOptions,
+) -> solve::Design {
+    use nalgebra::Vector3;
+    use procedures::sensor::{Sensor, SensorModel, col};
+    let temps = || {
+        let s = ds.still.iter().filter(|w| w.purpose != Purpose::Verify);
+        let r = ds.rotations.iter().filter(|w| w.purpose != Purpose::Verify);
+        s.filter_map(|w| w.chips.get(chip))
+            .chain(r.filter_map(|w| w.chips.get(chip)))
+            .flat_map(|c| c.temp_c.iter().copied())
+            .filter(|t| t.is_finite())
+            .collect::<Vec<f64>>()
+    };
+    let t = temps();
+    let temperature = (!t.is_empty()).then(|| {
+        let lo = t.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = t.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        solve::TempRange {
+            mean_c: (t.iter().sum::<f64>() / t.len() as f64).clamp(lo, hi),
+            min_c: lo,
+            max_c: hi,
+        }
+    });
+    let t_ref = temperature.map_or(procedures::signal::TRUTH_T_REF_C, |t| t.mean_c);
+    let dt_out = 1.0 / ds.config.rate_hz as f64;
+    let mean_temp = |c: &dataset::ChipSeries| {
+        let t: Vec<f64> = c.temp_c.iter().copied().filter(|t| t.is_finite()).collect();
+        if t.is_empty() {
+            0.0
+        } else {
+            t.iter().sum::<f64>() / t.len() as f64 - t_ref
+        }
+    };
+    let span = |c: &dataset::ChipSeries| {
+        (
+            *c.t_us.first().unwrap() as f64 * 1e-6 - dt_out,
+            *c.t_us.last().unwrap() as f64 * 1e-6,
+        )
+    };
+    let still = |c: &dataset::ChipSeries, m: &[Vector3<f64>], u: Vector3<f64>, f| {
+        let n = m.len();
+        let mean: Vector3<f64> = m.iter().sum::<Vector3<f64>>() / n as f64;
+        let ss_within = m
+            .iter()
+            .map(|x| (x - mean).component_mul(&(x - mean)))
+            .sum::<Vector3<f64>>();
+        let dtc = mean_temp(c);
+        let (t0_s, t1_s) = span(c);
+        solve::Obs {
+            t0_s,
+            t1_s,
+            n,
+            integral_dt_s: None,
+            rows: [0, 1, 2].map(|i| SensorModel::regressor(i, &u, &f, dtc)),
+            y: mean,
+            ss_within,
+        }
+    };
+    let mut obs = Vec::new();
+    let mut samples = 0;
+    let mut force_truth = sensor == Sensor::Gyro;
+    if sensor == Sensor::Gyro {
+        for w in ds.rotations_for(Purpose::Gyro) {
+            let c = &w.chips[chip];
+            if c.is_empty() {
+                continue;
+            }
+            let truth = w.received_truth(&c.t_us).unwrap();
+            let theta = if opts.earth_rate {
+                truth.theta_true_deg
+            } else {
+                truth.theta_true_deg - truth.theta_earth_deg
+            };
+            let dt = w.dt_s;
+            let n = c.len() as f64;
+            let t = n * dt;
+            let dtc = mean_temp(c);
+            let f_int = match w.f_integral_chip_b.get(chip) {
+                Some(f) => *f,
+                None => {
+                    force_truth = false;
+                    Vector3::zeros()
+                }
+            };
+            let (t0_s, t1_s) = span(c);
+            let row = |i: usize| {
+                let mut r = SensorModel::regressor(i, &theta, &f_int, dtc);
+                r[col::B] = t;
+                r[col::B_TC] = dtc * t;
+                r
+            };
+            obs.push(solve::Obs {
+                t0_s,
+                t1_s,
+                n: c.len(),
+                integral_dt_s: Some(dt),
+                rows: [row(0), row(1), row(2)],
+                y: c.gyro_dps.iter().sum::<Vector3<f64>>() * dt,
+                ss_within: Vector3::zeros(),
+            });
+            samples += c.len();
+        }
+    }
+    let integral_rows = obs.len();
+    for w in ds.still.iter().filter(|w| w.purpose != Purpose::Verify) {
+        let c = &w.chips[chip];
+        if c.is_empty() {
+            continue;
+        }
+        let f = w.f_chip_b_mps2[chip];
+        obs.push(match sensor {
+            Sensor::Accel => still(c, &c.accel_mps2, f, f),
+            Sensor::Gyro => still(c, &c.gyro_dps, w.omega_b_dps, f),
+        });
+        samples += c.len();
+    }
+    let (mut ss, mut dof) = (Vector3::zeros(), 0usize);
+    for o in obs.iter().filter(|o| o.integral_dt_s.is_none()) {
+        ss += o.ss_within;
+        dof += o.n - 1;
+    }
+    solve::Design {
+        sensor,
+        obs,
+        t_ref_c: t_ref,
+        temperature,
+        force_truth,
+        white_sigma: (ss / dof as f64).map(f64::sqrt),
+        samples,
+        integral_rows,
+    }
+}
+
+/// Largest relative difference of two numbers (absolute below `floor`).
+fn rel(a: f64, b: f64, floor: f64) -> f64 {
+    (a - b).abs() / a.abs().max(b.abs()).max(floor)
+}
+
+/// Largest relative difference between two calibrations over every
+/// estimate, 1-sigma and residual.
+fn calibration_difference(a: &solve::SensorCalibration, b: &solve::SensorCalibration) -> f64 {
+    let mut worst: f64 = 0.0;
+    for i in 0..3 {
+        let (pa, pb) = (a.model.params(i), b.model.params(i));
+        let (sa, sb) = (a.sigma.params(i), b.sigma.params(i));
+        for j in 0..pa.len() {
+            // Each parameter against its own 1-sigma's scale too (an
+            // estimate near zero has no relative precision of its own).
+            worst = worst.max(rel(pa[j], pb[j], sa[j].max(1e-300)));
+            worst = worst.max(rel(sa[j], sb[j], 1e-300));
+        }
+        worst = worst.max(rel(a.residual_rms[i], b.residual_rms[i], 1e-300));
+        worst = worst.max(rel(a.raw_residual_rms[i], b.raw_residual_rms[i], 1e-300));
+    }
+    worst = worst.max(rel(a.condition, b.condition, 1e-300));
+    assert_eq!(a.observations, b.observations);
+    assert_eq!((a.bias_tc, a.scale_tc, a.g), (b.bias_tc, b.scale_tc, b.g));
+    worst
+}
+
+#[test]
+fn window_sums_solve_exactly_as_per_sample_rows() {
+    use procedures::sensor::Sensor;
+    // Realistic chips warming up (thermal model, G, the drift's GLS), and a
+    // run losing frames (rotation truths with missing periods).
+    let (_, ds) = base();
+    let table = TableGeometry::rtc3(2);
+    let lossy = run(
+        &short_plan(),
+        &table,
+        12,
+        &SynthOptions {
+            frame_loss_probability: 0.002,
+            chip_invalid_probability: 0.001,
+            ..SynthOptions::default()
+        },
+    );
+    let lossy = build(&lossy, &table).unwrap();
+    assert!(
+        lossy.rotations.iter().any(|w| w.chips.iter().any(|c| w
+            .received_truth(&c.t_us)
+            .unwrap()
+            .missing
+            > 0)),
+        "the lossy run misses samples in a rotation"
+    );
+    let opts = solve::SolveOptions::default();
+    let mut worst: f64 = 0.0;
+    for ds in [ds, &lossy] {
+        for chip in 0..ds.geometry.len() {
+            let new = solve::solve_chip_with(ds, chip, &opts).unwrap();
+            let da = per_sample_design(ds, chip, Sensor::Accel, &opts);
+            let dg = per_sample_design(ds, chip, Sensor::Gyro, &opts);
+            let old_a = solve::solve_design(&da, chip, &opts).unwrap();
+            let old_g = solve::solve_design(&dg, chip, &opts).unwrap();
+            assert!(new.gyro.g.is_estimated() && new.gyro.bias_tc.is_estimated());
+            worst = worst
+                .max(calibration_difference(&new.accel, &old_a))
+                .max(calibration_difference(&new.gyro, &old_g));
+            let (t_new, t_old) = (new.temperature.unwrap(), da.temperature.unwrap());
+            worst = worst.max(rel(t_new.mean_c, t_old.mean_c, 1e-300));
+            assert_eq!((t_new.min_c, t_new.max_c), (t_old.min_c, t_old.max_c));
+        }
+    }
+    eprintln!("window sums against per-sample rows: worst relative difference {worst:.2e}");
+    assert!(worst < 1e-9, "worst relative difference {worst:e}");
+}
