@@ -48,7 +48,7 @@ pub mod i2nav {
     use crate::synth::SynthRun;
     use crate::timeline::Purpose;
     use nalgebra::Vector3;
-    use nalgebra::{Matrix3, Rotation3};
+    use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
     use sha2::{Digest, Sha256};
     use std::path::{Path, PathBuf};
 
@@ -1071,22 +1071,34 @@ pub mod i2nav {
             let w_ie_n = site.earth_rate_ned_radps();
             let up_n = -Vector3::z();
             let dt = self.dt_s;
-            let earth_step = Rotation3::new(-w_ie_n * dt);
             let mut rest: Vec<Option<Rotation3<f64>>> = vec![None; self.rests.len()];
             rest[self.first] = Some(self.c0);
             let mut carried = vec![None; self.carries.len()];
+            // The step of every sample is C(k+1) = E C(k) R(w_k), E the NED
+            // frame's turn with the Earth over dt (about w_ie_n, fixed), so
+            // C(k) = E^k P(k) with P(k) = C(0) R(w_1)..R(w_k); and since E
+            // turns about w_ie_n, C(k)^T w_ie_n = P(k)^T w_ie_n. One
+            // quaternion product per sample, the Earth's turn once at the end.
+            let scale = k_inv * dt.to_radians();
+            let bias = k_inv * b_dps * dt.to_radians();
             for (ci, c) in self.carries.iter().enumerate() {
-                let Some(mut att) = rest[c.before] else {
+                let Some(att0) = rest[c.before] else {
                     continue;
                 };
+                let mut p = UnitQuaternion::from_rotation_matrix(&att0);
                 // Earth-rate integral over the motion (trapezoid), rad.
-                let mut earth = Vector3::zeros();
+                let mut sum = Vector3::zeros();
+                let mut e_prev = p.inverse_transform_vector(&w_ie_n);
                 for m in &gyro[ci] {
-                    let w = k_inv * (m - b_dps) * dt.to_radians();
-                    let next = earth_step * att * Rotation3::new(w);
-                    earth += (att.inverse() * w_ie_n + next.inverse() * w_ie_n) * 0.5 * dt;
-                    att = next;
+                    let w = scale * m - bias;
+                    p *= UnitQuaternion::from_scaled_axis(w);
+                    let e = p.inverse_transform_vector(&w_ie_n);
+                    sum += e_prev + e;
+                    e_prev = e;
                 }
+                let earth = sum * (0.5 * dt);
+                let turn = UnitQuaternion::from_scaled_axis(-w_ie_n * (dt * gyro[ci].len() as f64));
+                let att = (turn * p).to_rotation_matrix();
                 let up = self.rests[c.after].2;
                 let seen = SignedAxis::nearest(&(att.inverse() * up_n));
                 if seen != up {
