@@ -1,6 +1,7 @@
 //! One task per board: reads the array link continuously, appends the raw
 //! bytes to the capture file as they arrive (flushed at every step boundary),
-//! keeps the decoded frames for the solvers and the chips' health for the UI.
+//! keeps the decoded frames the step checks need (one step's, and the board
+//! clock's anchors: [`CaptureState::retire`]) and the chips' health for the UI.
 
 use anyhow::{Context, Result};
 use procedures::device::{ArraySource, Batch, DeviceError, LinkCounters, MAX_CHIPS, SampleFrame};
@@ -25,8 +26,19 @@ pub struct ChipStats {
 /// What the capture task shares with the engine.
 #[derive(Debug, Default)]
 pub struct CaptureState {
-    /// Frames of the current session, in arrival order.
+    /// The frames of the current session the step checks still need, in
+    /// arrival order: the board clock's anchors (the first frame, every
+    /// frame whose `sync_count` changed, every clock break and the frame
+    /// before it) and every frame since the last [`CaptureState::retire`].
+    /// The capture file keeps them all; the solve reads it.
     pub frames: Vec<SampleFrame>,
+    /// Frames received in the session.
+    pub frames_received: u64,
+    /// `frames[..anchors]` are anchors.
+    anchors: usize,
+    /// The last frame a retire looked at (the true predecessor of the
+    /// first frame after the anchors).
+    prev: Option<SampleFrame>,
     pub counters: LinkCounters,
     pub chips: [ChipStats; MAX_CHIPS],
     /// Set when the link died; the run must stop.
@@ -37,6 +49,61 @@ pub struct CaptureState {
 impl CaptureState {
     pub fn last_sync_count(&self) -> Option<u32> {
         self.frames.last().map(|f| f.sync_count)
+    }
+
+    /// Drop the frames no later step check needs: all but the board
+    /// clock's anchors and the last `keep` frames. Called when a step's
+    /// checks are done (the next step's windows start after its marks, so
+    /// after every frame held now). The clock segments and the pulses the
+    /// checks fit ([`procedures::timeline::clock_segments`]) are the same
+    /// over what is kept as over every frame: memory stays at one step's
+    /// frames plus a few per MARK, however long the session.
+    pub fn retire(&mut self, keep: usize) {
+        use procedures::device::frame_status::CLOCK_RESYNC;
+        let end = self.frames.len().saturating_sub(keep.max(1));
+        if end <= self.anchors {
+            return;
+        }
+        let mut kept: Vec<SampleFrame> = Vec::new();
+        let mut prev = self.prev;
+        for f in &self.frames[self.anchors..end] {
+            let (anchor, back) = match &prev {
+                None => (true, false),
+                Some(p) => {
+                    let back = f.t_us < p.t_us;
+                    (
+                        back || f.sync_count != p.sync_count || f.status & CLOCK_RESYNC != 0,
+                        back,
+                    )
+                }
+            };
+            if back && let Some(p) = prev {
+                // The frame before a clock that stepped back shows the step.
+                let have = kept.last().or(self.frames[..self.anchors].last());
+                if have.is_none_or(|k| (k.seq, k.t_us) != (p.seq, p.t_us)) {
+                    kept.push(p);
+                }
+            }
+            if anchor {
+                kept.push(*f);
+            }
+            prev = Some(*f);
+        }
+        // The last frame looked at, so the next frame's predecessor is there.
+        if let Some(p) = prev
+            && kept
+                .last()
+                .is_none_or(|k| (k.seq, k.t_us) != (p.seq, p.t_us))
+        {
+            kept.push(p);
+        }
+        self.prev = prev;
+        let tail = self.frames.split_off(end);
+        self.frames.truncate(self.anchors);
+        self.frames.extend(kept);
+        self.anchors = self.frames.len();
+        self.frames.extend(tail);
+        self.frames.shrink_to(self.frames.len() * 2);
     }
 }
 
@@ -187,4 +254,5 @@ fn absorb(
         }
     }
     s.frames.extend_from_slice(&batch.frames);
+    s.frames_received += batch.frames.len() as u64;
 }

@@ -319,7 +319,7 @@ impl StepSink for EngineSink<'_> {
         self.session_records.push(record.clone());
         let mut reasons = Vec::new();
         for b in self.boards {
-            let state = b.capture.state.lock().expect("capture");
+            let mut state = b.capture.state.lock().expect("capture");
             let clock = quality::step_clock(
                 record,
                 &self.session_records,
@@ -349,6 +349,8 @@ impl StepSink for EngineSink<'_> {
             if let Err(r) = checked {
                 reasons.push(r);
             }
+            // This step's frames are checked; later steps start after them.
+            state.retire(2 * b.config.rate_hz.max(1) as usize);
         }
         let accepted = reasons.is_empty();
         let reason = (!accepted).then(|| reasons.join("; "));
@@ -567,7 +569,7 @@ pub fn health_snapshot(boards: &[HealthSource]) -> Vec<BoardHealth> {
                         (c.valid, c.invalid, c.saturated, t)
                     })
                     .collect(),
-                frames: s.frames.len(),
+                frames: s.frames_received as usize,
             }
         })
         .collect()

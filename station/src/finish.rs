@@ -125,13 +125,21 @@ fn add(a: &mut LinkCounters, b: &LinkCounters) {
 /// A board's data from the run directory.
 pub struct BoardData {
     pub entry: BoardEntry,
+    /// Every window with its truth; the samples are kept only where the
+    /// reports read them (the verification windows and the longest
+    /// accelerometer pose, for the Allan analysis): the solve reads `sums`.
     pub dataset: BoardDataset,
+    /// Per chip, its samples of every window reduced to sums.
+    pub sums: Vec<solve::ChipSums>,
     pub capture_sha256: String,
     pub capture_files: Vec<String>,
 }
 
 /// Cut one board's captures into windows: the accepted steps of the
 /// timeline `lines` (every other attempt's marks still number the pulses).
+/// The steps are cut one at a time and each chip's samples reduced to
+/// window sums at once, so memory holds the decoded frames, one step's
+/// samples and the windows the reports read, never every sample of the run.
 pub fn board_dataset(
     run_dir: &RunDir,
     manifest: &Manifest,
@@ -139,16 +147,7 @@ pub fn board_dataset(
     b: usize,
 ) -> Result<BoardData> {
     let records = accepted_records(lines);
-    let rejected: Vec<StepRecord> = lines
-        .iter()
-        .map(|l| &l.record)
-        .filter(|r| {
-            !records
-                .iter()
-                .any(|a| (a.index, a.session, a.attempt) == (r.index, r.session, r.attempt))
-        })
-        .cloned()
-        .collect();
+    let all: Vec<StepRecord> = lines.iter().map(|l| l.record.clone()).collect();
     let entry = manifest.boards[b].clone();
     let mut frames_by_session = Vec::new();
     let mut counters = LinkCounters::default();
@@ -179,21 +178,100 @@ pub fn board_dataset(
         .collect();
     let geometry = entry.geometry()?;
     let cfg = &manifest.config;
-    let input = DatasetInput {
-        serial: entry.serial.clone(),
-        steps: &records,
-        rejected: &rejected,
-        sessions: &sessions,
-        geometry: &geometry,
-        config: entry.config.to_config(),
-        table: &cfg.turntable.geometry(),
-        site: cfg.site,
-        counters,
+    let table = cfg.turntable.geometry();
+    let chips = geometry.len();
+    let mut dataset: Option<BoardDataset> = None;
+    let mut sums: Vec<solve::ChipSums> = (0..chips)
+        .map(|chip| solve::ChipSums {
+            chip,
+            still: Vec::new(),
+            rotations: Vec::new(),
+        })
+        .collect();
+    // (index into dataset.still, length us) of the longest accel pose.
+    let mut longest: Option<(usize, u64)> = None;
+    for r in records
+        .iter()
+        .filter(|r| !matches!(r.kind, StepKind::Operator { .. }))
+    {
+        // Every other record of the run numbers the pulses.
+        let others: Vec<StepRecord> = all
+            .iter()
+            .filter(|o| (o.index, o.session, o.attempt) != (r.index, r.session, r.attempt))
+            .cloned()
+            .collect();
+        let input = DatasetInput {
+            serial: entry.serial.clone(),
+            steps: std::slice::from_ref(r),
+            rejected: &others,
+            sessions: &sessions,
+            geometry: &geometry,
+            config: entry.config.to_config(),
+            table: &table,
+            site: cfg.site,
+            counters,
+        };
+        let mut step =
+            dataset::build(&input).map_err(|e| anyhow!("board {}: {e}", entry.serial))?;
+        for (chip, s) in sums.iter_mut().enumerate() {
+            let c = solve::ChipSums::of(&step, chip);
+            s.still.extend(c.still);
+            s.rotations.extend(c.rotations);
+        }
+        let ds = dataset.get_or_insert_with(|| BoardDataset {
+            still: Vec::new(),
+            rotations: Vec::new(),
+            ..step.clone()
+        });
+        for mut w in step.still.drain(..) {
+            let len = w.t1_us.saturating_sub(w.t0_us);
+            let keep = match w.purpose {
+                Purpose::Verify => true,
+                Purpose::Accel if longest.is_none_or(|(_, l)| len > l) => {
+                    if let Some((i, _)) = longest {
+                        ds.still[i]
+                            .chips
+                            .iter_mut()
+                            .for_each(|c| *c = Default::default());
+                    }
+                    longest = Some((ds.still.len(), len));
+                    true
+                }
+                _ => false,
+            };
+            if !keep {
+                w.chips.iter_mut().for_each(|c| *c = Default::default());
+            }
+            ds.still.push(w);
+        }
+        for mut w in step.rotations.drain(..) {
+            if w.purpose != Purpose::Verify {
+                w.chips.iter_mut().for_each(|c| *c = Default::default());
+                w.sample_truth = Vec::new();
+            }
+            ds.rotations.push(w);
+        }
+    }
+    let dataset = match dataset {
+        Some(d) => d,
+        // No step to cut: the full build says why.
+        None => dataset::build(&DatasetInput {
+            serial: entry.serial.clone(),
+            steps: &records,
+            rejected: &[],
+            sessions: &sessions,
+            geometry: &geometry,
+            config: entry.config.to_config(),
+            table: &table,
+            site: cfg.site,
+            counters,
+        })
+        .map_err(|e| anyhow!("board {}: {e}", entry.serial))?,
     };
-    let dataset = dataset::build(&input).map_err(|e| anyhow!("board {}: {e}", entry.serial))?;
     Ok(BoardData {
         entry,
         dataset,
+        sums,
         capture_sha256: hasher
             .finalize()
             .iter()
@@ -237,9 +315,10 @@ fn solve_board(data: &BoardData, ui: &mpsc::Sender<UiEvent>) -> Vec<ChipCal> {
         data.entry.serial,
         data.dataset.geometry.len()
     )));
-    solve::solve_board(&data.dataset)
-        .into_iter()
-        .map(|c| c.map_err(|e| e.to_string()))
+    let opts = solve::SolveOptions::default();
+    data.sums
+        .iter()
+        .map(|s| solve::solve_chip_from(&data.dataset, s, &opts).map_err(|e| e.to_string()))
         .collect()
 }
 
