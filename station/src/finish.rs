@@ -227,7 +227,8 @@ pub fn board_dataset(
             let len = w.t1_us.saturating_sub(w.t0_us);
             let keep = match w.purpose {
                 Purpose::Verify => true,
-                Purpose::Accel if longest.is_none_or(|(_, l)| len > l) => {
+                // Ties go to the later window, as `allan_for` picks it.
+                Purpose::Accel if longest.is_none_or(|(_, l)| len >= l) => {
                     if let Some((i, _)) = longest {
                         ds.still[i]
                             .chips
