@@ -5,6 +5,7 @@
 //! - [`board`]: chip positions and axis maps ([`board::BoardGeometry`]);
 //! - [`device`]: the [`device::Turntable`] and [`device::ArraySource`] traits
 //!   the drivers implement, and the data they deliver;
+//! - [`design`]: predicted accuracy of a plan and plans designed for a target;
 //! - [`plan`]: calibration plans ([`plan::Plan`]) and their resolution into steps;
 //! - [`exec`]: the step executor;
 //! - [`timeline`]: what the executor records;
@@ -19,6 +20,7 @@
 
 pub mod board;
 pub mod dataset;
+pub mod design;
 pub mod device;
 pub mod earth;
 pub mod exec;
