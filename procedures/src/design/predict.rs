@@ -473,3 +473,12 @@ pub(super) fn group_sigmas_for_test(
 ) {
     group_sigmas(design, ctx, out).unwrap();
 }
+
+#[cfg(test)]
+pub(super) fn group_sigmas_checked(
+    design: &Design,
+    ctx: &DesignContext,
+    out: &mut Vec<(Group, Option<f64>)>,
+) -> Result<(), DesignError> {
+    group_sigmas(design, ctx, out)
+}

@@ -107,13 +107,116 @@ fn prediction_matches_the_solvers_design_of_a_recording() {
 }
 
 #[test]
-fn reference_plan_prediction() {
+fn reference_plan_prediction_and_table_time() {
     let p = predict(&Plan::default(), &ctx()).unwrap();
-    for g in Group::ALL {
-        eprintln!("{g}: {:?} {}", p.sigma(g), g.unit());
-    }
-    eprintln!(
-        "time {} cal {} span {}",
-        p.table_time_s, p.calibration_time_s, p.temperature_span_c
+    // Six 125 s poses, six 74 s rotation steps, moves at 30 deg/s, the
+    // verification drive: about 23.5 minutes.
+    assert!(
+        (1300.0..1500.0).contains(&p.table_time_s),
+        "{}",
+        p.table_time_s
     );
+    assert!(p.calibration_time_s < p.table_time_s);
+    for g in Group::ALL {
+        assert!(p.sigma(g).is_some_and(|s| s > 0.0), "{g}");
+    }
+    // The linear model estimates neither the temperature part nor G.
+    let lin = DesignContext::for_class(TableGeometry::rtc3(2), site(), ChipClass::Ideal);
+    let p = predict(&Plan::default(), &lin).unwrap();
+    assert!(p.sigma(Group::GyroG).is_none() && p.sigma(Group::AccelBiasTc).is_none());
+    assert!(p.sigma(Group::AccelB).is_some());
+}
+
+#[test]
+fn a_design_that_misses_a_direction_names_the_parameter() {
+    use crate::sensor::{Sensor, SensorModel};
+    use crate::solve::{Design, Obs};
+    use nalgebra::Vector3;
+    // Still windows that never tilt the board's z: K_z of every axis is free.
+    let g = 9.8;
+    let obs: Vec<Obs> = [[g, 0.0], [-g, 0.0], [0.0, g], [0.0, -g], [0.7 * g, 0.7 * g]]
+        .iter()
+        .enumerate()
+        .map(|(k, [x, y])| {
+            let f = Vector3::new(*x, *y, 0.0);
+            Obs {
+                t0_s: k as f64 * 100.0,
+                t1_s: k as f64 * 100.0 + 60.0,
+                n: 12000,
+                integral_dt_s: None,
+                rows: [0, 1, 2].map(|i| SensorModel::regressor(i, &f, &f, 0.0)),
+                y: Vector3::zeros(),
+                ss_within: Vector3::zeros(),
+            }
+        })
+        .collect();
+    let d = Design {
+        sensor: Sensor::Accel,
+        obs,
+        t_ref_c: 25.0,
+        temperature: None,
+        force_truth: false,
+        white_sigma: Vector3::repeat(0.01),
+        samples: 60000,
+        integral_rows: 0,
+    };
+    let mut out = Vec::new();
+    let e = super::predict::group_sigmas_checked(&d, &ctx(), &mut out).unwrap_err();
+    assert!(
+        matches!(&e, DesignError::Unobservable { parameter, .. } if parameter == "accel K_z of axis x"),
+        "{e}"
+    );
+    assert!(e.to_string().contains("unobservable"), "{e}");
+}
+
+#[test]
+fn target_specs_parse_and_name_the_bad_item() {
+    let t = TargetSpec::parse("accel-K=10ppm, accel-b=0.006mg,gyro-K=20ppm,gyro-b=0.6dph").unwrap();
+    assert_eq!(t.get(Group::AccelB), Some(6.0));
+    assert_eq!(t.get(Group::GyroB), Some(0.6));
+    assert_eq!(
+        t.to_string(),
+        "accel-K=10.00ppm,accel-b=6.000ug,gyro-K=20.00ppm,gyro-b=0.6000dph"
+    );
+    let e = TargetSpec::parse("gyro-b=0.6ug").unwrap_err().to_string();
+    assert!(e.contains("'gyro-b=0.6ug'") && e.contains("dph"), "{e}");
+    let e = TargetSpec::parse("gyro-q=1").unwrap_err().to_string();
+    assert!(e.contains("unknown group 'gyro-q'"), "{e}");
+    let e = TargetSpec::parse("gyro-b=-1dph").unwrap_err().to_string();
+    assert!(e.contains("positive"), "{e}");
+}
+
+#[test]
+fn an_unreachable_target_is_refused_with_the_best_value() {
+    let spec = TargetSpec::parse("gyro-b=0.5dph").unwrap();
+    let e = design(&spec, &ctx(), 900.0).unwrap_err();
+    let DesignError::Unreachable { group, best, .. } = &e else {
+        panic!("{e}")
+    };
+    assert_eq!(*group, Group::GyroB);
+    // The drift (5.4 deg/h at 200 s) allows about 3 deg/h in 15 minutes.
+    let best: f64 = best.parse().unwrap();
+    assert!((1.5..6.0).contains(&best), "{e}");
+    assert!(e.to_string().contains("within 900 s"), "{e}");
+}
+
+#[test]
+fn designed_plans_meet_their_targets_and_run_as_plan_files() {
+    let ctx = ctx();
+    let spec = TargetSpec::parse("accel-K=60ppm,gyro-K=60ppm,gyro-b=6dph").unwrap();
+    let o = design(&spec, &ctx, 3600.0).unwrap();
+    for (g, t) in &spec.targets {
+        assert!(o.predicted.sigma(*g).unwrap() <= *t * 1.000001, "{g}");
+    }
+    assert!(o.predicted.table_time_s < 0.5 * o.reference_predicted.table_time_s);
+    // The file the station writes reads back to the same plan and resolves.
+    let text = toml::to_string(&o.plan).unwrap();
+    let back = Plan::from_toml(&text).unwrap();
+    let again = predict(&back, &ctx).unwrap();
+    for g in Group::ALL {
+        assert_eq!(again.sigma(g).is_some(), o.predicted.sigma(g).is_some());
+        if let (Some(a), Some(b)) = (again.sigma(g), o.predicted.sigma(g)) {
+            assert!((a / b - 1.0).abs() < 1e-3, "{g}");
+        }
+    }
 }
