@@ -34,6 +34,11 @@ pub fn main(cli: Cli) -> i32 {
         Command::Init(args) => cmd_init(&args.path, args.force),
         Command::Export(args) => cmd_export(args.format, &args.calibration, args.output.as_deref()),
         Command::Db(args) => crate::db::cmd_db(args),
+        Command::Plan(args) => match args.command {
+            crate::cli::PlanCommand::Design(a) => {
+                crate::plan_design::run_design(&a).map(|text| print!("{text}"))
+            }
+        },
     };
     match r {
         Ok(()) => 0,
@@ -95,6 +100,10 @@ pub fn run_config(args: &RunArgs) -> Result<StationConfig> {
     }
     if args.quick {
         cfg.plan = procedures::plan::Plan::quick();
+    }
+    if let Some(p) = &args.plan {
+        cfg.plan = crate::config::load_plan_file(p)?;
+        cfg.plan_file = None;
     }
     if args.sim {
         crate::rig::sim_config(&mut cfg, &args.rig)?;

@@ -35,6 +35,44 @@ pub enum Command {
     Export(ExportArgs),
     /// The results database: history, yield, SPC, exports, fleet report.
     Db(DbArgs),
+    /// Calibration plans: design one for a target accuracy.
+    Plan(PlanArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    #[command(subcommand)]
+    pub command: PlanCommand,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum PlanCommand {
+    /// The shortest plan found whose predicted 1-sigma meets the target on
+    /// the configured table; prints it next to the reference plan.
+    Design(PlanDesignArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PlanDesignArgs {
+    /// Target 1-sigma per group, e.g.
+    /// `accel-K=10ppm,accel-b=30ug,gyro-K=20ppm,gyro-b=3dph` (groups:
+    /// accel-K, accel-b, accel-b-tc, accel-s-tc, gyro-K, gyro-b, gyro-b-tc,
+    /// gyro-s-tc, gyro-G), or `verify-limits`: a third of what the
+    /// configuration's verification limits allow.
+    #[arg(long, value_name = "SPEC")]
+    pub target: String,
+    /// Station configuration (default: ./station.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Longest calibration table time to consider, s (default 3600).
+    #[arg(long, value_name = "S")]
+    pub max_time: Option<f64>,
+    /// Where to write the plan file.
+    #[arg(long, value_name = "PLAN.toml")]
+    pub out: PathBuf,
+    /// Print the comparison as one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args, Clone)]
@@ -68,6 +106,9 @@ pub struct RunArgs {
     /// Use the short demonstration plan (a minute of table time instead of the 24-minute reference plan).
     #[arg(long)]
     pub quick: bool,
+    /// Run this plan file (as `plan_file` in the configuration would).
+    #[arg(long, value_name = "FILE", conflicts_with = "quick")]
+    pub plan: Option<PathBuf>,
     #[command(flatten)]
     pub rig: SimRigArgs,
     /// Print one JSON object per line instead of the terminal UI; exit 0 on

@@ -496,3 +496,10 @@ impl StationConfig {
         Ok(())
     }
 }
+
+/// A plan file (`station run --plan`), strict like `plan_file`.
+pub fn load_plan_file(path: &Path) -> anyhow::Result<Plan> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read plan file '{}' (--plan)", path.display()))?;
+    Ok(parse_toml(&text, &path.display().to_string())?)
+}

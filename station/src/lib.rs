@@ -13,6 +13,7 @@ pub mod engine;
 pub mod finish;
 pub mod headless;
 pub mod offline;
+pub mod plan_design;
 pub mod quality;
 pub mod rig;
 pub mod run;

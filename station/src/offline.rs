@@ -147,6 +147,7 @@ pub fn cmd_verify(args: &VerifyArgs) -> i32 {
             sim: args.sim,
             speed: None,
             quick: args.quick,
+            plan: None,
             rig: args.rig.clone(),
             headless: true,
             config: args.config.clone(),

@@ -159,8 +159,8 @@ fn timeline(steps: &[Step], plan: &Plan, ctx: &DesignContext) -> Result<Timeline
                         s
                     };
                     // Midpoint rule, fine enough for the regressors (the
-                    // board turns at most half a degree per step).
-                    let h = (0.5 / rate_dps.abs().max(1.0)).min(0.02);
+                    // board turns at most a degree per step: 1e-5 relative).
+                    let h = (1.0 / rate_dps.abs().max(1.0)).min(0.05);
                     let n = ((w1 - w0) / h).ceil().max(1.0) as usize;
                     let h = (w1 - w0) / n as f64;
                     let (mut theta, mut f_int) = (Vector3::zeros(), Vector3::zeros());
