@@ -60,6 +60,9 @@ pub struct SetupInfo {
     pub boards: Vec<(String, BoardIdentity)>,
     pub steps: Vec<(String, f64)>,
     pub warnings: Vec<String>,
+    /// The plan's predicted 1-sigma per parameter group on this table:
+    /// (group, value, unit) ([`crate::plan_design::predicted_groups`]).
+    pub predicted: Vec<(String, f64, String)>,
 }
 
 /// One board's live health.

@@ -19,6 +19,7 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
             })).collect::<Vec<_>>(),
             "steps": s.steps.len(),
             "nominal_s": s.steps.iter().map(|(_, d)| d).sum::<f64>(),
+            "predicted_sigma": s.predicted.iter().map(|(g, v, u)| json!({"group": g, "sigma": v, "unit": u})).collect::<Vec<_>>(),
         }),
         UiEvent::Exec(ExecEvent::StepStarted {
             index,

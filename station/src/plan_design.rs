@@ -44,6 +44,19 @@ pub fn context(cfg: &StationConfig) -> DesignContext {
     ctx
 }
 
+/// The predicted 1-sigma of the configuration's plan on its table, per
+/// group the solver estimates: (group, value in its unit, unit). Empty when
+/// the plan cannot be predicted (an operator remount on a one-axis table).
+pub fn predicted_groups(cfg: &StationConfig) -> Vec<(String, f64, String)> {
+    match design::predict(&cfg.plan, &context(cfg)) {
+        Ok(p) => Group::ALL
+            .iter()
+            .filter_map(|g| Some((g.name().to_string(), p.sigma(*g)?, g.unit().to_string())))
+            .collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
 /// The line specification behind the verification limits: every group's
 /// 1-sigma a third of the error its limit allows (3 sigma inside the
 /// limit). The gyro scale and bias also from the angle limit over the

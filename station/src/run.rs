@@ -260,6 +260,7 @@ pub async fn run(
                 .map(|s| (s.name.clone(), s.nominal_s()))
                 .collect(),
             warnings: warnings.clone(),
+            predicted: crate::plan_design::predicted_groups(cfg),
         }))
         .await;
     for w in &warnings {

@@ -48,6 +48,15 @@ pub fn setup_view(s: &SetupInfo, req: &RunRequest) -> SetupView {
         r.rate_dps,
         r.acc_dps2
     ));
+    if !s.predicted.is_empty() {
+        let groups: Vec<String> = s
+            .predicted
+            .iter()
+            .filter(|(g, ..)| ["accel-K", "accel-b", "gyro-K", "gyro-b"].contains(&g.as_str()))
+            .map(|(g, v, u)| format!("{g} {} {u}", procedures::design::fmt_value(*v)))
+            .collect();
+        plan.push(format!("predicted 1-sigma: {}", groups.join(", ")));
+    }
     SetupView {
         operator: if cfg.operator.is_empty() {
             "(not set: --operator)".into()
