@@ -54,6 +54,98 @@ pub struct RunReport {
     pub allan: Option<BoardAllan>,
     /// Anything else worth telling (repeated steps, warnings), one line each.
     pub notes: Vec<String>,
+    /// The plan's predicted 1-sigma per parameter group (the station's
+    /// `plan design` prediction), to compare each chip's achieved 1-sigma with.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub predicted: Vec<PredictedSigma>,
+}
+
+/// One group's predicted 1-sigma.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictedSigma {
+    /// `accel-K`, `accel-b`, `gyro-K`, `gyro-b`, ...
+    pub group: String,
+    pub sigma: f64,
+    /// `ppm`, `ug`, `dph`, ...
+    pub unit: String,
+}
+
+/// A chip whose achieved 1-sigma exceeds the prediction by this factor is
+/// flagged (a noisy or faulty chip: the solver's 1-sigma scales with the
+/// chip's own measured noise).
+pub const FAR_ABOVE_PREDICTION: f64 = 2.0;
+
+fn rms(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v {
+        s += x * x;
+        n += 1;
+    }
+    (s / n.max(1) as f64).sqrt()
+}
+
+/// Each chip's achieved 1-sigma (RMS over the group's elements) next to the
+/// plan's prediction.
+fn prediction_section(r: &RunReport) -> Vec<Block> {
+    let groups = ["accel-K", "accel-b", "gyro-K", "gyro-b"];
+    let pred: Vec<Option<&PredictedSigma>> = groups
+        .iter()
+        .map(|g| r.predicted.iter().find(|p| p.group == *g))
+        .collect();
+    if pred.iter().all(Option::is_none) {
+        return Vec::new();
+    }
+    let head: Vec<String> = groups
+        .iter()
+        .zip(&pred)
+        .map(|(g, p)| format!("{g} ({})", p.map_or("", |p| p.unit.as_str())))
+        .collect();
+    let mut cols = vec!["Chip"];
+    cols.extend(head.iter().map(String::as_str));
+    cols.push("Check");
+    let mut t = Table::new(&cols);
+    let mut row = vec!["plan's prediction".to_string()];
+    row.extend(
+        pred.iter()
+            .map(|p| p.map_or("-".into(), |p| format!("{:.3}", p.sigma))),
+    );
+    row.push(String::new());
+    t.row(row);
+    let ug = 1e3 / MG_MPS2;
+    for c in &r.calibration.chip {
+        let (Some(a), Some(g)) = (&c.accel, &c.gyro) else {
+            continue;
+        };
+        let achieved = [
+            rms(a.k_sigma.iter().flatten().map(|x| x * 1e6)),
+            rms(a.bias_sigma_mps2.iter().map(|x| x * ug)),
+            rms(g.k_sigma.iter().flatten().map(|x| x * 1e6)),
+            rms(g.bias_sigma_dps.iter().map(|x| x * 3600.0)),
+        ];
+        let far: Vec<&str> = groups
+            .iter()
+            .zip(&pred)
+            .zip(&achieved)
+            .filter(|((_, p), v)| p.is_some_and(|p| **v > FAR_ABOVE_PREDICTION * p.sigma))
+            .map(|((g, _), _)| *g)
+            .collect();
+        let mut row = vec![c.index.to_string()];
+        row.extend(achieved.iter().map(|v| format!("{v:.3}")));
+        row.push(if far.is_empty() {
+            "ok".into()
+        } else {
+            format!(
+                "far above the prediction ({}): a noisy or faulty chip?",
+                far.join(", ")
+            )
+        });
+        t.row(row);
+    }
+    vec![
+        Block::Heading("Achieved 1-sigma against the plan's prediction".into()),
+        Block::Table(t),
+    ]
 }
 
 /// The files written.
@@ -633,6 +725,7 @@ fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
     }
     b.extend(accel_section(r));
     b.extend(gyro_section(r));
+    b.extend(prediction_section(r));
     b.extend(thermal_section(r));
     if with_plots && r.calibration.chip.iter().any(|c| c.calibrated) {
         b.push(Block::Heading(

@@ -42,6 +42,19 @@ fn run_report(with_allan: bool) -> RunReport {
         verification: Some(f.verification.clone()),
         allan: with_allan.then(|| allan().clone()),
         notes: vec!["step 'accel pose 3' repeated once: table not settled".into()],
+        predicted: [
+            ("accel-K", 23.8, "ppm"),
+            ("accel-b", 28.34, "ug"),
+            ("gyro-K", 32.37, "ppm"),
+            ("gyro-b", 2.846, "dph"),
+        ]
+        .into_iter()
+        .map(|(g, s, u)| reports::report::PredictedSigma {
+            group: g.into(),
+            sigma: s,
+            unit: u.into(),
+        })
+        .collect(),
     }
 }
 
@@ -52,6 +65,27 @@ fn markdown_report() {
     let verdict = md.find("| Verdict | FAIL |").unwrap();
     assert!(verdict < md.find("## Accelerometers").unwrap());
     insta::assert_snapshot!("report_md", md);
+}
+
+#[test]
+fn a_chip_far_above_the_prediction_is_flagged() {
+    let mut r = run_report(false);
+    // The fixture's chips reach 0.72 deg/h; a plan predicting 0.3 flags them.
+    r.predicted[3].sigma = 0.3;
+    r.calibration.chip[1].gyro.as_mut().unwrap().bias_sigma_dps = [0.0; 3];
+    let md = render_markdown(&r).unwrap();
+    let line = |chip: &str| {
+        md.lines()
+            .find(|l| l.starts_with(&format!("| {chip} | 10.000")))
+            .unwrap()
+            .to_string()
+    };
+    assert!(
+        line("0").contains("far above the prediction (gyro-b)"),
+        "{}",
+        line("0")
+    );
+    assert!(line("1").ends_with("| ok |"), "{}", line("1"));
 }
 
 /// Tags must nest and close (void elements excepted); returns the tag count.
