@@ -454,6 +454,10 @@ pub fn finish_run(
             verification: Some(verification.clone()),
             allan,
             notes: notes.clone(),
+            predicted: crate::plan_design::predicted_groups(&manifest.config)
+                .into_iter()
+                .map(|(group, sigma, unit)| reports::report::PredictedSigma { group, sigma, unit })
+                .collect(),
         };
         let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report)
             .map_err(|e| anyhow!("{e}"))?;

@@ -211,7 +211,7 @@ pub fn run_design(args: &PlanDesignArgs) -> Result<String> {
     let spec = if args.target.trim() == "verify-limits" {
         verify_limits_spec(&cfg)
     } else {
-        TargetSpec::parse(&args.target).with_context(|| format!("--target '{}'", args.target))?
+        TargetSpec::parse(&args.target).map_err(|e| anyhow::anyhow!("--target: {e}"))?
     };
     let max_time = args.max_time.unwrap_or(DEFAULT_MAX_TIME_S);
     if !(max_time.is_finite() && max_time > 0.0) {

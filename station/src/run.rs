@@ -449,6 +449,7 @@ pub async fn verify_only(
                 "FAIL"
             }
         )],
+        predicted: Vec::new(),
     };
     let paths = reports::report::write_report(
         &crate::offline::verify_report_dir(&run_dir.path, &serial),
