@@ -260,6 +260,7 @@ pub async fn run(
                 .map(|s| (s.name.clone(), s.nominal_s()))
                 .collect(),
             warnings: warnings.clone(),
+            predicted: crate::plan_design::predicted_groups(cfg),
         }))
         .await;
     for w in &warnings {
@@ -459,6 +460,7 @@ pub async fn verify_only(
                 "FAIL"
             }
         )],
+        predicted: Vec::new(),
     };
     let paths = reports::report::write_report(
         &crate::offline::verify_report_dir(&run_dir.path, &serial),
