@@ -37,6 +37,9 @@ pub struct Devices {
 pub enum UiEvent {
     Exec(ExecEvent),
     Setup(SetupInfo),
+    /// The go-ahead is in (confirmed, or `--yes`): the table may move from
+    /// now on. Every screen that says "nothing moves" must be gone.
+    Started,
     Health(Vec<BoardHealth>),
     Warning(String),
     Log(String),

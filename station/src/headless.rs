@@ -76,7 +76,9 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
         }),
         UiEvent::OperatorPrompt(text) => json!({"event": "operator", "message": text}),
         UiEvent::FaultClearPrompt(text) => json!({"event": "latched-faults", "message": text}),
-        UiEvent::Exec(ExecEvent::Table { .. }) | UiEvent::Health(_) => return None,
+        UiEvent::Exec(ExecEvent::Table { .. }) | UiEvent::Health(_) | UiEvent::Started => {
+            return None;
+        }
     })
 }
 

@@ -281,6 +281,7 @@ pub async fn run(
     if !confirm.wait().await {
         bail!("the operator declined the set-up; nothing moved");
     }
+    let _ = ui.send(UiEvent::Started).await;
     if req.resume.is_some() {
         clear_latched_state(table.as_mut(), &run_dir, &mut manifest, &ui, &stop).await?;
     }

@@ -74,6 +74,7 @@ pub fn setup_view(s: &SetupInfo, req: &RunRequest) -> SetupView {
             site.gravity_mps2()
         ),
         table: format!("{} ({} axes)", s.table_identity, cfg.turntable.axes.len()),
+        table_axes: cfg.turntable.axes.len(),
         plan_summary: plan,
         total_duration_s: s.steps.iter().map(|(_, d)| d).sum(),
         out_dir: s.run_dir.clone(),
@@ -132,6 +133,7 @@ fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
         UiEvent::Results(r) => Action::Results(results_view(&r)),
         UiEvent::OperatorPrompt(p) => Action::OperatorPrompt(p),
         UiEvent::FaultClearPrompt(p) => Action::FaultPrompt(p),
+        UiEvent::Started => Action::Started,
         UiEvent::Setup(_) => return None,
     })
 }
@@ -253,6 +255,11 @@ pub async fn run_with_tui(
         }
     };
     let mut app = App::new(setup_view(&setup, &setup_req));
+    if yes {
+        // No confirmation to wait for: the engine goes on at once, so the
+        // first frame already is the run screen, never "nothing moves".
+        app.update(Action::Started);
+    }
     let run_dir = setup.run_dir.clone();
     let (act_tx, act_rx) = mpsc::channel::<Action>(1024);
     for ev in early {

@@ -36,6 +36,7 @@ fn setup(boards: usize) -> SetupView {
             .collect(),
         site: "30.5300 deg N, 114.3500 deg E, 23 m, g = 9.793590 m/s^2".into(),
         table: "RTC-3 three-axis, SN 7731, fw 4.02 (axis 1 continuous)".into(),
+        table_axes: 3,
         plan_summary: vec![
             "accel: 6 poses x 2, settle 5 s, dwell 60 s".into(),
             "gyro: ±X ±Y ±Z, 4 x 360° at 100 deg/s, still 10 s".into(),
@@ -281,6 +282,97 @@ fn setup_confirms_with_enter_or_y_and_nothing_else() {
     assert_eq!(app.screen, Screen::Setup);
     assert_eq!(app.update(ch('q')), Some(Command::Quit));
     assert!(app.should_quit);
+}
+
+/// `--yes` (or any path where the go-ahead does not come from a key): the
+/// engine's `Started` takes the set-up screen away before anything moves.
+#[test]
+fn the_go_ahead_leaves_the_setup_screen_without_a_key() {
+    let mut app = App::new(setup(1));
+    assert!(screen(&app, 120, 40).contains("Nothing moves until you confirm"));
+    assert_eq!(app.update(Action::Started), None);
+    assert_eq!(app.screen, Screen::Run);
+    let s = screen(&app, 120, 40);
+    assert!(!s.contains("Nothing moves"), "{s}");
+    assert!(s.contains("the run started: the table may move"), "{s}");
+    // Enter now is no second confirmation, `q` asks to abort the moving run.
+    assert_eq!(app.update(key(KeyCode::Enter)), None);
+    assert_eq!(app.update(ch('q')), None);
+    assert_eq!(app.prompt, Some(Prompt::AbortBeforeQuit));
+    // The input closing now aborts the run instead of just leaving.
+    let mut app = App::new(setup(1));
+    app.update(Action::Started);
+    assert_eq!(app.update(Action::Quit), Some(Command::Abort));
+    // A key confirm followed by the engine's `Started` logs one start only.
+    let mut app = App::new(setup(1));
+    app.update(key(KeyCode::Enter));
+    let logged = app.log.len();
+    app.update(Action::Started);
+    assert_eq!(app.log.len(), logged);
+}
+
+/// Whatever the engine's announcements, a moving table or a started plan
+/// never leaves the set-up screen up; executor chatter alone does.
+#[test]
+fn table_motion_or_the_plan_leaves_the_setup_screen() {
+    let moving = ExecEvent::Table {
+        pos_deg: [10.0, 0.0, 0.0],
+        rate_dps: [30.0, 0.0, 0.0],
+        moving: true,
+    };
+    let plan = ExecEvent::PlanStarted {
+        steps: plan_steps(),
+        start: 0,
+    };
+    let step = ExecEvent::StepStarted {
+        index: 0,
+        name: plan_steps()[0].0.clone(),
+        attempt: 1,
+    };
+    for ev in [moving, plan, step] {
+        let mut app = App::new(setup(1));
+        app.update(Action::Exec(ev.clone()));
+        assert_eq!(app.screen, Screen::Run, "after {ev:?}");
+        assert!(!screen(&app, 80, 24).contains("Nothing moves"));
+    }
+    let still = ExecEvent::Table {
+        pos_deg: [0.0; 3],
+        rate_dps: [0.0; 3],
+        moving: false,
+    };
+    for ev in [
+        still,
+        ExecEvent::Log("resuming at step 3".into()),
+        ExecEvent::Warning("board tilted".into()),
+    ] {
+        let mut app = App::new(setup(1));
+        app.update(Action::Exec(ev.clone()));
+        assert_eq!(app.screen, Screen::Setup, "after {ev:?}");
+    }
+}
+
+/// The table panel lists the table's own axes: two on a two-axis table.
+#[test]
+fn the_table_panel_lists_only_the_tables_axes() {
+    for (axes, listed) in [(1, 1), (2, 2), (3, 3), (0, 3)] {
+        let mut s = setup(1);
+        s.table_axes = axes;
+        let mut app = App::new(s);
+        app.update(Action::Started);
+        app.update(Action::Exec(ExecEvent::Table {
+            pos_deg: [12.5, 90.0, 0.0],
+            rate_dps: [100.0, 0.0, 0.0],
+            moving: true,
+        }));
+        let text = screen(&app, 120, 40);
+        for k in 1..=3 {
+            assert_eq!(
+                text.contains(&format!("axis {k} ")),
+                k <= listed,
+                "table_axes {axes}, axis {k}:\n{text}"
+            );
+        }
+    }
 }
 
 #[test]
@@ -709,6 +801,21 @@ fn snapshot_run_aborting_80x24() {
     let mut app = running(1);
     assert_eq!(app.update(ch('a')), Some(Command::Abort));
     insta::assert_snapshot!(screen(&app, 80, 24));
+}
+
+#[test]
+fn snapshot_run_two_axis_table_120x40() {
+    let mut s = setup(1);
+    s.table = "RTC-3 two-axis, SN 7731, fw 4.02 (2 axes)".into();
+    s.table_axes = 2;
+    let mut app = App::new(s);
+    app.update(Action::Started);
+    app.update(Action::Exec(ExecEvent::Table {
+        pos_deg: [212.456, 90.0, 0.0],
+        rate_dps: [100.0, 0.0, 0.0],
+        moving: true,
+    }));
+    insta::assert_snapshot!(screen(&app, 120, 40));
 }
 
 #[test]

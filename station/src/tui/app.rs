@@ -16,6 +16,10 @@ pub enum Action {
     /// The terminal was resized: redraw.
     Resize,
     Key(KeyEvent),
+    /// The engine has the go-ahead (the operator confirmed, or `--yes`):
+    /// the table may move from now on, so the set-up screen gives way to the
+    /// run screen whatever the input path.
+    Started,
     /// Progress from the step executor.
     Exec(ExecEvent),
     /// Live board state.
@@ -175,6 +179,15 @@ impl App {
         }
     }
 
+    /// The table's axes the run screen lists (all three if the set-up does
+    /// not say).
+    pub fn table_axes(&self) -> usize {
+        match self.setup.table_axes {
+            n @ 1..=3 => n,
+            _ => 3,
+        }
+    }
+
     /// Boards the board selector cycles through.
     pub fn board_count(&self) -> usize {
         let from_results = self.results.as_ref().map_or(0, |r| r.boards.len());
@@ -193,7 +206,23 @@ impl App {
         match action {
             Action::Tick | Action::Resize => None,
             Action::Key(key) => self.on_key(key),
+            Action::Started => {
+                self.leave_setup("the run started: the table may move");
+                None
+            }
             Action::Exec(ev) => {
+                // The table moving (or the plan starting) proves the go-ahead
+                // even if its announcement was lost: never keep a screen
+                // saying that nothing moves.
+                let moves = matches!(
+                    ev,
+                    ExecEvent::PlanStarted { .. }
+                        | ExecEvent::StepStarted { .. }
+                        | ExecEvent::Table { moving: true, .. }
+                );
+                if moves {
+                    self.leave_setup("the table is moving: the run started");
+                }
                 self.on_exec(ev);
                 None
             }
@@ -246,6 +275,14 @@ impl App {
                 self.abort()
             }
             Action::Quit => self.quit(),
+        }
+    }
+
+    /// From the set-up screen to the run screen (nothing if already past it).
+    fn leave_setup(&mut self, why: &str) {
+        if self.screen == Screen::Setup {
+            self.screen = Screen::Run;
+            self.push_log(LogLevel::Info, why.to_string());
         }
     }
 

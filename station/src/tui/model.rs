@@ -15,6 +15,9 @@ pub struct SetupView {
     pub site: String,
     /// The turntable in one line (identity, axes).
     pub table: String,
+    /// How many axes the table has (1..=3): the run screen lists these only.
+    /// 0 (unknown) lists all three.
+    pub table_axes: usize,
     /// The resolved plan, one line per part (already formatted).
     pub plan_summary: Vec<String>,
     /// Nominal duration of the whole plan, s.

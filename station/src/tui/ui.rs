@@ -544,7 +544,7 @@ fn render_table(app: &App, frame: &mut Frame, area: Rect) {
     frame.render_widget(b, area);
     let lines: Vec<Line> = match &app.table {
         None => vec![Line::styled("no status yet", DIM)],
-        Some(t) => (0..3)
+        Some(t) => (0..app.table_axes())
             .map(|k| {
                 Line::from(vec![
                     Span::styled(format!("axis {} ", k + 1), DIM),
