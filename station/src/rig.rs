@@ -362,6 +362,9 @@ pub struct SimRig {
     pub acutrol: Option<AcutrolHandle>,
     pub boards: Vec<SimBoardHandle>,
     pub board_serials: Vec<String>,
+    /// The RTC-3 client's link counters (late replies dropped, bad lines);
+    /// `None` on an ACUTROL3000 rig.
+    pub table_link: Option<drivers::turntable::client::LinkStats>,
     devices: Devices,
 }
 
@@ -570,6 +573,7 @@ impl SimRig {
         let parts = sim_parts(spec, cfg)?;
         let table_handle = parts.table.handle();
         let (host, dev) = tokio::io::duplex(1 << 16);
+        let mut table_link = None;
         let (motion, table, acutrol): (_, Box<dyn procedures::device::Turntable>, _) =
             match &parts.acutrol {
                 None => {
@@ -582,6 +586,7 @@ impl SimRig {
                             ..ClientOptions::default()
                         },
                     );
+                    table_link = Some(client.link_stats());
                     (parts.table.motion(), Box::new(client), None)
                 }
                 Some(a) => {
@@ -614,6 +619,7 @@ impl SimRig {
             acutrol,
             boards: handles,
             board_serials: serials,
+            table_link,
             devices: Devices {
                 table,
                 boards: clients,

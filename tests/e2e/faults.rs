@@ -6,6 +6,7 @@ use crate::support::*;
 use futures::FutureExt;
 use procedures::exec::ExecEvent;
 use procedures::timeline::MarkLabel;
+use drivers::turntable::sim::{WireDir, WireLine};
 use station::engine::UiEvent;
 
 fn assert_stopped_safely(run: &SimRun, expect: &[&str]) -> String {
@@ -112,6 +113,18 @@ fn a_refused_motion_command_stops_safely() {
     assert_stopped_safely(&run, &["MOVR", "refused"]);
 }
 
+/// The station's query timeout (the RTC-3 client's default), s.
+const QUERY_TIMEOUT_S: f64 = 0.25;
+
+/// The host line after `i` in the wire log, with its index.
+fn next_host_line(wire: &[WireLine], i: usize) -> (usize, &WireLine) {
+    wire.iter()
+        .enumerate()
+        .skip(i + 1)
+        .find(|(_, l)| l.dir == WireDir::Host)
+        .unwrap_or_else(|| panic!("no host line after {:?}", wire[i]))
+}
+
 #[test]
 fn a_query_reply_that_never_comes_is_retried() {
     let run = run_sim(
@@ -120,6 +133,42 @@ fn a_query_reply_that_never_comes_is_retried() {
         |_, _| None,
     );
     assert!(run.results().all_pass());
+    let wire = run.table.wire_log();
+    // The fault fired: exactly two replies were never sent, both to STATUS?.
+    let dropped: Vec<&WireLine> = wire.iter().filter(|l| l.dir == WireDir::NoReply).collect();
+    assert_eq!(dropped.len(), 2, "{dropped:?}");
+    assert!(dropped.iter().all(|l| l.body().starts_with("STATUS?")));
+    // What the station did: once the query timeout ran out it asked the
+    // same query again under a new tag, twice, and took the third reply.
+    let first = wire
+        .iter()
+        .position(|l| l.dir == WireDir::Host && l.tag() == dropped[0].tag())
+        .expect("the unanswered query was received");
+    let query = wire[first].body().to_string();
+    let mut tags = vec![wire[first].tag().expect("tagged")];
+    let mut at = first;
+    for attempt in 1..=2 {
+        let (i, retry) = next_host_line(&wire, at);
+        assert_eq!(retry.body(), query, "attempt {attempt} repeats the query");
+        let tag = retry.tag().expect("tagged");
+        assert!(!tags.contains(&tag), "attempt {attempt} has a new tag: {retry:?}");
+        let waited = retry.t_s - wire[at].t_s;
+        assert!(
+            waited >= QUERY_TIMEOUT_S - 1e-3,
+            "attempt {attempt} came only {waited:.3} s after the one before: not after a timeout"
+        );
+        tags.push(tag);
+        at = i;
+    }
+    assert_eq!(dropped[1].tag(), Some(tags[1]), "the first retry went unanswered too");
+    let answered = wire[at..]
+        .iter()
+        .find(|l| l.dir == WireDir::Controller && l.tag() == Some(tags[2]))
+        .expect("the second retry was answered");
+    assert!(answered.body().starts_with("OK"), "{answered:?}");
+    // No reply came late: none was dropped as late.
+    let link = run.table_link.as_ref().expect("an RTC-3 rig");
+    assert_eq!(link.late_replies(), 0);
 }
 
 #[test]
@@ -138,6 +187,45 @@ fn a_late_reply_after_a_timeout_is_discarded() {
         |_, _| None,
     );
     assert!(run.results().all_pass());
+    let wire = run.table.wire_log();
+    // The fault fired: one STATUS? was answered 400 ms late, after the
+    // station's timeout had run out.
+    let late: Vec<(usize, &WireLine)> = wire
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.dir == WireDir::Controller && l.tag().is_some())
+        .filter(|(i, l)| {
+            let asked = wire[..*i]
+                .iter()
+                .rev()
+                .find(|h| h.dir == WireDir::Host && h.tag() == l.tag())
+                .expect("a reply answers a host line");
+            l.t_s - asked.t_s > QUERY_TIMEOUT_S
+        })
+        .collect();
+    assert_eq!(late.len(), 1, "{late:?}");
+    let (i, reply) = late[0];
+    let asked = wire[..i]
+        .iter()
+        .rev()
+        .find(|h| h.dir == WireDir::Host && h.tag() == reply.tag())
+        .expect("asked");
+    assert!(asked.body().starts_with("STATUS?"), "{asked:?}");
+    assert!(reply.t_s - asked.t_s >= 0.4 - 1e-3, "{asked:?} -> {reply:?}");
+    // What the station did: it had asked again under a new tag (the
+    // controller takes that line up once it has sent the late one) ...
+    let (_, retry) = next_host_line(&wire, i);
+    assert_eq!(retry.body(), asked.body(), "the query is asked again");
+    assert_ne!(retry.tag(), asked.tag());
+    assert!(
+        wire[i..]
+            .iter()
+            .any(|l| l.dir == WireDir::Controller && l.tag() == retry.tag()),
+        "the retry is answered"
+    );
+    // ... and dropped the late line by its tag: exactly one, this one.
+    let link = run.table_link.as_ref().expect("an RTC-3 rig");
+    assert_eq!(link.late_replies(), 1);
 }
 
 #[test]

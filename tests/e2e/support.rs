@@ -25,6 +25,8 @@ pub struct SimRun {
     pub table: drivers::turntable::sim::SimHandle,
     /// Controller time when the run returned, s.
     pub ended_s: f64,
+    /// The station's table client's link counters (RTC-3 rigs).
+    pub table_link: Option<drivers::turntable::client::LinkStats>,
 }
 
 impl SimRun {
@@ -109,6 +111,7 @@ pub fn run_sim(
         *stop.operator_hook.lock().unwrap() = Some(rig.operator());
         let helper = during(&rig, stop.clone());
         let table = rig.table.clone();
+        let table_link = rig.table_link.clone();
         let (tx, mut rx) = mpsc::channel::<UiEvent>(4096);
         let events = Arc::new(Mutex::new(Vec::new()));
         let ev2 = events.clone();
@@ -141,6 +144,7 @@ pub fn run_sim(
             table_safe,
             table,
             ended_s,
+            table_link,
         }
     })
 }

@@ -83,6 +83,25 @@ struct LinkState {
     head: Vec<u8>,
 }
 
+/// The counters of one client's link, readable while the client is in use
+/// elsewhere (see [`Rtc3Client::link_stats`]).
+#[derive(Clone)]
+pub struct LinkStats {
+    state: Arc<Mutex<LinkState>>,
+}
+
+impl LinkStats {
+    /// Replies that arrived after their command had timed out (dropped).
+    pub fn late_replies(&self) -> u64 {
+        self.state.lock().map(|s| s.late_replies).unwrap_or(0)
+    }
+
+    /// Controller lines that could not be parsed.
+    pub fn bad_lines(&self) -> u64 {
+        self.state.lock().map(|s| s.bad_lines).unwrap_or(0)
+    }
+}
+
 /// How many of the first bytes from the port are kept for a diagnosis.
 const HEAD_BYTES: usize = 64;
 
@@ -164,6 +183,14 @@ impl Rtc3Client {
     /// Controller lines that could not be parsed.
     pub fn bad_lines(&self) -> u64 {
         self.state.lock().map(|s| s.bad_lines).unwrap_or(0)
+    }
+
+    /// A handle on the link's counters that outlives handing the client on
+    /// (as a `Box<dyn Turntable>`), for whoever must report them.
+    pub fn link_stats(&self) -> LinkStats {
+        LinkStats {
+            state: self.state.clone(),
+        }
     }
 
     fn lost_error(&self) -> DeviceError {

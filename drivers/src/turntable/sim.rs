@@ -4,7 +4,7 @@
 //! ground truth ([`MotionSource`]) and the run-time fault knobs.
 
 use super::controller::{CommandKnob, FaultPlan, SimConfig, SimController, SimFaults};
-use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter};
+use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter, split_frame};
 use crate::sim::{MotionSource, SyncLine};
 use procedures::device::TableStatus;
 use procedures::kinematics::TableState;
@@ -28,6 +28,49 @@ struct Shared {
     sync: SyncLine,
     /// Abort bytes (0x18) the host put on the wire, dead link or not.
     abort_bytes: std::sync::atomic::AtomicU32,
+    /// The last [`WIRE_LOG_LINES`] lines that crossed the wire.
+    wire: Mutex<VecDeque<WireLine>>,
+}
+
+/// Lines the wire log keeps (the oldest go first): a quick run's whole
+/// conversation, and a bounded memory for `station sim` left running.
+pub const WIRE_LOG_LINES: usize = 50_000;
+
+/// Which way a logged line went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WireDir {
+    /// A line from the host, as the controller took it up.
+    Host,
+    /// A line the controller sent (reply or unsolicited).
+    Controller,
+    /// The host line whose reply a knob dropped, when the reply was due.
+    NoReply,
+}
+
+/// One line of the simulated controller's conversation with the host, for
+/// tests that must see what the station did (a retry, a late line).
+#[derive(Debug, Clone, PartialEq)]
+pub struct WireLine {
+    /// Controller time, s since the simulated power-up.
+    pub t_s: f64,
+    pub dir: WireDir,
+    /// The line, terminator removed.
+    pub text: String,
+}
+
+impl WireLine {
+    /// The line's `#<tag>`, if it has a readable one.
+    pub fn tag(&self) -> Option<u16> {
+        split_frame(&self.text).ok().and_then(|f| f.tag)
+    }
+
+    /// The line without tag and checksum.
+    pub fn body(&self) -> &str {
+        match split_frame(&self.text) {
+            Ok(f) => f.body,
+            Err(_) => &self.text,
+        }
+    }
 }
 
 /// Shared handle to one simulated controller: ground truth, knobs, clock.
@@ -131,6 +174,28 @@ impl SimHandle {
             .abort_bytes
             .load(std::sync::atomic::Ordering::Relaxed)
     }
+    /// The conversation so far, oldest first (the last [`WIRE_LOG_LINES`]).
+    pub fn wire_log(&self) -> Vec<WireLine> {
+        self.inner
+            .wire
+            .lock()
+            .map(|w| w.iter().cloned().collect())
+            .unwrap_or_default()
+    }
+
+    fn log_wire(&self, t_s: f64, dir: WireDir, line: &str) {
+        if let Ok(mut w) = self.inner.wire.lock() {
+            if w.len() == WIRE_LOG_LINES {
+                w.pop_front();
+            }
+            w.push_back(WireLine {
+                t_s,
+                dir,
+                text: line.trim_end_matches(['\r', '\n']).to_string(),
+            });
+        }
+    }
+
     /// Kill the link at controller time T, ms (see [`SimFaults::dead_link_at_ms`]).
     pub fn dead_link_at_ms(&self, t_ms: u64) {
         self.with(|c, _| c.kill_link_at_ms(t_ms));
@@ -200,6 +265,7 @@ impl SimTable {
                     wake: Notify::new(),
                     sync,
                     abort_bytes: Default::default(),
+                    wire: Mutex::new(VecDeque::new()),
                 }),
             },
         }
@@ -248,8 +314,9 @@ impl SimTable {
         let mut splitter = LineSplitter::new(HOST_LINE_MAX, true);
         let mut frames = Vec::new();
         let mut queue: VecDeque<Frame> = VecDeque::new();
-        // The reply being "computed": due instant, reply, lines after it.
-        let mut pending: Option<(Instant, Option<String>, Vec<String>)> = None;
+        // The reply being "computed": due instant, reply, lines after it,
+        // the host line it answers.
+        let mut pending: Option<(Instant, Option<String>, Vec<String>, String)> = None;
         let mut buf = [0u8; 1024];
         let latency = Duration::from_millis(h.lock().config().reply_latency_ms);
         {
@@ -278,13 +345,20 @@ impl SimTable {
                         let Some(frame) = queue.pop_front() else {
                             break;
                         };
-                        let resp = match frame {
-                            Frame::Line(l) => c.handle_line(t, &l),
-                            Frame::TooLong { head, .. } => c.line_too_long(t, &head),
+                        let (resp, line) = match frame {
+                            Frame::Line(l) => {
+                                let line = String::from_utf8_lossy(&l).into_owned();
+                                (c.handle_line(t, &l), line)
+                            }
+                            Frame::TooLong { head, .. } => {
+                                let line = String::from_utf8_lossy(&head).into_owned();
+                                (c.line_too_long(t, &head), line)
+                            }
                             Frame::Abort => continue,
                         };
+                        h.log_wire(t, WireDir::Host, &line);
                         let due = now + latency + Duration::from_millis(resp.delay_ms);
-                        pending = Some((due, resp.reply, resp.after));
+                        pending = Some((due, resp.reply, resp.after, line));
                     }
                     let evt_on = c.evt_active();
                     c.evt_pulses_until(h.t_of(now + EVT_LOOKAHEAD));
@@ -308,16 +382,22 @@ impl SimTable {
                 return Ok(ServeEnd::HungUp);
             }
             for l in &lines {
+                h.log_wire(t, WireDir::Controller, l);
                 wr.write_all(l.as_bytes()).await?;
             }
-            if let Some((due, _, _)) = &pending
+            if let Some((due, _, _, _)) = &pending
                 && *due <= now
             {
-                let (_, reply, after) = pending.take().expect("checked above");
-                if let Some(r) = reply {
-                    wr.write_all(r.as_bytes()).await?;
+                let (_, reply, after, asked) = pending.take().expect("checked above");
+                match reply {
+                    Some(r) => {
+                        h.log_wire(t, WireDir::Controller, &r);
+                        wr.write_all(r.as_bytes()).await?;
+                    }
+                    None => h.log_wire(t, WireDir::NoReply, &asked),
                 }
                 for l in after {
+                    h.log_wire(t, WireDir::Controller, &l);
                     wr.write_all(l.as_bytes()).await?;
                 }
                 wr.flush().await?;
@@ -329,7 +409,7 @@ impl SimTable {
                 // 1 us late so that the event is due when we wake.
                 wake = wake.min(h.instant_of(s) + Duration::from_micros(1));
             }
-            if let Some((due, _, _)) = &pending {
+            if let Some((due, _, _, _)) = &pending {
                 wake = wake.min(*due);
             }
             if evt_on {
