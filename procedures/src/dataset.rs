@@ -424,6 +424,12 @@ pub enum DatasetError {
     },
     #[error("board geometry: {0}")]
     Geometry(String),
+    #[error("step {step} ('{name}'): the step's record is damaged: {detail}")]
+    BadRecord {
+        step: usize,
+        name: String,
+        detail: String,
+    },
 }
 
 /// How far outside the MotionStart..MotionEnd marks a rotation window
@@ -876,6 +882,21 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
     let mut rotations = Vec::new();
     let positions: Vec<Vector3<f64>> = geometry.chips.iter().map(|c| c.pos_m).collect();
     for rec in last_attempts(input.steps) {
+        // Records come from disk: nothing below may index by a damaged one.
+        let damaged = |detail: String| DatasetError::BadRecord {
+            step: rec.index,
+            name: rec.name.clone(),
+            detail,
+        };
+        rec.check().map_err(damaged)?;
+        if let StepKind::Rotation { table_axis, .. } = &rec.kind
+            && *table_axis as usize > input.table.axis_count()
+        {
+            return Err(damaged(format!(
+                "table_axis {table_axis}, but the table has {} axes",
+                input.table.axis_count()
+            )));
+        }
         if matches!(rec.kind, StepKind::Operator { .. }) {
             continue;
         }

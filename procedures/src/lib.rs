@@ -12,6 +12,7 @@
 //! - [`solve`]: the per-chip least-squares solvers;
 //! - [`fusion`]: compensation, size effect and averaging of the array;
 //! - [`import`]: offline data (the public i2Nav IMU-Array format);
+//! - [`profile`]: the table's rest-to-rest move ([`profile::Trapezoid`]), the one copy of its arithmetic;
 //! - [`sensor`]: the one sensor model ([`sensor::SensorModel`]): measure, compensate, regressor;
 //! - [`signal`]: the chips' measurement model and ground truth, for simulation.
 //!
@@ -26,6 +27,7 @@ pub mod fusion;
 pub mod import;
 pub mod kinematics;
 pub mod plan;
+pub mod profile;
 pub mod rng;
 pub mod sensor;
 pub mod signal;

@@ -420,16 +420,10 @@ impl Step {
     }
 }
 
-/// Duration of a trapezoidal (or triangular) move of `dist` deg, s.
+/// Duration of a trapezoidal (or triangular) move of `dist` deg from rest
+/// to rest, s (the core's one profile, [`crate::profile::Trapezoid`]).
 pub fn profile_duration_s(dist_deg: f64, vel_dps: f64, acc_dps2: f64) -> f64 {
-    let d = dist_deg.abs();
-    let t_acc = vel_dps / acc_dps2;
-    let d_acc = vel_dps * t_acc; // both ramps
-    if d >= d_acc {
-        2.0 * t_acc + (d - d_acc) / vel_dps
-    } else {
-        2.0 * (d / acc_dps2).sqrt()
-    }
+    crate::profile::Trapezoid::new(dist_deg, vel_dps, acc_dps2).duration_s()
 }
 
 /// Plan errors: caught before any motion.

@@ -173,78 +173,8 @@ pub fn draw_chips_of(seed: u64, n: usize, class: ChipClass) -> Vec<ChipTruth> {
     }
 }
 
-/// One axis' trapezoidal move (the RTC-3 profile), relative to its start.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Trapezoid {
-    /// Signed distance, deg.
-    pub dist_deg: f64,
-    /// Cruise (peak) rate, deg/s, > 0.
-    pub peak_dps: f64,
-    pub acc_dps2: f64,
-    /// Ramp time, s.
-    pub ramp_s: f64,
-    /// Constant-rate time, s.
-    pub cruise_s: f64,
-}
-
-impl Trapezoid {
-    pub fn new(dist_deg: f64, vel_dps: f64, acc_dps2: f64) -> Self {
-        let d = dist_deg.abs();
-        let (peak, ramp, cruise) = if d >= vel_dps * vel_dps / acc_dps2 {
-            let ramp = vel_dps / acc_dps2;
-            (vel_dps, ramp, (d - vel_dps * ramp) / vel_dps)
-        } else {
-            let peak = (d * acc_dps2).sqrt();
-            (peak, peak / acc_dps2, 0.0)
-        };
-        Trapezoid {
-            dist_deg,
-            peak_dps: peak,
-            acc_dps2,
-            ramp_s: ramp,
-            cruise_s: cruise,
-        }
-    }
-
-    pub fn duration_s(&self) -> f64 {
-        2.0 * self.ramp_s + self.cruise_s
-    }
-
-    /// (angle deg, rate deg/s, acceleration deg/s^2) at `tau` s after the start.
-    pub fn eval(&self, tau: f64) -> (f64, f64, f64) {
-        let s = self.dist_deg.signum();
-        let (a, v, ta, tc) = (self.acc_dps2, self.peak_dps, self.ramp_s, self.cruise_s);
-        let total = 2.0 * ta + tc;
-        let (p, r, acc) = if tau <= 0.0 {
-            (0.0, 0.0, 0.0)
-        } else if tau < ta {
-            (0.5 * a * tau * tau, a * tau, a)
-        } else if tau < ta + tc {
-            (0.5 * a * ta * ta + v * (tau - ta), v, 0.0)
-        } else if tau < total {
-            let td = total - tau;
-            (self.dist_deg.abs() - 0.5 * a * td * td, a * td, -a)
-        } else {
-            (self.dist_deg.abs(), 0.0, 0.0)
-        };
-        (s * p, s * r, s * acc)
-    }
-
-    /// Time (s after the start) at which the move has covered `|angle|` deg.
-    pub fn time_at(&self, angle_deg: f64) -> f64 {
-        let d = angle_deg.abs().clamp(0.0, self.dist_deg.abs());
-        let (a, v, ta, tc) = (self.acc_dps2, self.peak_dps, self.ramp_s, self.cruise_s);
-        let d_ramp = 0.5 * a * ta * ta;
-        if d <= d_ramp {
-            (2.0 * d / a).sqrt()
-        } else if d <= d_ramp + v * tc {
-            ta + (d - d_ramp) / v
-        } else {
-            let rem = (self.dist_deg.abs() - d).max(0.0);
-            2.0 * ta + tc - (2.0 * rem / a).sqrt()
-        }
-    }
-}
+/// One axis' trapezoidal move: the core's one profile (see [`crate::profile`]).
+pub use crate::profile::Trapezoid;
 
 /// A move of some axes starting together.
 #[derive(Debug, Clone, Copy)]

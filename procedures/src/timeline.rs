@@ -110,6 +110,89 @@ impl StepRecord {
         }
     }
 
+    /// Check what serde cannot: every number the solvers and checks use is
+    /// finite and in range (a table axis 1..=3, positive rates), each mark
+    /// appears once and in order, the status samples go forward in time. A
+    /// record read back from disk passes this before anything indexes by it;
+    /// the error names the field and its value.
+    pub fn check(&self) -> Result<(), String> {
+        let finite = |what: &str, v: &[f64]| -> Result<(), String> {
+            match v.iter().find(|x| !x.is_finite()) {
+                Some(x) => Err(format!("{what} {x} is not a finite number")),
+                None => Ok(()),
+            }
+        };
+        if self.attempt == 0 {
+            return Err("attempt 0 (attempts count from 1)".into());
+        }
+        if let Some(f) = self.fixture_rpy_deg() {
+            finite("fixture_rpy_deg", &f)?;
+        }
+        match &self.kind {
+            StepKind::Still { angles_deg, .. } => finite("angles_deg", angles_deg)?,
+            StepKind::Rotation {
+                table_axis,
+                table_angle_deg,
+                board_angle_deg,
+                rate_dps,
+                acc_dps2,
+                start_angles_deg,
+                ..
+            } => {
+                if !(1..=3).contains(table_axis) {
+                    return Err(format!(
+                        "table_axis {table_axis} (a table axis is 1, 2 or 3)"
+                    ));
+                }
+                finite("table_angle_deg", &[*table_angle_deg])?;
+                finite("board_angle_deg", &[*board_angle_deg])?;
+                finite("start_angles_deg", start_angles_deg)?;
+                for (name, v) in [("rate_dps", *rate_dps), ("acc_dps2", *acc_dps2)] {
+                    if !(v.is_finite() && v > 0.0) {
+                        return Err(format!("{name} {v} (must be a positive number)"));
+                    }
+                }
+            }
+            StepKind::Operator { .. } => {}
+        }
+        let order = [
+            MarkLabel::StepStart,
+            MarkLabel::MotionStart,
+            MarkLabel::MotionEnd,
+            MarkLabel::StepEnd,
+        ];
+        let mut last: Option<(MarkLabel, u64)> = None;
+        for label in order {
+            let mut found = self.marks.iter().filter(|(l, _)| *l == label);
+            let Some((_, m)) = found.next() else { continue };
+            if found.next().is_some() {
+                return Err(format!("mark {label:?} appears more than once"));
+            }
+            if let Some((before, t)) = last
+                && m.t_ms < t
+            {
+                return Err(format!(
+                    "mark {label:?} at {} ms is before mark {before:?} at {t} ms",
+                    m.t_ms
+                ));
+            }
+            last = Some((label, m.t_ms));
+        }
+        let mut t_prev = 0;
+        for (i, s) in self.samples.iter().enumerate() {
+            finite(&format!("samples[{i}].pos_deg"), &s.pos_deg)?;
+            finite(&format!("samples[{i}].rate_dps"), &s.rate_dps)?;
+            if s.t_ms < t_prev {
+                return Err(format!(
+                    "samples[{i}] at {} ms is before the sample ahead of it ({t_prev} ms)",
+                    s.t_ms
+                ));
+            }
+            t_prev = s.t_ms;
+        }
+        Ok(())
+    }
+
     pub fn mark(&self, label: MarkLabel) -> Option<Mark> {
         self.marks
             .iter()

@@ -48,7 +48,6 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::fmt::Display;
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The schema this version writes: 2, the sensor model with its
@@ -811,37 +810,6 @@ pub struct WrittenCalibration {
     pub latest: Option<PathBuf>,
 }
 
-fn write_temp(dir: &Path, name: &str, text: &str) -> Result<PathBuf> {
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let mut f = fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .open(&tmp)
-        .map_err(io_err(&tmp, "create"))?;
-    f.write_all(text.as_bytes())
-        .map_err(io_err(&tmp, "write"))?;
-    f.sync_all().map_err(io_err(&tmp, "fsync"))?;
-    Ok(tmp)
-}
-
-fn sync_dir(dir: &Path) -> Result<()> {
-    // Make the new names durable; not all platforms can open a directory.
-    match fs::File::open(dir) {
-        Ok(d) => d.sync_all().or(Ok(())),
-        Err(_) => Ok(()),
-    }
-}
-
-fn create_new_with(path: &Path, text: &str) -> std::io::Result<()> {
-    let mut f = fs::OpenOptions::new()
-        .write(true)
-        .create_new(true)
-        .open(path)?;
-    f.write_all(text.as_bytes())?;
-    f.sync_all()
-}
-
 /// Write `file` (sealed) under `<output>/calibrations/<serial>/` and replace
 /// `latest.toml`; never overwrites an existing timestamped file.
 pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration> {
@@ -867,7 +835,6 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
     fs::create_dir_all(&dir).map_err(io_err(&dir, "create directory"))?;
     let text = file.to_toml()?;
     let stem = timestamp_stem(&file.station.time_utc)?;
-    let tmp = write_temp(&dir, &format!("{stem}.toml"), &text)?;
     let mut placed = None;
     for n in 1..=999 {
         let name = if n == 1 {
@@ -876,32 +843,11 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
             format!("{stem}-{n}.toml")
         };
         let target = dir.join(name);
-        // A hard link fails with AlreadyExists instead of replacing the target.
-        match fs::hard_link(&tmp, &target) {
-            Ok(()) => {
-                placed = Some(target);
-                break;
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-            Err(_) => {
-                // A file system without hard links: create_new still never
-                // replaces an existing file (a crash may leave it partial,
-                // which its checksum then rejects on load).
-                match create_new_with(&target, &text) {
-                    Ok(()) => {
-                        placed = Some(target);
-                        break;
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-                    Err(e) => {
-                        let _ = fs::remove_file(&tmp);
-                        return Err(io_err(target, "create")(e));
-                    }
-                }
-            }
+        if crate::atomic::write_new(&target, text.as_bytes())? {
+            placed = Some(target);
+            break;
         }
     }
-    let _ = fs::remove_file(&tmp);
     let path = placed.ok_or_else(|| ReportError::Io {
         path: dir.join(format!("{stem}.toml")),
         action: "create",
@@ -914,13 +860,11 @@ pub fn write(output: &Path, file: &CalibrationFile) -> Result<WrittenCalibration
     // becomes the latest; a failed calibration is kept for the record only.
     let latest = if file.verdict.pass {
         let latest = dir.join(LATEST);
-        let tmp = write_temp(&dir, LATEST, &text)?;
-        fs::rename(&tmp, &latest).map_err(io_err(&latest, "replace"))?;
+        crate::atomic::write_replacing(&latest, text.as_bytes())?;
         Some(latest)
     } else {
         None
     };
-    sync_dir(&dir)?;
     Ok(WrittenCalibration { path, latest })
 }
 

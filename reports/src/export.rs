@@ -240,18 +240,7 @@ pub fn i2nav_export(cal: &CalibrationFile) -> Result<String> {
 
 /// CRC-32/ISO-HDLC of `bytes` (see the module docs).
 pub fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = 0xFFFF_FFFFu32;
-    for &b in bytes {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 {
-                (crc >> 1) ^ 0xEDB8_8320
-            } else {
-                crc >> 1
-            };
-        }
-    }
-    !crc
+    crc32fast::hash(bytes)
 }
 
 fn blob_header(

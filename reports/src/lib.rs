@@ -11,7 +11,9 @@
 //! - [`allan`]: overlapping Allan deviation and the noise coefficients read
 //!   off it, for single chips and the fused array;
 //! - [`report`]: `report.md` and a self-contained `report.html` with inline
-//!   SVG plots ([`report::RunReport`], [`report::write_report`]).
+//!   SVG plots ([`report::RunReport`], [`report::write_report`]);
+//! - [`atomic`]: the one way the station writes a file (temporary file,
+//!   fsync, rename, directory fsync).
 //!
 //! Every fallible function returns [`ReportError`], whose variants name the
 //! file and the field concerned.
@@ -22,6 +24,7 @@
 //! estimated and labels can sit a few pixels off.
 
 pub mod allan;
+pub mod atomic;
 pub mod calfile;
 pub mod db;
 pub mod export;

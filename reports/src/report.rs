@@ -174,20 +174,10 @@ impl Table {
     }
 }
 
-/// Escape text for HTML element content and attribute values.
+/// Escape text for HTML element content and attribute values (`&`, `<`,
+/// `>`, both quotes), by the `html-escape` crate.
 pub fn esc(s: &str) -> String {
-    let mut o = String::with_capacity(s.len());
-    for c in s.chars() {
-        match c {
-            '&' => o.push_str("&amp;"),
-            '<' => o.push_str("&lt;"),
-            '>' => o.push_str("&gt;"),
-            '"' => o.push_str("&quot;"),
-            '\'' => o.push_str("&#39;"),
-            c => o.push(c),
-        }
-    }
-    o
+    html_escape::encode_quoted_attribute(s).into_owned()
 }
 
 /// A section of the report: heading, paragraphs, tables, plots (HTML only).
@@ -990,14 +980,7 @@ pub fn render_html(r: &RunReport) -> Result<String> {
 }
 
 fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .and_then(|n| n.to_str())
-        .unwrap_or("report");
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    fs::write(&tmp, text).map_err(io_err(&tmp, "write"))?;
-    fs::rename(&tmp, path).map_err(io_err(path, "replace"))
+    crate::atomic::write_replacing(path, text.as_bytes())
 }
 
 /// Write `report.md`, `report.html` and `report.json` into `dir` (each

@@ -372,6 +372,7 @@ impl StationConfig {
             }
         }
         let mut cfg: StationConfig = parse_toml(&text, &name)?;
+        let mut plan_path = None;
         if let Some(pf) = cfg.plan_file.clone() {
             let p = if pf.is_relative() {
                 path.parent().unwrap_or(Path::new(".")).join(&pf)
@@ -385,10 +386,24 @@ impl StationConfig {
                 )
             })?;
             cfg.plan = parse_toml(&ptext, &p.display().to_string())?;
+            plan_path = Some(p);
         }
         cfg.validate().map_err(|e| ConfigError {
             text: format!("error in '{name}': {e}"),
         })?;
+        if let Some(p) = plan_path {
+            // A plan read from its own file is checked now, against the
+            // configured table, rather than once the table is connected.
+            let limits = procedures::plan::PlanLimits {
+                table: None,
+                gyro_fs_dps: cfg.array.gyro_range_dps as f64,
+            };
+            cfg.plan
+                .resolve(&cfg.turntable.geometry(), &limits)
+                .map_err(|e| ConfigError {
+                    text: format!("error in plan file '{}': {e}", p.display()),
+                })?;
+        }
         Ok(cfg)
     }
 

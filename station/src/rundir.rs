@@ -17,7 +17,7 @@ use procedures::board::{AxisMap, BoardGeometry, ChipGeometry};
 use procedures::device::ArrayConfig;
 use procedures::timeline::StepRecord;
 use serde::{Deserialize, Serialize};
-use std::fs::{File, OpenOptions};
+use std::fs::OpenOptions;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -161,6 +161,97 @@ pub struct Manifest {
     pub config: StationConfig,
 }
 
+impl Manifest {
+    /// Check what serde cannot, before anything indexes by it or makes a
+    /// path of it: the configuration, board numbering, serials fit to name
+    /// a directory, chip geometry, array settings and sessions. The error
+    /// names the field.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        self.config.validate().map_err(|e| format!("config: {e}"))?;
+        let mut serials = std::collections::HashSet::new();
+        for (i, b) in self.boards.iter().enumerate() {
+            let at = format!("boards[{i}]");
+            if b.index != i {
+                return Err(format!("{at}.index is {} (want {i})", b.index));
+            }
+            let safe = |c: char| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.');
+            if b.serial.is_empty() || b.serial.starts_with('.') || !b.serial.chars().all(safe) {
+                return Err(format!(
+                    "{at}.serial {:?} is not a board serial (letters, digits, '-', '_', '.')",
+                    b.serial
+                ));
+            }
+            if !serials.insert(b.serial.as_str()) {
+                return Err(format!("{at}.serial {} appears twice", b.serial));
+            }
+            let c = &b.config;
+            if c.rate_hz == 0 {
+                return Err(format!("{at}.config.rate_hz is 0"));
+            }
+            for (name, v) in [
+                ("gyro_fs_dps", c.gyro_fs_dps),
+                ("accel_fs_g", c.accel_fs_g),
+                ("gyro_lsb_per_dps", c.gyro_lsb_per_dps),
+                ("accel_lsb_per_g", c.accel_lsb_per_g),
+                ("temp_lsb_per_c", c.temp_lsb_per_c),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(format!(
+                        "{at}.config.{name} {v} (must be a positive number)"
+                    ));
+                }
+            }
+            if !c.temp_offset_c.is_finite() {
+                return Err(format!("{at}.config.temp_offset_c is not a finite number"));
+            }
+            if b.geometry.is_empty() {
+                return Err(format!("{at}.geometry lists no chips"));
+            }
+            let mut seen = vec![false; b.geometry.len()];
+            for (k, g) in b.geometry.iter().enumerate() {
+                if g.index >= b.geometry.len() || std::mem::replace(&mut seen[g.index], true) {
+                    return Err(format!(
+                        "{at}.geometry[{k}].index {} (want each of 0..{} once)",
+                        g.index,
+                        b.geometry.len()
+                    ));
+                }
+                if g.pos_mm.iter().any(|x| !x.is_finite()) {
+                    return Err(format!("{at}.geometry[{k}].pos_mm is not finite"));
+                }
+            }
+            b.geometry().map_err(|e| format!("{at}.geometry: {e}"))?;
+        }
+        if let Some(sim) = &self.sim
+            && sim.boards != self.boards.len()
+        {
+            return Err(format!(
+                "sim.boards is {}, but {} boards are listed",
+                sim.boards,
+                self.boards.len()
+            ));
+        }
+        let mut last = 0;
+        for (i, sess) in self.sessions.iter().enumerate() {
+            if sess.session <= last {
+                return Err(format!(
+                    "sessions[{i}].session is {} (sessions count up from 1)",
+                    sess.session
+                ));
+            }
+            last = sess.session;
+            if sess.sync_count_before.len() != self.boards.len() {
+                return Err(format!(
+                    "sessions[{i}].sync_count_before has {} entries for {} boards",
+                    sess.sync_count_before.len(),
+                    self.boards.len()
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One clearing of the table's latched state (RESET) before a resume.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -182,26 +273,10 @@ pub struct TimelineLine {
     pub reason: Option<String>,
 }
 
-/// Write `bytes` to `path` atomically: a temporary file in the same
-/// directory, fsynced, then renamed over the target.
+/// Write `bytes` to `path` atomically (see [`reports::atomic`]: temporary
+/// file, fsync, rename, directory fsync).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        path.file_name().and_then(|n| n.to_str()).unwrap_or("file"),
-        std::process::id()
-    ));
-    {
-        let mut f =
-            File::create(&tmp).with_context(|| format!("cannot write '{}'", tmp.display()))?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot replace '{}'", path.display()))?;
-    if let Ok(d) = File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
+    reports::atomic::write_replacing(path, bytes).map_err(anyhow::Error::from)
 }
 
 /// An open run directory.
@@ -261,6 +336,12 @@ impl RunDir {
                 m.schema_version
             );
         }
+        m.check().map_err(|e| {
+            anyhow::anyhow!(
+                "'{}': {e} (the run directory is damaged: restore the file, or start a new run)",
+                p.display()
+            )
+        })?;
         Ok(m)
     }
 
@@ -296,7 +377,18 @@ impl RunDir {
         let n = text.lines().count();
         for (i, line) in text.lines().enumerate() {
             match serde_json::from_str::<TimelineLine>(line) {
-                Ok(l) => out.push(l),
+                Ok(l) => {
+                    l.record.check().map_err(|e| {
+                        anyhow::anyhow!(
+                            "'{}' line {}: step {} '{}': {e} (the run directory is damaged: restore the file, or start a new run)",
+                            p.display(),
+                            i + 1,
+                            l.record.index,
+                            l.record.name
+                        )
+                    })?;
+                    out.push(l)
+                }
                 Err(_) if i + 1 == n && !text.ends_with('\n') => {}
                 Err(e) => anyhow::bail!("'{}' line {}: {e}", p.display(), i + 1),
             }

@@ -56,12 +56,7 @@ impl Tmux {
 
     /// Every screen until one contains `text` (bounded by `limit`), each
     /// checked by `each` as it comes.
-    fn watch_until(
-        &self,
-        text: &str,
-        limit: Duration,
-        mut each: impl FnMut(&str),
-    ) -> String {
+    fn watch_until(&self, text: &str, limit: Duration, mut each: impl FnMut(&str)) -> String {
         let t0 = Instant::now();
         loop {
             let s = self.screen();
@@ -121,7 +116,10 @@ fn with_yes_the_screen_follows_the_moving_table_without_a_key() {
         s.contains("axis 1 ") && s.contains("axis 2 "),
         "both axes listed:\n{s}"
     );
-    assert!(!s.contains("axis 3 "), "a two-axis table lists no axis 3:\n{s}");
+    assert!(
+        !s.contains("axis 3 "),
+        "a two-axis table lists no axis 3:\n{s}"
+    );
     // Abort: the table is left stopped and disarmed, the screen says so.
     t.keys("a");
     let s = t.watch_until("stopped and disarmed", Duration::from_secs(60), |s| {

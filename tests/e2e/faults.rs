@@ -3,10 +3,10 @@
 //! consistent so that `resume` finishes it.
 
 use crate::support::*;
+use drivers::turntable::sim::{WireDir, WireLine};
 use futures::FutureExt;
 use procedures::exec::ExecEvent;
 use procedures::timeline::MarkLabel;
-use drivers::turntable::sim::{WireDir, WireLine};
 use station::engine::UiEvent;
 
 fn assert_stopped_safely(run: &SimRun, expect: &[&str]) -> String {
@@ -151,7 +151,10 @@ fn a_query_reply_that_never_comes_is_retried() {
         let (i, retry) = next_host_line(&wire, at);
         assert_eq!(retry.body(), query, "attempt {attempt} repeats the query");
         let tag = retry.tag().expect("tagged");
-        assert!(!tags.contains(&tag), "attempt {attempt} has a new tag: {retry:?}");
+        assert!(
+            !tags.contains(&tag),
+            "attempt {attempt} has a new tag: {retry:?}"
+        );
         let waited = retry.t_s - wire[at].t_s;
         assert!(
             waited >= QUERY_TIMEOUT_S - 1e-3,
@@ -160,7 +163,11 @@ fn a_query_reply_that_never_comes_is_retried() {
         tags.push(tag);
         at = i;
     }
-    assert_eq!(dropped[1].tag(), Some(tags[1]), "the first retry went unanswered too");
+    assert_eq!(
+        dropped[1].tag(),
+        Some(tags[1]),
+        "the first retry went unanswered too"
+    );
     let answered = wire[at..]
         .iter()
         .find(|l| l.dir == WireDir::Controller && l.tag() == Some(tags[2]))
@@ -211,7 +218,10 @@ fn a_late_reply_after_a_timeout_is_discarded() {
         .find(|h| h.dir == WireDir::Host && h.tag() == reply.tag())
         .expect("asked");
     assert!(asked.body().starts_with("STATUS?"), "{asked:?}");
-    assert!(reply.t_s - asked.t_s >= 0.4 - 1e-3, "{asked:?} -> {reply:?}");
+    assert!(
+        reply.t_s - asked.t_s >= 0.4 - 1e-3,
+        "{asked:?} -> {reply:?}"
+    );
     // What the station did: it had asked again under a new tag (the
     // controller takes that line up once it has sent the late one) ...
     let (_, retry) = next_host_line(&wire, i);

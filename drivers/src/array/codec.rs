@@ -41,71 +41,24 @@ pub const fn sample_frame_len(n: usize) -> usize {
 
 // ---------------------------------------------------------------- CRC
 
-const CRC_POLY: u16 = 0x1021;
+/// CRC-16/IBM-3740 by the `crc` crate, with its 16-table (slicing-by-16)
+/// implementation: the decoder checks every frame, so the CRC sets its speed.
+static CRC16: crc::Crc<u16, crc::Table<16>> =
+    crc::Crc::<u16, crc::Table<16>>::new(&crc::CRC_16_IBM_3740);
 
-/// Slicing-by-8 tables: `CRC_TABLES[k][b]` is the CRC register contribution of
-/// byte `b` followed by `k` zero bytes (register initially 0). Built at
-/// compile time.
-static CRC_TABLES: [[u16; 256]; 8] = build_crc_tables();
-
-const fn build_crc_tables() -> [[u16; 256]; 8] {
-    let mut t = [[0u16; 256]; 8];
-    let mut b = 0;
-    while b < 256 {
-        let mut crc = (b as u16) << 8;
-        let mut i = 0;
-        while i < 8 {
-            crc = if crc & 0x8000 != 0 {
-                (crc << 1) ^ CRC_POLY
-            } else {
-                crc << 1
-            };
-            i += 1;
-        }
-        t[0][b] = crc;
-        b += 1;
-    }
-    let mut k = 1;
-    while k < 8 {
-        let mut b = 0;
-        while b < 256 {
-            let prev = t[k - 1][b];
-            t[k][b] = (prev << 8) ^ t[0][(prev >> 8) as usize];
-            b += 1;
-        }
-        k += 1;
-    }
-    t
-}
-
-/// Continue a CRC-16/IBM-3740 over `data` from register `crc`.
-pub fn crc16_update(mut crc: u16, data: &[u8]) -> u16 {
-    let t = &CRC_TABLES;
-    let mut chunks = data.chunks_exact(8);
-    for c in &mut chunks {
-        // The register is not reflected, so it lines up with the first two
-        // message bytes (big-endian); the other six only see the tables.
-        let d0 = c[0] ^ (crc >> 8) as u8;
-        let d1 = c[1] ^ crc as u8;
-        crc = t[7][d0 as usize]
-            ^ t[6][d1 as usize]
-            ^ t[5][c[2] as usize]
-            ^ t[4][c[3] as usize]
-            ^ t[3][c[4] as usize]
-            ^ t[2][c[5] as usize]
-            ^ t[1][c[6] as usize]
-            ^ t[0][c[7] as usize];
-    }
-    for &b in chunks.remainder() {
-        crc = (crc << 8) ^ t[0][((crc >> 8) as u8 ^ b) as usize];
-    }
-    crc
+/// Continue a CRC-16/IBM-3740 over `data` from register `crc` (the
+/// algorithm has no reflection and no final XOR, so the register is the CRC
+/// so far).
+pub fn crc16_update(crc: u16, data: &[u8]) -> u16 {
+    let mut d = CRC16.digest_with_initial(crc);
+    d.update(data);
+    d.finalize()
 }
 
 /// CRC-16/IBM-3740 (CCITT-FALSE): poly 0x1021, init 0xFFFF, no reflection,
 /// no final XOR. `crc16(b"123456789") == 0x29B1`.
 pub fn crc16(data: &[u8]) -> u16 {
-    crc16_update(0xFFFF, data)
+    CRC16.checksum(data)
 }
 
 // ---------------------------------------------------------------- encoder
@@ -446,13 +399,14 @@ fn parse_sample(p: &[u8], f: &mut SampleFrame) {
 mod tests {
     use super::*;
 
+    /// The algorithm written out bit by bit, as the link's spec gives it.
     fn crc_bitwise(data: &[u8]) -> u16 {
         let mut crc = 0xFFFFu16;
         for &b in data {
             crc ^= (b as u16) << 8;
             for _ in 0..8 {
                 crc = if crc & 0x8000 != 0 {
-                    (crc << 1) ^ CRC_POLY
+                    (crc << 1) ^ 0x1021
                 } else {
                     crc << 1
                 };
@@ -462,7 +416,7 @@ mod tests {
     }
 
     #[test]
-    fn crc_check_value_and_slicing_matches_bitwise() {
+    fn crc_check_value_and_the_crate_matches_bitwise() {
         assert_eq!(crc16(b"123456789"), 0x29B1);
         assert_eq!(crc16(b""), 0xFFFF);
         let data: Vec<u8> = (0..1000u32).map(|i| (i * 7919 % 251) as u8).collect();

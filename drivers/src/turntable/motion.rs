@@ -289,6 +289,23 @@ pub fn plan_move(t: f64, p: f64, v: f64, target: f64, vmax: f64, acc: f64) -> Ve
         return b.out;
     }
     let dist = d.abs();
+    if v == 0.0 {
+        // From rest: the core's one trapezoid, so the simulated table, the
+        // plan's durations and the data set's windows agree to the bit.
+        let tr = procedures::profile::Trapezoid::new(dist, vmax, acc);
+        b.piece(tr.ramp_s, dir * acc);
+        b.v = dir * tr.peak_dps;
+        if tr.cruise_s > 0.0 {
+            b.piece(tr.cruise_s, 0.0);
+            b.v = dir * tr.peak_dps;
+        }
+        b.piece(tr.ramp_s, -dir * acc);
+        let t_end = b.t;
+        b.out.push(Seg::rest(t_end, target));
+        return b.out;
+    }
+    // Already turning towards the target: speed up, cruise, or slow down
+    // from the present rate (a trapezoid whose first ramp starts at `u`).
     let u = u.max(0.0);
     let d1 = (vmax * vmax - u * u).abs() / (2.0 * acc);
     let d3 = vmax * vmax / (2.0 * acc);
@@ -359,6 +376,41 @@ mod tests {
         assert_eq!(tr.at(40.0).1, -30.0);
         assert_eq!(tr.at(64.0), (-1440.0, 0.0, 0.0));
         assert_eq!(tr.at(100.0).0, -1440.0);
+    }
+
+    /// The simulated table's move from rest is the core's trapezoid: its
+    /// ramps and cruise are the core's own numbers (the end time differs from
+    /// the plan's duration only by the order of three additions), and the
+    /// angle and rate along the way are the synthetic data's.
+    #[test]
+    fn a_move_from_rest_is_the_cores_trapezoid() {
+        use procedures::plan::profile_duration_s;
+        use procedures::synth::Trapezoid;
+        for (dist, vmax, acc) in [
+            (-1440.0, 30.0, 5.0),
+            (90.0, 120.0, 180.0),
+            (10.0, 30.0, 5.0),
+            (180.0, 90.0, 90.0),
+            (0.37, 100.0, 50.0),
+        ] {
+            let t0 = 3.25;
+            let tr = run(plan_move(t0, 0.0, 0.0, dist, vmax, acc));
+            let end = tr.rest_from().expect("comes to rest") - t0;
+            let core = Trapezoid::new(dist, vmax, acc);
+            assert!(
+                (end - core.duration_s()).abs() < 1e-12,
+                "{dist} {vmax} {acc}"
+            );
+            assert_eq!(core.duration_s(), profile_duration_s(dist, vmax, acc));
+            for k in 0..=40 {
+                let tau = core.duration_s() * k as f64 / 40.0;
+                let (p, r, _) = tr.at(t0 + tau);
+                let (pc, rc, _) = core.eval(tau);
+                assert!((p - pc).abs() < 1e-9, "{dist} at {tau}: {p} vs {pc}");
+                assert!((r - rc).abs() < 1e-9, "{dist} at {tau}: {r} vs {rc}");
+            }
+            assert_eq!(tr.at(t0 + core.duration_s()).0, dist);
+        }
     }
 
     #[test]

@@ -109,7 +109,7 @@ fn html_report_is_self_contained_and_well_formed() {
     assert_eq!(html.matches("<svg").count(), 12);
     assert!(html.contains("Allan deviation: single chips vs fused array"));
     // Text from the device and the operator is escaped.
-    assert!(html.contains("J. O&#39;Neil &lt;line 3&gt;"));
+    assert!(html.contains("J. O&#x27;Neil &lt;line 3&gt;"));
     assert!(!html.contains("<line 3>"));
     // Without a long static record there is no Allan plot.
     let html = render_html(&run_report(false)).unwrap();
