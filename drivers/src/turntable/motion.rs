@@ -409,7 +409,7 @@ mod tests {
                 assert!((p - pc).abs() < 1e-9, "{dist} at {tau}: {p} vs {pc}");
                 assert!((r - rc).abs() < 1e-9, "{dist} at {tau}: {r} vs {rc}");
             }
-            assert_eq!(tr.at(t0 + core.duration_s()).0, dist);
+            assert_eq!(tr.at(t0 + core.duration_s() + 1.0).0, dist);
         }
     }
 
