@@ -115,7 +115,7 @@ fn main() {
         height_m: 0.0,
         gravity_mps2: Some(9.793_590_057_472_61),
     };
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let geometry = BoardGeometry::reference16();
     let plan = Plan::default();
     let cfg = ArrayConfig::DEFAULT;

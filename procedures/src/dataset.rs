@@ -318,7 +318,7 @@ pub struct SessionFrames<'a> {
     /// In arrival order (board time increasing).
     pub frames: &'a [SampleFrame],
     /// The board's `sync_count` in the last frame before the session's first
-    /// MARK: mark k of the session (1-based, in mark-number order) is board
+    /// time mark: mark k of the session (1-based, in mark-number order) is board
     /// pulse `sync_count_before + k`.
     pub sync_count_before: u32,
 }
@@ -348,7 +348,7 @@ pub enum DatasetError {
     #[error("no frames of session {session} for board '{serial}'")]
     NoFrames { serial: String, session: u32 },
     #[error(
-        "session {session}: none of its {marks} marks matches one of the {pulses} sync pulses board '{serial}' saw (is SYNC IN wired to the table's SYNC OUT?)"
+        "session {session}: none of its {marks} marks matches one of the {pulses} sync pulses board '{serial}' saw (is the board's SYNC IN wired to the table's time-mark output?)"
     )]
     NoSync {
         serial: String,
@@ -428,7 +428,7 @@ pub enum DatasetError {
 
 /// How far outside the MotionStart..MotionEnd marks a rotation window
 /// reaches, s. The marks bracket the motion (MotionStart goes out before the
-/// MOVR, MotionEnd after the DONE), so any margin keeps the whole motion
+/// turn command, MotionEnd after the arrival), so any margin keeps the whole motion
 /// inside; 0.5 s also covers the servo's settling after IN_POSITION and any
 /// clock-map error, and costs little: the still samples outside the window
 /// still feed the gyro bias, and each second inside adds only
@@ -443,8 +443,8 @@ pub const STILL_GYRO_MEAN_DPS: f64 = 8.0;
 const STILL_TABLE_RATE_DPS: f64 = 0.05;
 /// How far from a motion mark (MotionStart, MotionEnd) a status sample is at
 /// the motion's edge, ms. The manual does not say when a motion command takes
-/// effect relative to the MARK sent just before it, nor how the servo settles
-/// after DONE: a real controller may start the ramp a servo tick (1 ms) before
+/// effect relative to the time mark sent just before it, nor how the servo settles
+/// after arriving: a real controller may start the ramp a servo tick (1 ms) before
 /// the mark's pulse and jitters for some ms around the target after it. Within
 /// this much of the mark a sample may show up to [`edge_rate_limit_dps`]; the
 /// position spread limit holds as everywhere (motion that could change a
@@ -1296,7 +1296,7 @@ mod edge_tests {
         }
     }
 
-    /// The trace: the MOVR after a MARK starts one 1 ms servo tick
+    /// The trace: the turn after a time mark starts one 1 ms servo tick
     /// before the mark's pulse, at 90 deg/s^2; the status taken on the
     /// mark's tick shows 0.09 deg/s.
     #[test]

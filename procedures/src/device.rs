@@ -1,7 +1,14 @@
 //! The devices as the procedures see them: the [`Turntable`] and the
 //! [`ArraySource`] traits, the data they deliver, and the one error type they
-//! report. The `drivers` crate implements them for the RTC-3 controller and
-//! the IMU array board (real serial ports and in-process simulators alike).
+//! report. The `drivers` crate implements them, one module per make (real
+//! links and in-process simulators alike).
+//!
+//! The table interface is semantic: what a rate table does (move to an
+//! angle, turn by an angle at a rate, hold a rate, stop, make safe, report
+//! its state and faults, put out time marks), never how a make says it.
+//! Status words, refusal codes, event lines and wire syntax live in the
+//! drivers; the operator hints that name the station's files and commands
+//! live in the station.
 
 use crate::board::BoardGeometry;
 use async_trait::async_trait;
@@ -15,7 +22,8 @@ pub const MAX_CHIPS: usize = 16;
 // ---------------------------------------------------------------- errors
 
 /// Everything a device can do wrong, each naming the port (and the command
-/// where there is one). `hint()` says what the operator should do next.
+/// where there is one). The station maps each to what the operator should
+/// do next.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DeviceError {
     #[error("device not found: {port}")]
@@ -30,23 +38,22 @@ pub enum DeviceError {
         command: String,
         timeout_ms: u64,
     },
-    #[error(
-        "{port}: '{command}' refused: ERR {code} {mnemonic}{}",
-        detail_suffix(detail)
-    )]
+    /// The device answered and said no; `reason` is the make's own words
+    /// (its error code and text), for the operator and the manual.
+    #[error("{port}: '{command}' refused: {reason}")]
     Refused {
         port: String,
         command: String,
-        code: u16,
-        mnemonic: String,
-        detail: String,
+        reason: String,
     },
-    #[error("{port}: fault latched on axis {axis}: FAULT=0x{word:04X} ({})", bits.join(", "))]
+    /// Faults latched on an axis: what they mean, and the make's own words
+    /// for them (`detail`, e.g. its fault word and bit names).
+    #[error("{port}: fault latched on axis {axis}: {detail}")]
     Fault {
         port: String,
         axis: u8,
-        word: u16,
-        bits: Vec<String>,
+        faults: Vec<TableFault>,
+        detail: String,
     },
     #[error("{port}: emergency stop (e-stop chain open)")]
     EStop { port: String },
@@ -76,59 +83,19 @@ pub enum DeviceError {
     OperatorAbort,
 }
 
-fn detail_suffix(d: &str) -> String {
-    if d.is_empty() {
-        String::new()
-    } else {
-        format!(" ({d})")
-    }
-}
-
 impl DeviceError {
-    /// What the operator should do next.
-    pub fn hint(&self) -> &'static str {
-        match self {
-            DeviceError::NotFound { .. } => {
-                "check the cable and the port name in station.toml (ls /dev/serial/by-id)"
-            }
-            DeviceError::PermissionDenied { .. } => {
-                "add your user to the 'dialout' group (sudo usermod -aG dialout $USER) and log in again"
-            }
-            DeviceError::PortBusy { .. } => {
-                "close the other program using the port (fuser -v <port>)"
-            }
-            DeviceError::Timeout { .. } => {
-                "check that the device is powered and the baud rate matches; then retry"
-            }
-            DeviceError::Refused { .. } => "see the device manual for the error code",
-            DeviceError::Fault { .. } => {
-                "inspect the table for the fault cause, then clear it (RESET) before the next run"
-            }
-            DeviceError::EStop { .. } => {
-                "release the e-stop once the area is safe, then start the run again or resume it"
-            }
-            DeviceError::WatchdogTrip { .. } => {
-                "the station stopped talking to the table; check the link, then resume the run"
-            }
-            DeviceError::Aborted { .. } => "resume the run when ready",
-            DeviceError::LinkLost { .. } => {
-                "check the cable and power; then resume the run with `station resume <run-dir>`"
-            }
-            DeviceError::Protocol { .. } => {
-                "check that the device speaks the protocol version this station expects"
-            }
-            DeviceError::WrongDevice { .. } => {
-                "check which device is on which port (ls -l /dev/serial/by-id) and the port names and baud rates in station.toml"
-            }
-            DeviceError::Io { .. } => "check the cable and the port",
-            DeviceError::OperatorAbort => "resume with `station resume <run-dir>` when ready",
-        }
-    }
-
-    /// True for errors after which the table must be considered unsafe until
-    /// stopped (every error but a plain refusal or timeout of a query).
+    /// The link is gone: nothing more can be said to the device.
     pub fn is_link_lost(&self) -> bool {
         matches!(self, DeviceError::LinkLost { .. })
+    }
+
+    /// The device did not answer (as opposed to answering with a refusal
+    /// or a fault).
+    pub fn is_silence(&self) -> bool {
+        matches!(
+            self,
+            DeviceError::Timeout { .. } | DeviceError::LinkLost { .. } | DeviceError::Io { .. }
+        )
     }
 }
 
@@ -136,14 +103,16 @@ pub type DeviceResult<T> = Result<T, DeviceError>;
 
 // ---------------------------------------------------------------- turntable
 
-/// An axis' kind as `AXES?` reports it.
+/// An axis' kind.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AxisKind {
+    /// Turns without limit (slip rings): needed for multi-turn rotations.
     Continuous,
+    /// Between two position limits, degrees.
     Limited { lo_deg: f64, hi_deg: f64 },
 }
 
-/// Factory limits of one axis (`LIM?`).
+/// Factory limits of one axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AxisLimits {
     pub kind: AxisKind,
@@ -151,84 +120,125 @@ pub struct AxisLimits {
     pub max_acc_dps2: f64,
 }
 
-/// What the handshake learned about the table.
+/// What the connection learned about the table.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TableInfo {
-    /// `*IDN?` text: vendor,model,serial,firmware.
+    /// The make's identification text (vendor, model, serial, firmware).
     pub identity: String,
     /// Indexed by axis number - 1.
     pub axes: Vec<AxisLimits>,
+    /// How often the driver proves the link alive while the drives are on
+    /// (feeding the make's host watchdog where it has one); `None` where the
+    /// make has neither.
+    pub keepalive: Option<Duration>,
 }
 
+/// What an axis' servo does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum AxisMode {
+    /// No servo (drives off, or on without a loop).
     Off,
+    /// Holds or moves to a position.
     Pos,
+    /// Holds a rate.
     Rate,
 }
 
-/// Status word bits (STAT).
-pub mod stat {
-    pub const ARMED: u16 = 1 << 0;
-    pub const MOVING: u16 = 1 << 1;
-    pub const IN_POSITION: u16 = 1 << 2;
-    pub const AT_RATE: u16 = 1 << 3;
-    pub const LIMITING: u16 = 1 << 4;
-    pub const FAULT: u16 = 1 << 5;
-    pub const ESTOP: u16 = 1 << 6;
-    pub const WDOG_TRIPPED: u16 = 1 << 7;
-    pub const ABORTED: u16 = 1 << 8;
-}
-
-/// Fault word bit names, bit 0 first.
-pub const FAULT_BITS: [&str; 10] = [
-    "ESTOP_CHAIN",
-    "DRIVE_FAULT",
-    "FOLLOWING_ERROR",
-    "RATE_TRIP",
-    "SOFT_POS_LIMIT",
-    "HW_LIMIT_SWITCH",
-    "FEEDBACK_LOST",
-    "OVERTEMP",
-    "COMM_WATCHDOG",
-    "POWER",
-];
-
-/// Names of the bits set in a FAULT word.
-pub fn fault_bit_names(word: u16) -> Vec<String> {
-    (0..16)
-        .filter(|b| word & (1 << b) != 0)
-        .map(|b| {
-            FAULT_BITS
-                .get(b)
-                .map(|s| s.to_string())
-                .unwrap_or_else(|| format!("BIT{b}"))
-        })
-        .collect()
-}
-
-/// One axis in a `STATUS?` reply.
+/// A motion profile: the cruise rate and the acceleration of a move.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct AxisStatus {
+pub struct Profile {
+    pub rate_dps: f64,
+    pub acc_dps2: f64,
+}
+
+/// A table fault by what it means. Every make maps its own fault words,
+/// bits or interlock states onto these.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum TableFault {
+    /// The emergency-stop chain is open.
+    EStop,
+    /// A power amplifier or motor drive failed.
+    Drive,
+    /// The axis lagged its demand by more than its tolerance.
+    FollowingError,
+    /// The rate exceeded the axis' trip rate.
+    OverRate,
+    /// A software position limit was reached.
+    SoftLimit,
+    /// A hardware limit switch was hit.
+    LimitSwitch,
+    /// The position feedback (encoder) was lost.
+    FeedbackLost,
+    OverTemperature,
+    /// The host stopped talking within the make's watchdog time.
+    HostWatchdog,
+    Power,
+    /// The safety interlock string broke without a more precise cause.
+    Interlock,
+    /// A fault the make reports that none of the above covers, in its words.
+    Other(String),
+}
+
+impl std::fmt::Display for TableFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = match self {
+            TableFault::EStop => "e-stop chain open",
+            TableFault::Drive => "drive fault",
+            TableFault::FollowingError => "following error",
+            TableFault::OverRate => "rate trip",
+            TableFault::SoftLimit => "soft position limit",
+            TableFault::LimitSwitch => "limit switch",
+            TableFault::FeedbackLost => "feedback lost",
+            TableFault::OverTemperature => "over temperature",
+            TableFault::HostWatchdog => "host watchdog",
+            TableFault::Power => "power",
+            TableFault::Interlock => "interlock broken",
+            TableFault::Other(s) => s,
+        };
+        f.write_str(s)
+    }
+}
+
+/// One axis in a state snapshot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AxisSnapshot {
     pub mode: AxisMode,
+    /// Position, degrees (continuous axes unwrapped as the make reports them).
     pub pos_deg: f64,
     pub rate_dps: f64,
-    pub stat: u16,
-    pub fault: u16,
+    /// The drives are on (servo loop closed or ready to be).
+    pub armed: bool,
+    /// The axis is turning or has not reached its position demand.
+    pub moving: bool,
+    /// In position mode, still and at its demand.
+    pub in_position: bool,
+    /// Latched faults; empty when healthy.
+    pub faults: Vec<TableFault>,
+    /// The make's own words for the faults (empty when healthy).
+    pub fault_detail: String,
 }
 
-/// All axes sampled in one servo tick.
+/// All axes sampled at one controller time.
 #[derive(Debug, Clone, PartialEq)]
-pub struct TableStatus {
-    /// Controller clock, ms since power-up.
+pub struct TableSnapshot {
+    /// Controller clock, ms (the time base of the time marks).
     pub t_ms: u64,
     /// Indexed by axis number - 1.
-    pub axes: Vec<AxisStatus>,
+    pub axes: Vec<AxisSnapshot>,
+    /// The emergency stop is pressed (or its chain open).
+    pub estop: bool,
+    /// The host watchdog tripped and the table stopped itself.
+    pub watchdog_tripped: bool,
+    /// The table was aborted (and ramps, or ramped, to rest).
+    pub aborted: bool,
 }
 
-impl TableStatus {
-    pub fn any(&self, bit: u16) -> bool {
-        self.axes.iter().any(|a| a.stat & bit != 0)
+impl TableSnapshot {
+    pub fn moving(&self) -> bool {
+        self.axes.iter().any(|a| a.moving)
+    }
+    pub fn armed(&self) -> bool {
+        self.axes.iter().any(|a| a.armed)
     }
     pub fn pos_deg(&self) -> [f64; 3] {
         let mut p = [0.0; 3];
@@ -244,80 +254,145 @@ impl TableStatus {
         }
         p
     }
+    /// `(axis number, faults, detail)` of every axis with latched faults.
+    pub fn faulted_axes(&self) -> impl Iterator<Item = (u8, &[TableFault], &str)> {
+        self.axes
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| !a.faults.is_empty())
+            .map(|(k, a)| (k as u8 + 1, a.faults.as_slice(), a.fault_detail.as_str()))
+    }
+
+    /// The error this state means for a step in progress, if any: e-stop
+    /// first, then a watchdog trip, a latched fault, an abort.
+    pub fn error(&self, port: &str) -> Option<DeviceError> {
+        let port = port.to_string();
+        if self.estop {
+            return Some(DeviceError::EStop { port });
+        }
+        if self.watchdog_tripped {
+            return Some(DeviceError::WatchdogTrip { port });
+        }
+        if let Some((axis, faults, detail)) = self.faulted_axes().next() {
+            return Some(DeviceError::Fault {
+                port,
+                axis,
+                faults: faults.to_vec(),
+                detail: detail.to_string(),
+            });
+        }
+        if self.aborted {
+            return Some(DeviceError::Aborted { port });
+        }
+        None
+    }
 }
 
-/// A `MARK` pulse: its number and the controller time it went out.
+/// A time mark: its number and the controller time it went out. The
+/// capture is synchronised with the motion by these (how a make realises
+/// them, a pulse on a sync line or its own timestamped data, is the
+/// driver's business).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Mark {
     pub no: u32,
     pub t_ms: u64,
 }
 
-/// Unsolicited controller lines.
+/// What the table reports on its own, as it happens.
 #[derive(Debug, Clone, PartialEq)]
 pub enum TableEvent {
-    Done {
-        axis: u8,
-    },
-    Stopped {
-        axis: u8,
-    },
+    /// The axis finished its move (reached its target, or its rate).
+    MotionDone { axis: u8 },
+    /// The axis came to rest after a stop.
+    Stopped { axis: u8 },
     Fault {
         axis: u8,
-        word: u16,
-        mnemonic: String,
+        faults: Vec<TableFault>,
+        detail: String,
     },
     EStop,
     Watchdog,
     Aborted,
 }
 
-/// Sends the out-of-band abort at once, from any task, even while another
-/// command is outstanding.
+impl TableEvent {
+    /// The error this event means for a step in progress, if any.
+    pub fn error(&self, port: &str) -> Option<DeviceError> {
+        let port = port.to_string();
+        match self {
+            TableEvent::Fault {
+                axis,
+                faults,
+                detail,
+            } => Some(DeviceError::Fault {
+                port,
+                axis: *axis,
+                faults: faults.clone(),
+                detail: detail.clone(),
+            }),
+            TableEvent::EStop => Some(DeviceError::EStop { port }),
+            TableEvent::Watchdog => Some(DeviceError::WatchdogTrip { port }),
+            TableEvent::Aborted => Some(DeviceError::Aborted { port }),
+            TableEvent::MotionDone { .. } | TableEvent::Stopped { .. } => None,
+        }
+    }
+}
+
+/// Stops the table at once, from any task, even while another command is
+/// outstanding (the make's fastest way: an out-of-band byte, a stop message).
 pub trait AbortSwitch: Send + Sync {
     fn abort_now(&self);
 }
 
-/// The rate table. One command outstanding at a time; the implementation
-/// keeps the watchdog fed while any axis is armed.
+/// A rate table, by what it does. One command outstanding at a time; the
+/// implementation keeps the link alive (and the make's watchdog fed, where it
+/// has one) while any axis is armed.
 #[async_trait]
 pub trait Turntable: Send {
-    /// The port (or simulator) name, for messages.
+    /// The port, address or simulator name, for messages.
     fn port(&self) -> &str;
-    /// Handshake: `HELLO 1`, `*IDN?`, `AXES?`, `LIM?` per axis, watchdog set-up.
+    /// Open the session: identity, axes and their limits, keep-alive set-up.
     async fn connect(&mut self) -> DeviceResult<TableInfo>;
-    async fn status(&mut self) -> DeviceResult<TableStatus>;
-    async fn arm_all(&mut self) -> DeviceResult<()>;
-    async fn set_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()>;
-    async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()>;
-    async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()>;
-    async fn move_rel(&mut self, axis: u8, deg: f64) -> DeviceResult<()>;
-    async fn set_rate(&mut self, axis: u8, dps: f64) -> DeviceResult<()>;
-    async fn stop_all(&mut self) -> DeviceResult<()>;
-    async fn disarm_all(&mut self) -> DeviceResult<()>;
-    /// `RESET`: clear latched faults (only when stopped and disarmed).
-    async fn reset(&mut self) -> DeviceResult<()>;
-    async fn mark(&mut self) -> DeviceResult<Mark>;
-    /// Unsolicited events, as they arrive.
+    /// Positions, rates, modes and faults of every axis, at one time.
+    async fn state(&mut self) -> DeviceResult<TableSnapshot>;
+    /// Turn the drives on with every axis holding the position it is at.
+    async fn arm(&mut self) -> DeviceResult<()>;
+    /// Move `axis` to `deg` (the shortest way on a continuous axis) with
+    /// `profile`; returns once the move has started.
+    async fn move_to(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()>;
+    /// Turn `axis` by `deg` (any number of turns on a continuous axis) with
+    /// `profile`; returns once the move has started.
+    async fn turn_by(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()>;
+    /// Bring `axis` to `rate_dps` with `acc_dps2` and hold it there.
+    async fn hold_rate(&mut self, axis: u8, rate_dps: f64, acc_dps2: f64) -> DeviceResult<()>;
+    /// Bring every axis to rest (the drives stay on).
+    async fn stop(&mut self) -> DeviceResult<()>;
+    /// Turn the drives off (after a stop).
+    async fn disarm(&mut self) -> DeviceResult<()>;
+    /// Clear latched faults (only when stopped and disarmed).
+    async fn clear_faults(&mut self) -> DeviceResult<()>;
+    /// Put out a time mark and say when it went out.
+    async fn time_mark(&mut self) -> DeviceResult<Mark>;
+    /// What the table reports on its own, as it arrives.
     fn subscribe(&self) -> tokio::sync::broadcast::Receiver<TableEvent>;
     fn abort_switch(&self) -> Arc<dyn AbortSwitch>;
 
-    /// Leave the table stopped and disarmed: the abort byte first on an
-    /// operator abort, then `STOP ALL`, wait (bounded) until nothing moves,
-    /// then `DISARM ALL`. Best effort: every step is tried even if one fails;
-    /// the first error is returned.
+    /// Leave the table stopped and disarmed: the abort first on an operator
+    /// abort, then a stop, wait (bounded) until nothing moves, then disarm.
+    /// Best effort: every step is tried even if one fails; the first error
+    /// is returned.
     async fn make_safe(&mut self, operator_abort: bool) -> DeviceResult<()> {
         if operator_abort {
             self.abort_switch().abort_now();
         }
         let mut first_err = None;
-        if let Err(e) = self.stop_all().await {
+        if let Err(e) = self.stop().await {
             first_err.get_or_insert(e);
         }
         let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
         loop {
-            match self.status().await {
-                Ok(s) if !s.any(stat::MOVING) => break,
+            match self.state().await {
+                Ok(s) if !s.moving() => break,
                 Ok(_) => {}
                 Err(e) => {
                     let lost = e.is_link_lost();
@@ -332,7 +407,7 @@ pub trait Turntable: Send {
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        if let Err(e) = self.disarm_all().await {
+        if let Err(e) = self.disarm().await {
             first_err.get_or_insert(e);
         }
         match first_err {

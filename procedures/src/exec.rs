@@ -46,7 +46,7 @@ pub enum ExecEvent {
     Log(String),
 }
 
-use crate::device::{AxisMode, DeviceError, Mark, TableEvent, TableStatus, Turntable, stat};
+use crate::device::{DeviceError, Mark, Profile, TableEvent, TableSnapshot, Turntable};
 use crate::kinematics::wrap180;
 use crate::plan::{MoveProfile, Step, StepAction, profile_duration_s};
 use crate::timeline::{MarkLabel, TableSample};
@@ -64,18 +64,10 @@ pub const SILENT_GIVE_UP: Duration = Duration::from_secs(3);
 /// ramp from the fastest rate takes about 2 s).
 pub const SAFE_OUT_LIMIT: Duration = Duration::from_secs(30);
 
-/// The table did not answer (as opposed to answering with a refusal or a fault).
-fn is_silence(e: &DeviceError) -> bool {
-    matches!(
-        e,
-        DeviceError::Timeout { .. } | DeviceError::LinkLost { .. } | DeviceError::Io { .. }
-    )
-}
-
 /// How the executor paces itself.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExecOptions {
-    /// Status poll period (also feeds the watchdog), at most WDOG/4.
+    /// State poll period (a quarter of the table's keep-alive or less).
     pub poll: Duration,
     /// Profile for moves between poses.
     pub move_profile: MoveProfile,
@@ -158,22 +150,6 @@ pub enum ExecError {
     Sink { step: String, detail: String },
 }
 
-impl ExecError {
-    pub fn hint(&self) -> &'static str {
-        match self {
-            ExecError::Device { source, .. } => source.hint(),
-            ExecError::Aborted { .. } => "resume with `station resume <run-dir>` when ready",
-            ExecError::MoveTimeout { .. } => {
-                "check the table for an obstruction or a drive problem, then resume the run"
-            }
-            ExecError::Quality { .. } => {
-                "check the board's cable and mounting (vibration, loose fixture), then resume the run"
-            }
-            ExecError::Sink { .. } => "check the output directory (disk space, permissions)",
-        }
-    }
-}
-
 /// Runs steps on the table. Owns nothing but the table borrow: boards stream
 /// on their own tasks, the [`StepSink`] sees each step as it finishes.
 pub struct Executor<'a> {
@@ -183,63 +159,16 @@ pub struct Executor<'a> {
     opts: ExecOptions,
     table_events: broadcast::Receiver<TableEvent>,
     axes: usize,
-    last: Option<TableStatus>,
+    last: Option<TableSnapshot>,
     safe: Option<bool>,
 }
 
 enum Wait {
-    /// Wait for `! DONE` of this axis.
-    Done(u8),
+    /// Wait until this axis has arrived: its motion-done event, or a state
+    /// that shows it in position and still.
+    Arrive(u8),
     /// Just hold still.
     Still,
-}
-
-fn event_error(port: &str, ev: &TableEvent) -> Option<DeviceError> {
-    match ev {
-        TableEvent::Fault {
-            axis,
-            word,
-            mnemonic: _,
-        } => Some(DeviceError::Fault {
-            port: port.to_string(),
-            axis: *axis,
-            word: *word,
-            bits: crate::device::fault_bit_names(*word),
-        }),
-        TableEvent::EStop => Some(DeviceError::EStop {
-            port: port.to_string(),
-        }),
-        TableEvent::Watchdog => Some(DeviceError::WatchdogTrip {
-            port: port.to_string(),
-        }),
-        TableEvent::Aborted => Some(DeviceError::Aborted {
-            port: port.to_string(),
-        }),
-        _ => None,
-    }
-}
-
-fn status_error(port: &str, s: &TableStatus) -> Option<DeviceError> {
-    for (k, a) in s.axes.iter().enumerate() {
-        if a.stat & stat::ESTOP != 0 {
-            return Some(DeviceError::EStop { port: port.into() });
-        }
-        if a.stat & stat::WDOG_TRIPPED != 0 {
-            return Some(DeviceError::WatchdogTrip { port: port.into() });
-        }
-        if a.stat & stat::FAULT != 0 || a.fault != 0 {
-            return Some(DeviceError::Fault {
-                port: port.into(),
-                axis: k as u8 + 1,
-                word: a.fault,
-                bits: crate::device::fault_bit_names(a.fault),
-            });
-        }
-        if a.stat & stat::ABORTED != 0 {
-            return Some(DeviceError::Aborted { port: port.into() });
-        }
-    }
-    None
 }
 
 impl<'a> Executor<'a> {
@@ -321,7 +250,7 @@ impl<'a> Executor<'a> {
             }
         };
         let operator = matches!(result, Err(ExecError::Aborted { .. }));
-        let silent = matches!(&result, Err(ExecError::Device { source, .. }) if is_silence(source));
+        let silent = matches!(&result, Err(ExecError::Device { source, .. }) if source.is_silence());
         if silent {
             // The table stopped answering while it may be moving: the abort
             // byte needs no protocol state, so it goes out now, before any
@@ -332,7 +261,7 @@ impl<'a> Executor<'a> {
                 Ok(()) => String::new(),
             };
             self.emit(ExecEvent::Warning(format!(
-                "the table is not answering ({cause}): abort byte 0x18 sent; giving up on it within {:.0} s",
+                "the table is not answering ({cause}): abort sent; giving up on it within {:.0} s",
                 SILENT_GIVE_UP.as_secs_f64()
             )));
         }
@@ -372,16 +301,16 @@ impl<'a> Executor<'a> {
         let table = &mut *self.table;
         let work = async move {
             let mut first_err = None;
-            if let Err(e) = table.stop_all().await {
+            if let Err(e) = table.stop().await {
                 first_err.get_or_insert(e);
             }
             let mut unanswered = 0;
             loop {
-                match table.status().await {
-                    Ok(s) if !s.any(stat::MOVING) => break,
+                match table.state().await {
+                    Ok(s) if !s.moving() => break,
                     Ok(_) => unanswered = 0,
                     Err(e) => {
-                        let give_up = e.is_link_lost() || is_silence(&e) && unanswered >= 1;
+                        let give_up = e.is_link_lost() || e.is_silence() && unanswered >= 1;
                         unanswered += 1;
                         first_err.get_or_insert(e);
                         if give_up {
@@ -391,7 +320,7 @@ impl<'a> Executor<'a> {
                 }
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }
-            if let Err(e) = table.disarm_all().await {
+            if let Err(e) = table.disarm().await {
                 first_err.get_or_insert(e);
             }
             match first_err {
@@ -403,7 +332,7 @@ impl<'a> Executor<'a> {
             Ok(r) => r,
             Err(_) => Err(DeviceError::Timeout {
                 port,
-                command: "STOP ALL / STATUS? ALL (confirming the stop)".into(),
+                command: "stop, then state until still (confirming the stop)".into(),
                 timeout_ms: limit.as_millis() as u64,
             }),
         }
@@ -427,15 +356,12 @@ impl<'a> Executor<'a> {
         let first = steps.get(start).map(|s| s.name.clone()).unwrap_or_default();
         {
             let e = Self::dev(&first);
-            let st = self.table.status().await.map_err(&e)?;
-            if let Some(err) = status_error(self.table.port(), &st) {
+            let st = self.table.state().await.map_err(&e)?;
+            if let Some(err) = st.error(self.table.port()) {
                 return Err(e(err));
             }
             self.last = Some(st);
-            self.table.arm_all().await.map_err(&e)?;
-            for axis in 1..=self.axes as u8 {
-                self.table.set_mode(axis, AxisMode::Pos).await.map_err(&e)?;
-            }
+            self.table.arm().await.map_err(&e)?;
         }
         for step in todo.iter().filter_map(|&k| steps.get(k)) {
             let mut attempt = 1;
@@ -457,11 +383,7 @@ impl<'a> Executor<'a> {
                     });
                     sink.operator_step(step, instruction, *fixture_rpy_deg)
                         .await?;
-                    let e = Self::dev(&step.name);
-                    self.table.arm_all().await.map_err(&e)?;
-                    for axis in 1..=self.axes as u8 {
-                        self.table.set_mode(axis, AxisMode::Pos).await.map_err(&e)?;
-                    }
+                    self.table.arm().await.map_err(Self::dev(&step.name))?;
                 }
                 let record = self.run_step(step, session, attempt).await?;
                 self.emit(ExecEvent::StepFinished {
@@ -496,12 +418,12 @@ impl<'a> Executor<'a> {
         label: MarkLabel,
         marks: &mut Vec<(MarkLabel, Mark)>,
     ) -> Result<(), ExecError> {
-        let m = self.table.mark().await.map_err(Self::dev(step))?;
+        let m = self.table.time_mark().await.map_err(Self::dev(step))?;
         marks.push((label, m));
         Ok(())
     }
 
-    /// Poll status and events for `dur` (Wait::Still) or until DONE.
+    /// Poll the state and events for `dur` (Wait::Still) or until the axis arrives.
     async fn hold(
         &mut self,
         step: &Step,
@@ -520,10 +442,10 @@ impl<'a> Executor<'a> {
             loop {
                 match self.table_events.try_recv() {
                     Ok(ev) => {
-                        if let Some(err) = event_error(self.table.port(), &ev) {
+                        if let Some(err) = ev.error(self.table.port()) {
                             return Err(Self::dev(name)(err));
                         }
-                        if let (Wait::Done(axis), TableEvent::Done { axis: a }) = (&wait, &ev)
+                        if let (Wait::Arrive(axis), TableEvent::MotionDone { axis: a }) = (&wait, &ev)
                             && a == axis
                         {
                             return Ok(());
@@ -537,7 +459,7 @@ impl<'a> Executor<'a> {
             if matches!(wait, Wait::Still) && now >= deadline {
                 return Ok(());
             }
-            if let Wait::Done(axis) = wait
+            if let Wait::Arrive(axis) = wait
                 && now >= deadline
             {
                 return Err(ExecError::MoveTimeout {
@@ -547,8 +469,8 @@ impl<'a> Executor<'a> {
                 });
             }
             if now >= next_poll {
-                let st = self.table.status().await.map_err(Self::dev(name))?;
-                if let Some(err) = status_error(self.table.port(), &st) {
+                let st = self.table.state().await.map_err(Self::dev(name))?;
+                if let Some(err) = st.error(self.table.port()) {
                     return Err(Self::dev(name)(err));
                 }
                 samples.push(TableSample {
@@ -556,7 +478,7 @@ impl<'a> Executor<'a> {
                     pos_deg: st.pos_deg(),
                     rate_dps: st.rate_dps(),
                 });
-                let moving = st.any(stat::MOVING);
+                let moving = st.moving();
                 self.emit(ExecEvent::Table {
                     pos_deg: st.pos_deg(),
                     rate_dps: st.rate_dps(),
@@ -569,18 +491,19 @@ impl<'a> Executor<'a> {
                         p0 + span
                             * ((now - t0).as_secs_f64() / dur.as_secs_f64().max(1e-9)).min(1.0)
                     }
-                    Wait::Done(_) => p0,
+                    Wait::Arrive(_) => p0,
                 };
                 self.emit(ExecEvent::StepProgress {
                     index: step.index,
                     fraction: frac.clamp(0.0, 1.0),
                     elapsed_s: elapsed,
                 });
-                // A DONE can race with a poll that already shows the axis in position.
-                if let Wait::Done(axis) = wait
+                // The motion-done event can race with a poll that already
+                // shows the axis in position (and a make may have no such event).
+                if let Wait::Arrive(axis) = wait
                     && let Some(a) = st.axes.get(axis as usize - 1)
-                    && a.stat & stat::IN_POSITION != 0
-                    && a.stat & stat::MOVING == 0
+                    && a.in_position
+                    && !a.moving
                     && (now - t0) > Duration::from_millis(100)
                 {
                     self.last = Some(st);
@@ -601,10 +524,10 @@ impl<'a> Executor<'a> {
                 ev = self.table_events.recv() => {
                     match ev {
                         Ok(ev) => {
-                            if let Some(err) = event_error(self.table.port(), &ev) {
+                            if let Some(err) = ev.error(self.table.port()) {
                                 return Err(Self::dev(name)(err));
                             }
-                            if let (Wait::Done(axis), TableEvent::Done { axis: a }) = (&wait, &ev)
+                            if let (Wait::Arrive(axis), TableEvent::MotionDone { axis: a }) = (&wait, &ev)
                                 && *a == *axis
                             {
                                 return Ok(());
@@ -637,7 +560,7 @@ impl<'a> Executor<'a> {
             Some(s) => s.pos_deg(),
             None => self
                 .table
-                .status()
+                .state()
                 .await
                 .map_err(Self::dev(&name))?
                 .pos_deg(),
@@ -649,20 +572,19 @@ impl<'a> Executor<'a> {
             if delta.abs() < 1e-4 {
                 continue;
             }
-            let e = Self::dev(&name);
-            self.table
-                .set_profile(axis, prof.vel_dps, prof.acc_dps2)
-                .await
-                .map_err(&e)?;
             self.drain_events(&name)?;
+            let profile = Profile {
+                rate_dps: prof.vel_dps,
+                acc_dps2: prof.acc_dps2,
+            };
             self.table
-                .move_abs(axis, current[k] + delta)
+                .move_to(axis, current[k] + delta, profile)
                 .await
-                .map_err(&e)?;
+                .map_err(Self::dev(&name))?;
             let limit =
                 Duration::from_secs_f64(profile_duration_s(delta, prof.vel_dps, prof.acc_dps2))
                     + self.opts.move_slack;
-            self.hold(step, Wait::Done(axis), limit, samples, (0.0, 0.0), step_t0)
+            self.hold(step, Wait::Arrive(axis), limit, samples, (0.0, 0.0), step_t0)
                 .await?;
         }
         Ok(())
@@ -672,7 +594,7 @@ impl<'a> Executor<'a> {
         loop {
             match self.table_events.try_recv() {
                 Ok(ev) => {
-                    if let Some(err) = event_error(self.table.port(), &ev) {
+                    if let Some(err) = ev.error(self.table.port()) {
                         return Err(Self::dev(step)(err));
                     }
                 }
@@ -759,21 +681,20 @@ impl<'a> Executor<'a> {
                     t0,
                 )
                 .await?;
-                let e = Self::dev(&step.name);
-                self.table
-                    .set_profile(*table_axis, *rate_dps, *acc_dps2)
-                    .await
-                    .map_err(&e)?;
                 self.drain_events(&step.name)?;
                 self.mark(&step.name, MarkLabel::MotionStart, &mut marks)
                     .await?;
+                let profile = Profile {
+                    rate_dps: *rate_dps,
+                    acc_dps2: *acc_dps2,
+                };
                 self.table
-                    .move_rel(*table_axis, *table_angle_deg)
+                    .turn_by(*table_axis, *table_angle_deg, profile)
                     .await
                     .map_err(Self::dev(&step.name))?;
                 self.hold(
                     step,
-                    Wait::Done(*table_axis),
+                    Wait::Arrive(*table_axis),
                     secs(motion_s) + self.opts.move_slack,
                     &mut samples,
                     (still_before_s / total, 0.0),

@@ -535,7 +535,7 @@ pub mod i2nav {
                     start_angles_deg, ..
                 } => {
                     let up =
-                        TableGeometry::rtc3(3).c_t_b(start_angles_deg).inverse() * Vector3::z();
+                        TableGeometry::standard(3).c_t_b(start_angles_deg).inverse() * Vector3::z();
                     Some(SignedAxis::nearest(&up))
                 }
                 _ => None,
@@ -694,7 +694,7 @@ pub mod i2nav {
         let StepAction::Still { angles_deg, .. } = &s.action else {
             return None;
         };
-        let up = TableGeometry::rtc3(3).c_t_b(angles_deg).inverse() * Vector3::z();
+        let up = TableGeometry::standard(3).c_t_b(angles_deg).inverse() * Vector3::z();
         let ax = SignedAxis::nearest(&up);
         (up.dot(&ax.vector()) > 0.999).then_some(ax)
     }
@@ -1732,7 +1732,7 @@ pub mod i2nav {
         plan: &Plan,
         heading_deg: f64,
     ) -> Result<(TableGeometry, Vec<Step>), ImportError> {
-        let mut table = TableGeometry::rtc3(3);
+        let mut table = TableGeometry::standard(3);
         table.heading_deg = heading_deg;
         let steps = plan.resolve(
             &table,

@@ -115,9 +115,12 @@ fn rot(axis: &Vector3<f64>, angle_deg: f64) -> Rotation3<f64> {
 }
 
 impl TableGeometry {
-    /// The RTC-3 of the turntable manual with 1, 2 (standard) or 3 axes, every
-    /// axis continuous, heading 0, the board square on the platform.
-    pub fn rtc3(axes: usize) -> Self {
+    /// The usual layout of a 1-, 2- or 3-axis rate table: axis 1 innermost
+    /// about the platform normal (z), axis 2 about x carrying it, axis 3
+    /// about z carrying both; every axis continuous, heading 0, the board
+    /// square on the platform. A make whose table is built this way hands
+    /// this out as its geometry.
+    pub fn standard(axes: usize) -> Self {
         let z = [0.0, 0.0, 1.0];
         let x = [1.0, 0.0, 0.0];
         let ax = |number, vector| GimbalAxis {
@@ -462,7 +465,7 @@ mod tests {
 
     #[test]
     fn standard_two_axis_poses_of_the_manual() {
-        let g = TableGeometry::rtc3(2);
+        let g = TableGeometry::standard(2);
         // (a1, a2) -> [a1, a2, 0]
         let cases = [
             ([0.0, 0.0, 0.0], Vector3::z()),
@@ -479,7 +482,7 @@ mod tests {
 
     #[test]
     fn pose_finder_reaches_all_six_positions_on_two_axes() {
-        let g = TableGeometry::rtc3(2);
+        let g = TableGeometry::standard(2);
         for ax in [
             SignedAxis::PZ,
             SignedAxis::NY,
@@ -498,7 +501,7 @@ mod tests {
 
     #[test]
     fn pose_with_reference_on_three_axes() {
-        let g = TableGeometry::rtc3(3);
+        let g = TableGeometry::standard(3);
         let a = g
             .pose_angles(&(-Vector3::y()), Some(&Vector3::x()), "-Y up, +X ref")
             .unwrap();
@@ -507,7 +510,7 @@ mod tests {
         assert!((c * Vector3::x() - Vector3::x()).norm() < 1e-9);
         // Two axes cannot put -Y up with +Z along the reference... actually they can't
         // put +X up with +Z (instead of -Z/+Z) along x? Check an unreachable one:
-        let g2 = TableGeometry::rtc3(2);
+        let g2 = TableGeometry::standard(2);
         // On two axes, board +Z along table x is reachable only with y/x up; ask X up, Z ref:
         // X up needs a1 = +-90, and then board z lies along table -y/+y, never x.
         let e = g2
@@ -518,7 +521,7 @@ mod tests {
 
     #[test]
     fn one_axis_table_needs_a_remount() {
-        let g = TableGeometry::rtc3(1);
+        let g = TableGeometry::standard(1);
         assert!(g.pose_angles(&Vector3::z(), None, "+Z").is_ok());
         let e = g.pose_angles(&Vector3::x(), None, "+X").unwrap_err();
         assert!(e.to_string().contains("remount"), "{e}");
@@ -526,13 +529,13 @@ mod tests {
 
     #[test]
     fn rotation_setups() {
-        let g3 = TableGeometry::rtc3(3);
+        let g3 = TableGeometry::standard(3);
         for ax in [SignedAxis::PX, SignedAxis::PY, SignedAxis::PZ] {
             let (a, n, s) = g3.rotation_setup(ax).unwrap();
             assert!((g3.c_t_b(&a) * ax.vector() - Vector3::z()).norm() < 1e-9);
             assert!((g3.axis_direction_t(n, &a) * s - Vector3::z()).norm() < 1e-9);
         }
-        let g2 = TableGeometry::rtc3(2);
+        let g2 = TableGeometry::standard(2);
         // X and Y turn about the horizontal trunnion (axis 2), Z about axis 1 (up).
         let (a, n, _) = g2.rotation_setup(SignedAxis::PX).unwrap();
         assert_eq!(n, 2);
@@ -551,7 +554,7 @@ mod tests {
             height_m: 0.0,
             gravity_mps2: Some(9.8),
         };
-        let g = TableGeometry::rtc3(2);
+        let g = TableGeometry::standard(2);
         // Level, still: gravity on +z (up), Earth rate: heading 0 means board x north, y west.
         let m = g.motion(&TableState::default(), &site);
         assert!((m.f_centre_b - Vector3::new(0.0, 0.0, 9.8)).norm() < 1e-12);
@@ -574,7 +577,7 @@ mod tests {
 
     #[test]
     fn heading_turns_the_table_frame() {
-        let mut g = TableGeometry::rtc3(1);
+        let mut g = TableGeometry::standard(1);
         g.heading_deg = 90.0;
         let c = g.c_n_t();
         // table x points east

@@ -915,7 +915,7 @@ mod tests {
     #[test]
     fn default_plan_resolves_on_the_standard_table() {
         let steps = Plan::default()
-            .resolve(&TableGeometry::rtc3(2), &limits())
+            .resolve(&TableGeometry::standard(2), &limits())
             .unwrap();
         let accel = steps.iter().filter(|s| s.purpose == Purpose::Accel).count();
         let gyro = steps.iter().filter(|s| s.purpose == Purpose::Gyro).count();
@@ -936,14 +936,14 @@ mod tests {
     #[test]
     fn reference_procedure_needs_three_axes() {
         let p = Plan::reference_i2nav();
-        assert!(p.resolve(&TableGeometry::rtc3(3), &limits()).is_ok());
-        let e = p.resolve(&TableGeometry::rtc3(2), &limits()).unwrap_err();
+        assert!(p.resolve(&TableGeometry::standard(3), &limits()).is_ok());
+        let e = p.resolve(&TableGeometry::standard(2), &limits()).unwrap_err();
         assert!(e.to_string().contains("cannot be reached"), "{e}");
     }
 
     #[test]
     fn invalid_plans_are_rejected_before_motion() {
-        let g = TableGeometry::rtc3(2);
+        let g = TableGeometry::standard(2);
         let mut p = Plan::default();
         p.accel.poses.truncate(3);
         assert!(
@@ -984,7 +984,7 @@ mod tests {
 
     #[test]
     fn a_one_axis_table_gets_operator_remounts() {
-        let g = TableGeometry::rtc3(1);
+        let g = TableGeometry::standard(1);
         let steps = Plan::default().resolve(&g, &limits()).unwrap();
         let ops: Vec<&Step> = steps
             .iter()

@@ -3,7 +3,7 @@
 //! machinery. Used by the solver tests, the accuracy benchmark and the i2Nav
 //! round trip.
 //!
-//! The table follows exact trapezoidal profiles (the RTC-3's `PROF`), moves
+//! The table follows exact trapezoidal profiles (the table's motion profile), moves
 //! between poses included; the board samples every chip at 1 kHz on its own
 //! clock (an offset and a drift against the controller's), and each chip is a
 //! [`ChipModel`] fed the exact specific force at its proof masses and the
@@ -49,9 +49,9 @@ pub struct SynthOptions {
     pub controller_start_ms: u64,
     /// Board clock when the run starts, us.
     pub board_start_us: u64,
-    /// The board's `sync_count` before the run's first MARK.
+    /// The board's `sync_count` before the run's first time mark.
     pub sync_count_before: u32,
-    /// Period of the executor's `STATUS? ALL` polling, ms.
+    /// Period of the executor's state polling, ms.
     pub status_period_ms: u64,
     /// The chips' temperature over the run: a warm-up from power-on (the
     /// run's start), each chip starting `chip_spread_c` (1 sigma, seeded)
@@ -62,7 +62,7 @@ pub struct SynthOptions {
     /// (chip, gain) pairs: a gyro with an extra gain (saturates early).
     pub gyro_gain_faults: Vec<(usize, f64)>,
     /// Delay between the MotionStart mark and the start of the motion
-    /// (the MOVR command's turnaround), s.
+    /// (the turn command's turnaround), s.
     pub command_latency_s: f64,
     /// Probability that a frame never reaches the host (a CRC failure on the
     /// link), each frame independently; its `seq` is still used up, so the
@@ -122,7 +122,7 @@ impl SynthOptions {
 pub struct SynthRun {
     pub steps: Vec<StepRecord>,
     pub frames: Vec<SampleFrame>,
-    /// The board's `sync_count` before the first MARK (session 1).
+    /// The board's `sync_count` before the first time mark (session 1).
     pub sync_count_before: u32,
     /// Per chip, index = chip index.
     pub truths: Vec<ChipTruth>,
@@ -173,7 +173,7 @@ pub fn draw_chips_of(seed: u64, n: usize, class: ChipClass) -> Vec<ChipTruth> {
     }
 }
 
-/// One axis' trapezoidal move (the RTC-3 profile), relative to its start.
+/// One axis' trapezoidal move (the table's profile), relative to its start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Trapezoid {
     /// Signed distance, deg.
@@ -295,7 +295,7 @@ impl Recorder {
         self.controller_start_ms + (self.t_s * 1000.0).round() as u64
     }
 
-    /// A MARK goes out on the controller's next 1 ms tick.
+    /// A time mark goes out on the controller's next 1 ms tick.
     fn mark(&mut self, label: MarkLabel) -> (MarkLabel, Mark) {
         self.t_s = (self.t_s * 1000.0).ceil() / 1000.0 + 0.001;
         let m = Mark {
@@ -410,7 +410,7 @@ pub fn simulate_with(
         }
         let dur = rec.start_move(dist, mv.vel_dps, mv.acc_dps2);
         if dur > 0.0 {
-            // Plus the executor's wait for `! DONE` of every axis.
+            // Plus the executor's wait for every axis to arrive.
             rec.t_s += dur + 0.05;
         }
     };
@@ -453,7 +453,7 @@ pub fn simulate_with(
                 debug_assert!(
                     (dur - profile_duration_s(*table_angle_deg, *rate_dps, *acc_dps2)).abs() < 1e-9
                 );
-                // `! DONE` arrives on the next status poll's turnaround.
+                // The motion-done news arrives on the next status poll's turnaround.
                 rec.t_s += dur + 0.008;
                 marks.push(rec.mark(MarkLabel::MotionEnd));
                 rec.t_s += still_after_s;
@@ -654,7 +654,7 @@ mod tests {
         let geometry = BoardGeometry::reference16();
         let run = simulate(
             &plan,
-            &TableGeometry::rtc3(2),
+            &TableGeometry::standard(2),
             &Site::REFERENCE,
             &geometry,
             &draw_board(1),
@@ -688,7 +688,7 @@ mod tests {
         let sim = |opts: &SynthOptions| {
             simulate_with(
                 &plan,
-                &TableGeometry::rtc3(2),
+                &TableGeometry::standard(2),
                 &Site::REFERENCE,
                 &geometry,
                 &draw_board(1),

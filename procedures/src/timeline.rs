@@ -1,4 +1,4 @@
-//! What the executor records while it runs a plan: per step, the MARK pulses
+//! What the executor records while it runs a plan: per step, the time marks
 //! that place its boundaries on every board's clock, and the table's status
 //! samples. Together with each board's captured frames this is everything the
 //! solvers need; it is written to the run directory step by step.
@@ -70,7 +70,7 @@ pub enum MarkLabel {
     StepEnd,
 }
 
-/// A table status sample (`STATUS? ALL`), controller time.
+/// A table state sample, controller time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TableSample {
     pub t_ms: u64,
@@ -119,7 +119,7 @@ impl StepRecord {
 }
 
 /// A linear map from controller time (ms) to a board's clock (us), fitted to
-/// MARK pulses seen by the board.
+/// Time-mark pulses seen by the board.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SyncMap {
     pub offset_us: f64,

@@ -87,7 +87,7 @@ fn build(run: &SynthRun, table: &TableGeometry) -> Result<BoardDataset, DatasetE
 fn base() -> &'static (SynthRun, BoardDataset) {
     static BASE: OnceLock<(SynthRun, BoardDataset)> = OnceLock::new();
     BASE.get_or_init(|| {
-        let table = TableGeometry::rtc3(2);
+        let table = TableGeometry::standard(2);
         let r = run(&short_plan(), &table, 11, &SynthOptions::default());
         let ds = build(&r, &table).unwrap();
         (r, ds)
@@ -209,7 +209,7 @@ fn worst_z_by_group(
 fn i2nav_round_trip_recovers_the_truth() {
     use procedures::import::i2nav;
     let plan = short_i2nav_plan();
-    let table = TableGeometry::rtc3(3);
+    let table = TableGeometry::standard(3);
     let geometry = i2nav::geometry();
     let seed = 5;
     // The i2Nav layout carries no temperature and the import no
@@ -248,7 +248,7 @@ fn i2nav_round_trip_recovers_the_truth() {
 #[test]
 fn a_run_at_constant_temperature_refuses_the_temperature_coefficients() {
     // Realistic chips, but the board sits at one temperature.
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let opts = SynthOptions {
         warmup: procedures::signal::Warmup {
             rise_c: 0.0,
@@ -449,7 +449,7 @@ fn dead_chips_are_typed_errors() {
     ));
 
     // A chip the board flags dead, through the whole chain.
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let opts = SynthOptions {
         dead_chips: vec![9],
         ..SynthOptions::default()
@@ -472,7 +472,7 @@ fn dead_chips_are_typed_errors() {
 
 #[test]
 fn saturated_gyro_is_a_typed_error() {
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     // 60 deg/s times 40 is beyond the 2000 deg/s full scale.
     let opts = SynthOptions {
         gyro_gain_faults: vec![(3, 40.0)],
@@ -501,7 +501,7 @@ fn saturated_gyro_is_a_typed_error() {
 #[test]
 fn wrong_axis_map_is_implausible_and_invalid_rotation_samples_incomplete() {
     let (r, ds) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let mut geometry = BoardGeometry::reference16();
     geometry.chips[0].axes = "+Y-X+Z".parse().unwrap();
     let sessions = [SessionFrames {
@@ -593,7 +593,7 @@ fn sigma_ratio(
 fn random_link_losses_and_failed_reads_still_calibrate_every_chip() {
     // Ideal chips (white noise only), so the information lost with the
     // samples is exactly predictable.
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let r0 = run_ideal(&short_plan(), &table, 11, &SynthOptions::ideal());
     let ds0 = build(&r0, &table).unwrap();
     let clean = solve_ideal(&ds0);
@@ -660,7 +660,7 @@ fn step_index(r: &SynthRun, prefix: &str) -> usize {
 #[test]
 fn a_still_window_with_motion_names_the_step() {
     let (r, _) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let step = &r.steps[2];
     let map_ms = |t_ms: u64| r.board_offset_us + r.board_scale * t_ms as f64;
     let t0 = map_ms(
@@ -709,7 +709,7 @@ fn a_still_window_with_motion_names_the_step() {
 #[test]
 fn a_board_in_the_wrong_pose_names_the_step() {
     let (r, _) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     // The record says +X up where the table actually held -X up.
     let mut bad = r.clone();
     let i = bad
@@ -750,7 +750,7 @@ fn assert_starts_with(text: &str, starts: &str) {
 
 #[test]
 fn a_rotation_not_at_rest_names_the_step() {
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     // The table started turning a second before the MotionStart mark.
     let opts = SynthOptions {
         command_latency_s: -1.0,
@@ -778,7 +778,7 @@ fn a_rotation_not_at_rest_names_the_step() {
 #[test]
 fn lost_frames_inside_a_rotation_name_the_step() {
     let (r, _) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let rot = r
         .steps
         .iter()
@@ -836,7 +836,7 @@ fn lost_frames_inside_a_rotation_name_the_step() {
 #[test]
 fn only_the_last_attempt_counts_and_sync_is_checked() {
     let (r, ds0) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     // A failed first attempt of step 1 whose window caught a rotation (its
     // marks are real pulses: those of a rotation's motion).
     let rot = r
@@ -884,7 +884,7 @@ fn rotation_truth_includes_the_exact_earth_integral() {
     // theta_true against a brute-force integral of the simulation's own
     // board rate over the window (1 kHz, the inputs the chips were fed).
     let (r, ds) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     for w in &ds.rotations {
         let rec = r.steps.iter().find(|s| s.index == w.step).unwrap();
         let procedures::timeline::StepKind::Rotation {
@@ -1047,7 +1047,7 @@ fn i2nav_file_errors_name_the_file() {
 fn i2nav_recording_against_the_wrong_plan() {
     use procedures::import::i2nav::{self, ImportError};
     let plan = short_i2nav_plan();
-    let table = TableGeometry::rtc3(3);
+    let table = TableGeometry::standard(3);
     let geometry = i2nav::geometry();
     let r = synth::simulate(
         &plan,
@@ -1129,7 +1129,7 @@ fn i2nav_recording_against_the_wrong_plan() {
 fn a_resumed_run_in_two_sessions_gives_the_same_windows() {
     use procedures::timeline::MarkLabel;
     let (r, ds0) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     // Session 2 starts at step 4: marks renumbered from 1, its own frames.
     let split_step = 4;
     let first_mark_2 = r.steps[split_step].mark(MarkLabel::StepStart).unwrap();
@@ -1203,7 +1203,7 @@ fn a_resumed_run_in_two_sessions_gives_the_same_windows() {
 #[test]
 fn invalid_chip_samples_in_still_windows_are_excluded_and_counted() {
     let (r, ds0) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let mut bad = r.clone();
     // Chip 5 failed to read in every 10th frame.
     for f in bad.frames.iter_mut().step_by(10) {
@@ -1244,7 +1244,7 @@ fn invalid_chip_samples_in_still_windows_are_excluded_and_counted() {
 
 #[test]
 fn the_quick_plan_with_its_verification_builds_and_solves() {
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let r = run(&Plan::quick(), &table, 21, &SynthOptions::default());
     let ds = build(&r, &table).unwrap();
     assert_eq!(

@@ -137,7 +137,7 @@ impl Default for TurntableConfig {
             baud: 115_200,
             watchdog_ms: 1000,
             heading_deg: 0.0,
-            axes: TableGeometry::rtc3(2).chain,
+            axes: drivers::turntable::geometry(2).chain,
             fixture_rpy_deg: [0.0; 3],
         }
     }

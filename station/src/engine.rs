@@ -6,6 +6,7 @@
 use crate::capture::Capture;
 use crate::config::StationConfig;
 use crate::quality;
+use crate::hint::Hint;
 use crate::rundir::{
     ArrayConfigEntry, BoardEntry, Manifest, RunDir, SessionEntry, SimSpec, TimelineLine,
     accepted_records,
@@ -181,7 +182,7 @@ pub async fn check_mounting(
     table: &mut dyn Turntable,
     geom: &TableGeometry,
 ) -> Result<Vec<String>> {
-    let st = table.status().await.map_err(device_err)?;
+    let st = table.state().await.map_err(device_err)?;
     let up_b = geom.c_t_b(&st.pos_deg()).inverse() * Vector3::z();
     let mut warnings = Vec::new();
     for l in links.iter_mut() {

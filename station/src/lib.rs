@@ -12,6 +12,7 @@ pub mod db;
 pub mod engine;
 pub mod finish;
 pub mod headless;
+pub mod hint;
 pub mod offline;
 pub mod quality;
 pub mod rig;

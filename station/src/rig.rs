@@ -41,6 +41,7 @@
 use crate::cli::SimRigArgs;
 use crate::config::{BoardPort, StationConfig, TableModel};
 use crate::engine::Devices;
+use crate::hint::Hint;
 use crate::rundir::SimSpec;
 use anyhow::{Context, Result, anyhow, bail};
 use drivers::acutrol::{
@@ -711,7 +712,7 @@ fn connect_acutrol_tcp(host: &str) -> Result<AcutrolClient> {
 /// `station sim`: serve the rig on pseudo-terminals in real time until stopped.
 pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
     let mut cfg = StationConfig::builtin();
-    cfg.turntable.axes = procedures::kinematics::TableGeometry::rtc3(args.axes.clamp(1, 3)).chain;
+    cfg.turntable.axes = drivers::turntable::geometry(args.axes.clamp(1, 3)).chain;
     let spec = SimSpec {
         seed: args.rig.seed,
         boards: args.rig.boards,

@@ -72,24 +72,16 @@ async fn solve_before_verification(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>)
 
 /// What the controller latched, in words (`None`: nothing latched). The
 /// ABORTED state alone is not here: the station's own abort byte leaves it.
-pub fn latched_faults(st: &procedures::device::TableStatus) -> Option<String> {
-    use procedures::device::stat;
+pub fn latched_faults(st: &procedures::device::TableSnapshot) -> Option<String> {
     let mut parts = Vec::new();
-    if st.any(stat::ESTOP) {
+    if st.estop {
         parts.push("the e-stop chain is open".to_string());
     }
-    if st.any(stat::WDOG_TRIPPED) {
+    if st.watchdog_tripped {
         parts.push("the host watchdog tripped".to_string());
     }
-    for (k, a) in st.axes.iter().enumerate() {
-        if a.fault != 0 || a.stat & stat::FAULT != 0 {
-            parts.push(format!(
-                "axis {}: FAULT=0x{:04X} ({})",
-                k + 1,
-                a.fault,
-                procedures::device::fault_bit_names(a.fault).join(", ")
-            ));
-        }
+    for (axis, _, detail) in st.faulted_axes() {
+        parts.push(format!("axis {axis}: {detail}"));
     }
     (!parts.is_empty()).then(|| parts.join("; "))
 }
@@ -106,10 +98,9 @@ async fn clear_latched_state(
     ui: &mpsc::Sender<UiEvent>,
     stop: &StopControl,
 ) -> Result<()> {
-    use procedures::device::stat;
-    let st = table.status().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let st = table.state().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let latched = latched_faults(&st);
-    if latched.is_none() && !st.any(stat::ABORTED) {
+    if latched.is_none() && !st.aborted {
         return Ok(());
     }
     let by = match &latched {
@@ -129,10 +120,10 @@ async fn clear_latched_state(
             }
         }
     };
-    table.disarm_all().await.ok();
-    table.reset().await.map_err(|e| {
+    table.disarm().await.ok();
+    table.clear_faults().await.map_err(|e| {
         anyhow::anyhow!("{e}").context(
-            "the table has a latched fault that RESET cannot clear; remove its cause first",
+            "the table has a latched fault that it refuses to clear; remove its cause first",
         )
     })?;
     let what = latched.unwrap_or_else(|| "ABORTED".into());

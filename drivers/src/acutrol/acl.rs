@@ -43,6 +43,16 @@ pub mod code {
             _ => "unknown error",
         }
     }
+
+    /// The operator's text of an error response: `error 2 (parameter out
+    /// of range): <the controller's text>`.
+    pub fn refusal_text(code: i32, text: &str) -> String {
+        if text.is_empty() {
+            format!("error {code} ({})", describe(code))
+        } else {
+            format!("error {code} ({}): {text}", describe(code))
+        }
+    }
 }
 
 /// What the host must not put in a message.

@@ -14,8 +14,8 @@
 use super::acl::{self, Interlock, Mode, Response};
 use async_trait::async_trait;
 use procedures::device::{
-    AbortSwitch, AxisKind, AxisLimits, AxisMode, AxisStatus, DeviceError, DeviceResult, Mark,
-    TableEvent, TableInfo, TableStatus, Turntable, stat,
+    AbortSwitch, AxisKind, AxisLimits, AxisMode, AxisSnapshot, DeviceError, DeviceResult, Mark,
+    Profile, TableEvent, TableFault, TableInfo, TableSnapshot, Turntable,
 };
 use procedures::kinematics::wrap180;
 use std::collections::VecDeque;
@@ -28,9 +28,9 @@ use tokio::time::Instant;
 /// The TCP port of the real-time computer (TM-9384C).
 pub const DEFAULT_TCP_PORT: u16 = 9878;
 
-/// Fault word bit the client reports for an interlock frozen at Fault (the
-/// ACL interlock query does not say which signal broke the string).
-const FAULT_WORD_DRIVE: u16 = 1 << 1;
+/// What the client reports for an interlock frozen at Fault: the ACL
+/// interlock query does not say which signal broke the string.
+const INTERLOCK_FAULT: &str = "interlock at Fault (:Interlock:Control? answers 2)";
 
 /// What a message does, for its timeout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -150,6 +150,8 @@ struct AxisTrack {
     target: Option<f64>,
     done_sent: bool,
     fault_sent: bool,
+    /// The mode the last state showed, or the last mode set.
+    mode: Option<AxisMode>,
 }
 
 /// The ACUTROL3000 driver.
@@ -280,11 +282,7 @@ impl AcutrolClient {
             return Err(DeviceError::Refused {
                 port: self.link.port.clone(),
                 command: text.into(),
-                code: r.code.clamp(0, u16::MAX as i32) as u16,
-                mnemonic: acl::code::describe(r.code)
-                    .to_ascii_uppercase()
-                    .replace(' ', "_"),
-                detail: r.text,
+                reason: acl::code::refusal_text(r.code, &r.text),
             });
         }
         Ok(r)
@@ -312,9 +310,10 @@ impl AcutrolClient {
             return Err(DeviceError::Refused {
                 port: self.link.port.clone(),
                 command: format!("axis {axis}"),
-                code: acl::code::PARAMETER as u16,
-                mnemonic: "PARAMETER_OUT_OF_RANGE".into(),
-                detail: format!("the table has axes 1..{}", self.n()),
+                reason: acl::code::refusal_text(
+                    acl::code::PARAMETER,
+                    &format!("the table has axes 1..{}", self.n()),
+                ),
             });
         }
         Ok(axis as usize - 1)
@@ -415,15 +414,13 @@ async fn keepalive_task(link: Arc<Link>, opts: AcutrolOptions) {
     }
 }
 
-#[async_trait]
-impl Turntable for AcutrolClient {
-    fn port(&self) -> &str {
-        &self.link.port
-    }
+/// The ACL operations, one message each (the [`Turntable`] operations are
+/// made of these).
+impl AcutrolClient {
 
     /// `*IDN?`, `:Query:System?`, `:Limit:Absolute?` per axis; the SYNC bit
     /// low; one status to learn where the axes are.
-    async fn connect(&mut self) -> DeviceResult<TableInfo> {
+    pub async fn handshake(&mut self) -> DeviceResult<TableInfo> {
         let id = self.request(Kind::Query, "*IDN?").await?.text;
         let sys = self.request(Kind::Query, ":Query:System?").await?.text;
         let nums = acl::parse_system(&sys)
@@ -461,6 +458,7 @@ impl Turntable for AcutrolClient {
                 target: None,
                 done_sent: true,
                 fault_sent: false,
+                mode: None,
             });
         }
         self.axes = tracks;
@@ -468,12 +466,16 @@ impl Turntable for AcutrolClient {
         self.request(Kind::Command, &format!(":Configure:Discrete {a},{b},0"))
             .await?;
         self.status().await?;
-        Ok(TableInfo { identity: id, axes })
+        Ok(TableInfo {
+            identity: id,
+            axes,
+            keepalive: Some(self.opts.keepalive),
+        })
     }
 
     /// One message, one ACP frame: the clock, then per axis mode, position,
     /// rate and interlock.
-    async fn status(&mut self) -> DeviceResult<TableStatus> {
+    pub async fn status(&mut self) -> DeviceResult<TableSnapshot> {
         let n = self.n();
         let q = format!(
             ":Read:Variable? {};{};:Read:{};{};:Interlock:{}",
@@ -521,20 +523,14 @@ impl Turntable for AcutrolClient {
                 _ => p,
             };
             a.pos = Some(pos);
-            let mut st = 0u16;
-            let mut fault = 0u16;
-            if il == Interlock::Closed {
-                st |= stat::ARMED;
-            }
-            if il == Interlock::Fault {
-                st |= stat::FAULT;
-                fault |= FAULT_WORD_DRIVE;
+            let faulted = il == Interlock::Fault;
+            if faulted {
                 if !a.fault_sent {
                     a.fault_sent = true;
                     events.push(TableEvent::Fault {
                         axis: k as u8 + 1,
-                        word: fault,
-                        mnemonic: "INTERLOCK_FAULT".into(),
+                        faults: vec![TableFault::Interlock],
+                        detail: INTERLOCK_FAULT.into(),
                     });
                 }
             } else {
@@ -542,40 +538,53 @@ impl Turntable for AcutrolClient {
             }
             let at_target = a.target.is_none_or(|t| (pos - t).abs() <= tol);
             let servo_pos = il == Interlock::Closed && mode == Mode::Position;
-            if !still || (servo_pos && !at_target) {
-                st |= stat::MOVING;
+            let in_position = servo_pos && still && at_target;
+            if in_position && !a.done_sent {
+                a.done_sent = true;
+                events.push(TableEvent::MotionDone { axis: k as u8 + 1 });
             }
-            if servo_pos && still && at_target {
-                st |= stat::IN_POSITION;
-                if !a.done_sent {
-                    a.done_sent = true;
-                    events.push(TableEvent::Done { axis: k as u8 + 1 });
-                }
-            }
-            out.push(AxisStatus {
-                mode: match mode {
-                    Mode::Position => AxisMode::Pos,
-                    Mode::Rate => AxisMode::Rate,
-                    _ => AxisMode::Off,
-                },
+            let mode = match mode {
+                Mode::Position => AxisMode::Pos,
+                Mode::Rate => AxisMode::Rate,
+                _ => AxisMode::Off,
+            };
+            a.mode = Some(mode);
+            out.push(AxisSnapshot {
+                mode,
                 pos_deg: pos,
                 rate_dps: v,
-                stat: st,
-                fault,
+                armed: il == Interlock::Closed,
+                moving: !still || (servo_pos && !at_target),
+                in_position,
+                faults: if faulted {
+                    vec![TableFault::Interlock]
+                } else {
+                    Vec::new()
+                },
+                fault_detail: if faulted {
+                    INTERLOCK_FAULT.into()
+                } else {
+                    String::new()
+                },
             });
         }
         for e in events {
             let _ = self.events.send(e);
         }
-        Ok(TableStatus {
+        Ok(TableSnapshot {
             t_ms: (t_s * 1000.0).round().max(0.0) as u64,
             axes: out,
+            // The interlock string carries the e-stop: a pressed e-stop
+            // shows as every interlock at Fault.
+            estop: false,
+            watchdog_tripped: false,
+            aborted: false,
         })
     }
 
     /// Close every axis' interlock with its position demand at where it is
     /// (so closing the loop does not move it).
-    async fn arm_all(&mut self) -> DeviceResult<()> {
+    pub async fn arm_all(&mut self) -> DeviceResult<()> {
         let p = self.positions().await?;
         let mut parts = Vec::new();
         for (k, pk) in p.iter().enumerate() {
@@ -591,7 +600,7 @@ impl Turntable for AcutrolClient {
         Ok(())
     }
 
-    async fn set_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
+    pub async fn set_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
         let k = self.check_axis(axis)?;
         let msg = match mode {
             AxisMode::Pos => {
@@ -603,13 +612,15 @@ impl Turntable for AcutrolClient {
             AxisMode::Rate => format!(":Demand:Rate {axis},0;:Mode:Rate {axis}"),
             AxisMode::Off => format!(":Mode:Off {axis}"),
         };
+        self.axes[k].mode = None;
         self.request(Kind::Command, &msg).await?;
+        self.axes[k].mode = Some(mode);
         Ok(())
     }
 
     /// Position-mode rate and acceleration limits, and the rate-mode
     /// acceleration (the profile of `set_rate`).
-    async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
+    pub async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
         self.check_axis(axis)?;
         let v = self.num(":Limit:Rate", vel_dps)?;
         let a = self.num(":Limit:Acceleration", acc_dps2)?;
@@ -624,7 +635,7 @@ impl Turntable for AcutrolClient {
     }
 
     /// The least path to `deg` on a continuous axis (the controller's rule).
-    async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
+    pub async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
         let k = self.check_axis(axis)?;
         let from = match self.axes[k].pos {
             Some(p) => p,
@@ -642,7 +653,7 @@ impl Turntable for AcutrolClient {
         Ok(())
     }
 
-    async fn move_rel(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
+    pub async fn move_rel(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
         let k = self.check_axis(axis)?;
         let from = match (self.axes[k].target, self.axes[k].pos) {
             (Some(t), _) => t,
@@ -657,7 +668,7 @@ impl Turntable for AcutrolClient {
         Ok(())
     }
 
-    async fn set_rate(&mut self, axis: u8, dps: f64) -> DeviceResult<()> {
+    pub async fn set_rate(&mut self, axis: u8, dps: f64) -> DeviceResult<()> {
         let k = self.check_axis(axis)?;
         let s = self.num(":Demand:Rate", dps)?;
         self.request(Kind::Command, &format!(":Demand:Rate {axis},{s}"))
@@ -666,28 +677,29 @@ impl Turntable for AcutrolClient {
         Ok(())
     }
 
-    async fn stop_all(&mut self) -> DeviceResult<()> {
+    pub async fn stop_all(&mut self) -> DeviceResult<()> {
         for a in &mut self.axes {
             a.target = None;
+            a.mode = None;
         }
         self.request(Kind::Command, SAFE_STOP).await?;
         Ok(())
     }
 
-    async fn disarm_all(&mut self) -> DeviceResult<()> {
+    pub async fn disarm_all(&mut self) -> DeviceResult<()> {
         let msg = format!(":Interlock:{}", self.per_axis(|a| format!("Open {a}")));
         self.request(Kind::Interlock, &msg).await?;
         Ok(())
     }
 
-    async fn reset(&mut self) -> DeviceResult<()> {
+    pub async fn reset(&mut self) -> DeviceResult<()> {
         self.request(Kind::Interlock, ":Interlock:Reset").await?;
         Ok(())
     }
 
     /// A rising edge on the SYNC output and the controller clock, read in
     /// the same message (so on the same ACP frame); then the output low.
-    async fn mark(&mut self) -> DeviceResult<Mark> {
+    pub async fn mark(&mut self) -> DeviceResult<Mark> {
         let (a, b) = (self.opts.sync_axis, self.opts.sync_bit);
         let q = format!(
             ":Configure:Discrete {a},{b},1;:Read:Variable? {}",
@@ -708,6 +720,71 @@ impl Turntable for AcutrolClient {
         })
     }
 
+}
+
+#[async_trait]
+impl Turntable for AcutrolClient {
+    fn port(&self) -> &str {
+        &self.link.port
+    }
+
+    async fn connect(&mut self) -> DeviceResult<TableInfo> {
+        self.handshake().await
+    }
+
+    async fn state(&mut self) -> DeviceResult<TableSnapshot> {
+        self.status().await
+    }
+
+    /// Close every interlock holding the position, then Position mode.
+    async fn arm(&mut self) -> DeviceResult<()> {
+        self.arm_all().await?;
+        for axis in 1..=self.n() as u8 {
+            self.set_mode(axis, AxisMode::Pos).await?;
+        }
+        Ok(())
+    }
+
+    /// Position mode if needed, the position-mode limits, the demand.
+    async fn move_to(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()> {
+        self.ensure_mode(axis, AxisMode::Pos).await?;
+        self.set_profile(axis, profile.rate_dps, profile.acc_dps2)
+            .await?;
+        self.move_abs(axis, deg).await
+    }
+
+    /// Position mode if needed, the limits, a delta-position demand.
+    async fn turn_by(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()> {
+        self.ensure_mode(axis, AxisMode::Pos).await?;
+        self.set_profile(axis, profile.rate_dps, profile.acc_dps2)
+            .await?;
+        self.move_rel(axis, deg).await
+    }
+
+    /// The rate-mode acceleration limit, Rate mode if needed, the demand.
+    async fn hold_rate(&mut self, axis: u8, rate_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
+        self.set_profile(axis, rate_dps.abs().max(0.1), acc_dps2)
+            .await?;
+        self.ensure_mode(axis, AxisMode::Rate).await?;
+        self.set_rate(axis, rate_dps).await
+    }
+
+    async fn stop(&mut self) -> DeviceResult<()> {
+        self.stop_all().await
+    }
+
+    async fn disarm(&mut self) -> DeviceResult<()> {
+        self.disarm_all().await
+    }
+
+    async fn clear_faults(&mut self) -> DeviceResult<()> {
+        self.reset().await
+    }
+
+    async fn time_mark(&mut self) -> DeviceResult<Mark> {
+        self.mark().await
+    }
+
     fn subscribe(&self) -> broadcast::Receiver<TableEvent> {
         self.events.subscribe()
     }
@@ -718,6 +795,15 @@ impl Turntable for AcutrolClient {
 }
 
 impl AcutrolClient {
+    /// Set `mode` unless the axis is known to be in it.
+    async fn ensure_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
+        let k = self.check_axis(axis)?;
+        if self.axes[k].mode == Some(mode) {
+            return Ok(());
+        }
+        self.set_mode(axis, mode).await
+    }
+
     /// A position as the controller takes it: (-180, 180] on a continuous axis.
     fn wire_pos(&self, k: usize, deg: f64) -> f64 {
         match self.axes[k].kind {

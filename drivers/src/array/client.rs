@@ -287,9 +287,11 @@ impl ArrayClient {
             Some((code, mnemonic, detail)) => DeviceError::Refused {
                 port: self.port.clone(),
                 command: cmd.into(),
-                code,
-                mnemonic,
-                detail,
+                reason: if detail.is_empty() {
+                    format!("ERR {code} {mnemonic}")
+                } else {
+                    format!("ERR {code} {mnemonic} ({detail})")
+                },
             },
             None => self.protocol(cmd, format!("unexpected reply '{text}'")),
         }

@@ -180,7 +180,7 @@ impl SimBoardConfig {
             chip_class: class,
             spreads: class.spreads(),
             noise: NoiseDensity::ICM20602,
-            table: TableGeometry::rtc3(2),
+            table: crate::turntable::geometry(2),
             site: Site::REFERENCE,
             // A fixture is never perfectly centred: a few mm in the plane and
             // the board sitting above the trunnion axis.

@@ -9,13 +9,13 @@
 //! errors of the command or wait in progress.
 
 use super::protocol::{
-    self, ABORT_BYTE, CONTROLLER_LINE_MAX, Frame, LineSplitter, Reply, format_host_line,
-    format_number, parse_controller_line,
+    self, ABORT_BYTE, CONTROLLER_LINE_MAX, Event, Frame, LineSplitter, Reply, TableStatus,
+    format_host_line, format_number, parse_controller_line, stat,
 };
 use async_trait::async_trait;
 use procedures::device::{
-    AbortSwitch, AxisMode, DeviceError, DeviceResult, Mark, TableEvent, TableInfo, TableStatus,
-    Turntable, fault_bit_names, stat,
+    AbortSwitch, AxisMode, DeviceError, DeviceResult, Mark, Profile, TableEvent, TableInfo,
+    TableSnapshot, Turntable,
 };
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -109,6 +109,9 @@ pub struct Rtc3Client {
     /// Becomes `true` when the actor ends (the link is gone).
     gone: watch::Receiver<bool>,
     info: Option<TableInfo>,
+    /// The mode each axis was last put in (`None`: not known), so that a
+    /// move sends `MODE` only when the axis is not in it already.
+    modes: Vec<Option<AxisMode>>,
     opts: ClientOptions,
 }
 
@@ -147,6 +150,7 @@ impl Rtc3Client {
             state,
             gone,
             info: None,
+            modes: Vec::new(),
             opts,
         }
     }
@@ -229,8 +233,8 @@ impl Rtc3Client {
             if *gone.borrow_and_update() {
                 // Events that arrived before the link died still count.
                 match self.own_events.try_recv() {
-                    Ok(TableEvent::Done { axis: a }) if a == axis => return Ok(()),
-                    Ok(ev) => match event_error(&self.port, &ev) {
+                    Ok(TableEvent::MotionDone { axis: a }) if a == axis => return Ok(()),
+                    Ok(ev) => match ev.error(&self.port) {
                         Some(e) => return Err(e),
                         None => continue,
                     },
@@ -256,9 +260,9 @@ impl Rtc3Client {
                 }
             };
             match ev {
-                Ok(TableEvent::Done { axis: a }) if a == axis => return Ok(()),
+                Ok(TableEvent::MotionDone { axis: a }) if a == axis => return Ok(()),
                 Ok(ev) => {
-                    if let Some(e) = event_error(&self.port, &ev) {
+                    if let Some(e) = ev.error(&self.port) {
                         return Err(e);
                     }
                 }
@@ -269,10 +273,7 @@ impl Rtc3Client {
     }
 
     /// `STATUS? <n>`: one axis and the controller time.
-    pub async fn axis_status(
-        &mut self,
-        axis: u8,
-    ) -> DeviceResult<(procedures::device::AxisStatus, u64)> {
+    pub async fn axis_status(&mut self, axis: u8) -> DeviceResult<(protocol::AxisStatus, u64)> {
         let cmd = format!("STATUS? {axis}");
         let data = self.command(&cmd).await?;
         let (_, st, t) =
@@ -291,29 +292,15 @@ impl Rtc3Client {
 }
 
 /// The error an unsolicited line means for a command or wait in progress.
-fn event_error(port: &str, ev: &TableEvent) -> Option<DeviceError> {
-    let port = port.to_string();
-    match ev {
-        TableEvent::Fault { axis, word, .. } => Some(DeviceError::Fault {
-            port,
-            axis: *axis,
-            word: *word,
-            bits: fault_bit_names(*word),
-        }),
-        TableEvent::EStop => Some(DeviceError::EStop { port }),
-        TableEvent::Watchdog => Some(DeviceError::WatchdogTrip { port }),
-        TableEvent::Aborted => Some(DeviceError::Aborted { port }),
-        TableEvent::Done { .. } | TableEvent::Stopped { .. } => None,
-    }
+fn event_error(port: &str, ev: &Event) -> Option<DeviceError> {
+    ev.to_table_event().error(port)
 }
 
-#[async_trait]
-impl Turntable for Rtc3Client {
-    fn port(&self) -> &str {
-        &self.port
-    }
-
-    async fn connect(&mut self) -> DeviceResult<TableInfo> {
+/// The RTC-3's own commands, one each (the [`Turntable`] operations are
+/// made of these).
+impl Rtc3Client {
+    /// `HELLO 1`, `*IDN?`, `AXES?`, `LIM?` per axis, `WDOG`, `STATUS? ALL`.
+    async fn handshake(&mut self) -> DeviceResult<TableInfo> {
         let hello = match self.command("HELLO 1").await {
             Err(DeviceError::Timeout { command, .. })
                 if let Some(detail) = self
@@ -368,26 +355,66 @@ impl Turntable for Rtc3Client {
         self.command(&format!("WDOG {w}")).await?;
         // Learn whether anything is still armed (keep-alive needs it).
         self.status().await?;
-        let info = TableInfo { identity, axes };
+        let info = TableInfo {
+            identity,
+            axes,
+            keepalive: self
+                .opts
+                .keepalive
+                .then(|| Duration::from_millis((w / 4).max(1) as u64)),
+        };
+        self.modes = vec![None; info.axes.len()];
         self.info = Some(info.clone());
         Ok(info)
     }
 
-    async fn status(&mut self) -> DeviceResult<TableStatus> {
+    /// `STATUS? ALL`, as the controller words it.
+    pub async fn status(&mut self) -> DeviceResult<TableStatus> {
         let data = self.command("STATUS? ALL").await?;
         protocol::parse_status_all(&data).map_err(|e| self.data_error("STATUS? ALL", e))
     }
 
-    async fn arm_all(&mut self) -> DeviceResult<()> {
+    pub async fn arm_all(&mut self) -> DeviceResult<()> {
         self.command("ARM ALL").await.map(drop)
     }
 
-    async fn set_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
+    pub async fn set_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
         let m = protocol::mode_name(mode);
-        self.command(&format!("MODE {axis} {m}")).await.map(drop)
+        self.forget_mode(axis);
+        self.command(&format!("MODE {axis} {m}")).await?;
+        if let Some(slot) = self.modes.get_mut(axis as usize - 1) {
+            *slot = Some(mode);
+        }
+        Ok(())
     }
 
-    async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
+    fn forget_mode(&mut self, axis: u8) {
+        if let Some(slot) = (axis as usize)
+            .checked_sub(1)
+            .and_then(|k| self.modes.get_mut(k))
+        {
+            *slot = None;
+        }
+    }
+
+    /// `MODE` only when the axis is not known to be in `mode` already.
+    async fn ensure_mode(&mut self, axis: u8, mode: AxisMode) -> DeviceResult<()> {
+        let known = (axis as usize)
+            .checked_sub(1)
+            .and_then(|k| self.modes.get(k))
+            .copied()
+            .flatten();
+        if known == Some(mode) {
+            return Ok(());
+        }
+        self.set_mode(axis, mode).await
+    }
+
+    fn axis_count(&self) -> usize {
+        self.info.as_ref().map(|i| i.axes.len()).unwrap_or(0)
+    }
+
+    pub async fn set_profile(&mut self, axis: u8, vel_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
         let v = self.num("PROF", vel_dps)?;
         let a = self.num("PROF", acc_dps2)?;
         self.command(&format!("PROF {axis} {v} {a}"))
@@ -395,39 +422,123 @@ impl Turntable for Rtc3Client {
             .map(drop)
     }
 
-    async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
+    pub async fn move_abs(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
         let d = self.num("MOVE", deg)?;
         self.drain_own_events();
         self.command(&format!("MOVE {axis} {d}")).await.map(drop)
     }
 
-    async fn move_rel(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
+    pub async fn move_rel(&mut self, axis: u8, deg: f64) -> DeviceResult<()> {
         let d = self.num("MOVR", deg)?;
         self.drain_own_events();
         self.command(&format!("MOVR {axis} {d}")).await.map(drop)
     }
 
-    async fn set_rate(&mut self, axis: u8, dps: f64) -> DeviceResult<()> {
+    pub async fn set_rate(&mut self, axis: u8, dps: f64) -> DeviceResult<()> {
         let r = self.num("RATE", dps)?;
         self.drain_own_events();
         self.command(&format!("RATE {axis} {r}")).await.map(drop)
     }
 
-    async fn stop_all(&mut self) -> DeviceResult<()> {
+    pub async fn stop_all(&mut self) -> DeviceResult<()> {
+        // A stop ends in POS or OFF depending on the mode; ask again later.
+        self.modes.iter_mut().for_each(|m| *m = None);
         self.command("STOP ALL").await.map(drop)
     }
 
-    async fn disarm_all(&mut self) -> DeviceResult<()> {
+    pub async fn disarm_all(&mut self) -> DeviceResult<()> {
         self.command("DISARM ALL").await.map(drop)
     }
 
-    async fn reset(&mut self) -> DeviceResult<()> {
+    pub async fn reset(&mut self) -> DeviceResult<()> {
         self.command("RESET").await.map(drop)
     }
 
-    async fn mark(&mut self) -> DeviceResult<Mark> {
+    pub async fn mark(&mut self) -> DeviceResult<Mark> {
         let data = self.command("MARK").await?;
         protocol::parse_mark(&data).map_err(|e| self.data_error("MARK", e))
+    }
+}
+
+#[async_trait]
+impl Turntable for Rtc3Client {
+    fn port(&self) -> &str {
+        &self.port
+    }
+
+    async fn connect(&mut self) -> DeviceResult<TableInfo> {
+        self.handshake().await
+    }
+
+    async fn state(&mut self) -> DeviceResult<TableSnapshot> {
+        Ok(self.status().await?.snapshot())
+    }
+
+    /// `ARM ALL`, then `MODE <n> POS` on every axis (holding where it is).
+    async fn arm(&mut self) -> DeviceResult<()> {
+        self.modes.iter_mut().for_each(|m| *m = None);
+        let n = match self.axis_count() {
+            0 => self.status().await?.axes.len(),
+            n => n,
+        };
+        if self.modes.len() != n {
+            self.modes = vec![None; n];
+        }
+        self.arm_all().await?;
+        for axis in 1..=n as u8 {
+            self.set_mode(axis, AxisMode::Pos).await?;
+        }
+        Ok(())
+    }
+
+    /// `MODE <n> POS` if needed, `PROF`, `MOVE`.
+    async fn move_to(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()> {
+        self.ensure_mode(axis, AxisMode::Pos).await?;
+        self.set_profile(axis, profile.rate_dps, profile.acc_dps2)
+            .await?;
+        self.move_abs(axis, deg).await
+    }
+
+    /// `MODE <n> POS` if needed, `PROF`, `MOVR`.
+    async fn turn_by(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()> {
+        self.ensure_mode(axis, AxisMode::Pos).await?;
+        self.set_profile(axis, profile.rate_dps, profile.acc_dps2)
+            .await?;
+        self.move_rel(axis, deg).await
+    }
+
+    /// `MODE <n> RATE` and `PROF` (its acceleration) when the axis is not
+    /// turning in RATE mode yet, then `RATE`.
+    async fn hold_rate(&mut self, axis: u8, rate_dps: f64, acc_dps2: f64) -> DeviceResult<()> {
+        let known = (axis as usize)
+            .checked_sub(1)
+            .and_then(|k| self.modes.get(k))
+            .copied()
+            .flatten();
+        if known != Some(AxisMode::Rate) {
+            self.set_profile(axis, rate_dps.abs().max(0.1), acc_dps2)
+                .await?;
+            self.set_mode(axis, AxisMode::Rate).await?;
+        }
+        self.set_rate(axis, rate_dps).await
+    }
+
+    async fn stop(&mut self) -> DeviceResult<()> {
+        self.stop_all().await
+    }
+
+    async fn disarm(&mut self) -> DeviceResult<()> {
+        self.modes.iter_mut().for_each(|m| *m = None);
+        self.disarm_all().await
+    }
+
+    async fn clear_faults(&mut self) -> DeviceResult<()> {
+        self.reset().await
+    }
+
+    /// `MARK`: a pulse on SYNC OUT and the controller time of it.
+    async fn time_mark(&mut self) -> DeviceResult<Mark> {
+        self.mark().await
     }
 
     fn subscribe(&self) -> broadcast::Receiver<TableEvent> {
@@ -771,7 +882,7 @@ impl Actor {
         match line.reply {
             Reply::Event(ev) => {
                 self.on_event(&ev, inflight);
-                let _ = self.events.send(ev);
+                let _ = self.events.send(ev.to_table_event());
             }
             reply => {
                 let ours = inflight.as_ref().is_some_and(|f| Some(f.tag) == line.tag);
@@ -801,9 +912,7 @@ impl Actor {
                         let err = DeviceError::Refused {
                             port: self.port.clone(),
                             command: f.body.clone(),
-                            code,
-                            mnemonic,
-                            detail,
+                            reason: protocol::refusal_text(code, &mnemonic, &detail),
                         };
                         if let Some((tx, orig)) = f.after_timeout {
                             let _ = tx.send(Err(orig));
@@ -818,18 +927,17 @@ impl Actor {
         Step::Continue
     }
 
-    fn on_event(&mut self, ev: &TableEvent, inflight: &mut Option<InFlight>) {
+    fn on_event(&mut self, ev: &Event, inflight: &mut Option<InFlight>) {
         match ev {
-            TableEvent::Aborted if self.expect_aborted > 0 => {
+            Event::Aborted if self.expect_aborted > 0 => {
                 // Our own abort: expected, not an error.
                 self.expect_aborted -= 1;
                 return;
             }
-            TableEvent::Fault { .. }
-            | TableEvent::EStop
-            | TableEvent::Watchdog
-            | TableEvent::Aborted => self.armed = Armed::Unknown,
-            TableEvent::Done { .. } | TableEvent::Stopped { .. } => return,
+            Event::Fault { .. } | Event::EStop | Event::Watchdog | Event::Aborted => {
+                self.armed = Armed::Unknown
+            }
+            Event::Done { .. } | Event::Stopped { .. } => return,
         }
         // The command in progress learns at once; its reply (still to come,
         // same tag) is dropped.

@@ -39,24 +39,10 @@ use super::protocol::{
     format_axes, format_axis_status, format_controller_line, format_event, format_lim,
     parse_number, parse_uint, split_frame,
 };
-use procedures::device::{
-    AxisKind, AxisLimits, AxisMode, AxisStatus, TableEvent, TableStatus, stat,
-};
+pub use super::protocol::fault_bit;
+use super::protocol::{AxisStatus, Event, TableStatus, stat};
+use procedures::device::{AxisKind, AxisLimits, AxisMode};
 use procedures::kinematics::TableState;
-
-/// Fault word bit numbers.
-pub mod fault_bit {
-    pub const ESTOP_CHAIN: u8 = 0;
-    pub const DRIVE_FAULT: u8 = 1;
-    pub const FOLLOWING_ERROR: u8 = 2;
-    pub const RATE_TRIP: u8 = 3;
-    pub const SOFT_POS_LIMIT: u8 = 4;
-    pub const HW_LIMIT_SWITCH: u8 = 5;
-    pub const FEEDBACK_LOST: u8 = 6;
-    pub const OVERTEMP: u8 = 7;
-    pub const COMM_WATCHDOG: u8 = 8;
-    pub const POWER: u8 = 9;
-}
 
 /// When a scheduled fault latches.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -538,7 +524,7 @@ impl SimController {
         format_controller_line(tag, body, self.checksum_mode)
     }
 
-    fn emit(&mut self, ev: TableEvent) {
+    fn emit(&mut self, ev: Event) {
         let l = self.line(None, &format_event(&ev));
         self.outbox.push(l);
     }
@@ -754,7 +740,7 @@ impl SimController {
             if self.axes[k].done_at.is_some_and(|d| d <= t) {
                 self.axes[k].done_at = None;
                 self.axes[k].executing = false;
-                self.emit(TableEvent::Done { axis: k as u8 + 1 });
+                self.emit(Event::Done { axis: k as u8 + 1 });
             }
             if let Some(s) = self.axes[k].stop.filter(|s| s.at_s <= t) {
                 self.axes[k].stop = None;
@@ -764,7 +750,7 @@ impl SimController {
                     self.axes[k].mode = AxisMode::Off;
                 }
                 if s.report {
-                    self.emit(TableEvent::Stopped { axis: k as u8 + 1 });
+                    self.emit(Event::Stopped { axis: k as u8 + 1 });
                 }
             }
         }
@@ -805,7 +791,7 @@ impl SimController {
                 self.axes[k].fault |= 1 << fault_bit::ESTOP_CHAIN;
                 self.abort_axis(k, t_s);
             }
-            self.emit(TableEvent::EStop);
+            self.emit(Event::EStop);
         }
     }
 
@@ -828,9 +814,9 @@ impl SimController {
             self.abort_axis(j, t_s);
         }
         let ev = match bit {
-            fault_bit::ESTOP_CHAIN => TableEvent::EStop,
-            fault_bit::COMM_WATCHDOG => TableEvent::Watchdog,
-            _ => TableEvent::Fault {
+            fault_bit::ESTOP_CHAIN => Event::EStop,
+            fault_bit::COMM_WATCHDOG => Event::Watchdog,
+            _ => Event::Fault {
                 axis,
                 word: self.axes[k].fault,
                 mnemonic: fault_bit_mnemonic(bit),
@@ -845,7 +831,7 @@ impl SimController {
             self.axes[k].fault |= 1 << fault_bit::COMM_WATCHDOG;
             self.abort_axis(k, t);
         }
-        self.emit(TableEvent::Watchdog);
+        self.emit(Event::Watchdog);
     }
 
     /// Stop axis k on the abort ramp, then disarm.
@@ -877,7 +863,7 @@ impl SimController {
             a.armed = false;
             let report = a.stop.take().is_some_and(|s| s.report);
             if report {
-                self.emit(TableEvent::Stopped { axis: k as u8 + 1 });
+                self.emit(Event::Stopped { axis: k as u8 + 1 });
             }
         }
     }
@@ -886,7 +872,7 @@ impl SimController {
     pub fn abort_byte(&mut self, t_s: f64) {
         self.advance_to(t_s);
         self.abort_all(t_s);
-        self.emit(TableEvent::Aborted);
+        self.emit(Event::Aborted);
     }
 
     fn abort_all(&mut self, t: f64) {
@@ -930,7 +916,7 @@ impl SimController {
             if report {
                 let l = format_controller_line(
                     None,
-                    &format_event(&TableEvent::Stopped { axis: k as u8 + 1 }),
+                    &format_event(&Event::Stopped { axis: k as u8 + 1 }),
                     self.checksum_mode,
                 );
                 after.push(l);
@@ -1427,7 +1413,7 @@ impl SimController {
                     a.executing = false;
                     after.push(format_controller_line(
                         None,
-                        &format_event(&TableEvent::Done { axis: k as u8 + 1 }),
+                        &format_event(&Event::Done { axis: k as u8 + 1 }),
                         self.checksum_mode,
                     ));
                 } else {
@@ -1469,7 +1455,7 @@ impl SimController {
                         a.done_at = None;
                         after.push(format_controller_line(
                             None,
-                            &format_event(&TableEvent::Done { axis: k as u8 + 1 }),
+                            &format_event(&Event::Done { axis: k as u8 + 1 }),
                             self.checksum_mode,
                         ));
                     }
@@ -1485,7 +1471,7 @@ impl SimController {
             }
             Cmd::Abort => {
                 self.abort_all(t);
-                after.push(self.line(None, &format_event(&TableEvent::Aborted)));
+                after.push(self.line(None, &format_event(&Event::Aborted)));
                 Ok(String::new())
             }
             Cmd::Reset => {

@@ -21,3 +21,13 @@ pub use controller::{
     CommandKnob, FaultPlan, FaultWhen, Response, SimConfig, SimController, SimFaults, fault_bit,
 };
 pub use sim::{ServeEnd, SimHandle, SimTable};
+
+use procedures::kinematics::TableGeometry;
+
+/// The RTC-3 of the turntable manual with 1, 2 (standard) or 3 axes: axis 1
+/// innermost about the platform normal, axis 2 about x, axis 3 about z,
+/// every axis continuous (the usual layout,
+/// [`TableGeometry::standard`]).
+pub fn geometry(axes: usize) -> TableGeometry {
+    TableGeometry::standard(axes)
+}

@@ -10,8 +10,171 @@
 //! tested against its formatter as well as against the manual's literals.
 
 use procedures::device::{
-    AxisKind, AxisLimits, AxisMode, AxisStatus, FAULT_BITS, Mark, TableEvent, TableStatus,
+    AxisKind, AxisLimits, AxisMode, AxisSnapshot, Mark, TableEvent, TableFault, TableSnapshot,
 };
+
+// ---------------------------------------------------------------- status and fault words
+
+/// Status word bits (`STAT=`).
+pub mod stat {
+    pub const ARMED: u16 = 1 << 0;
+    pub const MOVING: u16 = 1 << 1;
+    pub const IN_POSITION: u16 = 1 << 2;
+    pub const AT_RATE: u16 = 1 << 3;
+    pub const LIMITING: u16 = 1 << 4;
+    pub const FAULT: u16 = 1 << 5;
+    pub const ESTOP: u16 = 1 << 6;
+    pub const WDOG_TRIPPED: u16 = 1 << 7;
+    pub const ABORTED: u16 = 1 << 8;
+}
+
+/// The manual's fault bits, written once: each gives a bit-number constant
+/// in [`fault_bit`], its mnemonic and what it means in [`FAULT_BITS`].
+macro_rules! fault_bits {
+    ($($bit:literal $name:ident => $fault:expr),* $(,)?) => {
+        /// Fault word bit numbers (`FAULT=`).
+        pub mod fault_bit {
+            $(pub const $name: u8 = $bit;)*
+        }
+        /// Per fault bit, bit 0 first: its mnemonic and its meaning.
+        pub const FAULT_BITS: &[(&str, TableFault)] = &[$((stringify!($name), $fault)),*];
+    };
+}
+
+fault_bits! {
+    0 ESTOP_CHAIN => TableFault::EStop,
+    1 DRIVE_FAULT => TableFault::Drive,
+    2 FOLLOWING_ERROR => TableFault::FollowingError,
+    3 RATE_TRIP => TableFault::OverRate,
+    4 SOFT_POS_LIMIT => TableFault::SoftLimit,
+    5 HW_LIMIT_SWITCH => TableFault::LimitSwitch,
+    6 FEEDBACK_LOST => TableFault::FeedbackLost,
+    7 OVERTEMP => TableFault::OverTemperature,
+    8 COMM_WATCHDOG => TableFault::HostWatchdog,
+    9 POWER => TableFault::Power,
+}
+
+/// Name of a fault bit (bits 10..15 are reserved and called `BIT<n>`).
+pub fn fault_bit_mnemonic(bit: u8) -> String {
+    FAULT_BITS
+        .get(bit as usize)
+        .map(|(s, _)| s.to_string())
+        .unwrap_or_else(|| format!("BIT{bit}"))
+}
+
+/// Names of the bits set in a FAULT word, bit 0 first.
+pub fn fault_bit_names(word: u16) -> Vec<String> {
+    (0..16u8)
+        .filter(|b| word & (1 << b) != 0)
+        .map(fault_bit_mnemonic)
+        .collect()
+}
+
+/// What the bits set in a FAULT word mean.
+pub fn faults_of(word: u16) -> Vec<TableFault> {
+    (0..16u8)
+        .filter(|b| word & (1 << b) != 0)
+        .map(|b| match FAULT_BITS.get(b as usize) {
+            Some((_, f)) => f.clone(),
+            None => TableFault::Other(format!("BIT{b}")),
+        })
+        .collect()
+}
+
+/// The operator's text of a FAULT word: `FAULT=0x0002 (DRIVE_FAULT)`.
+pub fn fault_detail(word: u16) -> String {
+    format!("FAULT=0x{word:04X} ({})", fault_bit_names(word).join(", "))
+}
+
+/// One axis in a `STATUS?` reply.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisStatus {
+    pub mode: AxisMode,
+    pub pos_deg: f64,
+    pub rate_dps: f64,
+    pub stat: u16,
+    pub fault: u16,
+}
+
+impl AxisStatus {
+    /// The axis as the core sees it.
+    pub fn snapshot(&self) -> AxisSnapshot {
+        let faulted = self.fault != 0 || self.stat & stat::FAULT != 0;
+        AxisSnapshot {
+            mode: self.mode,
+            pos_deg: self.pos_deg,
+            rate_dps: self.rate_dps,
+            armed: self.stat & stat::ARMED != 0,
+            moving: self.stat & stat::MOVING != 0,
+            in_position: self.stat & stat::IN_POSITION != 0,
+            faults: if faulted && self.fault == 0 {
+                vec![TableFault::Other("FAULT status bit without a fault word".into())]
+            } else {
+                faults_of(self.fault)
+            },
+            fault_detail: if faulted {
+                fault_detail(self.fault)
+            } else {
+                String::new()
+            },
+        }
+    }
+}
+
+/// All axes sampled in one servo tick (`STATUS? ALL`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableStatus {
+    /// Controller clock, ms since power-up.
+    pub t_ms: u64,
+    /// Indexed by axis number - 1.
+    pub axes: Vec<AxisStatus>,
+}
+
+impl TableStatus {
+    pub fn any(&self, bit: u16) -> bool {
+        self.axes.iter().any(|a| a.stat & bit != 0)
+    }
+
+    /// The table as the core sees it.
+    pub fn snapshot(&self) -> TableSnapshot {
+        TableSnapshot {
+            t_ms: self.t_ms,
+            axes: self.axes.iter().map(AxisStatus::snapshot).collect(),
+            estop: self.any(stat::ESTOP),
+            watchdog_tripped: self.any(stat::WDOG_TRIPPED),
+            aborted: self.any(stat::ABORTED),
+        }
+    }
+}
+
+/// The manual's unsolicited `!` lines.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    Done { axis: u8 },
+    Stopped { axis: u8 },
+    Fault { axis: u8, word: u16, mnemonic: String },
+    EStop,
+    Watchdog,
+    Aborted,
+}
+
+impl Event {
+    /// The line as the core sees it.
+    pub fn to_table_event(&self) -> TableEvent {
+        match self {
+            Event::Done { axis } => TableEvent::MotionDone { axis: *axis },
+            Event::Stopped { axis } => TableEvent::Stopped { axis: *axis },
+            Event::Fault { axis, word, .. } => TableEvent::Fault {
+                axis: *axis,
+                faults: faults_of(*word),
+                detail: fault_detail(*word),
+            },
+            Event::EStop => TableEvent::EStop,
+            Event::Watchdog => TableEvent::Watchdog,
+            Event::Aborted => TableEvent::Aborted,
+        }
+    }
+}
 
 /// Longest host line, bytes, terminator excluded, tag and checksum included.
 pub const HOST_LINE_MAX: usize = 128;
@@ -39,6 +202,15 @@ pub mod code {
     pub const LINE_TOO_LONG: u16 = 11;
     pub const CHECKSUM: u16 = 12;
     pub const NOT_STOPPED: u16 = 13;
+}
+
+/// The operator's text of an `ERR` reply: `ERR 4 OUT_OF_RANGE (detail)`.
+pub fn refusal_text(code: u16, mnemonic: &str, detail: &str) -> String {
+    if detail.is_empty() {
+        format!("ERR {code} {mnemonic}")
+    } else {
+        format!("ERR {code} {mnemonic} ({detail})")
+    }
 }
 
 /// The mnemonic of an error code (`None` for a code not in the manual).
@@ -335,7 +507,7 @@ pub enum Reply {
         detail: String,
     },
     /// An unsolicited `!` line.
-    Event(TableEvent),
+    Event(Event),
 }
 
 /// A parsed controller line.
@@ -412,49 +584,41 @@ fn parse_axis_no(line: &str, s: Option<&str>) -> Result<u8, ProtocolError> {
         .ok_or_else(|| malformed(line, "bad axis number"))
 }
 
-fn parse_event(line: &str, rest: &str) -> Result<TableEvent, ProtocolError> {
+fn parse_event(line: &str, rest: &str) -> Result<Event, ProtocolError> {
     let toks: Vec<&str> = rest.split(' ').collect();
     Ok(match toks.as_slice() {
-        ["DONE", n] => TableEvent::Done {
+        ["DONE", n] => Event::Done {
             axis: parse_axis_no(line, Some(n))?,
         },
-        ["STOPPED", n] => TableEvent::Stopped {
+        ["STOPPED", n] => Event::Stopped {
             axis: parse_axis_no(line, Some(n))?,
         },
-        ["FAULT", n, word, mnemonic] => TableEvent::Fault {
+        ["FAULT", n, word, mnemonic] => Event::Fault {
             axis: parse_axis_no(line, Some(n))?,
             word: parse_hex_word(word).ok_or_else(|| malformed(line, "bad FAULT word"))?,
             mnemonic: mnemonic.to_string(),
         },
-        ["ESTOP"] => TableEvent::EStop,
-        ["WDOG"] => TableEvent::Watchdog,
-        ["ABORTED"] => TableEvent::Aborted,
+        ["ESTOP"] => Event::EStop,
+        ["WDOG"] => Event::Watchdog,
+        ["ABORTED"] => Event::Aborted,
         _ => return Err(malformed(line, "unknown unsolicited line")),
     })
 }
 
 /// The text of an unsolicited line, e.g. `! DONE 1` (no tag, no terminator).
-pub fn format_event(ev: &TableEvent) -> String {
+pub fn format_event(ev: &Event) -> String {
     match ev {
-        TableEvent::Done { axis } => format!("! DONE {axis}"),
-        TableEvent::Stopped { axis } => format!("! STOPPED {axis}"),
-        TableEvent::Fault {
+        Event::Done { axis } => format!("! DONE {axis}"),
+        Event::Stopped { axis } => format!("! STOPPED {axis}"),
+        Event::Fault {
             axis,
             word,
             mnemonic,
         } => format!("! FAULT {axis} 0x{word:04X} {mnemonic}"),
-        TableEvent::EStop => "! ESTOP".into(),
-        TableEvent::Watchdog => "! WDOG".into(),
-        TableEvent::Aborted => "! ABORTED".into(),
+        Event::EStop => "! ESTOP".into(),
+        Event::Watchdog => "! WDOG".into(),
+        Event::Aborted => "! ABORTED".into(),
     }
-}
-
-/// Name of a fault bit (bits 10..15 are reserved and called `BIT<n>`).
-pub fn fault_bit_mnemonic(bit: u8) -> String {
-    FAULT_BITS
-        .get(bit as usize)
-        .map(|s| s.to_string())
-        .unwrap_or_else(|| format!("BIT{bit}"))
 }
 
 // ---------------------------------------------------------------- reply data
@@ -732,7 +896,6 @@ pub fn parse_ping(data: &str) -> Result<u64, DataError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use procedures::device::stat;
 
     #[test]
     fn manual_status_line() {
@@ -826,19 +989,19 @@ mod tests {
         let l = parse_controller_line(b"ERR 10 LOCKED").unwrap();
         assert!(matches!(l.reply, Reply::Err { code: 10, ref detail, .. } if detail.is_empty()));
         for (line, ev) in [
-            ("! DONE 1", TableEvent::Done { axis: 1 }),
-            ("! STOPPED 2", TableEvent::Stopped { axis: 2 }),
+            ("! DONE 1", Event::Done { axis: 1 }),
+            ("! STOPPED 2", Event::Stopped { axis: 2 }),
             (
                 "! FAULT 1 0x0004 FOLLOWING_ERROR",
-                TableEvent::Fault {
+                Event::Fault {
                     axis: 1,
                     word: 4,
                     mnemonic: "FOLLOWING_ERROR".into(),
                 },
             ),
-            ("! ESTOP", TableEvent::EStop),
-            ("! WDOG", TableEvent::Watchdog),
-            ("! ABORTED", TableEvent::Aborted),
+            ("! ESTOP", Event::EStop),
+            ("! WDOG", Event::Watchdog),
+            ("! ABORTED", Event::Aborted),
         ] {
             let l = parse_controller_line(line.as_bytes()).unwrap();
             assert_eq!(l.reply, Reply::Event(ev.clone()), "{line}");

@@ -6,7 +6,7 @@
 use super::controller::{CommandKnob, FaultPlan, SimConfig, SimController, SimFaults};
 use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter};
 use crate::sim::{MotionSource, SyncLine};
-use procedures::device::TableStatus;
+use super::protocol::TableStatus;
 use procedures::kinematics::TableState;
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, MutexGuard};

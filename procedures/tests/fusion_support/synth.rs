@@ -72,7 +72,7 @@ impl Synth {
             .collect();
         Synth {
             geometry,
-            table: TableGeometry::rtc3(3),
+            table: TableGeometry::standard(3),
             site: Site::REFERENCE,
             cfg: ArrayConfig::DEFAULT,
             models,
