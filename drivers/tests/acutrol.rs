@@ -8,7 +8,7 @@ use drivers::acutrol::{
     AcutrolClient, AcutrolConfig, AcutrolHandle, AcutrolOptions, AcutrolSim, FaultKind, Kind, Knob,
     ScheduledFault, When,
 };
-use procedures::device::{AxisKind, AxisMode, DeviceError, Turntable, stat};
+use procedures::device::{AxisKind, AxisMode, DeviceError, Turntable};
 use std::time::Duration;
 use tokio::time::Instant;
 
@@ -29,7 +29,7 @@ async fn wait_in_position(c: &mut AcutrolClient, axis: u8, limit: Duration) {
     loop {
         let s = c.status().await.expect("status");
         let a = s.axes[axis as usize - 1];
-        if a.stat & stat::IN_POSITION != 0 && a.stat & stat::MOVING == 0 {
+        if a.in_position && !a.moving {
             return;
         }
         assert!(
@@ -57,7 +57,7 @@ async fn every_operation_maps_onto_acl() {
     assert_eq!(info.axes[0].max_rate_dps, 400.0);
     // Power-up: open, Off.
     let s = c.status().await.unwrap();
-    assert!(!s.any(stat::ARMED) && !s.any(stat::MOVING));
+    assert!(!s.armed() && !s.moving());
     c.arm_all().await.unwrap();
     assert_eq!(h.axis(1).0, Interlock::Closed);
     assert_eq!(h.axis(2).0, Interlock::Closed);
@@ -73,7 +73,7 @@ async fn every_operation_maps_onto_acl() {
     // A turn by 720 deg travels all of it, and the client follows it unwrapped.
     c.move_rel(1, 720.0).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
-    assert!(c.status().await.unwrap().any(stat::MOVING));
+    assert!(c.status().await.unwrap().moving());
     wait_in_position(&mut c, 1, Duration::from_secs(20)).await;
     assert!((h.axis(1).2 - 710.0).abs() < 1e-9);
     let s = c.status().await.unwrap();
@@ -81,7 +81,7 @@ async fn every_operation_maps_onto_acl() {
     // The limited axis refuses a target beyond its limit.
     let e = c.move_abs(2, 120.0).await.unwrap_err();
     assert!(
-        matches!(&e, DeviceError::Refused { code: 2, detail, .. } if detail.contains("outside")),
+        matches!(&e, DeviceError::Refused { reason, .. } if reason.starts_with("error 2 ") && reason.contains("outside")),
         "{e}"
     );
     // Mark: a rising edge on the SYNC line at the controller time it reports.
@@ -124,9 +124,9 @@ async fn reply_and_error_forms() {
         let e = c.request(Kind::Query, msg).await.unwrap_err();
         match e {
             DeviceError::Refused {
-                code: got, command, ..
+                reason, command, ..
             } => {
-                assert_eq!(got as i32, code, "{msg}");
+                assert!(reason.starts_with(&format!("error {code} ")), "{msg}: {reason}");
                 assert_eq!(command, msg);
             }
             e => panic!("{msg}: {e}"),
@@ -146,7 +146,7 @@ async fn reply_and_error_forms() {
     c.arm_all().await.unwrap();
     c.set_mode(1, AxisMode::Pos).await.unwrap();
     let e = c.move_rel(1, 90.0).await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { code: 3, .. }), "{e}");
+    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("error 3 ")), "{e}");
     tokio::time::sleep(Duration::from_secs(2)).await;
     assert_eq!(h.axis(1).2, 0.0);
     c.move_rel(1, 90.0).await.unwrap();
@@ -172,15 +172,15 @@ async fn interlock_opens_mid_rotation() {
     let t0 = Instant::now();
     let s = loop {
         let s = c.status().await.unwrap();
-        if s.any(stat::FAULT) {
+        if s.faulted_axes().next().is_some() {
             break s;
         }
         assert!(Instant::now() - t0 < Duration::from_secs(20));
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
     // Both axes fault (the servo interlock link), neither is armed.
-    assert!(!s.any(stat::ARMED));
-    assert!(s.axes.iter().all(|a| a.stat & stat::FAULT != 0));
+    assert!(!s.armed());
+    assert!(s.axes.iter().all(|a| !a.faults.is_empty()));
     assert!(matches!(
         events.try_recv(),
         Ok(procedures::device::TableEvent::Fault { axis: 1, .. })
@@ -191,7 +191,7 @@ async fn interlock_opens_mid_rotation() {
     assert!(p > 200.0 && p < 300.0, "{p}");
     // Frozen until reset: closing is refused.
     let e = c.arm_all().await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { code: 3, .. }), "{e}");
+    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("error 3 ")), "{e}");
     c.reset().await.unwrap();
     c.arm_all().await.unwrap();
     c.make_safe(false).await.unwrap();
@@ -208,7 +208,7 @@ async fn drive_fault_stops_everything() {
     h.fault_now(2, FaultKind::Drive);
     tokio::time::sleep(Duration::from_secs(1)).await;
     let s = c.status().await.unwrap();
-    assert!(s.axes[1].stat & stat::FAULT != 0 && s.axes[1].fault != 0);
+    assert_eq!(s.axes[1].faults, vec![procedures::device::TableFault::Interlock]);
     assert_eq!(s.axes[1].rate_dps, 0.0);
     c.make_safe(true).await.unwrap();
     assert!(h.safe());
@@ -333,7 +333,7 @@ async fn tcp_split_replies_and_link_dropped_mid_move() {
     c.set_profile(1, 400.0, 200.0).await.unwrap();
     c.move_rel(1, 720.0).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
-    assert!(c.status().await.unwrap().any(stat::MOVING));
+    assert!(c.status().await.unwrap().moving());
     h.hang_up();
     tokio::time::sleep(Duration::from_millis(100)).await;
     let e = c.status().await.unwrap_err();

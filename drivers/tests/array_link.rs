@@ -187,7 +187,13 @@ async fn rate_1000_restarts_seq_and_changes_the_period() {
 async fn errors_follow_the_manual() {
     let mut r = rig(SimBoardConfig::new(5));
     let refused = |e: DeviceError| match e {
-        DeviceError::Refused { code, mnemonic, .. } => (code, mnemonic),
+        DeviceError::Refused { reason, .. } => {
+            // `ERR <code> <MNEMONIC>[ (<detail>)]`
+            let mut t = reason.split(' ');
+            assert_eq!(t.next(), Some("ERR"), "{reason}");
+            let code: u16 = t.next().and_then(|c| c.parse().ok()).expect("code");
+            (code, t.next().expect("mnemonic").to_string())
+        }
         other => panic!("not a refusal: {other}"),
     };
     let c = &mut r.client;
@@ -445,12 +451,10 @@ async fn refused_late_and_missing_replies() {
         DeviceError::Refused {
             port,
             command,
-            code,
-            mnemonic,
-            ..
+            reason,
         } => {
-            assert_eq!((port.as_str(), command.as_str(), *code), (PORT, "START", 9));
-            assert_eq!(mnemonic, "BUSY");
+            assert_eq!((port.as_str(), command.as_str()), (PORT, "START"));
+            assert_eq!(reason, "ERR 9 BUSY");
         }
         other => panic!("{other}"),
     }

@@ -6,7 +6,8 @@ use drivers::turntable::controller::fault_bit;
 use drivers::turntable::{
     ClientOptions, FaultPlan, FaultWhen, Rtc3Client, SimConfig, SimHandle, SimTable,
 };
-use procedures::device::{AxisKind, AxisMode, DeviceError, TableEvent, Turntable, stat};
+use drivers::turntable::protocol::stat;
+use procedures::device::{AxisKind, AxisMode, DeviceError, TableEvent, TableFault, Turntable};
 use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
@@ -140,7 +141,7 @@ async fn four_turns_at_30_dps_with_keepalive() {
     while let Ok(ev) = events.try_recv() {
         seen.push(ev);
     }
-    assert_eq!(seen, vec![TableEvent::Done { axis: 1 }]);
+    assert_eq!(seen, vec![TableEvent::MotionDone { axis: 1 }]);
     // The keep-alive ran at WDOG/4 = 250 ms: ~216 PINGs in 54 s.
     let sent = String::from_utf8(r.sent.lock().unwrap().clone()).unwrap();
     let pings = sent.lines().filter(|l| l.ends_with(" PING")).count();
@@ -168,8 +169,8 @@ async fn fault_mid_rotation_surfaces_at_once() {
         DeviceError::Fault {
             port: "sim-table".into(),
             axis: 1,
-            word: 0x0004,
-            bits: vec!["FOLLOWING_ERROR".into()]
+            faults: vec![TableFault::FollowingError],
+            detail: "FAULT=0x0004 (FOLLOWING_ERROR)".into(),
         }
     );
     // 90 deg of ramp in 6 s, then 110 deg at 30 deg/s.
@@ -183,7 +184,7 @@ async fn fault_mid_rotation_surfaces_at_once() {
     // The table refuses motion until RESET.
     tokio::time::sleep(Duration::from_secs(1)).await;
     let e = r.client.arm_all().await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { code: 7, .. }), "{e}");
+    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("ERR 7 ")), "{e}");
     r.client.reset().await.unwrap();
     r.client.arm_all().await.unwrap();
 }
@@ -288,9 +289,7 @@ async fn refused_commands_carry_code_and_mnemonic() {
         DeviceError::Refused {
             port: "sim-table".into(),
             command: "MOVE 1 10".into(),
-            code: 6,
-            mnemonic: "NOT_ARMED".into(),
-            detail: String::new()
+            reason: "ERR 6 NOT_ARMED".into(),
         }
     );
     assert_eq!(
@@ -300,13 +299,13 @@ async fn refused_commands_carry_code_and_mnemonic() {
     r.sim.refuse("ARM", 8, Some(1));
     let e = r.client.arm_all().await.unwrap_err();
     assert!(
-        matches!(&e, DeviceError::Refused { code: 8, mnemonic, command, .. } if mnemonic == "ESTOP" && command == "ARM ALL"),
+        matches!(&e, DeviceError::Refused { reason, command, .. } if reason == "ERR 8 ESTOP" && command == "ARM ALL"),
         "{e}"
     );
     r.client.arm_all().await.unwrap();
     let e = r.client.set_profile(1, 500.0, 10.0).await.unwrap_err();
     assert!(
-        matches!(&e, DeviceError::Refused { code: 4, detail, .. } if detail == "vel 0..400.0"),
+        matches!(&e, DeviceError::Refused { reason, .. } if reason == "ERR 4 OUT_OF_RANGE (vel 0..400.0)"),
         "{e}"
     );
     let e = r.client.set_rate(1, f64::NAN).await.unwrap_err();

@@ -7,7 +7,8 @@ use drivers::turntable::controller::fault_bit;
 use drivers::turntable::{
     ClientOptions, FaultPlan, FaultWhen, Rtc3Client, ServeEnd, SimConfig, SimHandle, SimTable,
 };
-use procedures::device::{AxisMode, DeviceError, TableEvent, Turntable, stat};
+use drivers::turntable::protocol::stat;
+use procedures::device::{AxisMode, DeviceError, TableEvent, TableFault, Turntable};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -93,7 +94,7 @@ async fn fault_mid_rotation_over_a_pty() {
         .await
         .unwrap_err();
     assert!(
-        matches!(&e, DeviceError::Fault { axis: 1, word: 0x0080, bits, .. } if bits == &["OVERTEMP"]),
+        matches!(&e, DeviceError::Fault { axis: 1, faults, detail, .. } if faults == &[TableFault::OverTemperature] && detail == "FAULT=0x0080 (OVERTEMP)"),
         "{e}"
     );
     let ev = events.recv().await.unwrap();
@@ -101,8 +102,8 @@ async fn fault_mid_rotation_over_a_pty() {
         ev,
         TableEvent::Fault {
             axis: 1,
-            word: 0x0080,
-            mnemonic: "OVERTEMP".into()
+            faults: vec![TableFault::OverTemperature],
+            detail: "FAULT=0x0080 (OVERTEMP)".into(),
         }
     );
     // On the abort ramp: 90 deg/s stops within 0.45 s, 20.25 deg further.
@@ -162,7 +163,7 @@ async fn watchdog_trips_when_the_host_stops_feeding() {
     let s = r.client.status().await.unwrap();
     assert!(s.any(stat::WDOG_TRIPPED) && !s.any(stat::ARMED));
     let e = r.client.arm_all().await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { code: 7, .. }), "{e}");
+    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("ERR 7 ")), "{e}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

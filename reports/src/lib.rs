@@ -29,6 +29,12 @@ mod plot;
 pub mod report;
 pub mod verify;
 
+/// UTC now, RFC 3339 with seconds (`2026-12-18T00:30:00Z`): the one format
+/// of every time stamp the station writes.
+pub fn utc_now() -> String {
+    chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string()
+}
+
 use std::path::PathBuf;
 
 /// The one error type of this crate.

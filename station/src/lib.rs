@@ -21,9 +21,9 @@ pub mod rundir;
 pub mod tui;
 pub mod tui_drive;
 
-/// UTC now, RFC 3339 with seconds.
+/// UTC now, RFC 3339 with seconds (the format is written once, in reports).
 pub fn utc_now() -> String {
-    chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string()
+    reports::utc_now()
 }
 
 /// UTC now as a file-name-safe stamp.

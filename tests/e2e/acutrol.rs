@@ -62,19 +62,6 @@ fn quick_plan_on_the_acutrol3000_matches_truth() {
     }
 }
 
-#[test]
-fn a_drive_fault_on_the_acutrol3000_stops_the_run_safely() {
-    let h: Handle = Default::default();
-    let run = run_sim(acutrol_config(true), spec(1, &["table-fault@20"]), keep(&h));
-    let e = run.error_text();
-    assert!(e.contains("fault"), "{e}");
-    let table = h.lock().unwrap().clone().unwrap();
-    assert!(
-        table.safe(),
-        "table left moving or with an interlock closed"
-    );
-}
-
 fn parse(turntable: &str) -> Result<station::config::StationConfig, String> {
     let text = format!("config_version = 1\n[turntable]\n{turntable}\n");
     let cfg: station::config::StationConfig =

@@ -290,6 +290,8 @@ fn station_killed_mid_step_resumes_to_completion() {
     assert!(verdict.contains("\"pass\":true"), "{verdict}");
 }
 
+use procedures::device::{DeviceResult, Profile};
+
 /// A table whose driver crashes (panics) once, during a rotation.
 struct CrashingTable {
     inner: Box<dyn procedures::device::Turntable>,
@@ -302,13 +304,11 @@ impl procedures::device::Turntable for CrashingTable {
     fn port(&self) -> &str {
         self.inner.port()
     }
-    async fn connect(&mut self) -> procedures::device::DeviceResult<procedures::device::TableInfo> {
+    async fn connect(&mut self) -> DeviceResult<procedures::device::TableInfo> {
         self.inner.connect().await
     }
-    async fn status(
-        &mut self,
-    ) -> procedures::device::DeviceResult<procedures::device::TableStatus> {
-        let s = self.inner.status().await?;
+    async fn state(&mut self) -> DeviceResult<procedures::device::TableSnapshot> {
+        let s = self.inner.state().await?;
         if !self.crashed && s.axes.iter().any(|a| a.rate_dps.abs() > 10.0) {
             self.polls_while_moving += 1;
             if self.polls_while_moving > 20 {
@@ -318,44 +318,29 @@ impl procedures::device::Turntable for CrashingTable {
         }
         Ok(s)
     }
-    async fn arm_all(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.arm_all().await
+    async fn arm(&mut self) -> DeviceResult<()> {
+        self.inner.arm().await
     }
-    async fn set_mode(
-        &mut self,
-        axis: u8,
-        mode: procedures::device::AxisMode,
-    ) -> procedures::device::DeviceResult<()> {
-        self.inner.set_mode(axis, mode).await
+    async fn move_to(&mut self, axis: u8, deg: f64, p: Profile) -> DeviceResult<()> {
+        self.inner.move_to(axis, deg, p).await
     }
-    async fn set_profile(
-        &mut self,
-        axis: u8,
-        v: f64,
-        a: f64,
-    ) -> procedures::device::DeviceResult<()> {
-        self.inner.set_profile(axis, v, a).await
+    async fn turn_by(&mut self, axis: u8, deg: f64, p: Profile) -> DeviceResult<()> {
+        self.inner.turn_by(axis, deg, p).await
     }
-    async fn move_abs(&mut self, axis: u8, deg: f64) -> procedures::device::DeviceResult<()> {
-        self.inner.move_abs(axis, deg).await
+    async fn hold_rate(&mut self, axis: u8, dps: f64, acc: f64) -> DeviceResult<()> {
+        self.inner.hold_rate(axis, dps, acc).await
     }
-    async fn move_rel(&mut self, axis: u8, deg: f64) -> procedures::device::DeviceResult<()> {
-        self.inner.move_rel(axis, deg).await
+    async fn stop(&mut self) -> DeviceResult<()> {
+        self.inner.stop().await
     }
-    async fn set_rate(&mut self, axis: u8, dps: f64) -> procedures::device::DeviceResult<()> {
-        self.inner.set_rate(axis, dps).await
+    async fn disarm(&mut self) -> DeviceResult<()> {
+        self.inner.disarm().await
     }
-    async fn stop_all(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.stop_all().await
+    async fn clear_faults(&mut self) -> DeviceResult<()> {
+        self.inner.clear_faults().await
     }
-    async fn disarm_all(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.disarm_all().await
-    }
-    async fn reset(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.reset().await
-    }
-    async fn mark(&mut self) -> procedures::device::DeviceResult<procedures::device::Mark> {
-        self.inner.mark().await
+    async fn time_mark(&mut self) -> DeviceResult<procedures::device::Mark> {
+        self.inner.time_mark().await
     }
     fn subscribe(&self) -> tokio::sync::broadcast::Receiver<procedures::device::TableEvent> {
         self.inner.subscribe()
@@ -707,7 +692,7 @@ fn table_link_dead_at(t_s: f64) {
     let w = run.warnings();
     assert!(
         w.iter()
-            .any(|w| w.contains("not answering") && w.contains("abort byte 0x18 sent")),
+            .any(|w| w.contains("not answering") && w.contains("abort sent")),
         "{w:?}"
     );
     // Simulated controller time, not wall-clock: the give-up is bounded.

@@ -8,6 +8,7 @@ mod bad_input;
 mod calibration;
 mod db;
 mod faults;
+mod makes;
 mod offline;
 mod pty;
 mod support;

@@ -109,6 +109,7 @@ pub fn run_sim(
         *stop.operator_hook.lock().unwrap() = Some(rig.operator());
         let helper = during(&rig, stop.clone());
         let table = rig.table.clone();
+        let acutrol = rig.acutrol.clone();
         let (tx, mut rx) = mpsc::channel::<UiEvent>(4096);
         let events = Arc::new(Mutex::new(Vec::new()));
         let ev2 = events.clone();
@@ -129,8 +130,12 @@ pub fn run_sim(
             h.abort();
         }
         let _ = collector.await;
-        let st = table.status();
-        let table_safe = st.axes.iter().all(|a| a.stat & 0b11 == 0);
+        // At rest with the drives off (ARMED and MOVING clear; on an
+        // ACUTROL every interlock open), on whichever make the rig runs.
+        let table_safe = match &acutrol {
+            Some(a) => a.safe(),
+            None => table.status().axes.iter().all(|a| a.stat & 0b11 == 0),
+        };
         let events = std::mem::take(&mut *events.lock().unwrap());
         SimRun {
             result,

@@ -26,15 +26,14 @@ use super::acl::{
     self, AbsoluteLimits, Command, Interlock, MESSAGE_MAX, Mode, Response, code, format_absolute,
     parse_nrf,
 };
-use crate::sim::{MotionSource, SyncLine};
+use crate::sim::{MotionSource, SimClock, SyncLine, TableController};
 use crate::turntable::motion::{Track, plan_move, plan_rate, plan_stop};
 use procedures::device::{AxisKind, DeviceError};
 use procedures::kinematics::{TableState, wrap180};
 use std::net::SocketAddr;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, MutexGuard};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::sync::Notify;
 use tokio::time::Instant;
 
 /// The supervisor variable the simulator keeps its clock in (s since power-up).
@@ -877,52 +876,44 @@ impl AcutrolController {
 
 // ------------------------------------------------------------ served
 
-struct Shared {
-    ctl: Mutex<AcutrolController>,
-    base: Instant,
-    sync: SyncLine,
-    wake: Notify,
-}
-
 /// Shared handle to one simulated ACUTROL3000: ground truth, knobs, clock.
 #[derive(Clone)]
 pub struct AcutrolHandle {
-    inner: Arc<Shared>,
+    clock: SimClock<AcutrolController>,
+}
+
+impl TableController for AcutrolController {
+    fn now_s(&self) -> f64 {
+        AcutrolController::now_s(self)
+    }
+    fn advance_to(&mut self, t_s: f64) {
+        AcutrolController::advance_to(self, t_s)
+    }
+    fn state_at(&self, t_s: f64) -> TableState {
+        AcutrolController::state_at(self, t_s)
+    }
 }
 
 impl AcutrolHandle {
     fn lock(&self) -> MutexGuard<'_, AcutrolController> {
-        self.inner.ctl.lock().expect("simulated ACUTROL poisoned")
-    }
-    fn t_of(&self, t: Instant) -> f64 {
-        t.saturating_duration_since(self.inner.base).as_secs_f64()
+        self.clock.lock()
     }
     pub fn now_s(&self) -> f64 {
-        self.t_of(Instant::now())
+        self.clock.now_s()
     }
     pub fn instant_of(&self, t_s: f64) -> Instant {
-        self.inner.base + Duration::from_secs_f64(t_s.max(0.0))
+        self.clock.instant_of(t_s)
     }
     pub fn power_up(&self) -> Instant {
-        self.inner.base
+        self.clock.power_up()
     }
     pub fn sync_line(&self) -> SyncLine {
-        self.inner.sync.clone()
+        self.clock.sync_line()
     }
 
     /// Run `f` on the controller brought up to now.
     pub fn with<R>(&self, f: impl FnOnce(&mut AcutrolController, f64) -> R) -> R {
-        let now = self.now_s();
-        let r = {
-            let mut c = self.lock();
-            // Never before the controller's own time (a caller outside the
-            // simulated clock's runtime sees another clock).
-            let t = now.max(c.now_s());
-            c.advance_to(t);
-            f(&mut c, t)
-        };
-        self.inner.wake.notify_one();
-        r
+        self.clock.with(f)
     }
 
     /// Break an axis now.
@@ -963,22 +954,13 @@ impl AcutrolHandle {
     }
 
     fn flush_pulses(&self, c: &mut AcutrolController) {
-        for p in c.take_pulses() {
-            self.inner.sync.pulse(self.instant_of(p));
-        }
+        self.clock.pulse_at(c.take_pulses());
     }
 }
 
 impl MotionSource for AcutrolHandle {
     fn state_at(&self, t: Instant) -> TableState {
-        let t_s = self.t_of(t);
-        let now = self.now_s();
-        let mut c = self.lock();
-        if t_s.min(now) > c.now_s() {
-            // A fault due before t must happen before t is answered.
-            c.advance_to(t_s.min(now));
-        }
-        c.state_at(t_s)
+        self.clock.state_at(t)
     }
 }
 
@@ -1002,12 +984,7 @@ impl AcutrolSim {
     pub fn with_sync(config: AcutrolConfig, sync: SyncLine) -> Self {
         AcutrolSim {
             handle: AcutrolHandle {
-                inner: Arc::new(Shared {
-                    ctl: Mutex::new(AcutrolController::new(config)),
-                    base: Instant::now(),
-                    sync,
-                    wake: Notify::new(),
-                }),
+                clock: SimClock::new(AcutrolController::new(config), sync),
             },
         }
     }
@@ -1035,24 +1012,8 @@ impl AcutrolSim {
         &self,
         port: u16,
     ) -> Result<(SocketAddr, tokio::task::JoinHandle<()>), DeviceError> {
-        let l = tokio::net::TcpListener::bind(("127.0.0.1", port))
-            .await
-            .map_err(|e| DeviceError::Io {
-                port: format!("127.0.0.1:{port}"),
-                detail: format!("cannot listen: {e}"),
-            })?;
-        let addr = l.local_addr().map_err(|e| DeviceError::Io {
-            port: format!("127.0.0.1:{port}"),
-            detail: e.to_string(),
-        })?;
         let h = self.handle.clone();
-        let task = tokio::spawn(async move {
-            while let Ok((s, _)) = l.accept().await {
-                let _ = s.set_nodelay(true);
-                let _ = serve(h.clone(), s).await;
-            }
-        });
-        Ok((addr, task))
+        crate::sim::serve_tcp_local(port, move |s| serve(h.clone(), s)).await
     }
 }
 
@@ -1119,7 +1080,7 @@ where
                 }
             }
             _ = tokio::time::sleep_until(next_knob) => {}
-            _ = h.inner.wake.notified() => {}
+            _ = h.clock.woken() => {}
         }
     }
 }

@@ -5,14 +5,14 @@
 
 use super::controller::{CommandKnob, FaultPlan, SimConfig, SimController, SimFaults};
 use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter};
-use crate::sim::{MotionSource, SyncLine};
 use super::protocol::TableStatus;
+use crate::sim::{MotionSource, SimClock, SyncLine, TableController};
 use procedures::kinematics::TableState;
 use std::collections::VecDeque;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::{Arc, MutexGuard};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::sync::Notify;
 use tokio::time::Instant;
 
 /// How far ahead EVT pulses are put on the SYNC line, so that a board
@@ -20,66 +20,60 @@ use tokio::time::Instant;
 /// window is not reflected in pulses already put out).
 const EVT_LOOKAHEAD: Duration = Duration::from_millis(2);
 
-struct Shared {
-    ctl: Mutex<SimController>,
-    /// The simulated power-up instant (controller time 0).
-    base: Instant,
-    wake: Notify,
-    sync: SyncLine,
-    /// Abort bytes (0x18) the host put on the wire, dead link or not.
-    abort_bytes: std::sync::atomic::AtomicU32,
-}
-
 /// Shared handle to one simulated controller: ground truth, knobs, clock.
 /// Cheap to clone; implements [`MotionSource`] for the board simulators.
 #[derive(Clone)]
 pub struct SimHandle {
-    inner: Arc<Shared>,
+    clock: SimClock<SimController>,
+    /// Abort bytes (0x18) the host put on the wire, dead link or not.
+    abort_bytes: Arc<AtomicU32>,
+}
+
+impl TableController for SimController {
+    fn now_s(&self) -> f64 {
+        SimController::now_s(self)
+    }
+    fn advance_to(&mut self, t_s: f64) {
+        SimController::advance_to(self, t_s)
+    }
+    fn state_at(&self, t_s: f64) -> TableState {
+        SimController::state_at(self, t_s)
+    }
 }
 
 impl SimHandle {
     fn lock(&self) -> MutexGuard<'_, SimController> {
-        self.inner
-            .ctl
-            .lock()
-            .expect("simulated controller poisoned")
+        self.clock.lock()
     }
 
     /// Controller time now, s since the simulated power-up.
     pub fn now_s(&self) -> f64 {
-        self.t_of(Instant::now())
+        self.clock.now_s()
     }
 
     fn t_of(&self, t: Instant) -> f64 {
-        t.saturating_duration_since(self.inner.base).as_secs_f64()
+        self.clock.t_of(t)
     }
 
     /// The instant of controller time `t_s`.
     pub fn instant_of(&self, t_s: f64) -> Instant {
-        self.inner.base + Duration::from_secs_f64(t_s.max(0.0))
+        self.clock.instant_of(t_s)
     }
 
     /// The simulated power-up instant (controller time T = 0).
     pub fn power_up(&self) -> Instant {
-        self.inner.base
+        self.clock.power_up()
     }
 
     /// The SYNC OUT line (MARK and EVT pulses).
     pub fn sync_line(&self) -> SyncLine {
-        self.inner.sync.clone()
+        self.clock.sync_line()
     }
 
     /// Run `f` on the controller brought up to now, then wake the server so
     /// that whatever `f` caused goes out at once.
     pub fn with<R>(&self, f: impl FnOnce(&mut SimController, f64) -> R) -> R {
-        let t = self.now_s();
-        let r = {
-            let mut c = self.lock();
-            c.advance_to(t);
-            f(&mut c, t)
-        };
-        self.inner.wake.notify_one();
-        r
+        self.clock.with(f)
     }
 
     /// The true status now (what `STATUS? ALL` would answer).
@@ -127,9 +121,7 @@ impl SimHandle {
     /// Abort bytes (0x18) the host has sent, counted on the wire (also those
     /// a dead link lost).
     pub fn abort_bytes_sent(&self) -> u32 {
-        self.inner
-            .abort_bytes
-            .load(std::sync::atomic::Ordering::Relaxed)
+        self.abort_bytes.load(Ordering::Relaxed)
     }
     /// Kill the link at controller time T, ms (see [`SimFaults::dead_link_at_ms`]).
     pub fn dead_link_at_ms(&self, t_ms: u64) {
@@ -153,20 +145,8 @@ fn knob(keyword: &str, times: Option<u32>) -> CommandKnob {
 }
 
 impl MotionSource for SimHandle {
-    /// Exact motion at `t` (the last `history_s` seconds, or now). Instants
-    /// after "now" are taken as now's plan extrapolated.
     fn state_at(&self, t: Instant) -> TableState {
-        let t_s = self.t_of(t);
-        let now_s = self.now_s();
-        let mut c = self.lock();
-        if t_s.min(now_s) > c.now_s() {
-            // Let anything due (a fault mid-rotation) happen before answering.
-            c.advance_to(t_s.min(now_s));
-            drop(c);
-            self.inner.wake.notify_one();
-            return self.lock().state_at(t_s);
-        }
-        c.state_at(t_s)
+        self.clock.state_at(t)
     }
 }
 
@@ -194,13 +174,8 @@ impl SimTable {
     pub fn with_sync(config: SimConfig, sync: SyncLine) -> Self {
         SimTable {
             handle: SimHandle {
-                inner: Arc::new(Shared {
-                    ctl: Mutex::new(SimController::new(config)),
-                    base: Instant::now(),
-                    wake: Notify::new(),
-                    sync,
-                    abort_bytes: Default::default(),
-                }),
+                clock: SimClock::new(SimController::new(config), sync),
+                abort_bytes: Default::default(),
             },
         }
     }
@@ -288,9 +263,7 @@ impl SimTable {
                     }
                     let evt_on = c.evt_active();
                     c.evt_pulses_until(h.t_of(now + EVT_LOOKAHEAD));
-                    for p in c.take_pulses() {
-                        h.inner.sync.pulse(h.instant_of(p));
-                    }
+                    h.clock.pulse_at(c.take_pulses());
                     let next = c.next_event_s();
                     let hang = c.hang_up_s();
                     let dies = (!dead)
@@ -345,7 +318,7 @@ impl SimTable {
                     splitter.push(&buf[..n], &mut frames);
                     for f in frames.drain(..) {
                         if f == Frame::Abort {
-                            h.inner.abort_bytes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            h.abort_bytes.fetch_add(1, Ordering::Relaxed);
                         }
                         if dead {
                             continue;
@@ -359,7 +332,7 @@ impl SimTable {
                     }
                 }
                 _ = tokio::time::sleep_until(wake) => {}
-                _ = h.inner.wake.notified() => {}
+                _ = h.clock.woken() => {}
             }
         }
     }

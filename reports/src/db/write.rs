@@ -189,7 +189,7 @@ impl Db {
     /// so writing a run twice leaves it once. Concurrent writers of one
     /// PostgreSQL database that collide are retried.
     pub fn write_run(&mut self, r: &RunRecord) -> Result<WriteSummary> {
-        let now = chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string();
+        let now = crate::utc_now();
         let mut tries = 0;
         loop {
             match write_once(self, r, &now) {
