@@ -28,7 +28,7 @@ async fn wait_in_position(c: &mut AcutrolClient, axis: u8, limit: Duration) {
     let t0 = Instant::now();
     loop {
         let s = c.status().await.expect("status");
-        let a = s.axes[axis as usize - 1];
+        let a = &s.axes[axis as usize - 1];
         if a.in_position && !a.moving {
             return;
         }

@@ -29,7 +29,8 @@ async fn the_turntable_client_on_a_board_s_port_says_so() {
             && text.contains("a board's port"),
         "{text}"
     );
-    assert!(e.hint().contains("/dev/serial/by-id"));
+    // What to do next (check /dev/serial/by-id) is the station's hint.
+    assert!(matches!(e, DeviceError::WrongDevice { .. }), "{e:?}");
 }
 
 #[tokio::test(start_paused = true)]

@@ -501,7 +501,7 @@ fn three_axis_build() {
     assert_eq!(unsolicited(&mut c), vec!["! DONE 3"]);
     let s = c.status_at(5.0);
     assert_eq!(s.axes.len(), 3);
-    assert_eq!(s.pos_deg(), [0.0, 0.0, -90.0]);
+    assert_eq!(s.snapshot().pos_deg(), [0.0, 0.0, -90.0]);
     assert!(
         reply(&mut c, 5.0, "STATUS? ALL")
             .contains("; 3 MODE=POS POS=-90.0000 RATE=0.0000 STAT=0x0005 FAULT=0x0000")

@@ -66,3 +66,34 @@ impl Hint for ExecError {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hints_name_what_the_station_has() {
+        let wrong = DeviceError::WrongDevice {
+            port: "/dev/ttyACM0".into(),
+            command: "HELLO 1".into(),
+            detail: "A5 5A".into(),
+        };
+        assert!(wrong.hint().contains("/dev/serial/by-id"));
+        let lost = DeviceError::LinkLost {
+            port: "p".into(),
+            reason: "r".into(),
+        };
+        let e = ExecError::Device {
+            step: "s".into(),
+            source: lost,
+        };
+        assert!(e.hint().contains("station resume"));
+        let fault = DeviceError::Fault {
+            port: "p".into(),
+            axis: 1,
+            faults: vec![procedures::device::TableFault::Drive],
+            detail: "d".into(),
+        };
+        assert!(fault.hint().contains("--clear-faults"));
+    }
+}

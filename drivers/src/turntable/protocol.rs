@@ -920,7 +920,7 @@ mod tests {
         assert_eq!(s.t_ms, 42);
         assert_eq!(s.axes.len(), 2);
         assert_eq!(s.axes[1].fault, 0x0102);
-        assert_eq!(s.pos_deg(), [720.0, -90.0, 0.0]);
+        assert_eq!(s.snapshot().pos_deg(), [720.0, -90.0, 0.0]);
         assert_eq!(format_status_all(&s), data);
         assert!(parse_status_all("T=42").is_err());
         assert!(
