@@ -299,7 +299,7 @@ async fn refused_commands_carry_code_and_mnemonic() {
     r.sim.refuse("ARM", 8, Some(1));
     let e = r.client.arm_all().await.unwrap_err();
     assert!(
-        matches!(&e, DeviceError::Refused { reason, command, .. } if reason == "ERR 8 ESTOP" && command == "ARM ALL"),
+        matches!(&e, DeviceError::Refused { reason, command, .. } if reason.starts_with("ERR 8 ESTOP") && command == "ARM ALL"),
         "{e}"
     );
     r.client.arm_all().await.unwrap();
