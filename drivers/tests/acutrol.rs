@@ -126,7 +126,10 @@ async fn reply_and_error_forms() {
             DeviceError::Refused {
                 reason, command, ..
             } => {
-                assert!(reason.starts_with(&format!("error {code} ")), "{msg}: {reason}");
+                assert!(
+                    reason.starts_with(&format!("error {code} ")),
+                    "{msg}: {reason}"
+                );
                 assert_eq!(command, msg);
             }
             e => panic!("{msg}: {e}"),
@@ -146,7 +149,10 @@ async fn reply_and_error_forms() {
     c.arm_all().await.unwrap();
     c.set_mode(1, AxisMode::Pos).await.unwrap();
     let e = c.move_rel(1, 90.0).await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("error 3 ")), "{e}");
+    assert!(
+        matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("error 3 ")),
+        "{e}"
+    );
     tokio::time::sleep(Duration::from_secs(2)).await;
     assert_eq!(h.axis(1).2, 0.0);
     c.move_rel(1, 90.0).await.unwrap();
@@ -191,7 +197,10 @@ async fn interlock_opens_mid_rotation() {
     assert!(p > 200.0 && p < 300.0, "{p}");
     // Frozen until reset: closing is refused.
     let e = c.arm_all().await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("error 3 ")), "{e}");
+    assert!(
+        matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("error 3 ")),
+        "{e}"
+    );
     c.reset().await.unwrap();
     c.arm_all().await.unwrap();
     c.make_safe(false).await.unwrap();
@@ -208,7 +217,10 @@ async fn drive_fault_stops_everything() {
     h.fault_now(2, FaultKind::Drive);
     tokio::time::sleep(Duration::from_secs(1)).await;
     let s = c.status().await.unwrap();
-    assert_eq!(s.axes[1].faults, vec![procedures::device::TableFault::Interlock]);
+    assert_eq!(
+        s.axes[1].faults,
+        vec![procedures::device::TableFault::Interlock]
+    );
     assert_eq!(s.axes[1].rate_dps, 0.0);
     c.make_safe(true).await.unwrap();
     assert!(h.safe());

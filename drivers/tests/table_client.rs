@@ -3,10 +3,10 @@
 //! late replies, refusals and `make_safe`.
 
 use drivers::turntable::controller::fault_bit;
+use drivers::turntable::protocol::stat;
 use drivers::turntable::{
     ClientOptions, FaultPlan, FaultWhen, Rtc3Client, SimConfig, SimHandle, SimTable,
 };
-use drivers::turntable::protocol::stat;
 use procedures::device::{AxisKind, AxisMode, DeviceError, TableEvent, TableFault, Turntable};
 use std::pin::Pin;
 use std::sync::{Arc, Mutex};
@@ -184,7 +184,10 @@ async fn fault_mid_rotation_surfaces_at_once() {
     // The table refuses motion until RESET.
     tokio::time::sleep(Duration::from_secs(1)).await;
     let e = r.client.arm_all().await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("ERR 7 ")), "{e}");
+    assert!(
+        matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("ERR 7 ")),
+        "{e}"
+    );
     r.client.reset().await.unwrap();
     r.client.arm_all().await.unwrap();
 }

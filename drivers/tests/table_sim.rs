@@ -4,9 +4,9 @@
 
 use drivers::sim::MotionSource;
 use drivers::turntable::controller::fault_bit;
+use drivers::turntable::protocol::stat;
 use drivers::turntable::protocol::xor_checksum;
 use drivers::turntable::{FaultPlan, FaultWhen, SimConfig, SimController, SimFaults, SimTable};
-use drivers::turntable::protocol::stat;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::time::Instant;

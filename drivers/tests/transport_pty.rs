@@ -4,10 +4,10 @@
 
 use drivers::transport::{SerialLink, open_serial, pty_pair};
 use drivers::turntable::controller::fault_bit;
+use drivers::turntable::protocol::stat;
 use drivers::turntable::{
     ClientOptions, FaultPlan, FaultWhen, Rtc3Client, ServeEnd, SimConfig, SimHandle, SimTable,
 };
-use drivers::turntable::protocol::stat;
 use procedures::device::{AxisMode, DeviceError, TableEvent, TableFault, Turntable};
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -163,7 +163,10 @@ async fn watchdog_trips_when_the_host_stops_feeding() {
     let s = r.client.status().await.unwrap();
     assert!(s.any(stat::WDOG_TRIPPED) && !s.any(stat::ARMED));
     let e = r.client.arm_all().await.unwrap_err();
-    assert!(matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("ERR 7 ")), "{e}");
+    assert!(
+        matches!(e, DeviceError::Refused { ref reason, .. } if reason.starts_with("ERR 7 ")),
+        "{e}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

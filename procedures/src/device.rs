@@ -302,9 +302,13 @@ pub struct Mark {
 #[derive(Debug, Clone, PartialEq)]
 pub enum TableEvent {
     /// The axis finished its move (reached its target, or its rate).
-    MotionDone { axis: u8 },
+    MotionDone {
+        axis: u8,
+    },
     /// The axis came to rest after a stop.
-    Stopped { axis: u8 },
+    Stopped {
+        axis: u8,
+    },
     Fault {
         axis: u8,
         faults: Vec<TableFault>,

@@ -250,7 +250,8 @@ impl<'a> Executor<'a> {
             }
         };
         let operator = matches!(result, Err(ExecError::Aborted { .. }));
-        let silent = matches!(&result, Err(ExecError::Device { source, .. }) if source.is_silence());
+        let silent =
+            matches!(&result, Err(ExecError::Device { source, .. }) if source.is_silence());
         if silent {
             // The table stopped answering while it may be moving: the abort
             // byte needs no protocol state, so it goes out now, before any
@@ -445,7 +446,8 @@ impl<'a> Executor<'a> {
                         if let Some(err) = ev.error(self.table.port()) {
                             return Err(Self::dev(name)(err));
                         }
-                        if let (Wait::Arrive(axis), TableEvent::MotionDone { axis: a }) = (&wait, &ev)
+                        if let (Wait::Arrive(axis), TableEvent::MotionDone { axis: a }) =
+                            (&wait, &ev)
                             && a == axis
                         {
                             return Ok(());
@@ -584,8 +586,15 @@ impl<'a> Executor<'a> {
             let limit =
                 Duration::from_secs_f64(profile_duration_s(delta, prof.vel_dps, prof.acc_dps2))
                     + self.opts.move_slack;
-            self.hold(step, Wait::Arrive(axis), limit, samples, (0.0, 0.0), step_t0)
-                .await?;
+            self.hold(
+                step,
+                Wait::Arrive(axis),
+                limit,
+                samples,
+                (0.0, 0.0),
+                step_t0,
+            )
+            .await?;
         }
         Ok(())
     }

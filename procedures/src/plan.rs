@@ -937,7 +937,9 @@ mod tests {
     fn reference_procedure_needs_three_axes() {
         let p = Plan::reference_i2nav();
         assert!(p.resolve(&TableGeometry::standard(3), &limits()).is_ok());
-        let e = p.resolve(&TableGeometry::standard(2), &limits()).unwrap_err();
+        let e = p
+            .resolve(&TableGeometry::standard(2), &limits())
+            .unwrap_err();
         assert!(e.to_string().contains("cannot be reached"), "{e}");
     }
 

@@ -261,7 +261,13 @@ impl FakeTable {
         Ok(m)
     }
 
-    fn start_move(&self, op: &str, axis: u8, to_of: impl Fn(f64) -> f64, p: Profile) -> DeviceResult<()> {
+    fn start_move(
+        &self,
+        op: &str,
+        axis: u8,
+        to_of: impl Fn(f64) -> f64,
+        p: Profile,
+    ) -> DeviceResult<()> {
         let now = Instant::now();
         let mut m = self.enter(op)?;
         let k = axis as usize - 1;
@@ -406,7 +412,12 @@ impl Turntable for FakeTable {
             n
         };
         let _ = n;
-        self.start_move(&format!("turn_by {axis} {deg}"), axis, |from| from + deg, profile)
+        self.start_move(
+            &format!("turn_by {axis} {deg}"),
+            axis,
+            |from| from + deg,
+            profile,
+        )
     }
 
     async fn hold_rate(&mut self, axis: u8, rate_dps: f64, _acc_dps2: f64) -> DeviceResult<()> {
@@ -665,13 +676,26 @@ async fn a_clean_run_does_every_step_and_ends_disarmed() {
         let (mut t, _) = FakeTable::new(2, Knobs::default());
         quick_steps(&mut t).await
     };
-    assert_eq!(o.records.len(), steps.len(), "one record per step, no repeats");
+    assert_eq!(
+        o.records.len(),
+        steps.len(),
+        "one record per step, no repeats"
+    );
     // Every rotation was a turn of its axis by its angle, between its
     // motion marks; every step has its start and end marks.
     for r in &o.records {
-        assert!(r.marks.len() == 2 || r.marks.len() == 4, "{}: {:?}", r.name, r.marks);
+        assert!(
+            r.marks.len() == 2 || r.marks.len() == 4,
+            "{}: {:?}",
+            r.name,
+            r.marks
+        );
         let t: Vec<u64> = r.marks.iter().map(|(_, m)| m.t_ms).collect();
-        assert!(t.windows(2).all(|w| w[0] <= w[1]), "{}: marks out of order", r.name);
+        assert!(
+            t.windows(2).all(|w| w[0] <= w[1]),
+            "{}: marks out of order",
+            r.name
+        );
     }
     let m = o.model.lock().unwrap();
     let turns = m.log.iter().filter(|l| l.starts_with("turn_by")).count();
@@ -680,7 +704,10 @@ async fn a_clean_run_does_every_step_and_ends_disarmed() {
         .filter(|s| matches!(s.action, procedures::plan::StepAction::Rotation { .. }))
         .count();
     assert_eq!(turns, rotations);
-    assert!(!m.log.iter().any(|l| l == "abort"), "a clean run never aborts");
+    assert!(
+        !m.log.iter().any(|l| l == "abort"),
+        "a clean run never aborts"
+    );
 }
 
 #[tokio::test(start_paused = true)]
@@ -730,7 +757,10 @@ async fn a_fault_mid_rotation_stops_the_run_at_once_and_the_table_is_made_safe()
 /// its second mark; count the marks before the first `turn_by` / 2.
 fn steps_before_first_turn(log: &[String]) -> u32 {
     let first_turn = log.iter().position(|l| l.starts_with("turn_by")).unwrap();
-    let marks = log[..first_turn].iter().filter(|l| *l == "time_mark").count() as u32;
+    let marks = log[..first_turn]
+        .iter()
+        .filter(|l| *l == "time_mark")
+        .count() as u32;
     // The rotation step's own StepStart and MotionStart marks came before its turn.
     (marks - 2) / 2
 }
@@ -791,7 +821,11 @@ async fn a_step_the_checks_refuse_is_repeated_then_the_run_stops_safe() {
         }
         other => panic!("expected a quality stop, got {other:?}"),
     }
-    assert_eq!(o.records.len() as u32, max + 1, "the first step, tried max+1 times");
+    assert_eq!(
+        o.records.len() as u32,
+        max + 1,
+        "the first step, tried max+1 times"
+    );
     assert_stopped_and_disarmed(&o);
 }
 
@@ -825,9 +859,9 @@ async fn a_crash_of_a_step_still_leaves_the_table_stopped_and_disarmed() {
             CancellationToken::new(),
             ExecOptions::default(),
         );
-        futures::FutureExt::catch_unwind(std::panic::AssertUnwindSafe(ex.run(
-            &steps, 0, 1, &mut sink,
-        )))
+        futures::FutureExt::catch_unwind(std::panic::AssertUnwindSafe(
+            ex.run(&steps, 0, 1, &mut sink),
+        ))
         .await
         .is_err()
     };

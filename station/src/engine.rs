@@ -5,8 +5,8 @@
 
 use crate::capture::Capture;
 use crate::config::StationConfig;
-use crate::quality;
 use crate::hint::Hint;
+use crate::quality;
 use crate::rundir::{
     ArrayConfigEntry, BoardEntry, Manifest, RunDir, SessionEntry, SimSpec, TimelineLine,
     accepted_records,

@@ -239,56 +239,7 @@ fn operator_abort_mid_rotation_sends_the_abort_at_once() {
     assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
 }
 
-#[test]
-fn station_killed_mid_step_resumes_to_completion() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
-    let dir = tempfile::tempdir().unwrap();
-    let mut child = Command::new(station_bin())
-        .args([
-            "run",
-            "--sim",
-            "--headless",
-            "--quick",
-            "--speed",
-            "4",
-            "--out",
-        ])
-        .arg(dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut run_dir = None;
-    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
-        let line = line.unwrap();
-        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
-        if v["event"] == "setup" {
-            run_dir = Some(v["run_dir"].as_str().unwrap().to_string());
-        }
-        if v["event"] == "progress" && v["index"] == 4 && v["fraction"].as_f64().unwrap() > 0.3 {
-            break;
-        }
-    }
-    // SIGKILL: no clean-up at all.
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let run_dir = run_dir.expect("setup event");
-    let out = Command::new(station_bin())
-        .args(["resume", "--headless", &run_dir])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(stdout.contains("resuming at step 5"), "{stdout}");
-    let verdict = stdout.lines().find(|l| l.contains("\"verdict\"")).unwrap();
-    assert!(verdict.contains("\"pass\":true"), "{verdict}");
-}
+// `station resume` after a kill: tests/e2e/makes.rs, on every make.
 
 use procedures::device::{DeviceResult, Profile};
 

@@ -49,7 +49,10 @@ fn stopped_safely(make: Make, run: &SimRun, expect: &[&str]) -> String {
     for x in expect {
         assert!(e.contains(x), "{make:?}: error should mention {x:?}: {e}");
     }
-    assert!(run.table_safe, "{make:?}: table left moving or armed after: {e}");
+    assert!(
+        run.table_safe,
+        "{make:?}: table left moving or armed after: {e}"
+    );
     let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
     dir.read_manifest().unwrap();
     dir.read_timeline().unwrap();
@@ -98,7 +101,10 @@ fn a_refused_turn_stops_the_run_safely_on_every_make() {
         let knob = format!("refuse={}x1", make.turn_keyword());
         let run = run_sim(make.config(), spec(1, &[&knob]), |_, _| None);
         let e = stopped_safely(make, &run, &["refused"]);
-        assert!(e.contains("rate"), "{make:?}: the refusal names the rotation: {e}");
+        assert!(
+            e.contains("rate"),
+            "{make:?}: the refusal names the rotation: {e}"
+        );
     }
 }
 
@@ -132,9 +138,7 @@ fn station_killed_mid_step_resumes_to_completion_on_every_make() {
             if v["event"] == "setup" {
                 run_dir = Some(v["run_dir"].as_str().unwrap().to_string());
             }
-            if v["event"] == "progress"
-                && v["index"] == 4
-                && v["fraction"].as_f64().unwrap() > 0.3
+            if v["event"] == "progress" && v["index"] == 4 && v["fraction"].as_f64().unwrap() > 0.3
             {
                 break;
             }

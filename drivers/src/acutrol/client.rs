@@ -417,7 +417,6 @@ async fn keepalive_task(link: Arc<Link>, opts: AcutrolOptions) {
 /// The ACL operations, one message each (the [`Turntable`] operations are
 /// made of these).
 impl AcutrolClient {
-
     /// `*IDN?`, `:Query:System?`, `:Limit:Absolute?` per axis; the SYNC bit
     /// low; one status to learn where the axes are.
     pub async fn handshake(&mut self) -> DeviceResult<TableInfo> {
@@ -719,7 +718,6 @@ impl AcutrolClient {
             t_ms: (t_s * 1000.0).round().max(0.0) as u64,
         })
     }
-
 }
 
 #[async_trait]

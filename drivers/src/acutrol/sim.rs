@@ -31,7 +31,7 @@ use crate::turntable::motion::{Track, plan_move, plan_rate, plan_stop};
 use procedures::device::{AxisKind, DeviceError};
 use procedures::kinematics::{TableState, wrap180};
 use std::net::SocketAddr;
-use std::sync::{Arc, MutexGuard};
+use std::sync::Arc;
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::time::Instant;
@@ -894,28 +894,15 @@ impl TableController for AcutrolController {
     }
 }
 
+/// The clock, the SYNC line and `with` are the shared simulator parts.
+impl std::ops::Deref for AcutrolHandle {
+    type Target = SimClock<AcutrolController>;
+    fn deref(&self) -> &Self::Target {
+        &self.clock
+    }
+}
+
 impl AcutrolHandle {
-    fn lock(&self) -> MutexGuard<'_, AcutrolController> {
-        self.clock.lock()
-    }
-    pub fn now_s(&self) -> f64 {
-        self.clock.now_s()
-    }
-    pub fn instant_of(&self, t_s: f64) -> Instant {
-        self.clock.instant_of(t_s)
-    }
-    pub fn power_up(&self) -> Instant {
-        self.clock.power_up()
-    }
-    pub fn sync_line(&self) -> SyncLine {
-        self.clock.sync_line()
-    }
-
-    /// Run `f` on the controller brought up to now.
-    pub fn with<R>(&self, f: impl FnOnce(&mut AcutrolController, f64) -> R) -> R {
-        self.clock.with(f)
-    }
-
     /// Break an axis now.
     pub fn fault_now(&self, axis: u8, kind: FaultKind) {
         self.with(|c, t| c.apply_fault(t, axis, kind));

@@ -34,12 +34,12 @@
 //!   the reply is lost; with the delay knob it takes no other line meanwhile.
 
 use super::motion::{Seg, Track, plan_move, plan_rate, plan_stop};
+pub use super::protocol::fault_bit;
 use super::protocol::{
     self, MAX_TRAVEL_DEG, WDOG_RANGE_MS, code, error_mnemonic, fault_bit_mnemonic, format_4dp,
     format_axes, format_axis_status, format_controller_line, format_event, format_lim,
     parse_number, parse_uint, split_frame,
 };
-pub use super::protocol::fault_bit;
 use super::protocol::{AxisStatus, Event, TableStatus, stat};
 use procedures::device::{AxisKind, AxisLimits, AxisMode};
 use procedures::kinematics::TableState;

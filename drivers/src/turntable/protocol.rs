@@ -108,7 +108,9 @@ impl AxisStatus {
             moving: self.stat & stat::MOVING != 0,
             in_position: self.stat & stat::IN_POSITION != 0,
             faults: if faulted && self.fault == 0 {
-                vec![TableFault::Other("FAULT status bit without a fault word".into())]
+                vec![TableFault::Other(
+                    "FAULT status bit without a fault word".into(),
+                )]
             } else {
                 faults_of(self.fault)
             },
@@ -150,9 +152,17 @@ impl TableStatus {
 /// The manual's unsolicited `!` lines.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Event {
-    Done { axis: u8 },
-    Stopped { axis: u8 },
-    Fault { axis: u8, word: u16, mnemonic: String },
+    Done {
+        axis: u8,
+    },
+    Stopped {
+        axis: u8,
+    },
+    Fault {
+        axis: u8,
+        word: u16,
+        mnemonic: String,
+    },
     EStop,
     Watchdog,
     Aborted,

@@ -4,13 +4,13 @@
 //! ground truth ([`MotionSource`]) and the run-time fault knobs.
 
 use super::controller::{CommandKnob, FaultPlan, SimConfig, SimController, SimFaults};
-use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter};
 use super::protocol::TableStatus;
+use super::protocol::{Frame, HOST_LINE_MAX, LineSplitter};
 use crate::sim::{MotionSource, SimClock, SyncLine, TableController};
 use procedures::kinematics::TableState;
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Arc, MutexGuard};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::time::Instant;
@@ -41,41 +41,15 @@ impl TableController for SimController {
     }
 }
 
+/// The clock, the SYNC line and `with` are the shared simulator parts.
+impl std::ops::Deref for SimHandle {
+    type Target = SimClock<SimController>;
+    fn deref(&self) -> &Self::Target {
+        &self.clock
+    }
+}
+
 impl SimHandle {
-    fn lock(&self) -> MutexGuard<'_, SimController> {
-        self.clock.lock()
-    }
-
-    /// Controller time now, s since the simulated power-up.
-    pub fn now_s(&self) -> f64 {
-        self.clock.now_s()
-    }
-
-    fn t_of(&self, t: Instant) -> f64 {
-        self.clock.t_of(t)
-    }
-
-    /// The instant of controller time `t_s`.
-    pub fn instant_of(&self, t_s: f64) -> Instant {
-        self.clock.instant_of(t_s)
-    }
-
-    /// The simulated power-up instant (controller time T = 0).
-    pub fn power_up(&self) -> Instant {
-        self.clock.power_up()
-    }
-
-    /// The SYNC OUT line (MARK and EVT pulses).
-    pub fn sync_line(&self) -> SyncLine {
-        self.clock.sync_line()
-    }
-
-    /// Run `f` on the controller brought up to now, then wake the server so
-    /// that whatever `f` caused goes out at once.
-    pub fn with<R>(&self, f: impl FnOnce(&mut SimController, f64) -> R) -> R {
-        self.clock.with(f)
-    }
-
     /// The true status now (what `STATUS? ALL` would answer).
     pub fn status(&self) -> TableStatus {
         self.with(|c, t| c.status_at(t))
