@@ -261,6 +261,37 @@ impl FakeTable {
         Ok(m)
     }
 
+    /// The knobs that act on the n-th turn: a refusal now, a fault or a
+    /// lost link some time into it.
+    fn turn_knobs(&self, op: &str) -> DeviceResult<()> {
+        let now = Instant::now();
+        let mut m = self.model.lock().unwrap();
+        m.turns += 1;
+        let n = m.turns;
+        if let Some((at, why)) = m.knobs.refuse_turn.clone()
+            && at == n
+            && m.lost_at.is_none_or(|t| now < t)
+        {
+            m.log.push(format!("{op} refused"));
+            return Err(DeviceError::Refused {
+                port: PORT.into(),
+                command: op.into(),
+                reason: why,
+            });
+        }
+        if let Some((at, after)) = m.knobs.fault_turn
+            && at == n
+        {
+            m.fault_at = Some(now + after);
+        }
+        if let Some((at, after)) = m.knobs.lose_link_turn
+            && at == n
+        {
+            m.lost_at = Some(now + after);
+        }
+        Ok(())
+    }
+
     fn start_move(
         &self,
         op: &str,
@@ -383,41 +414,9 @@ impl Turntable for FakeTable {
     }
 
     async fn turn_by(&mut self, axis: u8, deg: f64, profile: Profile) -> DeviceResult<()> {
-        let now = Instant::now();
-        let n = {
-            let mut m = self.enter("turn_by?")?;
-            m.log.pop();
-            m.turns += 1;
-            let n = m.turns;
-            if let Some((at, why)) = m.knobs.refuse_turn.clone()
-                && at == n
-            {
-                m.log.push(format!("turn_by {axis} {deg} refused"));
-                return Err(DeviceError::Refused {
-                    port: PORT.into(),
-                    command: format!("turn_by {axis} {deg}"),
-                    reason: why,
-                });
-            }
-            if let Some((at, after)) = m.knobs.fault_turn
-                && at == n
-            {
-                m.fault_at = Some(now + after);
-            }
-            if let Some((at, after)) = m.knobs.lose_link_turn
-                && at == n
-            {
-                m.lost_at = Some(now + after);
-            }
-            n
-        };
-        let _ = n;
-        self.start_move(
-            &format!("turn_by {axis} {deg}"),
-            axis,
-            |from| from + deg,
-            profile,
-        )
+        let op = format!("turn_by {axis} {deg}");
+        self.turn_knobs(&op)?;
+        self.start_move(&op, axis, |from| from + deg, profile)
     }
 
     async fn hold_rate(&mut self, axis: u8, rate_dps: f64, _acc_dps2: f64) -> DeviceResult<()> {
@@ -607,6 +606,8 @@ struct Outcome {
     model: Arc<Mutex<TableModel>>,
     records: Vec<StepRecord>,
     warnings: Vec<String>,
+    /// When the executor returned (paused, virtual time).
+    ended: Instant,
 }
 
 async fn run(knobs: Knobs, deaf: bool, cancel_after: Option<Duration>) -> Outcome {
@@ -637,6 +638,7 @@ async fn run(knobs: Knobs, deaf: bool, cancel_after: Option<Duration>) -> Outcom
         let r = ex.run(&steps, 0, 1, &mut sink).await;
         (r, ex.table_made_safe())
     };
+    let ended = Instant::now();
     let mut warnings = Vec::new();
     while let Ok(ev) = rx.try_recv() {
         if let ExecEvent::Warning(w) = ev {
@@ -649,6 +651,7 @@ async fn run(knobs: Knobs, deaf: bool, cancel_after: Option<Duration>) -> Outcom
         model,
         records: sink.records,
         warnings,
+        ended,
     }
 }
 
@@ -771,7 +774,6 @@ async fn a_lost_link_mid_rotation_sends_the_abort_and_gives_up_bounded() {
         lose_link_turn: Some((1, Duration::from_millis(500))),
         ..Knobs::default()
     };
-    let t0 = Instant::now();
     let o = run(knobs, false, None).await;
     match &o.result {
         Err(ExecError::Device {
@@ -790,8 +792,14 @@ async fn a_lost_link_mid_rotation_sends_the_abort_and_gives_up_bounded() {
         "{:?}",
         o.warnings
     );
-    // Bounded: the executor gave up on the silent table (virtual time).
-    let _ = t0;
+    // Bounded: the executor gave up on the silent table within its
+    // give-up time of the link dying (virtual time, paused clock).
+    let lost_at = m.lost_at.expect("the link was cut");
+    assert!(
+        o.ended - lost_at <= procedures::exec::SILENT_GIVE_UP + Duration::from_secs(1),
+        "gave up {:?} after the link died",
+        o.ended - lost_at
+    );
 }
 
 #[tokio::test(start_paused = true)]
