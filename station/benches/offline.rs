@@ -15,7 +15,6 @@
 use procedures::device::ArrayConfig;
 use procedures::earth::Site;
 use procedures::import::i2nav;
-use procedures::kinematics::TableGeometry;
 use procedures::plan::Plan;
 use procedures::synth;
 use std::path::{Path, PathBuf};
@@ -34,7 +33,7 @@ fn plan(scale: f64) -> Plan {
 
 fn write_recording(dir: &Path, scale: f64) {
     let p = plan(scale);
-    let table = TableGeometry::rtc3(3);
+    let table = drivers::turntable::geometry(3);
     let geometry = i2nav::geometry();
     let truths = synth::draw_board(7);
     let t = Instant::now();

@@ -153,7 +153,7 @@ fn four_boards_default_plan_match_truth() {
 #[test]
 fn one_axis_table_with_operator_remounts_matches_truth() {
     let mut cfg = base_config(true);
-    cfg.turntable.axes = procedures::kinematics::TableGeometry::rtc3(1).chain;
+    cfg.turntable.axes = drivers::turntable::geometry(1).chain;
     let run = run_sim(cfg, spec(1, &[]), |_, _| None);
     check_run(&run);
     let remounts = run

@@ -6,7 +6,6 @@ use crate::support::station_bin;
 use procedures::device::ArrayConfig;
 use procedures::earth::Site;
 use procedures::import::i2nav;
-use procedures::kinematics::TableGeometry;
 use procedures::plan::Plan;
 use procedures::synth;
 use std::process::Command;
@@ -20,7 +19,7 @@ fn solve_an_i2nav_recording_and_export_it() {
     // A recording holds the calibration procedure only.
     plan.verify.poses.clear();
     plan.verify.rotations.clear();
-    let table = TableGeometry::rtc3(3);
+    let table = drivers::turntable::geometry(3);
     let geometry = i2nav::geometry();
     // The i2Nav layout carries no temperature: chips without a temperature
     // model (and without a warm-up), as that layout can describe them.
