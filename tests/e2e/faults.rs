@@ -337,56 +337,9 @@ fn operator_abort_mid_rotation_sends_the_abort_at_once() {
     assert!(z < 4.5, "{what} is {z:.2} sigma from truth");
 }
 
-#[test]
-fn station_killed_mid_step_resumes_to_completion() {
-    use std::io::{BufRead, BufReader};
-    use std::process::{Command, Stdio};
-    let dir = tempfile::tempdir().unwrap();
-    let mut child = Command::new(station_bin())
-        .args([
-            "run",
-            "--sim",
-            "--headless",
-            "--quick",
-            "--speed",
-            "4",
-            "--out",
-        ])
-        .arg(dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut run_dir = None;
-    for line in BufReader::new(child.stdout.take().unwrap()).lines() {
-        let line = line.unwrap();
-        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
-        if v["event"] == "setup" {
-            run_dir = Some(v["run_dir"].as_str().unwrap().to_string());
-        }
-        if v["event"] == "progress" && v["index"] == 4 && v["fraction"].as_f64().unwrap() > 0.3 {
-            break;
-        }
-    }
-    // SIGKILL: no clean-up at all.
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let run_dir = run_dir.expect("setup event");
-    let out = Command::new(station_bin())
-        .args(["resume", "--headless", &run_dir])
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(
-        out.status.code(),
-        Some(0),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(stdout.contains("resuming at step 5"), "{stdout}");
-    let verdict = stdout.lines().find(|l| l.contains("\"verdict\"")).unwrap();
-    assert!(verdict.contains("\"pass\":true"), "{verdict}");
-}
+// `station resume` after a kill: tests/e2e/makes.rs, on every make.
+
+use procedures::device::{DeviceResult, Profile};
 
 /// A table whose driver crashes (panics) once, during a rotation.
 struct CrashingTable {
@@ -400,13 +353,11 @@ impl procedures::device::Turntable for CrashingTable {
     fn port(&self) -> &str {
         self.inner.port()
     }
-    async fn connect(&mut self) -> procedures::device::DeviceResult<procedures::device::TableInfo> {
+    async fn connect(&mut self) -> DeviceResult<procedures::device::TableInfo> {
         self.inner.connect().await
     }
-    async fn status(
-        &mut self,
-    ) -> procedures::device::DeviceResult<procedures::device::TableStatus> {
-        let s = self.inner.status().await?;
+    async fn state(&mut self) -> DeviceResult<procedures::device::TableSnapshot> {
+        let s = self.inner.state().await?;
         if !self.crashed && s.axes.iter().any(|a| a.rate_dps.abs() > 10.0) {
             self.polls_while_moving += 1;
             if self.polls_while_moving > 20 {
@@ -416,44 +367,29 @@ impl procedures::device::Turntable for CrashingTable {
         }
         Ok(s)
     }
-    async fn arm_all(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.arm_all().await
+    async fn arm(&mut self) -> DeviceResult<()> {
+        self.inner.arm().await
     }
-    async fn set_mode(
-        &mut self,
-        axis: u8,
-        mode: procedures::device::AxisMode,
-    ) -> procedures::device::DeviceResult<()> {
-        self.inner.set_mode(axis, mode).await
+    async fn move_to(&mut self, axis: u8, deg: f64, p: Profile) -> DeviceResult<()> {
+        self.inner.move_to(axis, deg, p).await
     }
-    async fn set_profile(
-        &mut self,
-        axis: u8,
-        v: f64,
-        a: f64,
-    ) -> procedures::device::DeviceResult<()> {
-        self.inner.set_profile(axis, v, a).await
+    async fn turn_by(&mut self, axis: u8, deg: f64, p: Profile) -> DeviceResult<()> {
+        self.inner.turn_by(axis, deg, p).await
     }
-    async fn move_abs(&mut self, axis: u8, deg: f64) -> procedures::device::DeviceResult<()> {
-        self.inner.move_abs(axis, deg).await
+    async fn hold_rate(&mut self, axis: u8, dps: f64, acc: f64) -> DeviceResult<()> {
+        self.inner.hold_rate(axis, dps, acc).await
     }
-    async fn move_rel(&mut self, axis: u8, deg: f64) -> procedures::device::DeviceResult<()> {
-        self.inner.move_rel(axis, deg).await
+    async fn stop(&mut self) -> DeviceResult<()> {
+        self.inner.stop().await
     }
-    async fn set_rate(&mut self, axis: u8, dps: f64) -> procedures::device::DeviceResult<()> {
-        self.inner.set_rate(axis, dps).await
+    async fn disarm(&mut self) -> DeviceResult<()> {
+        self.inner.disarm().await
     }
-    async fn stop_all(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.stop_all().await
+    async fn clear_faults(&mut self) -> DeviceResult<()> {
+        self.inner.clear_faults().await
     }
-    async fn disarm_all(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.disarm_all().await
-    }
-    async fn reset(&mut self) -> procedures::device::DeviceResult<()> {
-        self.inner.reset().await
-    }
-    async fn mark(&mut self) -> procedures::device::DeviceResult<procedures::device::Mark> {
-        self.inner.mark().await
+    async fn time_mark(&mut self) -> DeviceResult<procedures::device::Mark> {
+        self.inner.time_mark().await
     }
     fn subscribe(&self) -> tokio::sync::broadcast::Receiver<procedures::device::TableEvent> {
         self.inner.subscribe()
@@ -805,7 +741,7 @@ fn table_link_dead_at(t_s: f64) {
     let w = run.warnings();
     assert!(
         w.iter()
-            .any(|w| w.contains("not answering") && w.contains("abort byte 0x18 sent")),
+            .any(|w| w.contains("not answering") && w.contains("abort sent")),
         "{w:?}"
     );
     // Simulated controller time, not wall-clock: the give-up is bounded.

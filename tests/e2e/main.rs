@@ -9,6 +9,7 @@ mod calibration;
 mod chamber;
 mod db;
 mod faults;
+mod makes;
 mod offline;
 mod pty;
 mod support;

@@ -235,7 +235,7 @@ impl Db {
     /// twice leaves it once. Concurrent writers of one PostgreSQL database
     /// that collide are retried.
     pub fn write_run(&mut self, r: &RunRecord) -> Result<WriteSummary> {
-        let now = chrono::Utc::now().format("%Y-%m-%dT%H:%M:%SZ").to_string();
+        let now = crate::utc_now();
         let mut tries = 0;
         loop {
             match write_once(self, r, &now) {
