@@ -187,10 +187,10 @@ async fn refusals_name_the_reason() {
     for (cmd, want) in cases {
         match c.request(Kind::Command, cmd).await.unwrap_err() {
             DeviceError::Refused {
-                command, mnemonic, ..
+                command, reason, ..
             } => {
                 assert_eq!(command, cmd);
-                assert_eq!(mnemonic, want, "{cmd}");
+                assert!(reason.starts_with(&format!("{want} (")), "{cmd}: {reason}");
             }
             e => panic!("{cmd}: {e}"),
         }
@@ -199,7 +199,7 @@ async fn refusals_name_the_reason() {
     let e = c.hold(200.0).await.unwrap_err();
     assert_eq!(
         strip_port(&e.to_string(), &port),
-        "tcp://127.0.0.1:<port>: 'TEMP, S200.0' refused: ERR 6 NA:DATA OUT OF RANGE (a value is outside what the controller allows)"
+        "tcp://127.0.0.1:<port>: 'TEMP, S200.0' refused: NA:DATA OUT OF RANGE (a value is outside what the controller allows)"
     );
     assert_eq!(
         h.mode(),
@@ -274,9 +274,9 @@ async fn what_the_operator_reads() {
     let mut show = |e: DeviceError| {
         texts.push(format!(
             "{}
-  hint: {}",
+  kind: {}",
             strip_port(&e.to_string(), &port),
-            e.hint()
+            kind(&e)
         ))
     };
     show(c.connect().await.unwrap_err());
@@ -293,9 +293,9 @@ async fn what_the_operator_reads() {
     ] {
         more.push(format!(
             "{}
-  hint: {}",
+  kind: {}",
             strip_port(&e.to_string(), &port2),
-            e.hint()
+            kind(&e)
         ));
     }
     drop(h);
@@ -371,7 +371,6 @@ async fn no_reply_is_a_timeout_naming_the_command() {
         } => assert_eq!((command.as_str(), *timeout_ms), ("MODE,CONSTANT", 3000)),
         e => panic!("{e}"),
     }
-    assert!(e.hint().contains("powered"));
     assert!(c.status().await.unwrap_err().is_link_lost());
 }
 
@@ -491,7 +490,7 @@ async fn the_rtc3_turntable_on_the_chamber_s_port_is_named() {
         e.to_string(),
         "tcp://10.0.0.7:10001: no reply to 'ROM?', but the port is not silent: it answers 'ERR 1 UNKNOWN_CMD ROM?', not the P300's data, 'OK:' or 'NA:<reason>', as the RTC-3 turntable and the IMU array boards do: this looks like the turntable's or a board's port"
     );
-    assert!(e.hint().contains("which device is on which port"));
+    assert!(matches!(e, DeviceError::WrongDevice { .. }), "{e:?}");
 }
 
 #[tokio::test(start_paused = true)]
@@ -594,4 +593,11 @@ proptest! {
             r => prop_assert!(false, "{text}: {r:?}"),
         }
     }
+}
+
+/// The error's variant (the operator's hint for it is the station's, in
+/// `station::hint`).
+fn kind(e: &DeviceError) -> String {
+    let d = format!("{e:?}");
+    d.split([' ', '{', '(']).next().unwrap_or_default().to_string()
 }

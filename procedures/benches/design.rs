@@ -143,7 +143,13 @@ fn main() {
         height_m: 0.0,
         gravity_mps2: Some(9.793_590_057_472_61),
     };
-    let ctx = DesignContext::for_class(TableGeometry::rtc3(2), site, ChipClass::Realistic);
+    let ctx = DesignContext::for_class(
+        TableGeometry::standard(2),
+        // The standard two-axis table's factory limits.
+        procedures::design::table_limits(&TableGeometry::standard(2), 400.0, 200.0),
+        site,
+        ChipClass::Realistic,
+    );
     let reference = Plan::default();
     let rp = design::predict(&reference, &ctx).expect("the reference plan predicts");
     let main4 = [Group::AccelK, Group::AccelB, Group::GyroK, Group::GyroB];

@@ -1485,7 +1485,7 @@ fn window_sums_solve_exactly_as_per_sample_rows() {
     // Realistic chips warming up (thermal model, G, the drift's GLS), and a
     // run losing frames (rotation truths with missing periods).
     let (_, ds) = base();
-    let table = TableGeometry::rtc3(2);
+    let table = TableGeometry::standard(2);
     let lossy = run(
         &short_plan(),
         &table,

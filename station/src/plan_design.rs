@@ -34,11 +34,16 @@ fn load_config(path: Option<&Path>) -> Result<StationConfig> {
 /// output rate, the ICM20602 board's noise, drift and warm-up.
 pub fn context(cfg: &StationConfig) -> DesignContext {
     let table = cfg.turntable.geometry();
-    let mut ctx = DesignContext::for_class(table.clone(), cfg.site, ChipClass::Realistic);
+    let mut ctx = DesignContext::for_class(
+        table.clone(),
+        drivers::turntable::factory_limits(&table),
+        cfg.site,
+        ChipClass::Realistic,
+    );
     ctx.config.rate_hz = cfg.array.rate_hz;
     ctx.config.gyro_fs_dps = cfg.array.gyro_range_dps as f64;
     ctx.limits = PlanLimits {
-        table: Some(design::rtc3_limits(&table)),
+        table: Some(drivers::turntable::factory_limits(&table)),
         gyro_fs_dps: cfg.array.gyro_range_dps as f64,
     };
     ctx

@@ -293,9 +293,7 @@ fn refused(port: &str, command: &str, r: &NaReason) -> DeviceError {
     DeviceError::Refused {
         port: port.to_string(),
         command: command.into(),
-        code: r.number(),
-        mnemonic: format!("NA:{}", r.wire()),
-        detail: r.meaning(),
+        reason: format!("NA:{} ({})", r.wire(), r.meaning()),
     }
 }
 

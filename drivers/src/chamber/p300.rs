@@ -156,24 +156,6 @@ impl NaReason {
         }
     }
 
-    /// The station's number for the reason (the controller has none; used
-    /// as the code of a `Refused` error, see docs/chambers/espec-p300.md).
-    pub fn number(&self) -> u16 {
-        match self {
-            NaReason::CmdErr => 1,
-            NaReason::AddrErr => 2,
-            NaReason::ContNotReady(_) => 3,
-            NaReason::DataNotReady => 4,
-            NaReason::ParaErr => 5,
-            NaReason::DataOutOfRange => 6,
-            NaReason::ProtectOn => 7,
-            NaReason::PrgmWriteErr(_) => 8,
-            NaReason::InvalidReq => 9,
-            NaReason::ChbNotReady => 10,
-            NaReason::Other(_) => 99,
-        }
-    }
-
     /// What it means for the operator.
     pub fn meaning(&self) -> String {
         match self {

@@ -31,3 +31,15 @@ use procedures::kinematics::TableGeometry;
 pub fn geometry(axes: usize) -> TableGeometry {
     TableGeometry::standard(axes)
 }
+
+/// The standard build's factory limits on every axis of `table` (what
+/// `LIM?` reports before anyone lowers them), for a plan designed before the
+/// table is connected. `station run` checks the plan against the connected
+/// table's own limits.
+pub fn factory_limits(table: &TableGeometry) -> procedures::device::TableInfo {
+    procedures::design::table_limits(
+        table,
+        controller::FACTORY_RATE_DPS,
+        controller::FACTORY_ACC_DPS2,
+    )
+}

@@ -264,11 +264,12 @@ pub struct DesignContext {
     pub warmup: Warmup,
 }
 
-/// Factory limits of the RTC-3 (what `LIM?` reports), for a design made
-/// before the table is connected.
-pub fn rtc3_limits(table: &TableGeometry) -> TableInfo {
+/// The limits of a table built as `table` whose every axis reaches
+/// `max_rate_dps` and `max_acc_dps2` (a make's factory limits, for a design
+/// made before the table is connected; the make's driver knows them).
+pub fn table_limits(table: &TableGeometry, max_rate_dps: f64, max_acc_dps2: f64) -> TableInfo {
     TableInfo {
-        identity: "RTC-3 (factory limits)".into(),
+        identity: "factory limits".into(),
         axes: (1..=table.axis_count() as u8)
             .map(|n| AxisLimits {
                 kind: match table.chain.iter().find(|a| a.number == n) {
@@ -278,19 +279,26 @@ pub fn rtc3_limits(table: &TableGeometry) -> TableInfo {
                     },
                     _ => AxisKind::Continuous,
                 },
-                max_rate_dps: 400.0,
-                max_acc_dps2: 200.0,
+                max_rate_dps,
+                max_acc_dps2,
             })
             .collect(),
+        keepalive: None,
     }
 }
 
 impl DesignContext {
     /// The chips of `class` (their noise, drift, priors and warm-up) on
-    /// `table` at `site`, the board's power-up configuration.
-    pub fn for_class(table: TableGeometry, site: Site, class: ChipClass) -> Self {
+    /// `table` (with its axes' `limits`) at `site`, the board's power-up
+    /// configuration.
+    pub fn for_class(
+        table: TableGeometry,
+        limits: TableInfo,
+        site: Site,
+        class: ChipClass,
+    ) -> Self {
         let limits = PlanLimits {
-            table: Some(rtc3_limits(&table)),
+            table: Some(limits),
             gyro_fs_dps: ArrayConfig::DEFAULT.gyro_fs_dps,
         };
         let (opts, warmup) = match class {

@@ -14,8 +14,18 @@ fn site() -> Site {
     }
 }
 
+/// The standard two-axis table's factory limits (400 deg/s, 200 deg/s^2).
+fn standard_limits() -> TableInfo {
+    table_limits(&TableGeometry::standard(2), 400.0, 200.0)
+}
+
 fn ctx() -> DesignContext {
-    DesignContext::for_class(TableGeometry::rtc3(2), site(), ChipClass::Realistic)
+    DesignContext::for_class(
+        TableGeometry::standard(2),
+        standard_limits(),
+        site(),
+        ChipClass::Realistic,
+    )
 }
 
 /// A shorter plan than the reference, with tilted poses and a warm-up span
@@ -121,7 +131,12 @@ fn reference_plan_prediction_and_table_time() {
         assert!(p.sigma(g).is_some_and(|s| s > 0.0), "{g}");
     }
     // The linear model estimates neither the temperature part nor G.
-    let lin = DesignContext::for_class(TableGeometry::rtc3(2), site(), ChipClass::Ideal);
+    let lin = DesignContext::for_class(
+        TableGeometry::standard(2),
+        standard_limits(),
+        site(),
+        ChipClass::Ideal,
+    );
     let p = predict(&Plan::default(), &lin).unwrap();
     assert!(p.sigma(Group::GyroG).is_none() && p.sigma(Group::AccelBiasTc).is_none());
     assert!(p.sigma(Group::AccelB).is_some());
