@@ -37,10 +37,9 @@ fn each_commented_option_of_the_template_loads() {
         if let Some(h) = (0..i)
             .rev()
             .find(|j| lines[*j].starts_with('[') || lines[*j].starts_with("# ["))
+            && lines[h].starts_with("# [")
         {
-            if lines[h].starts_with("# [") {
-                v[h] = lines[h][2..].to_string();
-            }
+            v[h] = lines[h][2..].to_string();
         }
         let p = dir.path().join("station.toml");
         std::fs::write(&p, v.join("\n")).unwrap();
