@@ -599,5 +599,8 @@ proptest! {
 /// `station::hint`).
 fn kind(e: &DeviceError) -> String {
     let d = format!("{e:?}");
-    d.split([' ', '{', '(']).next().unwrap_or_default().to_string()
+    d.split([' ', '{', '('])
+        .next()
+        .unwrap_or_default()
+        .to_string()
 }
