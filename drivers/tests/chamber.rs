@@ -217,7 +217,7 @@ async fn refusals_name_the_reason() {
     let e = c.standby().await.unwrap_err();
     assert!(
         e.to_string()
-            .ends_with("'MODE,STANDBY' refused: ERR 7 NA:PROTECT ON (data protection is on at the controller's panel)"),
+            .ends_with("'MODE,STANDBY' refused: NA:PROTECT ON (data protection is on at the controller's panel)"),
         "{e}"
     );
     c.standby().await.unwrap();
