@@ -4,11 +4,11 @@
 //! place its arithmetic lives: the plan's durations
 //! ([`crate::plan::profile_duration_s`]), the synthetic data
 //! ([`crate::synth`]), the windows of the data set and the simulated
-//! RTC-3's motion all use it, so they cannot drift apart.
+//! table's motion all use it, so they cannot drift apart.
 //!
 //! Angles deg, rates deg/s, accelerations deg/s^2, times s.
 
-/// One axis' trapezoidal move (the RTC-3 profile), relative to its start.
+/// One axis' trapezoidal move (the table's profile), relative to its start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Trapezoid {
     /// Signed distance, deg.

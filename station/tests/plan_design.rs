@@ -33,13 +33,29 @@ fn each_commented_option_of_the_template_loads() {
         }
         let mut v: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
         v[i] = l[2..].to_string();
-        // Its table's header, if that is commented out too.
+        // Its table's header, if that is commented out too: then the whole
+        // commented block that header opens (a table whose keys go together,
+        // such as `[chamber]` with its make and address, and its sub-tables)
+        // is switched on with it.
         if let Some(h) = (0..i)
             .rev()
             .find(|j| lines[*j].starts_with('[') || lines[*j].starts_with("# ["))
             && lines[h].starts_with("# [")
         {
-            v[h] = lines[h][2..].to_string();
+            let mut first = h;
+            while first > 0 && lines[first - 1].starts_with("# ") {
+                first -= 1;
+            }
+            let first = (first..=h)
+                .find(|j| lines[*j].starts_with("# ["))
+                .unwrap_or(h);
+            let mut j = first;
+            while j < lines.len() && lines[j].starts_with("# ") {
+                if is_option(lines[j]) {
+                    v[j] = lines[j][2..].to_string();
+                }
+                j += 1;
+            }
         }
         let p = dir.path().join("station.toml");
         std::fs::write(&p, v.join("\n")).unwrap();

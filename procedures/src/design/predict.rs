@@ -8,7 +8,7 @@
 //!
 //! The timeline mirrors the executor's (and [`crate::synth`]'s): moves at
 //! the plan's move profile (a continuous axis the short way round) plus the
-//! wait for every axis' `DONE`, the settle time, the marks on the next
+//! wait for every axis to report its move done, the settle time, the marks on the next
 //! millisecond, the rotation windows [`ROTATION_MARGIN_S`] beyond the motion
 //! marks, the rest of a rotation step as its still parts.
 
@@ -22,13 +22,13 @@ use crate::synth::Trapezoid;
 use crate::timeline::Purpose;
 use nalgebra::{DMatrix, Vector3};
 
-/// The executor's wait for `! DONE` after a move, s.
+/// The executor's wait for the table to report a move done, s.
 const DONE_WAIT_S: f64 = 0.05;
 /// Pause between a rotation step's move and its first mark, s.
 const ROTATION_LEAD_S: f64 = 0.2;
-/// MOVR turnaround after the MotionStart mark, s.
+/// The turn command's turnaround after the motion-start mark, s.
 const COMMAND_LATENCY_S: f64 = 0.015;
-/// `! DONE` on the next status poll after a rotation, s.
+/// The end of a rotation seen on the next state poll, s.
 const ROTATION_DONE_S: f64 = 0.008;
 
 /// One window of the calibration, on the run's clock (s from its start).
