@@ -52,7 +52,7 @@ pub enum UiEvent {
     /// the run waits for the confirmation.
     OperatorPrompt(String),
     /// The table has latched faults (in words): the operator says whether
-    /// to clear them (RESET) before the resume moves it.
+    /// to clear them before the resume moves it.
     FaultClearPrompt(String),
 }
 

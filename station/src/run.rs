@@ -135,7 +135,7 @@ async fn clear_latched_state(
     run_dir.write_manifest(manifest)?;
     let _ = ui
         .send(UiEvent::Warning(format!(
-            "cleared the table's latched state ({what}) with RESET before resuming; cleared by {by}"
+            "cleared the table's latched state ({what}) before resuming; cleared by {by}"
         )))
         .await;
     Ok(())

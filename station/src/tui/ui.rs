@@ -345,7 +345,7 @@ fn render_run(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Re
 
     let keys: &[(&str, &str)] = if app.fault_prompt.is_some() {
         &[
-            ("y", "clear (RESET)"),
+            ("y", "clear faults"),
             ("n/Esc", "keep, stop"),
             ("a", "abort"),
         ]
@@ -394,7 +394,7 @@ fn render_run(app: &App, frame: &mut Frame, header: Rect, body: Rect, footer: Re
             Line::raw(""),
             Line::from(vec![
                 Span::styled("y", KEY),
-                Span::raw(": clear (RESET) and resume · "),
+                Span::raw(": clear the faults and resume · "),
                 Span::styled("n/Esc", KEY),
                 Span::raw(": keep them, stop"),
             ]),
