@@ -212,3 +212,39 @@ where
     });
     Ok((addr, task))
 }
+
+/// What a simulated device's link knobs say at controller time `now_ms`:
+/// hang up now, or serve (silently once `go_silent_at_ms` has passed) until
+/// the next knob is due. The knobs are times in controller ms; `instant_of`
+/// turns a controller time (s) into the tokio instant it falls on.
+pub enum LinkKnobs {
+    /// `hang_up_at_ms` has come: close the connection (the knob is spent).
+    HangUp,
+    /// Go on serving: `silent` drops every host line unanswered; `next` is
+    /// when a knob still to come is due (an hour ahead when none is).
+    Serve { silent: bool, next: Instant },
+}
+
+impl LinkKnobs {
+    pub fn at(
+        now_ms: u64,
+        hang_up_at_ms: Option<u64>,
+        go_silent_at_ms: Option<u64>,
+        instant_of: impl Fn(f64) -> Instant,
+    ) -> Self {
+        if hang_up_at_ms.is_some_and(|t| t <= now_ms) {
+            return LinkKnobs::HangUp;
+        }
+        let next = [hang_up_at_ms, go_silent_at_ms]
+            .into_iter()
+            .flatten()
+            .filter(|t| *t > now_ms)
+            .min()
+            .map(|ms| instant_of(ms as f64 / 1000.0))
+            .unwrap_or_else(|| Instant::now() + std::time::Duration::from_secs(3600));
+        LinkKnobs::Serve {
+            silent: go_silent_at_ms.is_some_and(|t| t <= now_ms),
+            next,
+        }
+    }
+}

@@ -1020,18 +1020,14 @@ where
             (c.faults.hang_up_at_ms, c.faults.go_silent_at_ms)
         };
         let now_ms = (h.now_s() * 1000.0) as u64;
-        if hang_at.is_some_and(|t| t <= now_ms) {
-            h.lock().faults.hang_up_at_ms = None;
-            return Ok(ServeEnd::HungUp);
-        }
-        let silent = silent_at.is_some_and(|t| t <= now_ms);
-        let next_knob = [hang_at, silent_at]
-            .into_iter()
-            .flatten()
-            .filter(|t| *t > now_ms)
-            .min()
-            .map(|ms| h.instant_of(ms as f64 / 1000.0))
-            .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600));
+        let (silent, next_knob) =
+            match crate::sim::LinkKnobs::at(now_ms, hang_at, silent_at, |t| h.instant_of(t)) {
+                crate::sim::LinkKnobs::HangUp => {
+                    h.lock().faults.hang_up_at_ms = None;
+                    return Ok(ServeEnd::HungUp);
+                }
+                crate::sim::LinkKnobs::Serve { silent, next } => (silent, next),
+            };
         tokio::select! {
             r = rd.read(&mut buf) => {
                 let n = r?;
