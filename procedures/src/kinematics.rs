@@ -141,6 +141,17 @@ impl TableGeometry {
         }
     }
 
+    /// Per axis number 1..3 (index n - 1): whether it turns without limit
+    /// (an axis the table does not have counts as continuous).
+    pub fn continuous_axes(&self) -> [bool; 3] {
+        std::array::from_fn(|i| {
+            self.chain
+                .iter()
+                .find(|a| a.number as usize == i + 1)
+                .is_none_or(|a| a.continuous)
+        })
+    }
+
     pub fn axis_count(&self) -> usize {
         self.chain.len()
     }

@@ -311,15 +311,7 @@ pub fn simulate_with(
         gyro_fs_dps: opts.config.gyro_fs_dps,
     };
     let steps = plan.resolve(table, &limits)?;
-    let continuous: Vec<bool> = (1..=3u8)
-        .map(|n| {
-            table
-                .chain
-                .iter()
-                .find(|a| a.number == n)
-                .is_none_or(|a| a.continuous)
-        })
-        .collect();
+    let continuous = table.continuous_axes();
     let mv = plan.move_profile;
     let mut rec = Recorder {
         t_s: 0.5,

@@ -426,8 +426,10 @@ fn drive(
             }
         };
         let (ui_tx, ui_rx) = mpsc::channel::<UiEvent>(1024);
-        for e in caught_up {
-            let _ = ui_tx.send(e).await;
+        if let Some(note) = caught_up {
+            let _ = ui_tx
+                .send(note.map_or_else(UiEvent::Warning, UiEvent::Log))
+                .await;
         }
         if headless {
             run_headless(req, devices, ui_tx, ui_rx, stop).await

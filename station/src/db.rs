@@ -218,7 +218,7 @@ pub fn run_record(path: &Path) -> Result<RunRecord> {
     };
     for (i, b) in m.boards.iter().enumerate() {
         let bdir = if m.verify_only {
-            crate::offline::verify_report_dir(&dir.path, &b.serial)
+            dir.verify_report_dir(&b.serial)
         } else {
             dir.board_dir(&b.serial)
         };
@@ -515,31 +515,31 @@ fn same_dir(a: &Path, b: &Path) -> bool {
 /// At the start of a run: write what earlier runs spooled. Quiet when
 /// nothing is spooled; a database still down leaves the spool as it is.
 /// Returns what to tell the operator, for the run's event stream (the
-/// terminal UI is not up yet: printing would be lost under its screen).
+/// terminal UI is not up yet: printing would be lost under its screen):
+/// `Ok` a note, `Err` a warning; `None` when there was nothing to do.
 #[must_use]
-pub fn catch_up(out: &Path, cfg: &StationConfig) -> Vec<crate::engine::UiEvent> {
-    use crate::engine::UiEvent;
+pub fn catch_up(out: &Path, cfg: &StationConfig) -> Option<Result<String, String>> {
     if !cfg.database.enabled {
-        return Vec::new();
+        return None;
     }
     let has_spool = std::fs::read_dir(out.join(SPOOL_DIR))
         .map(|mut d| d.next().is_some())
         .unwrap_or(false);
     if !has_spool {
-        return Vec::new();
+        return None;
     }
     let r = target(&cfg.database, out, None)
         .and_then(|t| Db::open(&t).map_err(Into::into))
         .and_then(|mut db| sync(&mut db, out));
-    vec![match r {
-        Ok(s) => UiEvent::Log(format!(
+    Some(match r {
+        Ok(s) => Ok(format!(
             "results database: caught up {} spooled run(s)",
             s.spooled_cleared
         )),
-        Err(e) => UiEvent::Warning(format!(
+        Err(e) => Err(format!(
             "results database still unavailable, the spool stays: {e:#}"
         )),
-    }]
+    })
 }
 
 // --------------------------------------------------------------- commands

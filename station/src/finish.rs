@@ -610,7 +610,7 @@ pub fn cmd_report(dir: &Path) -> Result<()> {
     for b in &manifest.boards {
         let mut bdir = run_dir.board_dir(&b.serial);
         if manifest.verify_only {
-            bdir = crate::offline::verify_report_dir(&run_dir.path, &b.serial);
+            bdir = run_dir.verify_report_dir(&b.serial);
         }
         if bdir.join(reports::report::REPORT_JSON).is_file() {
             let p = reports::report::rebuild_report(&bdir).map_err(|e| anyhow!("{e}"))?;

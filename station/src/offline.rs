@@ -6,7 +6,6 @@ use anyhow::{Context, Result, anyhow, bail};
 use procedures::earth::Site;
 use procedures::import::i2nav;
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
-use std::path::Path;
 
 /// `station solve --import i2nav <dir> ... --out <calibration.toml>`
 pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
@@ -215,9 +214,4 @@ pub fn cmd_verify(args: &VerifyArgs) -> i32 {
             crate::app::EXIT_ERROR
         }
     }
-}
-
-/// Reports of a verification-only run go here.
-pub fn verify_report_dir(run_dir: &Path, serial: &str) -> std::path::PathBuf {
-    run_dir.join(format!("{serial}-verify"))
 }

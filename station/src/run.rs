@@ -454,11 +454,8 @@ pub async fn verify_only(
         )],
         predicted: Vec::new(),
     };
-    let paths = reports::report::write_report(
-        &crate::offline::verify_report_dir(&run_dir.path, &serial),
-        &report,
-    )
-    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let paths = reports::report::write_report(&run_dir.verify_report_dir(&serial), &report)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     manifest.finished = true;
     run_dir.write_manifest(&manifest)?;
     for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, None) {

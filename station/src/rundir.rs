@@ -403,6 +403,11 @@ impl RunDir {
     pub fn board_dir(&self, serial: &str) -> PathBuf {
         self.path.join(serial)
     }
+
+    /// Where the reports of a verification-only run of board `serial` go.
+    pub fn verify_report_dir(&self, serial: &str) -> PathBuf {
+        self.path.join(format!("{serial}-verify"))
+    }
 }
 
 /// The accepted records, last attempt of each step index.

@@ -62,15 +62,7 @@ fn mark(t: f64) -> f64 {
 
 fn timeline(steps: &[Step], plan: &Plan, ctx: &DesignContext) -> Result<Timeline, DesignError> {
     let table = &ctx.table;
-    let continuous: Vec<bool> = (1..=3u8)
-        .map(|n| {
-            table
-                .chain
-                .iter()
-                .find(|a| a.number == n)
-                .is_none_or(|a| a.continuous)
-        })
-        .collect();
+    let continuous = table.continuous_axes();
     let mv = plan.move_profile;
     let mut t = 0.5;
     let mut pos = [0.0f64; 3];
