@@ -754,9 +754,14 @@ async fn run_tui_takes_a_fast_engine_and_draws_the_last_state() {
         }));
     }
     events.push(Action::Results(results(1)));
-    let engine = futures::stream::iter(events);
-    // The operator confirms at once and quits only after the engine is done
-    // (the sleep completes when the runtime is idle).
+    // The engine starts once the operator has confirmed, as the real one
+    // waits for the go-ahead (a started plan leaves the set-up screen, so an
+    // engine racing the key would take the confirmation away); the sleeps
+    // complete when the runtime is idle.
+    let engine = futures::stream::once(tokio::time::sleep(Duration::from_secs(1)))
+        .filter_map(|()| async { None::<Action> })
+        .chain(futures::stream::iter(events));
+    // The operator confirms at once and quits only after the engine is done.
     let input = futures::stream::iter([key(KeyCode::Enter)]).chain(
         futures::stream::once(tokio::time::sleep(Duration::from_secs(3600))).map(|()| ch('q')),
     );
