@@ -1,0 +1,95 @@
+//! The run report: `report.md` and a self-contained `report.html` (inline
+//! SVG plots, inline CSS, no scripts, fonts or network).
+//!
+//! [`RunReport`] carries everything the report shows; it is serialisable,
+//! and [`write_report`] keeps it as `report.json` beside the two reports so
+//! that [`rebuild_report`] (behind `station report <run-dir>`) can redraw
+//! them from the run directory alone.
+//!
+//! Layout: a summary (verdict, board, station, date, duration, link losses),
+//! the failed limits, per-chip tables for the accelerometers and the gyros
+//! (parameters, residuals before/after, verification), the verification per
+//! pose and rotation for the fused array, the array noise check, and the
+//! Allan analysis when a long enough static record exists. The HTML adds the
+//! plots: the chips' parameter spread, residuals before and after
+//! calibration, verification errors per pose, and the Allan deviation of
+//! single chips against the fused array.
+//!
+//! The module's parts: [`model`] (what the report carries), `doc` (the
+//! blocks and tables a report is made of, and the cell formatting),
+//! `sections` (the tables and paragraphs, in reading order), `temperature`
+//! (the temperature model's section), `plots` (the SVG plots' specs), and
+//! the two renderers `markdown` and `html`.
+
+mod doc;
+mod html;
+mod markdown;
+pub mod model;
+mod plots;
+mod sections;
+mod temperature;
+
+pub use doc::esc;
+pub use html::render_html;
+pub use markdown::render_markdown;
+pub use model::{FAR_ABOVE_PREDICTION, PredictedSigma, RunReport};
+
+use crate::{ReportError, Result, io_err};
+use std::fs;
+use std::path::{Path, PathBuf};
+
+/// Names of the files [`write_report`] writes into the run directory.
+pub const REPORT_MD: &str = "report.md";
+pub const REPORT_HTML: &str = "report.html";
+pub const REPORT_JSON: &str = "report.json";
+
+/// The files written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReportPaths {
+    pub markdown: PathBuf,
+    pub html: PathBuf,
+    pub json: PathBuf,
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    crate::atomic::write_replacing(path, text.as_bytes())
+}
+
+/// Write `report.md`, `report.html` and `report.json` into `dir` (each
+/// replaced atomically).
+pub fn write_report(dir: &Path, r: &RunReport) -> Result<ReportPaths> {
+    fs::create_dir_all(dir).map_err(io_err(dir, "create directory"))?;
+    let md = render_markdown(r)?;
+    let html = render_html(r)?;
+    let json = serde_json::to_string_pretty(r).map_err(|e| ReportError::Input {
+        what: "run report",
+        field: "(serialisation)".into(),
+        reason: e.to_string(),
+    })?;
+    let paths = ReportPaths {
+        markdown: dir.join(REPORT_MD),
+        html: dir.join(REPORT_HTML),
+        json: dir.join(REPORT_JSON),
+    };
+    write_atomic(&paths.json, &json)?;
+    write_atomic(&paths.markdown, &md)?;
+    write_atomic(&paths.html, &html)?;
+    Ok(paths)
+}
+
+/// Read a run directory's `report.json`.
+pub fn load_run_report(run_dir: &Path) -> Result<RunReport> {
+    let path = run_dir.join(REPORT_JSON);
+    let text = fs::read_to_string(&path).map_err(io_err(&path, "read"))?;
+    serde_json::from_str(&text).map_err(|e| ReportError::Parse {
+        path: path.clone(),
+        message: format!("line {}: {e}", e.line()),
+    })
+}
+
+/// `station report <run-dir>`: redraw `report.md` and `report.html` from
+/// the run directory's `report.json` alone.
+pub fn rebuild_report(run_dir: &Path) -> Result<ReportPaths> {
+    let r = load_run_report(run_dir)?;
+    write_report(run_dir, &r)
+}
