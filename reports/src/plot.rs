@@ -7,10 +7,29 @@ use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::prelude::*;
 
 /// How a series is drawn.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) enum Mark {
-    Line { width: u32 },
+    Line {
+        width: u32,
+    },
     Points,
+    /// Points with vertical 1-sigma error bars: one sigma per point (same
+    /// unit as y).
+    PointsWithErrors(Vec<f64>),
+}
+
+impl Series {
+    /// The y extent of point `i` (the error bar's ends where it has one).
+    fn y_extent(&self, i: usize) -> [f64; 2] {
+        let y = self.points[i].1;
+        match &self.mark {
+            Mark::PointsWithErrors(sigma) => {
+                let s = sigma.get(i).copied().unwrap_or(0.0).abs();
+                [y - s, y + s]
+            }
+            _ => [y, y],
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -77,8 +96,11 @@ pub(crate) fn render(spec: &PlotSpec) -> Result<String> {
     let pts = || spec.series.iter().flat_map(|s| s.points.iter());
     let x =
         bounds(pts().map(|p| p.0), spec.log_x).ok_or_else(|| err("no finite x values".into()))?;
-    let y =
-        bounds(pts().map(|p| p.1), spec.log_y).ok_or_else(|| err("no finite y values".into()))?;
+    let ys = spec
+        .series
+        .iter()
+        .flat_map(|s| (0..s.points.len()).flat_map(|i| s.y_extent(i)));
+    let y = bounds(ys, spec.log_y).ok_or_else(|| err("no finite y values".into()))?;
     let r = match (spec.log_x, spec.log_y) {
         (false, false) => draw(spec, x.0..x.1, y.0..y.1),
         (true, true) => draw(spec, (x.0..x.1).log_scale(), (y.0..y.1).log_scale()),
@@ -119,21 +141,17 @@ where
             .map_err(|e| e.to_string())?;
         let mut any_legend = false;
         for s in &spec.series {
-            let pts: Vec<(f64, f64)> = s
-                .points
-                .iter()
-                .copied()
-                .filter(|p| {
-                    p.0.is_finite()
-                        && p.1.is_finite()
-                        && (!spec.log_x || p.0 > 0.0)
-                        && (!spec.log_y || p.1 > 0.0)
-                })
-                .collect();
+            let shown = |p: &(f64, f64)| {
+                p.0.is_finite()
+                    && p.1.is_finite()
+                    && (!spec.log_x || p.0 > 0.0)
+                    && (!spec.log_y || p.1 > 0.0)
+            };
+            let pts: Vec<(f64, f64)> = s.points.iter().copied().filter(shown).collect();
             let color = s.color;
-            let anno = match s.mark {
+            let anno = match &s.mark {
                 Mark::Line { width } => chart
-                    .draw_series(LineSeries::new(pts, color.stroke_width(width)))
+                    .draw_series(LineSeries::new(pts, color.stroke_width(*width)))
                     .map_err(|e| e.to_string())?,
                 Mark::Points => chart
                     .draw_series(PointSeries::of_element(
@@ -143,6 +161,26 @@ where
                         &|c, sz, st| EmptyElement::at(c) + Circle::new((0, 0), sz, st),
                     ))
                     .map_err(|e| e.to_string())?,
+                Mark::PointsWithErrors(_) => {
+                    let bars: Vec<(f64, [f64; 2], f64)> = (0..s.points.len())
+                        .filter(|i| shown(&s.points[*i]))
+                        .map(|i| (s.points[i].0, s.y_extent(i), s.points[i].1))
+                        .filter(|(_, e, _)| e.iter().all(|v| v.is_finite()))
+                        .collect();
+                    chart
+                        .draw_series(bars.iter().map(|(x, [lo, hi], y)| {
+                            ErrorBar::new_vertical(*x, *lo, *y, *hi, color.stroke_width(1), 6)
+                        }))
+                        .map_err(|e| e.to_string())?;
+                    chart
+                        .draw_series(PointSeries::of_element(
+                            pts,
+                            3,
+                            color.filled(),
+                            &|c, sz, st| EmptyElement::at(c) + Circle::new((0, 0), sz, st),
+                        ))
+                        .map_err(|e| e.to_string())?
+                }
             };
             if let Some(name) = &s.name {
                 any_legend = true;

@@ -32,7 +32,10 @@ mod temperature;
 pub use doc::esc;
 pub use html::render_html;
 pub use markdown::render_markdown;
-pub use model::{FAR_ABOVE_PREDICTION, PredictedSigma, RunReport};
+pub use model::{
+    ChipTrace, FAR_ABOVE_PREDICTION, ModelEffect, PredictedSigma, RunReport, Shift,
+    TemperatureTrace, TraceWindow, model_effects,
+};
 
 use crate::{ReportError, Result, io_err};
 use std::fs;

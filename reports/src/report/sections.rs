@@ -461,7 +461,7 @@ pub(super) fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
     b.extend(accel_section(r));
     b.extend(gyro_section(r));
     b.extend(prediction_section(r));
-    b.extend(thermal_section(r));
+    b.extend(thermal_section(r, with_plots)?);
     if with_plots && r.calibration.chip.iter().any(|c| c.calibrated) {
         b.push(Block::Heading(
             "Residuals before and after calibration".into(),

@@ -5,6 +5,7 @@ mod calfile;
 mod export;
 mod fixture;
 mod report;
+mod temperature;
 // The same exact test-data generator the fusion tests use (one copy).
 #[path = "../../../procedures/tests/fusion_support/synth.rs"]
 mod synth;

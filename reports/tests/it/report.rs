@@ -55,6 +55,8 @@ fn run_report(with_allan: bool) -> RunReport {
             unit: u.into(),
         })
         .collect(),
+        temperature: None,
+        model_effect: Vec::new(),
     }
 }
 
