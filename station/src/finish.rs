@@ -538,6 +538,14 @@ pub fn finish_run(
                 .into_iter()
                 .map(|(group, sigma, unit)| reports::report::PredictedSigma { group, sigma, unit })
                 .collect(),
+            // From the window sums: cheap, the linear solve included.
+            temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
+            model_effect: reports::report::model_effects(
+                &data.dataset,
+                &data.sums,
+                &cals,
+                &solve::SolveOptions::default(),
+            ),
         };
         let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report)
             .map_err(|e| anyhow!("{e}"))?;
