@@ -1,6 +1,9 @@
 //! `station.toml`: the station's configuration. Strict (unknown fields are
 //! errors), versioned (`config_version = 1`), every field documented with its
 //! default in [`DEFAULT_TOML`] (what `station init` writes).
+//!
+//! Must not: open devices, read the command line or write anything
+//! (`station init` writes [`DEFAULT_TOML`]).
 
 use anyhow::Context;
 use nalgebra::Rotation3;

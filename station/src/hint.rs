@@ -1,6 +1,9 @@
 //! What the operator should do next after a device or executor error. The
 //! core's errors say what went wrong; the hints name the station's own
 //! files and commands, so they live here.
+//!
+//! Must not: know a layer above it: the session and the devices both
+//! attach these hints.
 
 use procedures::device::DeviceError;
 use procedures::exec::ExecError;

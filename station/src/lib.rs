@@ -3,31 +3,26 @@
 //!
 //! The binary (`station`) is thin; everything here is a library so that the
 //! end-to-end tests drive exactly what the technician runs.
+//!
+//! The crate reads top-down in layers; each imports only the layers below it
+//! (`tests/layers.rs` checks it):
+//!
+//! | layer | owns |
+//! |---|---|
+//! | [`commands`] | one small function per `station` subcommand |
+//! | [`cli`] | the argument types (parsed by `main`, read by the commands) |
+//! | [`outputs`] | consumers of the session's events: JSON lines, the terminal UI |
+//! | [`session`] | the one place that owns a run: connect, set up, execute, finish |
+//! | [`devices`] | real or simulated devices opened from the configuration |
+//! | [`config`] | `station.toml` |
+//! | [`hint`] | what the operator should do next after a device error |
+//! | [`exit`] | exit codes and error printing |
 
-pub mod app;
-pub mod capture;
 pub mod cli;
+pub mod commands;
 pub mod config;
-pub mod db;
-pub mod engine;
-pub mod finish;
-pub mod headless;
+pub mod devices;
+pub mod exit;
 pub mod hint;
-pub mod offline;
-pub mod plan_design;
-pub mod quality;
-pub mod rig;
-pub mod run;
-pub mod rundir;
-pub mod tui;
-pub mod tui_drive;
-
-/// UTC now, RFC 3339 with seconds (the format is written once, in reports).
-pub fn utc_now() -> String {
-    reports::utc_now()
-}
-
-/// UTC now as a file-name-safe stamp.
-pub fn utc_stamp() -> String {
-    chrono::Utc::now().format("%Y%m%dT%H%M%SZ").to_string()
-}
+pub mod outputs;
+pub mod session;

@@ -12,10 +12,10 @@
 use proptest::prelude::*;
 use serde_json::Value;
 use station::config::StationConfig;
-use station::engine::{StopControl, UiEvent};
-use station::rig::SimRig;
-use station::run::{self, Confirm, RunRequest};
-use station::rundir::{RunDir, SimSpec};
+use station::devices::rig::SimRig;
+use station::session::run::{self, Confirm, RunRequest};
+use station::session::{engine::StopControl, events::UiEvent};
+use station::{devices::rig::SimSpec, session::rundir::RunDir};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -42,7 +42,7 @@ fn base() -> &'static BaseRun {
             boards: 1,
             faults: vec![],
         };
-        station::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
+        station::devices::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .start_paused(true)
@@ -120,7 +120,7 @@ fn load_all(run: &Path, damage: &str) -> Result<(), String> {
     no_panic("read_manifest", damage, || dir.read_manifest()).map_err(err)?;
     no_panic("read_timeline", damage, || dir.read_timeline()).map_err(err)?;
     no_panic("station report", damage, || {
-        station::finish::cmd_report(run)
+        station::commands::report::cmd_report(run)
     })
     .map_err(err)
 }

@@ -94,11 +94,11 @@ fn run_plan_replaces_the_configured_plan() {
     let station::cli::Command::Run(args) = cli.command else {
         panic!()
     };
-    let cfg = station::app::run_config(&args).unwrap();
+    let cfg = station::commands::run::run_config(&args).unwrap();
     assert_eq!(cfg.plan, procedures::plan::Plan::quick());
     // A bad plan file names the file and the field.
     std::fs::write(&planp, "[accel]\ndwel_s = 3\n").unwrap();
-    let e = station::app::run_config(&args).unwrap_err();
+    let e = station::commands::run::run_config(&args).unwrap_err();
     let text = format!("{e:#}").replace(dir.path().to_str().unwrap(), "<dir>");
     insta::assert_snapshot!("run_plan_bad_file", text);
 }
@@ -106,7 +106,7 @@ fn run_plan_replaces_the_configured_plan() {
 fn design(dir: &Path, target: &str, max_time: Option<f64>, json: bool) -> anyhow::Result<String> {
     let config = write_config(dir);
     let out = dir.join("designed.toml");
-    station::plan_design::run_design(&PlanDesignArgs {
+    station::commands::plan::run_design(&PlanDesignArgs {
         target: target.into(),
         config: Some(config),
         max_time,

@@ -7,10 +7,10 @@
 //! buffer that grows with the runs shows as growth after the first run.
 
 use station::config::StationConfig;
-use station::engine::{StopControl, UiEvent};
-use station::rig::SimRig;
-use station::run::{self, Confirm, RunRequest};
-use station::rundir::SimSpec;
+use station::devices::rig::SimRig;
+use station::devices::rig::SimSpec;
+use station::session::run::{self, Confirm, RunRequest};
+use station::session::{engine::StopControl, events::UiEvent};
 use tokio::sync::mpsc;
 
 /// The process's resident memory, KiB.
@@ -33,7 +33,7 @@ fn quick_run(boards: usize, seed: u64) -> bool {
         boards,
         faults: Vec::new(),
     };
-    station::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
+    station::devices::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .start_paused(true)

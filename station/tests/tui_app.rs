@@ -9,7 +9,7 @@ use procedures::exec::ExecEvent;
 use procedures::timeline::{Purpose, StepKind, StepRecord};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
-use station::tui::{
+use station::outputs::tui::{
     Action, App, BoardHealth, BoardResultView, ChipHealth, ChipResultView, Command, FailureView,
     Prompt, ResultsView, Screen, SetupView, StepState, action_from_event, install_panic_hook,
     run_tui, ui,

@@ -17,8 +17,8 @@ type Handle = Arc<Mutex<Option<drivers::acutrol::AcutrolHandle>>>;
 fn keep(
     h: &Handle,
 ) -> impl FnOnce(
-    &station::rig::SimRig,
-    station::engine::StopControl,
+    &station::devices::rig::SimRig,
+    station::session::engine::StopControl,
 ) -> Option<tokio::task::JoinHandle<()>> {
     let h = h.clone();
     move |rig, _| {

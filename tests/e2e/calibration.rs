@@ -22,7 +22,7 @@ fn check_run(run: &SimRun) {
         let solved = reports::calfile::load(
             &run.run_dir()
                 .join(serial)
-                .join(station::finish::SOLVED_FILE),
+                .join(station::session::finish::SOLVED_FILE),
         )
         .expect("solved calibration in the run directory");
         assert!(!solved.verdict.pass, "an unverified solve never passes");
@@ -30,13 +30,13 @@ fn check_run(run: &SimRun) {
         let solved_at = run
             .events
             .iter()
-            .position(|e| matches!(e, station::engine::UiEvent::Solved(s) if &s.serial == serial))
+            .position(|e| matches!(e, station::session::events::UiEvent::Solved(s) if &s.serial == serial))
             .expect("a solved event");
         let first_verify = run
             .events
             .iter()
             .position(|e| {
-                matches!(e, station::engine::UiEvent::Exec(procedures::exec::ExecEvent::StepStarted { name, .. }) if name.starts_with("verify"))
+                matches!(e, station::session::events::UiEvent::Exec(procedures::exec::ExecEvent::StepStarted { name, .. }) if name.starts_with("verify"))
             })
             .expect("the verification drive started");
         assert!(
@@ -159,7 +159,7 @@ fn one_axis_table_with_operator_remounts_matches_truth() {
     let remounts = run
         .events
         .iter()
-        .filter(|e| matches!(e, station::engine::UiEvent::Log(l) if l.starts_with("operator step")))
+        .filter(|e| matches!(e, station::session::events::UiEvent::Log(l) if l.starts_with("operator step")))
         .count();
     assert!(remounts >= 5, "{remounts} remounts");
 }
@@ -170,13 +170,13 @@ fn one_axis_table_with_operator_remounts_matches_truth() {
 fn headless_lines_of_a_quick_run() {
     let run = run_sim(base_config(true), spec(1, &[]), |_, _| None);
     let mut events = run.events.clone();
-    events.push(station::engine::UiEvent::Results(Box::new(
+    events.push(station::session::events::UiEvent::Results(Box::new(
         run.results().clone(),
     )));
     let mut last = (usize::MAX, -1);
     let lines: Vec<String> = events
         .iter()
-        .filter_map(|e| station::headless::event_json(e, &mut last))
+        .filter_map(|e| station::outputs::headless::event_json(e, &mut last))
         .filter(|v| v["event"] != "progress")
         .map(|v| {
             v.to_string()

@@ -7,7 +7,7 @@ use drivers::turntable::sim::{WireDir, WireLine};
 use futures::FutureExt;
 use procedures::exec::ExecEvent;
 use procedures::timeline::MarkLabel;
-use station::engine::UiEvent;
+use station::session::events::UiEvent;
 
 fn assert_stopped_safely(run: &SimRun, expect: &[&str]) -> String {
     let e = run.error_text();
@@ -17,7 +17,7 @@ fn assert_stopped_safely(run: &SimRun, expect: &[&str]) -> String {
     assert!(run.table_safe, "table left moving or armed after: {e}");
     assert!(e.contains("stopped and disarmed"), "{e}");
     // The run directory is consistent: manifest and timeline read back.
-    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    let dir = station::session::rundir::RunDir::open(&run.run_dir()).unwrap();
     dir.read_manifest().unwrap();
     dir.read_timeline().unwrap();
     e
@@ -404,10 +404,10 @@ fn a_crash_inside_a_rotation_leaves_the_table_stopped() {
     let cfg = base_config(true);
     let mut cfg2 = cfg.clone();
     let s = spec(1, &[]);
-    station::rig::sim_config_spec(&mut cfg2, &s).unwrap();
+    station::devices::rig::sim_config_spec(&mut cfg2, &s).unwrap();
     let rt = runtime();
     rt.block_on(async move {
-        let rig = station::rig::SimRig::new(&s, &cfg2).unwrap();
+        let rig = station::devices::rig::SimRig::new(&s, &cfg2).unwrap();
         let handle = rig.table.clone();
         let devices = rig.into_devices();
         let mut table = CrashingTable {
@@ -482,14 +482,14 @@ fn a_stop_in_the_verification_drive_resumes_with_the_calibration_solved_before_i
     let solved = run
         .run_dir()
         .join(serial)
-        .join(station::finish::SOLVED_FILE);
+        .join(station::session::finish::SOLVED_FILE);
     let before = std::fs::read(&solved).expect("solved calibration written before the drive");
     assert!(
         !run.out.path().join("calibrations").join(serial).exists(),
         "a calibration file before its verification"
     );
     // A report of the stopped run judges only what was driven: no pass.
-    station::finish::cmd_report(&run.run_dir()).unwrap();
+    station::commands::report::cmd_report(&run.run_dir()).unwrap();
     let md = std::fs::read_to_string(run.run_dir().join(serial).join("report.md")).unwrap();
     assert!(
         md.contains("| Verdict | FAIL |") && md.contains("the verification drive is incomplete"),
@@ -558,7 +558,7 @@ fn clean_quick() -> &'static [StepRecord] {
     static CLEAN: OnceLock<Vec<StepRecord>> = OnceLock::new();
     CLEAN.get_or_init(|| {
         let run = run_sim(base_config(true), spec(1, &[]), |_, _| None);
-        let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+        let dir = station::session::rundir::RunDir::open(&run.run_dir()).unwrap();
         dir.read_timeline()
             .unwrap()
             .into_iter()
@@ -590,7 +590,7 @@ enum First {
 
 /// Run one fault case; returns the first run and the resume's results (the
 /// first run's results when it reached a verdict).
-fn fault_case(faults: &[String], first: First) -> (SimRun, station::finish::RunResults) {
+fn fault_case(faults: &[String], first: First) -> (SimRun, station::session::events::RunResults) {
     let f: Vec<&str> = faults.iter().map(String::as_str).collect();
     let sp = spec(1, &f);
     let run = run_sim(base_config(true), sp.clone(), |_, _| None);
@@ -654,7 +654,7 @@ fn campaign_drive_fault_mid_rotation_is_cleared_only_by_the_operator() {
     let run = run_sim(base_config(true), sp.clone(), |_, _| None);
     assert_stopped_safely(&run, &["DRIVE_FAULT", "rate +Z"]);
     let dir = run.run_dir();
-    let lines_before = station::rundir::RunDir::open(&dir)
+    let lines_before = station::session::rundir::RunDir::open(&dir)
         .unwrap()
         .read_timeline()
         .unwrap()
@@ -676,7 +676,7 @@ fn campaign_drive_fault_mid_rotation_is_cleared_only_by_the_operator() {
         "{:?}",
         warnings_of(&events)
     );
-    let d = station::rundir::RunDir::open(&dir).unwrap();
+    let d = station::session::rundir::RunDir::open(&dir).unwrap();
     assert_eq!(
         d.read_timeline().unwrap().len(),
         lines_before,
@@ -780,7 +780,7 @@ fn motion_edges_a_tick_early_and_servo_jitter_are_tolerated() {
     passes_near_truth(&run);
     // The knobs did act: status samples right after a rotation's end show
     // the jitter, beyond the at-rest limit.
-    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    let dir = station::session::rundir::RunDir::open(&run.run_dir()).unwrap();
     let jitter = dir.read_timeline().unwrap().iter().any(|l| {
         let Some(m1) = l.record.mark(MarkLabel::MotionEnd) else {
             return false;
@@ -809,7 +809,7 @@ fn a_resume_repeats_a_step_whose_data_the_solve_refuses() {
     let text = std::fs::read_to_string(&path).unwrap();
     let mut out = String::new();
     for line in text.lines() {
-        let mut l: station::rundir::TimelineLine = serde_json::from_str(line).unwrap();
+        let mut l: station::session::rundir::TimelineLine = serde_json::from_str(line).unwrap();
         if l.record.name.starts_with("accel 2/6") && l.accepted {
             for s in &mut l.record.samples {
                 s.rate_dps[0] = 0.2;
@@ -828,7 +828,7 @@ fn a_resume_repeats_a_step_whose_data_the_solve_refuses() {
             .any(|w| w.contains("repeating 1 step(s) whose data the solve refused: 'accel 2/6")),
         "{w:?}"
     );
-    let lines = station::rundir::RunDir::open(&dir)
+    let lines = station::session::rundir::RunDir::open(&dir)
         .unwrap()
         .read_timeline()
         .unwrap();

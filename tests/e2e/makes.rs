@@ -53,7 +53,7 @@ fn stopped_safely(make: Make, run: &SimRun, expect: &[&str]) -> String {
         run.table_safe,
         "{make:?}: table left moving or armed after: {e}"
     );
-    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    let dir = station::session::rundir::RunDir::open(&run.run_dir()).unwrap();
     dir.read_manifest().unwrap();
     dir.read_timeline().unwrap();
     e
@@ -162,7 +162,7 @@ fn station_killed_mid_step_resumes_to_completion_on_every_make() {
         let verdict = stdout.lines().find(|l| l.contains("\"verdict\"")).unwrap();
         assert!(verdict.contains("\"pass\":true"), "{make:?}: {verdict}");
         // The resumed run drove the same make.
-        let m = station::rundir::RunDir::open(std::path::Path::new(&run_dir))
+        let m = station::session::rundir::RunDir::open(std::path::Path::new(&run_dir))
             .unwrap()
             .read_manifest()
             .unwrap();

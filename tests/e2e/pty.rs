@@ -176,7 +176,7 @@ fn a_replugged_rig_resumes_on_new_ports_over_pseudo_terminals() {
     );
     assert!(stdout.contains("\"verdict\""), "{stdout}");
     assert!(stderr.contains("resuming on new ports"), "{stderr}");
-    let m = station::rundir::RunDir::open(&run_dir)
+    let m = station::session::rundir::RunDir::open(&run_dir)
         .unwrap()
         .read_manifest()
         .unwrap();

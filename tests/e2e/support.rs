@@ -4,11 +4,11 @@ use anyhow::Result;
 use procedures::signal::ChipTruth;
 use reports::calfile::CalibrationFile;
 use station::config::StationConfig;
-use station::engine::{StopControl, UiEvent};
-use station::finish::RunResults;
-use station::rig::SimRig;
-use station::run::{self, Confirm, RunRequest};
-use station::rundir::SimSpec;
+use station::devices::rig::SimRig;
+use station::devices::rig::SimSpec;
+use station::session::events::RunResults;
+use station::session::run::{self, Confirm, RunRequest};
+use station::session::{engine::StopControl, events::UiEvent};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use tokio::sync::mpsc;
@@ -101,7 +101,7 @@ pub fn run_sim(
 ) -> SimRun {
     let out = tempfile::tempdir().expect("tempdir");
     cfg.output.dir = out.path().to_path_buf();
-    station::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
+    station::devices::rig::sim_config_spec(&mut cfg, &spec).expect("sim config");
     let rt = runtime();
     rt.block_on(async move {
         let rig = SimRig::new(&spec, &cfg).expect("rig");
@@ -250,7 +250,7 @@ pub fn station_bin() -> PathBuf {
 /// Resume a run directory in-process on a fresh rig of the same spec (one-shot
 /// faults removed, as `station resume` does).
 pub fn resume_sim(run_dir: &Path, spec: &SimSpec) -> Result<RunResults> {
-    let dir = station::rundir::RunDir::open(run_dir)?;
+    let dir = station::session::rundir::RunDir::open(run_dir)?;
     let m = dir.read_manifest()?;
     let out = run_dir
         .parent()
@@ -291,7 +291,7 @@ pub fn resume_on(
     spec: &SimSpec,
     clear_faults: Option<&str>,
 ) -> (Result<RunResults>, Vec<UiEvent>) {
-    let dir = station::rundir::RunDir::open(run_dir).expect("run dir");
+    let dir = station::session::rundir::RunDir::open(run_dir).expect("run dir");
     let m = dir.read_manifest().expect("manifest");
     let out = run_dir
         .parent()
@@ -359,7 +359,7 @@ pub fn clean_mark_s(
         },
         |_, _| None,
     );
-    let dir = station::rundir::RunDir::open(&run.run_dir()).unwrap();
+    let dir = station::session::rundir::RunDir::open(&run.run_dir()).unwrap();
     let lines = dir.read_timeline().unwrap();
     let rec = lines
         .iter()

@@ -1,10 +1,16 @@
 //! `station run` and `station resume`: the whole calibration of the boards on
 //! the table, from handshake to verdict.
+//!
+//! Must not: print or choose an output:
+//! everything it says goes out as [`crate::session::events::UiEvent`]s.
 
 use crate::config::StationConfig;
-use crate::engine::{self, Devices, SetupInfo, StopControl, UiEvent};
-use crate::finish::{self, RunResults};
-use crate::rundir::{RunDir, SimSpec};
+use crate::devices::Devices;
+use crate::devices::rig::SimSpec;
+use crate::session::engine::{self, StopControl};
+use crate::session::events::{RunResults, SetupInfo, UiEvent};
+use crate::session::finish;
+use crate::session::rundir::RunDir;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
 use tokio::sync::{mpsc, oneshot};
@@ -94,7 +100,7 @@ pub fn latched_faults(st: &procedures::device::TableSnapshot) -> Option<String> 
 async fn clear_latched_state(
     table: &mut dyn procedures::device::Turntable,
     run_dir: &RunDir,
-    manifest: &mut crate::rundir::Manifest,
+    manifest: &mut crate::session::rundir::Manifest,
     ui: &mpsc::Sender<UiEvent>,
     stop: &StopControl,
 ) -> Result<()> {
@@ -127,11 +133,13 @@ async fn clear_latched_state(
         )
     })?;
     let what = latched.unwrap_or_else(|| "ABORTED".into());
-    manifest.fault_clears.push(crate::rundir::FaultClear {
-        time_utc: crate::utc_now(),
-        by: by.clone(),
-        cleared: what.clone(),
-    });
+    manifest
+        .fault_clears
+        .push(crate::session::rundir::FaultClear {
+            time_utc: reports::utc_now(),
+            by: by.clone(),
+            cleared: what.clone(),
+        });
     run_dir.write_manifest(manifest)?;
     let _ = ui
         .send(UiEvent::Warning(format!(
@@ -173,7 +181,7 @@ pub async fn run(
             (dir.clone(), manifest, lines)
         }
         None => {
-            let dir = RunDir::create(&req.out_dir, &crate::utc_stamp())?;
+            let dir = RunDir::create(&req.out_dir, &crate::session::rundir::utc_stamp())?;
             let manifest = engine::new_manifest(cfg, &info, &links, req.sim.clone());
             dir.write_manifest(&manifest)?;
             (dir, manifest, Vec::new())
@@ -184,10 +192,11 @@ pub async fn run(
     // end of each step): their acceptance is revoked in the timeline.
     let lines = if req.resume.is_some() && !lines.is_empty() {
         let (dir, m, l) = (run_dir.clone(), manifest.clone(), lines.clone());
-        let refused =
-            tokio::task::spawn_blocking(move || crate::quality::solve_refusals(&dir, &m, &l))
-                .await
-                .map_err(|e| anyhow::anyhow!("the step checks crashed: {e}"))??;
+        let refused = tokio::task::spawn_blocking(move || {
+            crate::session::quality::solve_refusals(&dir, &m, &l)
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("the step checks crashed: {e}"))??;
         if refused.is_empty() {
             lines
         } else {
@@ -210,7 +219,7 @@ pub async fn run(
                 }
             }
             for (record, reason) in &refused {
-                run_dir.append_step(&crate::rundir::TimelineLine {
+                run_dir.append_step(&crate::session::rundir::TimelineLine {
                     record: record.clone(),
                     accepted: false,
                     reason: Some(format!(
@@ -251,7 +260,7 @@ pub async fn run(
                 .map(|s| (s.name.clone(), s.nominal_s()))
                 .collect(),
             warnings: warnings.clone(),
-            predicted: crate::plan_design::predicted_groups(cfg),
+            predicted: crate::session::design::predicted_groups(cfg),
         }))
         .await;
     for w in &warnings {
@@ -340,7 +349,7 @@ pub async fn run(
         let _ = b.capture.stop().await;
     }
     if let Err(e) = &outcome {
-        for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
+        for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
             let _ = ui.send(UiEvent::Warning(w)).await;
         }
     }
@@ -356,7 +365,7 @@ pub async fn run(
     let mut manifest = run_dir.read_manifest()?;
     manifest.finished = true;
     run_dir.write_manifest(&manifest)?;
-    for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, None) {
+    for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, None) {
         let _ = ui.send(UiEvent::Warning(w)).await;
     }
     Ok(results)
@@ -394,11 +403,14 @@ pub async fn verify_only(
         bail!("the plan has no verification steps ([plan.verify] poses and rotations)");
     }
     engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
-    let run_dir = RunDir::create(&req.out_dir, &format!("{}-verify", crate::utc_stamp()))?;
+    let run_dir = RunDir::create(
+        &req.out_dir,
+        &format!("{}-verify", crate::session::rundir::utc_stamp()),
+    )?;
     let mut manifest = engine::new_manifest(cfg, &info, &links, req.sim.clone());
     manifest.verify_only = true;
     run_dir.write_manifest(&manifest)?;
-    crate::db::write_verify_link(&run_dir, &serial, calibration_file)?;
+    crate::session::db::write_verify_link(&run_dir, &serial, calibration_file)?;
     let boards = engine::start_captures(links, &run_dir, 1, &stop).await?;
     manifest.sessions.push(engine::session_entry(1, &boards));
     run_dir.write_manifest(&manifest)?;
@@ -421,7 +433,7 @@ pub async fn verify_only(
         let _ = bd.capture.stop().await;
     }
     if let Err(e) = &outcome {
-        for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
+        for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
             let _ = ui.send(UiEvent::Warning(w)).await;
         }
     }
@@ -438,7 +450,7 @@ pub async fn verify_only(
         calibration: calibration.clone(),
         calibration_path: None,
         started_utc: manifest.created_utc.clone(),
-        finished_utc: crate::utc_now(),
+        finished_utc: reports::utc_now(),
         table_time_s: Some(finish::table_time_s(&run_dir.read_timeline()?)),
         counters: data.dataset.counters,
         verification: Some(verification.clone()),
@@ -458,7 +470,7 @@ pub async fn verify_only(
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     manifest.finished = true;
     run_dir.write_manifest(&manifest)?;
-    for w in crate::db::record_run(&run_dir, &req.out_dir, cfg, None) {
+    for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, None) {
         let _ = ui.send(UiEvent::Warning(w)).await;
     }
     Ok(VerifyOutcome {
@@ -470,4 +482,13 @@ pub async fn verify_only(
             paths.markdown.display().to_string(),
         ],
     })
+}
+
+/// Who the run record names for an operator's decision.
+pub fn operator_name(cfg: &StationConfig) -> String {
+    if cfg.operator.is_empty() {
+        "the operator".into()
+    } else {
+        format!("operator {}", cfg.operator)
+    }
 }

@@ -9,8 +9,12 @@
 //!   <serial>/report.md, report.html
 //! <out>/calibrations/<serial>/<UTC time>.toml, latest.toml
 //! ```
+//!
+//! Must not: interpret the data (the finish and
+//! the checks do); it reads and writes the files, strictly.
 
 use crate::config::StationConfig;
+use crate::devices::rig::SimSpec;
 use anyhow::{Context, Result};
 use nalgebra::Vector3;
 use procedures::board::{AxisMap, BoardGeometry, ChipGeometry};
@@ -22,16 +26,6 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub const MANIFEST_SCHEMA: u32 = 1;
-
-/// How the simulated rig was set up (so `resume` can rebuild the same boards).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SimSpec {
-    pub seed: u64,
-    pub boards: usize,
-    #[serde(default)]
-    pub faults: Vec<String>,
-}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -427,4 +421,9 @@ pub fn accepted_records(lines: &[TimelineLine]) -> Vec<StepRecord> {
         }
     }
     by_index.into_values().collect()
+}
+
+/// UTC now as a file-name-safe stamp (a run directory's name).
+pub fn utc_stamp() -> String {
+    chrono::Utc::now().format("%Y%m%dT%H%M%SZ").to_string()
 }

@@ -2,6 +2,8 @@
 //! 80x24 and uses extra room when there is some. Every state is shown with a
 //! letter or word as well as a colour, so the screens read on a monochrome
 //! terminal (and in the text snapshots).
+//!
+//! Must not: change state: rendering reads `&App` only.
 
 use super::app::{App, LogLevel, Prompt, Screen, StepState};
 use super::model::{BoardHealth, BoardResultView, ChipHealth, ChipResultView};

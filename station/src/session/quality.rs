@@ -1,5 +1,8 @@
 //! Per-step data checks: lost frames, motion while still, saturation and
 //! temperature drift. A step that fails one is repeated.
+//!
+//! Must not: repeat the step itself (the engine
+//! does) or talk to a device.
 
 use crate::config::QualityLimits;
 use nalgebra::{Matrix3, Vector3};
@@ -293,11 +296,11 @@ pub fn solve_check(
 /// reasons (one per board that refuses it), checked step by step over the
 /// run's captures, in step order.
 pub fn solve_refusals(
-    run_dir: &crate::rundir::RunDir,
-    manifest: &crate::rundir::Manifest,
-    lines: &[crate::rundir::TimelineLine],
+    run_dir: &crate::session::rundir::RunDir,
+    manifest: &crate::session::rundir::Manifest,
+    lines: &[crate::session::rundir::TimelineLine],
 ) -> anyhow::Result<Vec<(StepRecord, String)>> {
-    let records = crate::rundir::accepted_records(lines);
+    let records = crate::session::rundir::accepted_records(lines);
     let all: Vec<&StepRecord> = lines.iter().map(|l| &l.record).collect();
     let mut refused: std::collections::BTreeMap<usize, (StepRecord, Vec<String>)> =
         Default::default();
@@ -306,8 +309,9 @@ pub fn solve_refusals(
     for (b, entry) in manifest.boards.iter().enumerate() {
         let mut frames = Vec::new();
         for s in &manifest.sessions {
-            let (f, _) =
-                crate::finish::decode_capture(&run_dir.capture_path(&entry.serial, s.session))?;
+            let (f, _) = crate::session::capture::decode_capture(
+                &run_dir.capture_path(&entry.serial, s.session),
+            )?;
             frames.push((
                 s.session,
                 f,

@@ -2,21 +2,26 @@
 //! through the core's executor while every board is captured to disk, repeats
 //! steps that fail their data checks, and on any way out leaves the table
 //! stopped and disarmed with the run directory consistent.
+//!
+//! Must not: print or know which output listens (it sends
+//! [`crate::session::events::UiEvent`]s), or read the command line.
 
-use crate::capture::Capture;
 use crate::config::StationConfig;
+use crate::devices::rig::SimSpec;
+use crate::devices::{Devices, OperatorHook};
 use crate::hint::Hint;
-use crate::quality;
-use crate::rundir::{
-    ArrayConfigEntry, BoardEntry, Manifest, RunDir, SessionEntry, SimSpec, TimelineLine,
-    accepted_records,
+use crate::session::capture::Capture;
+use crate::session::events::{BoardHealth, UiEvent};
+use crate::session::quality;
+use crate::session::rundir::{
+    ArrayConfigEntry, BoardEntry, Manifest, RunDir, SessionEntry, TimelineLine, accepted_records,
 };
 use anyhow::{Context, Result, anyhow, bail};
 use async_trait::async_trait;
 use nalgebra::Vector3;
 use procedures::board::{BoardGeometry, SignedAxis};
 use procedures::device::{
-    ArrayConfig, ArraySource, Batch, BoardIdentity, DeviceError, LinkCounters, TableInfo, Turntable,
+    ArrayConfig, ArraySource, Batch, BoardIdentity, DeviceError, TableInfo, Turntable,
 };
 use procedures::exec::{ExecError, ExecEvent, ExecOptions, Executor, Quality, StepSink};
 use procedures::kinematics::TableGeometry;
@@ -26,59 +31,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
-
-/// The two kinds of device, however they are connected.
-pub struct Devices {
-    pub table: Box<dyn Turntable>,
-    pub boards: Vec<Box<dyn ArraySource>>,
-}
-
-/// Everything the engine tells the UI (TUI or headless JSON lines).
-#[derive(Debug, Clone)]
-pub enum UiEvent {
-    Exec(ExecEvent),
-    Setup(SetupInfo),
-    /// The go-ahead is in (confirmed, or `--yes`): the table may move from
-    /// now on. Every screen that says "nothing moves" must be gone.
-    Started,
-    Health(Vec<BoardHealth>),
-    Warning(String),
-    Log(String),
-    /// A board's calibration is solved and written; the verification drive
-    /// that applies it follows.
-    Solved(crate::finish::SolvedBoard),
-    Results(Box<crate::finish::RunResults>),
-    /// The operator must do something by hand (the table is disarmed);
-    /// the run waits for the confirmation.
-    OperatorPrompt(String),
-    /// The table has latched faults (in words): the operator says whether
-    /// to clear them before the resume moves it.
-    FaultClearPrompt(String),
-}
-
-/// The set-up as found, before any motion.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SetupInfo {
-    pub run_dir: String,
-    pub table_identity: String,
-    pub boards: Vec<(String, BoardIdentity)>,
-    pub steps: Vec<(String, f64)>,
-    pub warnings: Vec<String>,
-    /// The plan's predicted 1-sigma per parameter group on this table:
-    /// (group, value, unit) ([`crate::plan_design::predicted_groups`]).
-    pub predicted: Vec<(String, f64, String)>,
-}
-
-/// One board's live health.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BoardHealth {
-    pub board: usize,
-    pub serial: String,
-    pub counters: LinkCounters,
-    /// Per chip: (valid samples, invalid, saturated, temp degC).
-    pub chips: Vec<(u64, u64, u64, f64)>,
-    pub frames: usize,
-}
 
 /// A connected board with what it told us.
 pub struct BoardLink {
@@ -380,15 +332,6 @@ impl StepSink for EngineSink<'_> {
     }
 }
 
-/// How an operator step gets done: the simulated rig remounts its boards
-/// itself; with the terminal UI the operator does it and confirms. Gets the
-/// instruction and the new fixture (roll, pitch, yaw deg); returns when done.
-pub type OperatorHook = Arc<
-    dyn Fn(String, [f64; 3]) -> futures::future::BoxFuture<'static, Result<(), String>>
-        + Send
-        + Sync,
->;
-
 /// Operator abort and other stop requests, shared with the UI and signals.
 #[derive(Clone)]
 pub struct StopControl {
@@ -555,7 +498,7 @@ pub async fn execute(
 pub type HealthSource = (
     String,
     ArrayConfig,
-    Arc<Mutex<crate::capture::CaptureState>>,
+    Arc<Mutex<crate::session::capture::CaptureState>>,
 );
 
 pub fn health_snapshot(boards: &[HealthSource]) -> Vec<BoardHealth> {
@@ -671,7 +614,7 @@ pub async fn start_captures(
 pub fn session_entry(session: u32, boards: &[BoardRun]) -> SessionEntry {
     SessionEntry {
         session,
-        started_utc: crate::utc_now(),
+        started_utc: reports::utc_now(),
         sync_count_before: boards.iter().map(|b| b.sync_count_before).collect(),
     }
 }
@@ -707,11 +650,11 @@ pub fn new_manifest(
     sim: Option<SimSpec>,
 ) -> Manifest {
     Manifest {
-        schema_version: crate::rundir::MANIFEST_SCHEMA,
+        schema_version: crate::session::rundir::MANIFEST_SCHEMA,
         software_version: env!("CARGO_PKG_VERSION").into(),
         station_id: cfg.station_id.clone(),
         operator: cfg.operator.clone(),
-        created_utc: crate::utc_now(),
+        created_utc: reports::utc_now(),
         table_identity: info.identity.clone(),
         sim,
         boards: board_entries(links),

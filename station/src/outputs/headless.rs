@@ -1,6 +1,13 @@
 //! `--headless`: one JSON object per line on standard output, for automation.
+//!
+//! Owns: the JSON line of every session event and of the final error, and
+//! the headless way of running a session ([`run_headless`]). Must not: reach
+//! into the session except through its event stream and its result.
 
-use crate::engine::UiEvent;
+use crate::exit::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS, print_error};
+use crate::session::engine::StopControl;
+use crate::session::events::UiEvent;
+use crate::session::run::{Confirm, RunRequest};
 use procedures::exec::ExecEvent;
 use serde_json::{Value, json};
 use std::io::Write;
@@ -100,4 +107,37 @@ pub async fn print_events(mut rx: mpsc::Receiver<UiEvent>) {
 pub fn error_json(e: &anyhow::Error) -> Value {
     let chain: Vec<String> = e.chain().map(|c| c.to_string()).collect();
     json!({"event": "error", "message": chain.first().cloned().unwrap_or_default(), "causes": chain[1..].to_vec()})
+}
+
+/// An error for people on standard error, and as a JSON line first when headless.
+pub fn report_error(headless: bool, e: &anyhow::Error) {
+    if headless {
+        println!("{}", error_json(e));
+    }
+    print_error(e);
+}
+
+/// Run or resume printing JSON lines; returns the exit code.
+pub async fn run_headless(
+    req: RunRequest,
+    devices: crate::devices::Devices,
+    ui_tx: mpsc::Sender<UiEvent>,
+    ui_rx: mpsc::Receiver<UiEvent>,
+    stop: StopControl,
+) -> i32 {
+    let printer = tokio::spawn(print_events(ui_rx));
+    let r = crate::session::run::run(req, devices, ui_tx.clone(), stop, Confirm::Auto).await;
+    let code = match &r {
+        Ok(res) => {
+            let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
+            if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
+        }
+        Err(_) => EXIT_ERROR,
+    };
+    drop(ui_tx);
+    let _ = printer.await;
+    if let Err(e) = r {
+        report_error(true, &e);
+    }
+    code
 }

@@ -5,13 +5,15 @@
 //! write the calibration files and the reports ([`finish_run`]). Everything
 //! here works from the run directory alone, so `station report` and `station
 //! resume` reach the same results.
+//!
+//! Must not: talk to a device.
 
-use crate::engine::UiEvent;
-use crate::rundir::{BoardEntry, Manifest, RunDir, accepted_records};
+use crate::session::capture::decode_capture_hashed;
+use crate::session::events::{BoardResult, ChipResult, RunResults, SolvedBoard, UiEvent};
+use crate::session::rundir::{BoardEntry, Manifest, RunDir, accepted_records};
 use anyhow::{Context, Result, anyhow, bail};
-use drivers::array::codec::{Decoded, FrameDecoder};
 use procedures::dataset::{self, BoardDataset, DatasetInput, SessionFrames};
-use procedures::device::{BoardIdentity, LinkCounters, SampleFrame};
+use procedures::device::{BoardIdentity, LinkCounters};
 use procedures::solve::{self, ChipCalibration};
 use procedures::timeline::{Purpose, StepKind, StepRecord};
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
@@ -19,96 +21,6 @@ use reports::verify::BoardVerification;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use tokio::sync::mpsc;
-
-/// One chip's outcome, as the UIs show it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ChipResult {
-    pub index: usize,
-    pub pass: bool,
-    pub reason: Option<String>,
-    pub accel_scale_ppm: [f64; 3],
-    pub accel_misalign_mrad: [f64; 3],
-    pub gyro_scale_ppm: [f64; 3],
-    pub gyro_misalign_mrad: [f64; 3],
-    /// Post-fit residual RMS (largest axis), mg.
-    pub accel_resid_mg: f64,
-    /// Post-fit residual RMS (largest axis), deg/s.
-    pub gyro_resid_dps: f64,
-}
-
-/// One board's outcome.
-#[derive(Debug, Clone, PartialEq)]
-pub struct BoardResult {
-    pub serial: String,
-    pub pass: bool,
-    pub failures: Vec<String>,
-    pub calibration_file: Option<String>,
-    pub report_files: Vec<String>,
-    pub chips: Vec<ChipResult>,
-    pub counters: LinkCounters,
-}
-
-/// The outcome of a run.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RunResults {
-    pub run_dir: String,
-    pub boards: Vec<BoardResult>,
-}
-
-impl RunResults {
-    pub fn all_pass(&self) -> bool {
-        !self.boards.is_empty() && self.boards.iter().all(|b| b.pass)
-    }
-}
-
-/// Decode a capture file back into frames (exactly what the live decoder saw).
-pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
-    decode_capture_hashed(path, None)
-}
-
-/// [`decode_capture`] streamed from the file in fixed-size reads, feeding
-/// the same bytes to `hasher` on the way (the file is read once, and never
-/// whole into memory). A missing file is an empty capture.
-pub fn decode_capture_hashed(
-    path: &Path,
-    mut hasher: Option<&mut Sha256>,
-) -> Result<(Vec<SampleFrame>, LinkCounters)> {
-    use std::io::Read;
-    let mut file = match std::fs::File::open(path) {
-        Ok(f) => f,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Ok((Vec::new(), LinkCounters::default()));
-        }
-        Err(e) => {
-            return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
-        }
-    };
-    // A frame is 256 bytes: size the frames once from the file's length.
-    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
-    let mut frames = Vec::with_capacity((len / 256) as usize + 1);
-    let mut dec = FrameDecoder::new();
-    dec.expect_restart();
-    let mut buf = vec![0u8; 1 << 16];
-    loop {
-        let got = match file.read(&mut buf) {
-            Ok(0) => break,
-            Ok(k) => k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            Err(e) => {
-                return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
-            }
-        };
-        if let Some(h) = hasher.as_deref_mut() {
-            h.update(&buf[..got]);
-        }
-        dec.push(&buf[..got], &mut |d| {
-            if let Decoded::Sample(f) = d {
-                frames.push(*f);
-            }
-        });
-    }
-    Ok((frames, dec.counters()))
-}
 
 fn add(a: &mut LinkCounters, b: &LinkCounters) {
     a.frames += b.frames;
@@ -143,7 +55,7 @@ pub struct BoardData {
 pub fn board_dataset(
     run_dir: &RunDir,
     manifest: &Manifest,
-    lines: &[crate::rundir::TimelineLine],
+    lines: &[crate::session::rundir::TimelineLine],
     b: usize,
 ) -> Result<BoardData> {
     let records = accepted_records(lines);
@@ -289,26 +201,6 @@ type ChipCal = std::result::Result<ChipCalibration, String>;
 /// verification drive that applies it.
 pub const SOLVED_FILE: &str = "solved.toml";
 
-/// A board's solve, written before the verification drive.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SolvedBoard {
-    pub serial: String,
-    /// `<run>/<serial>/solved.toml`.
-    pub file: String,
-    pub chips: usize,
-    pub solved: usize,
-    /// One line per chip that could not be calibrated.
-    pub failures: Vec<String>,
-}
-
-/// One line for people: how many chips solved and where the file went.
-pub fn solved_line(b: &SolvedBoard) -> String {
-    format!(
-        "board {}: {} of {} chips calibrated, written to {}; the verification drive applies it next",
-        b.serial, b.solved, b.chips, b.file
-    )
-}
-
 /// Solve every chip of a board, saying so.
 fn solve_board(data: &BoardData, ui: &mpsc::Sender<UiEvent>) -> Vec<ChipCal> {
     let _ = ui.try_send(UiEvent::Log(format!(
@@ -395,13 +287,13 @@ pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<S
                     &manifest.config.limits,
                     "the verification drive applies this file next",
                 );
-                let meta = calibration_meta(&manifest, &data, &crate::utc_now());
+                let meta = calibration_meta(&manifest, &data, &reports::utc_now());
                 let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &pending)
                     .map_err(|e| anyhow!("board {serial}: {e}"))?;
                 std::fs::create_dir_all(run_dir.board_dir(serial)).with_context(|| {
                     format!("cannot create '{}'", run_dir.board_dir(serial).display())
                 })?;
-                crate::rundir::write_atomic(
+                crate::session::rundir::write_atomic(
                     &path,
                     file.to_toml().map_err(|e| anyhow!("{e}"))?.as_bytes(),
                 )?;
@@ -486,7 +378,7 @@ pub fn finish_run(
             )
         })
         .collect();
-    let finished_utc = crate::utc_now();
+    let finished_utc = reports::utc_now();
     let mut boards = Vec::new();
     for b in 0..manifest.boards.len() {
         let data = board_dataset(run_dir, &manifest, &lines, b)?;
@@ -534,7 +426,7 @@ pub fn finish_run(
             verification: Some(verification.clone()),
             allan,
             notes: notes.clone(),
-            predicted: crate::plan_design::predicted_groups(&manifest.config)
+            predicted: crate::session::design::predicted_groups(&manifest.config)
                 .into_iter()
                 .map(|(group, sigma, unit)| reports::report::PredictedSigma { group, sigma, unit })
                 .collect(),
@@ -568,7 +460,7 @@ pub fn finish_run(
 }
 
 /// Controller time spent in the steps, every attempt counted, s.
-pub fn table_time_s(lines: &[crate::rundir::TimelineLine]) -> f64 {
+pub fn table_time_s(lines: &[crate::session::rundir::TimelineLine]) -> f64 {
     lines
         .iter()
         .filter_map(|l| {
@@ -597,58 +489,4 @@ fn allan_for(ds: &BoardDataset, cals: &[ChipCal]) -> Option<reports::allan::Boar
         })
         .collect();
     reports::allan::board_allan(w, &ds.geometry, &comps, ds.config.period_s()).ok()
-}
-
-/// `station report <run-dir>`: rebuild every board's reports. A finished
-/// run's reports are redrawn from the `report.json` it left (same numbers,
-/// same files, same times); an unfinished one is solved from its captures
-/// (no calibration file is written).
-pub fn cmd_report(dir: &Path) -> Result<()> {
-    let run_dir = RunDir::open(dir)?;
-    let manifest = run_dir.read_manifest()?;
-    let mut rebuilt = Vec::new();
-    for b in &manifest.boards {
-        let mut bdir = run_dir.board_dir(&b.serial);
-        if manifest.verify_only {
-            bdir = run_dir.verify_report_dir(&b.serial);
-        }
-        if bdir.join(reports::report::REPORT_JSON).is_file() {
-            let p = reports::report::rebuild_report(&bdir).map_err(|e| anyhow!("{e}"))?;
-            rebuilt.push((b.serial.clone(), p));
-        }
-    }
-    if !rebuilt.is_empty() {
-        for (serial, p) in rebuilt {
-            println!(
-                "board {serial}: rebuilt {} and {}",
-                p.html.display(),
-                p.markdown.display()
-            );
-        }
-        return Ok(());
-    }
-    if manifest.verify_only {
-        anyhow::bail!(
-            "{}: the verification run did not finish; run `station verify` again",
-            dir.display()
-        );
-    }
-    let (tx, _rx) = mpsc::channel(1024);
-    let out = dir
-        .parent()
-        .and_then(Path::parent)
-        .map(Path::to_path_buf)
-        .unwrap_or_else(|| PathBuf::from("."));
-    let res = finish_run(&run_dir, &out, &tx, false)?;
-    for b in &res.boards {
-        println!(
-            "board {}: {}",
-            b.serial,
-            if b.pass { "PASS" } else { "FAIL" }
-        );
-        for r in &b.report_files {
-            println!("  {r}");
-        }
-    }
-    Ok(())
 }

@@ -2,9 +2,14 @@
 //! bytes to the capture file as they arrive (flushed at every step boundary),
 //! keeps the decoded frames the step checks need (one step's, and the board
 //! clock's anchors: [`CaptureState::retire`]) and the chips' health for the UI.
+//!
+//! Must not: judge the data (the
+//! step checks in [`crate::session::quality`] do) or talk to the table.
 
 use anyhow::{Context, Result};
+use drivers::array::codec::{Decoded, FrameDecoder};
 use procedures::device::{ArraySource, Batch, DeviceError, LinkCounters, MAX_CHIPS, SampleFrame};
+use sha2::{Digest, Sha256};
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::Path;
@@ -255,4 +260,53 @@ fn absorb(
     }
     s.frames.extend_from_slice(&batch.frames);
     s.frames_received += batch.frames.len() as u64;
+}
+
+/// Decode a capture file back into frames (exactly what the live decoder saw).
+pub fn decode_capture(path: &Path) -> Result<(Vec<SampleFrame>, LinkCounters)> {
+    decode_capture_hashed(path, None)
+}
+
+/// [`decode_capture`] streamed from the file in fixed-size reads, feeding
+/// the same bytes to `hasher` on the way (the file is read once, and never
+/// whole into memory). A missing file is an empty capture.
+pub fn decode_capture_hashed(
+    path: &Path,
+    mut hasher: Option<&mut Sha256>,
+) -> Result<(Vec<SampleFrame>, LinkCounters)> {
+    use std::io::Read;
+    let mut file = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Ok((Vec::new(), LinkCounters::default()));
+        }
+        Err(e) => {
+            return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
+        }
+    };
+    // A frame is 256 bytes: size the frames once from the file's length.
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
+    let mut frames = Vec::with_capacity((len / 256) as usize + 1);
+    let mut dec = FrameDecoder::new();
+    dec.expect_restart();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let got = match file.read(&mut buf) {
+            Ok(0) => break,
+            Ok(k) => k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot read capture '{}'", path.display()));
+            }
+        };
+        if let Some(h) = hasher.as_deref_mut() {
+            h.update(&buf[..got]);
+        }
+        dec.push(&buf[..got], &mut |d| {
+            if let Decoded::Sample(f) = d {
+                frames.push(*f);
+            }
+        });
+    }
+    Ok((frames, dec.counters()))
 }

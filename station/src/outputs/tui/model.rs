@@ -1,6 +1,8 @@
 //! The plain data the terminal UI shows. The run engine fills these from the
 //! configuration, the devices and the solvers; the UI never computes a
 //! calibration number itself, it only formats what it is given.
+//!
+//! Must not: compute anything beyond formatting.
 
 use procedures::device::LinkCounters;
 

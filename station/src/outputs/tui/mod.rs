@@ -22,6 +22,7 @@
 //! maps crossterm's key events to actions.
 
 pub mod app;
+pub mod drive;
 pub mod model;
 pub mod ui;
 

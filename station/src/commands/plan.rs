@@ -1,13 +1,15 @@
 //! `station plan design`: the shortest plan found that meets a target
 //! accuracy on the configured table, written as a plan file, with the
 //! designed and the reference plan side by side.
+//!
+//! Must not: predict for a run (the session's
+//! [`crate::session::design`] does, with the same model).
 
 use crate::cli::PlanDesignArgs;
 use crate::config::StationConfig;
+use crate::session::design::context;
 use anyhow::{Context, Result, bail};
-use procedures::design::{self, DesignContext, DesignOutcome, Group, Prediction, TargetSpec};
-use procedures::plan::PlanLimits;
-use procedures::signal::ChipClass;
+use procedures::design::{self, DesignOutcome, Group, Prediction, TargetSpec};
 use std::path::{Path, PathBuf};
 
 /// Largest calibration table time searched by default, s.
@@ -27,38 +29,6 @@ fn load_config(path: Option<&Path>) -> Result<StationConfig> {
             }
             StationConfig::load(&p)
         }
-    }
-}
-
-/// The design context of a configuration: its table, site, gyro range and
-/// output rate, the ICM20602 board's noise, drift and warm-up.
-pub fn context(cfg: &StationConfig) -> DesignContext {
-    let table = cfg.turntable.geometry();
-    let mut ctx = DesignContext::for_class(
-        table.clone(),
-        drivers::turntable::factory_limits(&table),
-        cfg.site,
-        ChipClass::Realistic,
-    );
-    ctx.config.rate_hz = cfg.array.rate_hz;
-    ctx.config.gyro_fs_dps = cfg.array.gyro_range_dps as f64;
-    ctx.limits = PlanLimits {
-        table: Some(drivers::turntable::factory_limits(&table)),
-        gyro_fs_dps: cfg.array.gyro_range_dps as f64,
-    };
-    ctx
-}
-
-/// The predicted 1-sigma of the configuration's plan on its table, per
-/// group the solver estimates: (group, value in its unit, unit). Empty when
-/// the plan cannot be predicted (an operator remount on a one-axis table).
-pub fn predicted_groups(cfg: &StationConfig) -> Vec<(String, f64, String)> {
-    match design::predict(&cfg.plan, &context(cfg)) {
-        Ok(p) => Group::ALL
-            .iter()
-            .filter_map(|g| Some((g.name().to_string(), p.sigma(*g)?, g.unit().to_string())))
-            .collect(),
-        Err(_) => Vec::new(),
     }
 }
 
@@ -236,7 +206,7 @@ pub fn run_design(args: &PlanDesignArgs) -> Result<String> {
         "# Calibration plan designed by `station plan design --target {spec}`\n# (max time {max_time:.0} s). Run it with `station run --plan <this file>`\n# or set plan_file in station.toml.\n{}",
         toml::to_string(&outcome.plan).context("cannot write the plan as TOML")?
     );
-    crate::rundir::write_atomic(&args.out, text.as_bytes())
+    crate::session::rundir::write_atomic(&args.out, text.as_bytes())
         .with_context(|| format!("cannot write the plan file '{}'", args.out.display()))?;
     Ok(if args.json {
         format!("{}\n", render_json(&spec, &outcome, &args.out))

@@ -37,12 +37,13 @@
 //!
 //! Faults tied to a time happen once: a resumed run rebuilds the rig without
 //! them (see [`SimSpec::for_resume`]).
+//!
+//! Must not: run steps or keep a run's state: the session connects to
+//! what this opens.
 
-use crate::cli::SimRigArgs;
 use crate::config::{BoardPort, StationConfig, TableModel};
-use crate::engine::Devices;
+use crate::devices::{Devices, OperatorHook};
 use crate::hint::Hint;
-use crate::rundir::SimSpec;
 use anyhow::{Context, Result, anyhow, bail};
 use drivers::acutrol::{
     AcutrolClient, AcutrolConfig, AcutrolHandle, AcutrolOptions, AcutrolSim, FaultKind, Knob,
@@ -59,7 +60,18 @@ use drivers::turntable::controller::{
 };
 use drivers::turntable::sim::{SimHandle, SimTable};
 use nalgebra::Rotation3;
+use serde::{Deserialize, Serialize};
 use std::time::Duration;
+
+/// How the simulated rig was set up (so `resume` can rebuild the same boards).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimSpec {
+    pub seed: u64,
+    pub boards: usize,
+    #[serde(default)]
+    pub faults: Vec<String>,
+}
 
 /// Board seed of board `i` (0-based) of a rig seeded `seed`.
 pub fn board_seed(seed: u64, i: usize) -> u64 {
@@ -82,20 +94,6 @@ pub fn sim_config_spec(cfg: &mut StationConfig, spec: &SimSpec) -> Result<()> {
         parse_fault(f)?;
     }
     Ok(())
-}
-
-pub fn sim_config(cfg: &mut StationConfig, args: &SimRigArgs) -> Result<()> {
-    if let Some(t) = args.table {
-        cfg.turntable.model = t;
-    }
-    sim_config_spec(
-        cfg,
-        &SimSpec {
-            seed: args.seed,
-            boards: args.boards,
-            faults: args.faults.clone(),
-        },
-    )
 }
 
 /// A parsed fault spec.
@@ -371,7 +369,7 @@ pub struct SimRig {
 
 impl SimRig {
     /// Install the simulated operator (remounts for one-axis tables).
-    pub fn operator(&self) -> crate::engine::OperatorHook {
+    pub fn operator(&self) -> OperatorHook {
         sim_operator(self.boards.clone())
     }
 }
@@ -554,7 +552,7 @@ fn acutrol_config(n: usize, faults: &[Fault]) -> Result<AcutrolConfig> {
 
 /// The simulated operator: remounts every simulated board on the new fixture
 /// (as a technician would) and confirms.
-pub fn sim_operator(boards: Vec<SimBoardHandle>) -> crate::engine::OperatorHook {
+pub fn sim_operator(boards: Vec<SimBoardHandle>) -> OperatorHook {
     std::sync::Arc::new(move |_instruction: String, [r, p, y]: [f64; 3]| {
         let f = Rotation3::from_euler_angles(r.to_radians(), p.to_radians(), y.to_radians());
         for b in &boards {
@@ -634,10 +632,7 @@ impl SimRig {
 }
 
 /// The simulated rig's devices (in-process) and its simulated operator.
-pub fn build(
-    spec: &SimSpec,
-    cfg: &StationConfig,
-) -> Result<(Devices, crate::engine::OperatorHook)> {
+pub fn build(spec: &SimSpec, cfg: &StationConfig) -> Result<(Devices, OperatorHook)> {
     let rig = SimRig::new(spec, cfg)?;
     let op = rig.operator();
     Ok((rig.into_devices(), op))
@@ -713,67 +708,4 @@ fn connect_acutrol_tcp(host: &str) -> Result<AcutrolClient> {
         s,
         AcutrolOptions::default(),
     ))
-}
-
-/// `station sim`: serve the rig on pseudo-terminals in real time until stopped.
-pub fn serve_cli(args: &crate::cli::SimArgs) -> Result<()> {
-    let mut cfg = StationConfig::builtin();
-    cfg.turntable.axes = drivers::turntable::geometry(args.axes.clamp(1, 3)).chain;
-    let spec = SimSpec {
-        seed: args.rig.seed,
-        boards: args.rig.boards,
-        faults: args.rig.faults.clone(),
-    };
-    cfg.turntable.model = args.rig.table.unwrap_or_default();
-    sim_config_spec(&mut cfg, &spec)?;
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()?;
-    rt.block_on(async move {
-        let parts = sim_parts(&spec, &cfg)?;
-        let mut tasks = Vec::new();
-        let motion = match &parts.acutrol {
-            None => {
-                let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
-                println!("turntable {path}");
-                let motion = parts.table.motion();
-                let table = parts.table;
-                tasks.push(tokio::spawn(async move {
-                    let _ = table.serve(stream).await;
-                }));
-                motion
-            }
-            Some(a) => {
-                let (addr, task) = a.serve_tcp(0).await.map_err(|e| anyhow!("{e}"))?;
-                println!("turntable tcp://{addr}");
-                tasks.push(task);
-                a.motion()
-            }
-        };
-        for (i, board) in parts.boards.into_iter().enumerate() {
-            let (stream, path) = drivers::transport::pty_pair().map_err(|e| anyhow!("{e}"))?;
-            println!("array {} {path}", i + 1);
-            let motion = motion.clone();
-            let sync = parts.sync.clone();
-            tasks.push(tokio::spawn(async move {
-                let _ = board.serve(stream, motion, sync).await;
-            }));
-        }
-        if let Some(make) = args.chamber {
-            let config = match make {
-                crate::config::ChamberMake::P300 => drivers::chamber::P300Config::standard(),
-                crate::config::ChamberMake::Scp220 => drivers::chamber::P300Config::scp220(),
-            };
-            let chamber = drivers::chamber::P300Sim::new(config);
-            let (addr, task) = chamber.serve_tcp(0).await.map_err(|e| anyhow!("{e}"))?;
-            println!("chamber tcp://{addr}");
-            tasks.push(task);
-        }
-        use std::io::Write;
-        let _ = std::io::stdout().flush();
-        eprintln!("station sim: serving until Ctrl-C");
-        tokio::signal::ctrl_c().await.ok();
-        Ok(())
-    })
 }

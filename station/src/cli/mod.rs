@@ -1,4 +1,8 @@
-//! Command-line interface.
+//! Command-line interface: the argument types only (clap derives), parsed
+//! by `main` and read by the commands.
+//!
+//! Must not: do anything with the arguments (the commands do) or be read
+//! below the commands layer.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;

@@ -1,13 +1,17 @@
 //! Wiring of the terminal UI to the run engine: engine events become UI
 //! actions, UI commands (confirm, abort, quit) reach the engine at once.
+//!
+//! Must not: decide anything about the run: the
+//! session's [`crate::session::run::run`] does, the screen follows its events.
 
-use crate::engine::{Devices, SetupInfo, StopControl, UiEvent};
-use crate::finish::RunResults;
-use crate::run::{self, Confirm, RunRequest};
-use crate::tui::app::{Action, App, Command};
-use crate::tui::model::{
+use crate::devices::Devices;
+use crate::outputs::tui::app::{Action, App, Command};
+use crate::outputs::tui::model::{
     BoardHealth, BoardResultView, ChipHealth, ChipResultView, FailureView, ResultsView, SetupView,
 };
+use crate::session::engine::StopControl;
+use crate::session::events::{RunResults, SetupInfo, UiEvent};
+use crate::session::run::{self, Confirm, RunRequest};
 use procedures::exec::ExecEvent;
 use std::io::IsTerminal;
 use tokio::sync::{mpsc, oneshot};
@@ -132,7 +136,7 @@ fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
         UiEvent::Exec(e) => Action::Exec(e),
         UiEvent::Warning(w) => Action::Exec(ExecEvent::Warning(w)),
         UiEvent::Log(l) => Action::Exec(ExecEvent::Log(l)),
-        UiEvent::Solved(b) => Action::Exec(ExecEvent::Log(crate::finish::solved_line(&b))),
+        UiEvent::Solved(b) => Action::Exec(ExecEvent::Log(crate::session::events::solved_line(&b))),
         UiEvent::Health(hs) => {
             // The UI takes one board per action; send the first, the others
             // follow through `health_actions`.
@@ -147,7 +151,7 @@ fn to_action(ev: UiEvent, rate_hz: f64) -> Option<Action> {
     })
 }
 
-fn health_view(h: &crate::engine::BoardHealth, rate_hz: f64) -> BoardHealth {
+fn health_view(h: &crate::session::events::BoardHealth, rate_hz: f64) -> BoardHealth {
     BoardHealth {
         board: h.board,
         serial: h.serial.clone(),
@@ -178,10 +182,10 @@ pub async fn run_with_tui(
     stop: StopControl,
     yes: bool,
 ) -> i32 {
-    use crate::app::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS};
+    use crate::exit::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS};
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         eprintln!("station: no terminal: running headless (JSON lines on standard output)");
-        return crate::app::run_headless(req, devices, ui_tx, ui_rx, stop).await;
+        return crate::outputs::headless::run_headless(req, devices, ui_tx, ui_rx, stop).await;
     }
     let rate_hz = req.cfg.array.rate_hz as f64;
     // Operator steps (remounts): the prompt shows on screen, Enter confirms.
@@ -214,7 +218,10 @@ pub async fn run_with_tui(
         if hook.is_none() {
             let prompt_ui = ui_tx.clone();
             let fault_rx = std::sync::Arc::new(tokio::sync::Mutex::new(fault_rx));
-            let who = format!("{} at the terminal UI", crate::app::operator_name(&req.cfg));
+            let who = format!(
+                "{} at the terminal UI",
+                crate::session::run::operator_name(&req.cfg)
+            );
             *hook = Some(std::sync::Arc::new(move |words: String| {
                 let (ui, rx, who) = (prompt_ui.clone(), fault_rx.clone(), who.clone());
                 Box::pin(async move {
@@ -256,7 +263,7 @@ pub async fn run_with_tui(
             r = &mut engine => {
                 let code = match r {
                     Ok(Ok(res)) => if res.all_pass() { EXIT_PASS } else { EXIT_FAIL },
-                    Ok(Err(e)) => { crate::app::print_error(&e); EXIT_ERROR }
+                    Ok(Err(e)) => { crate::exit::print_error(&e); EXIT_ERROR }
                     Err(e) => { eprintln!("error: the run engine crashed: {e}"); EXIT_ERROR }
                 };
                 return code;
@@ -352,16 +359,16 @@ pub async fn run_with_tui(
             }
         }
     });
-    crate::tui::install_panic_hook();
-    let ui_result = match crate::tui::TerminalGuard::enter() {
+    crate::outputs::tui::install_panic_hook();
+    let ui_result = match crate::outputs::tui::TerminalGuard::enter() {
         Ok(mut guard) => {
             let engine_actions = futures::stream::unfold(act_rx, |mut rx| async move {
                 rx.recv().await.map(|a| (a, rx))
             });
-            let r = crate::tui::run_tui(
+            let r = crate::outputs::tui::run_tui(
                 guard.terminal(),
                 &mut app,
-                crate::tui::terminal_actions(),
+                crate::outputs::tui::terminal_actions(),
                 engine_actions,
                 cmd_tx,
             )
@@ -401,7 +408,7 @@ pub async fn run_with_tui(
             if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
         }
         Err(e) => {
-            crate::app::print_error(&e);
+            crate::exit::print_error(&e);
             EXIT_ERROR
         }
     }

@@ -1,7 +1,10 @@
-//! `station solve` (offline data) and `station verify` (the verification
-//! drive with an existing calibration).
+//! `station solve`: a calibration from a recording made elsewhere (the
+//! i2Nav group's 16-chip recordings), without the table.
+//!
+//! Owns: the site and plan given on the command line, the calibration file
+//! written, the per-chip summary printed. Must not: touch a device.
 
-use crate::cli::{SolveArgs, VerifyArgs};
+use crate::cli::SolveArgs;
 use anyhow::{Context, Result, anyhow, bail};
 use procedures::earth::Site;
 use procedures::import::i2nav;
@@ -71,7 +74,7 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
             id: "offline".into(),
             software_version: env!("CARGO_PKG_VERSION").into(),
             operator: String::new(),
-            time_utc: crate::utc_now(),
+            time_utc: reports::utc_now(),
         },
         site,
         plan: plan.unwrap_or_else(procedures::plan::Plan::reference_i2nav),
@@ -82,7 +85,7 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
     };
     let file = CalibrationFile::assemble(meta, &ds.geometry, &cals, &verification)
         .map_err(|e| anyhow!("{e}"))?;
-    crate::rundir::write_atomic(
+    crate::session::rundir::write_atomic(
         &args.out,
         file.to_toml().map_err(|e| anyhow!("{e}"))?.as_bytes(),
     )?;
@@ -136,82 +139,4 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
     }
     println!("(no verification drive in a recording: the file's verdict says so)");
     Ok(())
-}
-
-/// `station verify <calibration>`: run the verification plan with it.
-pub fn cmd_verify(args: &VerifyArgs) -> i32 {
-    let r = (|| -> Result<i32> {
-        let file = reports::calfile::load(&args.calibration).map_err(|e| anyhow!("{e}"))?;
-        let calibration_file = args.calibration.clone();
-        let run_args = crate::cli::RunArgs {
-            sim: args.sim,
-            speed: None,
-            quick: args.quick,
-            plan: None,
-            rig: args.rig.clone(),
-            headless: true,
-            config: args.config.clone(),
-            out: args.out.clone(),
-            operator: None,
-            yes: true,
-        };
-        let cfg = crate::app::run_config(&run_args)?;
-        let sim = args.sim.then(|| crate::rundir::SimSpec {
-            seed: args.rig.seed,
-            boards: args.rig.boards,
-            faults: args.rig.faults.clone(),
-        });
-        let rt = tokio::runtime::Builder::new_current_thread()
-            .enable_all()
-            .start_paused(args.sim)
-            .build()?;
-        rt.block_on(async move {
-            let devices = match &sim {
-                Some(s) => crate::rig::build(s, &cfg)?.0,
-                None => crate::rig::open_real(&cfg)?,
-            };
-            let (tx, rx) = tokio::sync::mpsc::channel(1024);
-            let printer = tokio::spawn(crate::headless::print_events(rx));
-            let req = crate::run::RunRequest {
-                out_dir: cfg.output.dir.clone(),
-                cfg,
-                sim,
-                resume: None,
-            };
-            let r = crate::run::verify_only(
-                req,
-                devices,
-                tx,
-                crate::engine::StopControl::default(),
-                file,
-                &calibration_file,
-            )
-            .await;
-            let _ = printer.await;
-            let v = r?;
-            println!(
-                "verification of board {}: {}",
-                v.serial,
-                if v.pass { "PASS" } else { "FAIL" }
-            );
-            for f in &v.failures {
-                println!("  failed: {f}");
-            }
-            for f in &v.report_files {
-                println!("  report {f}");
-            }
-            Ok(if v.pass {
-                crate::app::EXIT_PASS
-            } else {
-                crate::app::EXIT_FAIL
-            })
-        })
-    })();
-    match r {
-        Ok(c) => c,
-        Err(e) => {
-            crate::app::print_error(&e);
-            crate::app::EXIT_ERROR
-        }
-    }
 }

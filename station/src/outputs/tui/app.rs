@@ -1,4 +1,7 @@
 //! The UI state and the one place it changes: [`App::update`].
+//!
+//! Must not: touch a device or the run directory: what it may do to the
+//! run leaves as a [`Command`].
 
 use super::model::{BoardHealth, FailureView, ResultsView, SetupView};
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
