@@ -311,6 +311,42 @@ pub fn simulate_with(
         gyro_fs_dps: opts.config.gyro_fs_dps,
     };
     let steps = plan.resolve(table, &limits)?;
+    let (rec, mut records, spans) = drive_steps(&steps, table, plan, opts)?;
+    let end_s = rec.t_s + 0.5;
+    record_status(&mut records, &spans, &rec.history, opts);
+    let scale = 1000.0 * (1.0 + opts.clock_drift_ppm * 1e-6);
+    let board = Board {
+        table,
+        site,
+        geometry,
+        history: &rec.history,
+        opts,
+        scale,
+        offset: opts.board_start_us as f64 - scale * opts.controller_start_ms as f64,
+    };
+    let frames = board.sample(truths, &rec.pulses_ms, end_s, seed);
+    Ok(SynthRun {
+        steps: records,
+        frames,
+        sync_count_before: opts.sync_count_before,
+        truths: truths.to_vec(),
+        board_offset_us: board.offset,
+        board_scale: board.scale,
+    })
+}
+
+/// Each step's span on the controller's clock (from its move's start to its
+/// end), s.
+type Spans = Vec<(f64, f64)>;
+
+/// Drive the resolved steps on the exact table: the moves between them, the
+/// marks the executor sends, each step's record (without status samples).
+fn drive_steps(
+    steps: &[crate::plan::Step],
+    table: &TableGeometry,
+    plan: &Plan,
+    opts: &SynthOptions,
+) -> Result<(Recorder, Vec<StepRecord>, Spans), SynthError> {
     let continuous = table.continuous_axes();
     let mv = plan.move_profile;
     let mut rec = Recorder {
@@ -337,7 +373,7 @@ pub fn simulate_with(
         }
     };
     let mut spans = Vec::new();
-    for step in &steps {
+    for step in steps {
         let begin_s = rec.t_s;
         let mut marks = Vec::new();
         match &step.action {
@@ -400,15 +436,23 @@ pub fn simulate_with(
             samples: Vec::new(),
         });
     }
-    let end_s = rec.t_s + 0.5;
-    // Status samples on the executor's polling grid, 4 decimals as reported.
+    Ok((rec, records, spans))
+}
+
+/// Status samples on the executor's polling grid, 4 decimals as reported.
+fn record_status(
+    records: &mut [StepRecord],
+    spans: &Spans,
+    history: &MotionHistory,
+    opts: &SynthOptions,
+) {
     let round4 = |v: f64| (v * 1e4).round() / 1e4;
     let period = opts.status_period_ms.max(1);
-    for (r, (b, e)) in records.iter_mut().zip(&spans) {
+    for (r, (b, e)) in records.iter_mut().zip(spans) {
         let first = ((b * 1000.0) as u64).div_ceil(period) * period;
         let mut t = first;
         while (t as f64) <= e * 1000.0 {
-            let s = rec.history.state_at(t as f64 / 1000.0);
+            let s = history.state_at(t as f64 / 1000.0);
             r.samples.push(TableSample {
                 t_ms: opts.controller_start_ms + t,
                 pos_deg: s.pos_deg.map(round4),
@@ -417,130 +461,160 @@ pub fn simulate_with(
             t += period;
         }
     }
+}
 
-    // The board.
-    let scale = 1000.0 * (1.0 + opts.clock_drift_ppm * 1e-6);
-    let offset = opts.board_start_us as f64 - scale * opts.controller_start_ms as f64;
-    let board_us = |ctrl_ms: f64| offset + scale * ctrl_ms;
-    let ctrl_s = |b_us: f64| ((b_us - offset) / scale - opts.controller_start_ms as f64) / 1000.0;
-    let pulses_us: Vec<u64> = rec
-        .pulses_ms
-        .iter()
-        .map(|t| board_us(*t as f64).round() as u64)
-        .collect();
-    let cfg = opts.config;
-    let per = (1000 / cfg.rate_hz.max(1)).max(1) as u64;
-    let out_period_us = per * 1000;
-    let mut chips: Vec<ChipModel> = truths
-        .iter()
-        .zip(&geometry.chips)
-        .enumerate()
-        .map(|(i, (t, g))| {
-            let mut m = ChipModel::new(*t, opts.noise, g.axes, chip_seed(seed, i));
-            m.dead = opts.dead_chips.contains(&i);
-            if let Some((_, gain)) = opts.gyro_gain_faults.iter().find(|(c, _)| *c == i) {
-                m.gyro_gain_fault = *gain;
-            }
-            m
-        })
-        .collect();
-    let n = geometry.len();
-    let mut chip_ok: u16 = if n >= 16 { u16::MAX } else { (1u16 << n) - 1 };
-    for d in &opts.dead_chips {
-        if *d < n {
-            chip_ok &= !(1u16 << d);
-        }
+/// The simulated board on the table: its clock against the controller's
+/// (`board us = offset + scale * controller ms`) and what it samples.
+struct Board<'a> {
+    table: &'a TableGeometry,
+    site: &'a Site,
+    geometry: &'a BoardGeometry,
+    history: &'a MotionHistory,
+    opts: &'a SynthOptions,
+    scale: f64,
+    offset: f64,
+}
+
+impl Board<'_> {
+    fn board_us(&self, ctrl_ms: f64) -> f64 {
+        self.offset + self.scale * ctrl_ms
     }
-    let start_us = board_us(opts.controller_start_ms as f64).ceil() as u64;
-    let start_us = start_us.div_ceil(1000) * 1000;
-    let end_us = board_us(opts.controller_start_ms as f64 + end_s * 1000.0) as u64;
-    let mut frames = Vec::with_capacity(((end_us - start_us) / out_period_us) as usize + 1);
-    let mut t_us = start_us + out_period_us;
-    let mut seq = 0u32;
-    let mut next_pulse = 0usize;
-    let mut last_pulse: Option<u64> = None;
-    let mut inputs = vec![
-        ChipInput {
-            f_mps2: Default::default(),
-            omega_dps: Default::default(),
-            temp_c: opts.warmup.start_c,
-        };
-        n
-    ];
-    let mut temp_rng = SimRng::derive(seed, 0x0000_5445_4D50);
-    let temp_offsets: Vec<f64> = (0..n)
-        .map(|_| opts.warmup.chip_spread_c * temp_rng.normal())
-        .collect();
-    let warming = opts.warmup.rise_c != 0.0 || opts.warmup.chip_spread_c != 0.0;
-    let mut last_state: Option<TableState> = None;
-    // Link losses and failed reads: a stream of their own, so turning them on
-    // leaves every chip's noise as it was.
-    let mut faults = SimRng::derive(seed, 0x004C_494E_4B00);
-    while t_us <= end_us {
-        for k in (0..per).rev() {
-            let tb = t_us - k * 1000;
-            let s = rec.history.state_at(ctrl_s(tb as f64));
-            if last_state != Some(s) {
-                let m = table.motion(&s, site);
-                let w = m.omega_ib_b_dps();
-                for (inp, g) in inputs.iter_mut().zip(&geometry.chips) {
-                    inp.f_mps2 = m.specific_force_at(&g.pos_m);
-                    inp.omega_dps = w;
-                }
-                last_state = Some(s);
-            }
-            if warming {
-                let t = ctrl_s(tb as f64);
-                for (inp, off) in inputs.iter_mut().zip(&temp_offsets) {
-                    inp.temp_c = opts.warmup.temp_c(t, *off);
-                }
-            }
-            for (c, inp) in chips.iter_mut().zip(&inputs) {
-                c.sample_1khz(inp, &cfg);
-            }
-        }
-        let mut status = 0u16;
-        while next_pulse < pulses_us.len() && pulses_us[next_pulse] <= t_us {
-            if pulses_us[next_pulse] + out_period_us > t_us {
-                status |= frame_status::SYNC_IN;
-            }
-            last_pulse = Some(pulses_us[next_pulse]);
-            next_pulse += 1;
-        }
-        let mut f = SampleFrame {
-            seq,
-            t_us,
-            sync_count: opts.sync_count_before + next_pulse as u32,
-            sync_age_us: last_pulse.map_or(u32::MAX, |p| (t_us - p).min(u32::MAX as u64) as u32),
-            status,
-            chip_ok,
-            n_chips: n as u8,
-            chips: Default::default(),
-        };
-        for (i, c) in chips.iter_mut().enumerate() {
-            f.chips[i] = c.output(&cfg);
-            if opts.chip_invalid_probability > 0.0
-                && faults.uniform() < opts.chip_invalid_probability
-            {
-                f.chip_ok &= !(1u16 << i);
-            }
-        }
-        let lost =
-            opts.frame_loss_probability > 0.0 && faults.uniform() < opts.frame_loss_probability;
-        if !lost {
-            frames.push(f);
-        }
-        seq = seq.wrapping_add(1);
-        t_us += out_period_us;
+
+    /// Controller time since the run's start, s, of a board time.
+    fn ctrl_s(&self, b_us: f64) -> f64 {
+        ((b_us - self.offset) / self.scale - self.opts.controller_start_ms as f64) / 1000.0
     }
-    Ok(SynthRun {
-        steps: records,
-        frames,
-        sync_count_before: opts.sync_count_before,
-        truths: truths.to_vec(),
-        board_offset_us: offset,
-        board_scale: scale,
-    })
+
+    /// Every chip's model, the dead and gain-faulted ones as the options say.
+    fn chips(&self, truths: &[ChipTruth], seed: u64) -> Vec<ChipModel> {
+        let opts = self.opts;
+        truths
+            .iter()
+            .zip(&self.geometry.chips)
+            .enumerate()
+            .map(|(i, (t, g))| {
+                let mut m = ChipModel::new(*t, opts.noise, g.axes, chip_seed(seed, i));
+                m.dead = opts.dead_chips.contains(&i);
+                if let Some((_, gain)) = opts.gyro_gain_faults.iter().find(|(c, _)| *c == i) {
+                    m.gyro_gain_fault = *gain;
+                }
+                m
+            })
+            .collect()
+    }
+
+    /// The board's frames over the run (to `end_s`, controller s): every
+    /// chip sampled at 1 kHz and averaged to the output rate, the sync
+    /// pulses of the marks (`pulses_ms`) flagged, losses and failed reads
+    /// as the options say.
+    fn sample(
+        &self,
+        truths: &[ChipTruth],
+        pulses_ms: &[u64],
+        end_s: f64,
+        seed: u64,
+    ) -> Vec<SampleFrame> {
+        let (opts, geometry) = (self.opts, self.geometry);
+        let pulses_us: Vec<u64> = pulses_ms
+            .iter()
+            .map(|t| self.board_us(*t as f64).round() as u64)
+            .collect();
+        let cfg = opts.config;
+        let per = (1000 / cfg.rate_hz.max(1)).max(1) as u64;
+        let out_period_us = per * 1000;
+        let mut chips = self.chips(truths, seed);
+        let n = geometry.len();
+        let mut chip_ok: u16 = if n >= 16 { u16::MAX } else { (1u16 << n) - 1 };
+        for d in &opts.dead_chips {
+            if *d < n {
+                chip_ok &= !(1u16 << d);
+            }
+        }
+        let start_us = self.board_us(opts.controller_start_ms as f64).ceil() as u64;
+        let start_us = start_us.div_ceil(1000) * 1000;
+        let end_us = self.board_us(opts.controller_start_ms as f64 + end_s * 1000.0) as u64;
+        let mut frames = Vec::with_capacity(((end_us - start_us) / out_period_us) as usize + 1);
+        let mut t_us = start_us + out_period_us;
+        let mut seq = 0u32;
+        let mut next_pulse = 0usize;
+        let mut last_pulse: Option<u64> = None;
+        let mut inputs = vec![
+            ChipInput {
+                f_mps2: Default::default(),
+                omega_dps: Default::default(),
+                temp_c: opts.warmup.start_c,
+            };
+            n
+        ];
+        let mut temp_rng = SimRng::derive(seed, 0x0000_5445_4D50);
+        let temp_offsets: Vec<f64> = (0..n)
+            .map(|_| opts.warmup.chip_spread_c * temp_rng.normal())
+            .collect();
+        let warming = opts.warmup.rise_c != 0.0 || opts.warmup.chip_spread_c != 0.0;
+        let mut last_state: Option<TableState> = None;
+        // Link losses and failed reads: a stream of their own, so turning them on
+        // leaves every chip's noise as it was.
+        let mut faults = SimRng::derive(seed, 0x004C_494E_4B00);
+        while t_us <= end_us {
+            for k in (0..per).rev() {
+                let tb = t_us - k * 1000;
+                let s = self.history.state_at(self.ctrl_s(tb as f64));
+                if last_state != Some(s) {
+                    let m = self.table.motion(&s, self.site);
+                    let w = m.omega_ib_b_dps();
+                    for (inp, g) in inputs.iter_mut().zip(&geometry.chips) {
+                        inp.f_mps2 = m.specific_force_at(&g.pos_m);
+                        inp.omega_dps = w;
+                    }
+                    last_state = Some(s);
+                }
+                if warming {
+                    let t = self.ctrl_s(tb as f64);
+                    for (inp, off) in inputs.iter_mut().zip(&temp_offsets) {
+                        inp.temp_c = opts.warmup.temp_c(t, *off);
+                    }
+                }
+                for (c, inp) in chips.iter_mut().zip(&inputs) {
+                    c.sample_1khz(inp, &cfg);
+                }
+            }
+            let mut status = 0u16;
+            while next_pulse < pulses_us.len() && pulses_us[next_pulse] <= t_us {
+                if pulses_us[next_pulse] + out_period_us > t_us {
+                    status |= frame_status::SYNC_IN;
+                }
+                last_pulse = Some(pulses_us[next_pulse]);
+                next_pulse += 1;
+            }
+            let mut f = SampleFrame {
+                seq,
+                t_us,
+                sync_count: opts.sync_count_before + next_pulse as u32,
+                sync_age_us: last_pulse
+                    .map_or(u32::MAX, |p| (t_us - p).min(u32::MAX as u64) as u32),
+                status,
+                chip_ok,
+                n_chips: n as u8,
+                chips: Default::default(),
+            };
+            for (i, c) in chips.iter_mut().enumerate() {
+                f.chips[i] = c.output(&cfg);
+                if opts.chip_invalid_probability > 0.0
+                    && faults.uniform() < opts.chip_invalid_probability
+                {
+                    f.chip_ok &= !(1u16 << i);
+                }
+            }
+            let lost =
+                opts.frame_loss_probability > 0.0 && faults.uniform() < opts.frame_loss_probability;
+            if !lost {
+                frames.push(f);
+            }
+            seq = seq.wrapping_add(1);
+            t_us += out_period_us;
+        }
+        frames
+    }
 }
 
 #[cfg(test)]
