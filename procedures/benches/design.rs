@@ -8,12 +8,15 @@
 //! `cargo bench -p procedures --bench design -- [boards]` (default 3 boards
 //! per plan; `ACCURACY_BOARDS` as for the accuracy bench).
 //!
-//! Plans: the reference plan; one designed for the reference plan's
+//! Plans: the reference plan; the reference's own steps in the
+//! drift-robust order ([`procedures::design::reorder`]); one designed for the reference plan's
 //! accuracy in accel-K, accel-b, gyro-K and gyro-b; one for its accuracy in
 //! accel-K and gyro-K with the biases allowed 1.5 times; one for the line
 //! specification of the default verification limits (each group's 1-sigma
 //! a third of what its limit allows, as `station plan design --target
-//! verify-limits`).
+//! verify-limits`). Each designed plan is printed with the least
+//! calibration time any plan needs for its target
+//! ([`procedures::design::lower_bound`]).
 
 use procedures::board::BoardGeometry;
 use procedures::dataset::{self, DatasetInput, SessionFrames};
@@ -172,6 +175,19 @@ fn main() {
     };
     let mut cases: Vec<(String, Plan, Prediction)> =
         vec![("reference".into(), reference.clone(), rp.clone())];
+    // The reference procedure's own steps in the drift-robust order.
+    let t = Instant::now();
+    let re = design::reorder(&reference, &ctx, None).expect("the reference's steps reorder");
+    let rep = design::predict(&re, &ctx).expect("the reordered plan predicts");
+    eprintln!(
+        "reordered the reference in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
+    println!(
+        "# reference steps, drift-robust order\n{}",
+        re.to_toml().unwrap()
+    );
+    cases.push(("reference steps, drift-robust order".into(), re, rep));
     for (name, spec) in [
         ("reference accuracy", at_ref),
         ("reference K, biases x1.5", k_ref),
@@ -185,7 +201,18 @@ fn main() {
                     t.elapsed().as_secs_f64(),
                     o.evaluations
                 );
-                println!("# {name}: {spec}\n{}", toml::to_string(&o.plan).unwrap());
+                println!("# {name}: {spec}\n{}", o.plan.to_toml().unwrap());
+                println!(
+                    "'{name}': designed {:.0} s of calibration, no plan can do it in under {:.0} s ({})",
+                    o.predicted.calibration_time_s,
+                    o.bound.min_calibration_s,
+                    o.bound
+                        .groups
+                        .iter()
+                        .map(|b| format!("{} {:.0} s of {}", b.group, b.min_time_s, b.of))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
                 cases.push((format!("{name}: {spec}"), o.plan, o.predicted));
             }
             Err(e) => println!("'{name}' ({spec}): refused: {e}"),

@@ -6,16 +6,22 @@
 //! - [`design`]: the shortest plan found that meets a [`TargetSpec`]:
 //!   greedy selection of poses from a candidate set with a target-weighted
 //!   A-optimal criterion, then a pattern search over the durations, angles
-//!   and rates (see [`search`]);
+//!   and rates, per step, and the order of the steps under the warm-up and
+//!   the drift (see [`search`]); [`reorder`]: a plan's own steps in a
+//!   drift-robust order;
+//! - [`lower_bound`]: the least calibration time any plan needs for a
+//!   target (information bounds, see [`bound`]);
 //! - [`DesignError`]: a plan that leaves a parameter unobservable, or a
 //!   target no plan within the time limit reaches (the group and the best
 //!   value found).
 
+mod bound;
 mod predict;
 mod search;
 
+pub use bound::{GroupBound, TimeBound, lower_bound};
 pub use predict::predict;
-pub use search::{DesignOutcome, design};
+pub use search::{DesignOutcome, design, reorder};
 
 use crate::device::{ArrayConfig, AxisKind, AxisLimits, TableInfo};
 use crate::earth::{STANDARD_GRAVITY_MPS2, Site};

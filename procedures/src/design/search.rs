@@ -18,20 +18,34 @@
 //! stage is globally optimal: greedy exchange over a fixed candidate set
 //! and a local pattern search; the README says how close the result is.
 
+use super::bound::{TimeBound, lower_bound};
 use super::{DesignContext, DesignError, Group, Prediction, TargetSpec, fmt_value, predict};
 use crate::board::SignedAxis;
-use crate::plan::{AccelPlan, Direction, MoveProfile, Plan, PoseSpec, RatePlan, VerifyPlan};
+use crate::plan::{Direction, MoveProfile, Plan, SequenceStep, VerifyPlan};
 use nalgebra::Vector3;
 
-/// What the designer varies.
+/// One calibration step the designer varies.
+#[derive(Debug, Clone, PartialEq)]
+enum Elem {
+    Still {
+        up: Vector3<f64>,
+        dwell_s: f64,
+    },
+    Rotation {
+        axis: SignedAxis,
+        angle_deg: f64,
+        rate_dps: f64,
+        acc_dps2: f64,
+    },
+}
+
+/// What the designer varies: the sequence of steps, each with its own
+/// durations, in its order; the settle time after every move and the still
+/// time around every rotation are shared.
 #[derive(Debug, Clone, PartialEq)]
 struct Recipe {
-    poses: Vec<Vector3<f64>>,
-    dwell_s: f64,
+    elems: Vec<Elem>,
     settle_s: f64,
-    angle_deg: f64,
-    rate_dps: f64,
-    acc_dps2: f64,
     still_s: f64,
 }
 
@@ -42,6 +56,9 @@ pub struct DesignOutcome {
     pub predicted: Prediction,
     pub reference: Plan,
     pub reference_predicted: Prediction,
+    /// The least calibration time any plan needs for the targets on this
+    /// table and chip class ([`super::lower_bound`]).
+    pub bound: TimeBound,
     /// Plans evaluated in the search.
     pub evaluations: usize,
 }
@@ -70,37 +87,102 @@ fn direction(v: &Vector3<f64>) -> Direction {
     }
 }
 
+fn r1(x: f64) -> f64 {
+    (x * 10.0).round() / 10.0
+}
+
 impl Recipe {
     fn plan(&self, mv: MoveProfile) -> Plan {
-        let r1 = |x: f64| (x * 10.0).round() / 10.0;
         Plan {
-            accel: AccelPlan {
-                poses: self
-                    .poses
-                    .iter()
-                    .map(|p| PoseSpec {
-                        up: Some(direction(p)),
-                        reference: None,
-                        angles_deg: None,
-                    })
-                    .collect(),
-                dwell_s: r1(self.dwell_s),
-                settle_s: self.settle_s,
-                between_s: 0.0,
-                repeat: 1,
-            },
-            rate: RatePlan {
-                axes: vec![SignedAxis::PX, SignedAxis::PY, SignedAxis::PZ],
-                angles_deg: vec![-r1(self.angle_deg), r1(self.angle_deg)],
-                rate_dps: r1(self.rate_dps),
-                acc_dps2: r1(self.acc_dps2),
-                still_s: r1(self.still_s),
-                repeat: 1,
-            },
+            sequence: self
+                .elems
+                .iter()
+                .map(|e| match e {
+                    Elem::Still { up, dwell_s } => {
+                        SequenceStep::still(direction(up), r1(*dwell_s), self.settle_s)
+                    }
+                    Elem::Rotation {
+                        axis,
+                        angle_deg,
+                        rate_dps,
+                        acc_dps2,
+                    } => SequenceStep::rotation(
+                        *axis,
+                        r1(*angle_deg),
+                        r1(*rate_dps),
+                        r1(*acc_dps2),
+                        r1(self.still_s),
+                    ),
+                })
+                .collect(),
             verify: VerifyPlan::default(),
             move_profile: mv,
+            ..Plan::default()
         }
     }
+
+    fn stills(&self) -> impl Iterator<Item = &Vector3<f64>> {
+        self.elems.iter().filter_map(|e| match e {
+            Elem::Still { up, .. } => Some(up),
+            Elem::Rotation { .. } => None,
+        })
+    }
+}
+
+/// A plan's calibration steps as the designer's recipe (the reference
+/// procedure's steps, to reorder them); `None` for a plan with steps the
+/// designer does not vary (axis-angle poses, per-rotation stills).
+fn recipe_of(plan: &Plan) -> Option<Recipe> {
+    let seq = plan.calibration_sequence();
+    let mut elems = Vec::new();
+    let (mut settle, mut still) = (None, None);
+    for s in &seq {
+        if let Some(axis) = s.rotate {
+            let st = s.still_s.unwrap_or(10.0);
+            if still.is_some_and(|v| v != st) {
+                return None;
+            }
+            still = Some(st);
+            elems.push(Elem::Rotation {
+                axis,
+                angle_deg: s.angle_deg?,
+                rate_dps: s.rate_dps?,
+                acc_dps2: s.acc_dps2?,
+            });
+        } else {
+            let se = s.settle_s.unwrap_or(5.0);
+            if settle.is_some_and(|v| v != se) || s.reference.is_some() {
+                return None;
+            }
+            settle = Some(se);
+            elems.push(Elem::Still {
+                up: s.up.as_ref()?.vector().normalize(),
+                dwell_s: s.dwell_s?,
+            });
+        }
+    }
+    Some(Recipe {
+        elems,
+        settle_s: settle.unwrap_or(5.0),
+        still_s: still.unwrap_or(10.0),
+    })
+}
+
+/// A multiplicative knob of the pattern search.
+#[derive(Debug, Clone, Copy)]
+enum Knob {
+    /// Every still's dwell, every rotation's angle, rate, acceleration.
+    AllDwell,
+    AllAngle,
+    AllRate,
+    AllAcc,
+    /// The still time around rotations.
+    Still,
+    /// One step's dwell (a still) or angle, rate, acceleration (a rotation).
+    Dwell(usize),
+    Angle(usize),
+    Rate(usize),
+    Acc(usize),
 }
 
 struct Search<'a> {
@@ -142,6 +224,23 @@ impl Search<'_> {
         }
     }
 
+    /// The order's criterion: the calibration time times the square of the
+    /// worst ratio of predicted to target 1-sigma, the time the steps would
+    /// need in this order if every duration were scaled to just meet the
+    /// targets (white noise: sigma^2 goes as 1 / time).
+    fn order_score(&mut self, r: &Recipe) -> f64 {
+        let Some(p) = self.eval(r) else {
+            return f64::INFINITY;
+        };
+        let worst = self
+            .targets
+            .targets
+            .iter()
+            .filter_map(|(g, t)| p.sigma(*g).map(|s| s / t))
+            .fold(0.0f64, f64::max);
+        p.calibration_time_s * worst * worst
+    }
+
     /// Target-weighted A-optimal criterion over the accelerometer groups
     /// times the table time.
     fn pose_score(&mut self, r: &Recipe) -> f64 {
@@ -171,71 +270,131 @@ impl Search<'_> {
 
     fn choose_poses(&mut self, r: &mut Recipe) {
         let cand = candidates();
+        let dwell = r
+            .elems
+            .iter()
+            .find_map(|e| match e {
+                Elem::Still { dwell_s, .. } => Some(*dwell_s),
+                Elem::Rotation { .. } => None,
+            })
+            .unwrap_or(60.0);
+        let n_still = |r: &Recipe| r.stills().count();
         let mut best = self.pose_score(r);
         for _ in 0..12 {
-            let mut trial: Option<(f64, Vec<Vector3<f64>>)> = None;
-            let mut consider = |s: f64, poses: Vec<Vector3<f64>>| {
+            let mut trial: Option<(f64, Recipe)> = None;
+            let mut consider = |s: f64, q: Recipe| {
                 if s < trial.as_ref().map_or(f64::INFINITY, |t| t.0) {
-                    trial = Some((s, poses));
+                    trial = Some((s, q));
                 }
             };
             for c in &cand {
-                if r.poses.iter().any(|p| (p - c).norm() < 1e-9) {
+                if r.stills().any(|p| (p - c).norm() < 1e-9) {
                     continue;
                 }
                 let mut q = r.clone();
-                q.poses.push(*c);
+                q.elems.insert(
+                    n_still(r),
+                    Elem::Still {
+                        up: *c,
+                        dwell_s: dwell,
+                    },
+                );
                 let s = self.pose_score(&q);
-                consider(s, q.poses);
+                consider(s, q);
             }
-            if r.poses.len() > 4 {
-                for i in 0..r.poses.len() {
+            if n_still(r) > 4 {
+                for i in 0..r.elems.len() {
+                    if !matches!(r.elems[i], Elem::Still { .. }) {
+                        continue;
+                    }
                     let mut q = r.clone();
-                    q.poses.remove(i);
+                    q.elems.remove(i);
                     let s = self.pose_score(&q);
-                    consider(s, q.poses);
+                    consider(s, q);
                 }
             }
             match trial {
-                Some((s, poses)) if s < best * (1.0 - 1e-3) => {
+                Some((s, q)) if s < best * (1.0 - 1e-3) => {
                     best = s;
-                    r.poses = poses;
+                    *r = q;
                 }
                 _ => break,
             }
         }
-        // Nearest-neighbour order from the table's zero (+Z up).
-        let mut rest = std::mem::take(&mut r.poses);
+        // Nearest-neighbour order of the stills from the table's zero (+Z
+        // up), ahead of the rotations.
+        let (mut rest, rots): (Vec<Elem>, Vec<Elem>) = std::mem::take(&mut r.elems)
+            .into_iter()
+            .partition(|e| matches!(e, Elem::Still { .. }));
+        let at_of = |e: &Elem| match e {
+            Elem::Still { up, .. } => *up,
+            Elem::Rotation { .. } => Vector3::z(),
+        };
         let mut at = Vector3::z();
         while !rest.is_empty() {
             let i = (0..rest.len())
-                .min_by(|a, b| (rest[*a] - at).norm().total_cmp(&(rest[*b] - at).norm()))
+                .min_by(|a, b| {
+                    (at_of(&rest[*a]) - at)
+                        .norm()
+                        .total_cmp(&(at_of(&rest[*b]) - at).norm())
+                })
                 .unwrap_or(0);
-            at = rest.remove(i);
-            r.poses.push(at);
+            let e = rest.remove(i);
+            at = at_of(&e);
+            r.elems.push(e);
         }
+        r.elems.extend(rots);
     }
 
-    fn refine(&mut self, r: &mut Recipe) {
+    /// Scale knob `k` of `r` by `f` within its bounds; false: no change.
+    fn apply(&self, r: &mut Recipe, k: Knob, f: f64) -> bool {
         let (max_rate, max_acc) = self.ctx.max_motion();
-        type Field = fn(&mut Recipe) -> &mut f64;
-        let vars: [(Field, f64, f64); 5] = [
-            (|r| &mut r.dwell_s, 1.0, 1800.0),
-            (|r| &mut r.angle_deg, 90.0, 36000.0),
-            (|r| &mut r.rate_dps, 5.0, max_rate),
-            (|r| &mut r.acc_dps2, 2.0, max_acc),
-            (|r| &mut r.still_s, 1.0, 600.0),
-        ];
+        let scale = |v: &mut f64, lo: f64, hi: f64| {
+            let old = *v;
+            let mag = (v.abs() * f).clamp(lo, hi);
+            *v = mag.copysign(old);
+            (*v - old).abs() > 1e-9
+        };
+        let mut changed = false;
+        let mut each = |i: usize, r: &mut Recipe, what: Knob| {
+            match (&mut r.elems[i], what) {
+                (Elem::Still { dwell_s, .. }, Knob::AllDwell | Knob::Dwell(_)) => {
+                    changed |= scale(dwell_s, 1.0, 1800.0)
+                }
+                (Elem::Rotation { angle_deg, .. }, Knob::AllAngle | Knob::Angle(_)) => {
+                    changed |= scale(angle_deg, 90.0, 36000.0)
+                }
+                (Elem::Rotation { rate_dps, .. }, Knob::AllRate | Knob::Rate(_)) => {
+                    changed |= scale(rate_dps, 5.0, max_rate)
+                }
+                (Elem::Rotation { acc_dps2, .. }, Knob::AllAcc | Knob::Acc(_)) => {
+                    changed |= scale(acc_dps2, 2.0, max_acc)
+                }
+                _ => {}
+            };
+        };
+        match k {
+            Knob::Still => return scale(&mut r.still_s, 1.0, 600.0),
+            Knob::Dwell(i) | Knob::Angle(i) | Knob::Rate(i) | Knob::Acc(i) => each(i, r, k),
+            _ => {
+                for i in 0..r.elems.len() {
+                    each(i, r, k);
+                }
+            }
+        }
+        changed
+    }
+
+    /// Pattern search over `knobs` (multiplicative steps from `step` down
+    /// to `min_step`), minimising [`Search::cost`].
+    fn refine_knobs(&mut self, r: &mut Recipe, knobs: &[Knob], mut step: f64, min_step: f64) {
         let mut cost = self.cost(r);
-        let mut step: f64 = 2.0;
-        while step > 1.03 {
+        while step > min_step {
             let mut improved = false;
-            for (field, lo, hi) in vars {
+            for &k in knobs {
                 for f in [step, 1.0 / step] {
                     let mut q = r.clone();
-                    let v = field(&mut q);
-                    *v = (*v * f).clamp(lo, hi);
-                    if (*v - *field(&mut r.clone())).abs() < 1e-9 {
+                    if !self.apply(&mut q, k, f) {
                         continue;
                     }
                     let c = self.cost(&q);
@@ -252,6 +411,137 @@ impl Search<'_> {
             }
         }
     }
+
+    /// The shared durations first (every dwell, angle, rate together), then
+    /// each step's own.
+    fn refine(&mut self, r: &mut Recipe) {
+        self.refine_shared(r);
+        self.refine_each(r);
+    }
+
+    fn refine_shared(&mut self, r: &mut Recipe) {
+        let shared = [
+            Knob::AllDwell,
+            Knob::AllAngle,
+            Knob::AllRate,
+            Knob::AllAcc,
+            Knob::Still,
+        ];
+        self.refine_knobs(r, &shared, 2.0, 1.03);
+    }
+
+    fn refine_each(&mut self, r: &mut Recipe) {
+        let mut each = Vec::new();
+        for (i, e) in r.elems.iter().enumerate() {
+            match e {
+                Elem::Still { .. } => each.push(Knob::Dwell(i)),
+                Elem::Rotation { .. } => each.extend([Knob::Angle(i), Knob::Rate(i), Knob::Acc(i)]),
+            }
+        }
+        each.push(Knob::Still);
+        self.refine_knobs(r, &each, 1.2, 1.04);
+    }
+
+    /// Order search under the full prediction (warm-up and drift): moves of
+    /// one step to another place in the sequence, then splitting a still
+    /// into two halves placed apart (or back to back), each kept when it
+    /// lowers [`Search::order_score`] by 0.1 % or more.
+    fn reorder(&mut self, r: &mut Recipe, splits: usize) {
+        let mut best = self.order_score(r);
+        for _ in 0..2 {
+            let mut improved = false;
+            let n = r.elems.len();
+            for i in 0..n {
+                for j in 0..n {
+                    if i == j {
+                        continue;
+                    }
+                    let mut q = r.clone();
+                    let e = q.elems.remove(i);
+                    q.elems.insert(j, e);
+                    let s = self.order_score(&q);
+                    if s < best * (1.0 - 1e-3) {
+                        best = s;
+                        *r = q;
+                        improved = true;
+                    }
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+        for _ in 0..splits {
+            let mut trial: Option<(f64, Recipe)> = None;
+            for i in 0..r.elems.len() {
+                let Elem::Still { up, dwell_s } = r.elems[i].clone() else {
+                    continue;
+                };
+                if dwell_s < 4.0 {
+                    continue;
+                }
+                for j in 0..=r.elems.len() {
+                    let mut q = r.clone();
+                    q.elems[i] = Elem::Still {
+                        up,
+                        dwell_s: dwell_s / 2.0,
+                    };
+                    q.elems.insert(
+                        j,
+                        Elem::Still {
+                            up,
+                            dwell_s: dwell_s / 2.0,
+                        },
+                    );
+                    let s = self.order_score(&q);
+                    if s < trial.as_ref().map_or(best * (1.0 - 1e-3), |t| t.0) {
+                        trial = Some((s, q));
+                    }
+                }
+            }
+            match trial {
+                Some((s, q)) => {
+                    best = s;
+                    *r = q;
+                }
+                None => break,
+            }
+        }
+    }
+}
+
+/// The reference procedure's own steps (poses, dwells, rotations, rates
+/// unchanged) in the order the order search finds most robust to the
+/// warm-up and the drift for `targets` (its own predicted accuracy when
+/// `None`), as a sequence plan; `None` if the plan's steps are not ones
+/// the designer varies.
+pub fn reorder(plan: &Plan, ctx: &DesignContext, targets: Option<&TargetSpec>) -> Option<Plan> {
+    let mut r = recipe_of(plan)?;
+    let own;
+    let targets = match targets {
+        Some(t) => t,
+        None => {
+            let p = predict(plan, ctx).ok()?;
+            own = TargetSpec {
+                targets: [Group::AccelK, Group::AccelB, Group::GyroK, Group::GyroB]
+                    .into_iter()
+                    .filter_map(|g| Some((g, p.sigma(g)?)))
+                    .collect(),
+            };
+            &own
+        }
+    };
+    let mut search = Search {
+        ctx,
+        targets,
+        mv: plan.move_profile,
+        max_time_s: f64::INFINITY,
+        evaluations: 0,
+    };
+    search.reorder(&mut r, 0);
+    let mut out = r.plan(plan.move_profile);
+    out.verify = plan.verify.clone();
+    Some(out)
 }
 
 /// The shortest plan found meeting `targets` within `max_time_s` of
@@ -276,22 +566,37 @@ pub fn design(
         evaluations: 0,
     };
     let s3 = 1.0 / 3f64.sqrt();
+    let (rate, acc) = (90.0_f64.min(max_rate), 45.0_f64.min(max_acc));
+    let mut elems: Vec<Elem> = [
+        Vector3::new(s3, s3, s3),
+        Vector3::new(s3, -s3, -s3),
+        Vector3::new(-s3, s3, -s3),
+        Vector3::new(-s3, -s3, s3),
+    ]
+    .into_iter()
+    .map(|up| Elem::Still { up, dwell_s: 60.0 })
+    .collect();
+    for axis in [SignedAxis::PX, SignedAxis::PY, SignedAxis::PZ] {
+        for angle_deg in [-1440.0, 1440.0] {
+            elems.push(Elem::Rotation {
+                axis,
+                angle_deg,
+                rate_dps: rate,
+                acc_dps2: acc,
+            });
+        }
+    }
     let mut r = Recipe {
-        poses: vec![
-            Vector3::new(s3, s3, s3),
-            Vector3::new(s3, -s3, -s3),
-            Vector3::new(-s3, s3, -s3),
-            Vector3::new(-s3, -s3, s3),
-        ],
-        dwell_s: 60.0,
+        elems,
         settle_s: 3.0,
-        angle_deg: 1440.0,
-        rate_dps: 90.0_f64.min(max_rate),
-        acc_dps2: 45.0_f64.min(max_acc),
         still_s: 10.0,
     };
     search.choose_poses(&mut r);
     search.refine(&mut r);
+    // The order under the drift, then each step's durations again (an
+    // order that separates the drift lets them shrink).
+    search.reorder(&mut r, 1);
+    search.refine_each(&mut r);
     let plan = r.plan(mv);
     let predicted = predict(&plan, ctx)?;
     // Every target met within the limit, or the first one missed refused
@@ -322,7 +627,7 @@ pub fn design(
                 evaluations: 0,
             };
             let mut q = r.clone();
-            alone.refine(&mut q);
+            alone.refine_shared(&mut q);
             let best = predict(&q.plan(mv), ctx)?
                 .sigma(*g)
                 .unwrap_or(f64::NAN)
@@ -345,6 +650,7 @@ pub fn design(
         predicted,
         reference,
         reference_predicted,
+        bound: lower_bound(targets, ctx),
         evaluations: search.evaluations,
     })
 }

@@ -225,7 +225,11 @@ fn designed_plans_meet_their_targets_and_run_as_plan_files() {
     }
     assert!(o.predicted.table_time_s < 0.5 * o.reference_predicted.table_time_s);
     // The file the station writes reads back to the same plan and resolves.
-    let text = toml::to_string(&o.plan).unwrap();
+    let text = o.plan.to_toml().unwrap();
+    assert!(
+        text.contains("[[sequence]]") && !text.contains("[accel]"),
+        "{text}"
+    );
     let back = Plan::from_toml(&text).unwrap();
     let again = predict(&back, &ctx).unwrap();
     for g in Group::ALL {
@@ -234,4 +238,67 @@ fn designed_plans_meet_their_targets_and_run_as_plan_files() {
             assert!((a / b - 1.0).abs() < 1e-3, "{g}");
         }
     }
+}
+
+#[test]
+fn the_lower_bound_is_below_every_plan_and_states_the_drift_limit() {
+    let ctx = ctx();
+    let rp = predict(&Plan::default(), &ctx).unwrap();
+    let main4 = [Group::AccelK, Group::AccelB, Group::GyroK, Group::GyroB];
+    let at_ref = TargetSpec {
+        targets: main4.iter().map(|g| (*g, rp.sigma(*g).unwrap())).collect(),
+    };
+    let b = lower_bound(&at_ref, &ctx);
+    // The reference plan meets its own accuracy: the bound is below its time.
+    assert!(b.min_calibration_s < rp.calibration_time_s, "{b:?}");
+    // The gyro bias at the reference's 2.85 deg/h under 5.4 deg/h of drift
+    // at 200 s: T >= 400 (5.4^2 / 2.85^2 - 1), about 1040 s.
+    let gb = b.groups.iter().find(|x| x.group == Group::GyroB).unwrap();
+    let s = 0.0015 * 3600.0;
+    let t = rp.sigma(Group::GyroB).unwrap();
+    let want = 2.0 * 200.0 * (s * s / (t * t) - 1.0);
+    assert!(
+        (gb.min_time_s / want - 1.0).abs() < 1e-6,
+        "{gb:?} vs {want}"
+    );
+    assert!(b.min_calibration_s > 0.5 * rp.calibration_time_s);
+    // Halving a K target quadruples its bound (white noise).
+    let k = TargetSpec::parse("accel-K=20ppm").unwrap();
+    let k2 = TargetSpec::parse("accel-K=10ppm").unwrap();
+    let (t1, t2) = (
+        lower_bound(&k, &ctx).min_calibration_s,
+        lower_bound(&k2, &ctx).min_calibration_s,
+    );
+    assert!((t2 / t1 - 4.0).abs() < 1e-9);
+}
+
+#[test]
+fn the_reference_steps_reordered_keep_their_steps_and_predict_no_worse() {
+    let ctx = ctx();
+    let reference = Plan::default();
+    let rp = predict(&reference, &ctx).unwrap();
+    let re = reorder(&reference, &ctx, None).expect("the reference's steps reorder");
+    // The same steps: poses with their dwells, rotations with their rates.
+    let key = |p: &Plan| {
+        let mut v: Vec<String> = p
+            .calibration_sequence()
+            .iter()
+            .map(|s| format!("{s:?}"))
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(key(&re), key(&reference));
+    let pp = predict(&re, &ctx).unwrap();
+    let worst = |p: &Prediction| {
+        [Group::AccelK, Group::AccelB, Group::GyroK, Group::GyroB]
+            .iter()
+            .map(|g| p.sigma(*g).unwrap() / rp.sigma(*g).unwrap())
+            .fold(0.0f64, f64::max)
+    };
+    let score = |p: &Prediction| p.calibration_time_s * worst(p).powi(2);
+    assert!(score(&pp) <= score(&rp) * (1.0 + 1e-9), "{pp:?}");
+    // The plan file reads back to the same prediction.
+    let back = Plan::from_toml(&re.to_toml().unwrap()).unwrap();
+    assert_eq!(predict(&back, &ctx).unwrap(), pp);
 }

@@ -237,6 +237,95 @@ pub struct Plan {
     pub verify: VerifyPlan,
     #[serde(rename = "move")]
     pub move_profile: MoveProfile,
+    /// An explicit calibration sequence (`[[sequence]]`), in the order it
+    /// runs, each step with its own durations; when given it replaces
+    /// `[accel]` and `[rate]` (which must then be left out).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sequence: Vec<SequenceStep>,
+}
+
+/// One step of an explicit calibration sequence: a still pose (`up`, `ref`
+/// or `angles_deg` as in `accel.poses`, with `dwell_s` and `settle_s`) or
+/// a rotation (`rotate` about a board axis by `angle_deg` at `rate_dps`,
+/// `acc_dps2`, with `still_s` before and after).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct SequenceStep {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up: Option<Direction>,
+    #[serde(default, rename = "ref", skip_serializing_if = "Option::is_none")]
+    pub reference: Option<Direction>,
+    /// Axis angles of a still pose, deg, axis 1 first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angles_deg: Option<Vec<f64>>,
+    /// Still time captured at the pose, s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dwell_s: Option<f64>,
+    /// Time after arriving at the pose before capture starts, s (default 5).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub settle_s: Option<f64>,
+    /// The board axis a rotation step turns about.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotate: Option<SignedAxis>,
+    /// The rotation, deg about the board axis, right-handed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rate_dps: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acc_dps2: Option<f64>,
+    /// Still time before and after the rotation, s (default 10, at least 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub still_s: Option<f64>,
+}
+
+impl SequenceStep {
+    /// A still pose with `up_b` up for `dwell_s` after `settle_s`.
+    pub fn still(up: Direction, dwell_s: f64, settle_s: f64) -> Self {
+        SequenceStep {
+            up: Some(up),
+            dwell_s: Some(dwell_s),
+            settle_s: Some(settle_s),
+            ..SequenceStep::default()
+        }
+    }
+
+    /// A rotation about board axis `axis`.
+    pub fn rotation(
+        axis: SignedAxis,
+        angle_deg: f64,
+        rate_dps: f64,
+        acc_dps2: f64,
+        still_s: f64,
+    ) -> Self {
+        SequenceStep {
+            rotate: Some(axis),
+            angle_deg: Some(angle_deg),
+            rate_dps: Some(rate_dps),
+            acc_dps2: Some(acc_dps2),
+            still_s: Some(still_s),
+            ..SequenceStep::default()
+        }
+    }
+
+    /// The pose of a still step.
+    pub fn pose(&self) -> PoseSpec {
+        PoseSpec {
+            up: self.up.clone(),
+            reference: self.reference.clone(),
+            angles_deg: self.angles_deg.clone(),
+        }
+    }
+}
+
+/// The plan file of a plan with an explicit sequence: `[accel]` and
+/// `[rate]` left out (they do not run).
+#[derive(Serialize)]
+struct SequencePlanFile<'a> {
+    verify: &'a VerifyPlan,
+    #[serde(rename = "move")]
+    move_profile: &'a MoveProfile,
+    sequence: &'a [SequenceStep],
 }
 
 impl Plan {
@@ -292,11 +381,60 @@ impl Plan {
                 vel_dps: 120.0,
                 acc_dps2: 180.0,
             },
+            sequence: Vec::new(),
         }
     }
 
     /// Parse a plan file's text (strict: unknown fields are errors).
     pub fn from_toml(text: &str) -> Result<Plan, PlanError> {
         toml::from_str(text).map_err(|e| PlanError::Parse(e.to_string()))
+    }
+
+    /// The calibration steps in the order they run, as a sequence: the
+    /// `[[sequence]]` itself, or `[accel]` then `[rate]` written out (their
+    /// repeats included).
+    pub fn calibration_sequence(&self) -> Vec<SequenceStep> {
+        if !self.sequence.is_empty() {
+            return self.sequence.clone();
+        }
+        let (a, r) = (&self.accel, &self.rate);
+        let mut out = Vec::new();
+        for _ in 0..a.repeat {
+            for (i, p) in a.poses.iter().enumerate() {
+                out.push(SequenceStep {
+                    up: p.up.clone(),
+                    reference: p.reference.clone(),
+                    angles_deg: p.angles_deg.clone(),
+                    dwell_s: Some(a.dwell_s),
+                    settle_s: Some(a.settle_s + if i > 0 { a.between_s } else { 0.0 }),
+                    ..SequenceStep::default()
+                });
+            }
+        }
+        for _ in 0..r.repeat {
+            for ax in &r.axes {
+                for ang in &r.angles_deg {
+                    out.push(SequenceStep::rotation(
+                        *ax, *ang, r.rate_dps, r.acc_dps2, r.still_s,
+                    ));
+                }
+            }
+        }
+        out
+    }
+
+    /// The plan file's text (`[accel]` and `[rate]` left out of a plan
+    /// with an explicit sequence); [`Plan::from_toml`] reads it back.
+    pub fn to_toml(&self) -> Result<String, PlanError> {
+        let r = if self.sequence.is_empty() {
+            toml::to_string(self)
+        } else {
+            toml::to_string(&SequencePlanFile {
+                verify: &self.verify,
+                move_profile: &self.move_profile,
+                sequence: &self.sequence,
+            })
+        };
+        r.map_err(|e| PlanError::Parse(e.to_string()))
     }
 }

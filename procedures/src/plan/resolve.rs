@@ -109,34 +109,6 @@ impl super::Plan {
                 }
             }
         }
-        let a = &self.accel;
-        check_positive("accel.dwell_s", a.dwell_s)?;
-        check_nonneg("accel.settle_s", a.settle_s)?;
-        check_nonneg("accel.between_s", a.between_s)?;
-        let r = &self.rate;
-        check_nonneg("rate.still_s", r.still_s)?;
-        if r.still_s < 1.0 {
-            return Err(invalid(
-                "rate.still_s",
-                "needs at least 1 s of still data around each rotation to check the table is at rest",
-            ));
-        }
-        check_positive("move.vel_dps", self.move_profile.vel_dps)?;
-        check_positive("move.acc_dps2", self.move_profile.acc_dps2)?;
-        if a.repeat == 0 || r.repeat == 0 {
-            return Err(invalid("repeat", "must be at least 1"));
-        }
-        if a.poses.len() < 4 {
-            return Err(invalid(
-                "accel.poses",
-                format!(
-                    "{} poses cannot determine K and b (12 unknowns need at least 4 poses spanning 3D)",
-                    a.poses.len()
-                ),
-            ));
-        }
-        // Gravity directions must span 3D affinely: rank [u 1] = 4.
-        let mut m = Matrix4::<f64>::zeros();
         let mut steps = Vec::new();
         let push = |steps: &mut Vec<Step>, name: String, purpose, action| {
             let index = steps.len();
@@ -152,96 +124,135 @@ impl super::Plan {
         let fixture_field = |t: &TableGeometry| {
             (t.fixture != configured_fixture).then(|| fixture_rpy_deg(&t.fixture))
         };
-        let n_accel = a.poses.len();
-        for rep in 0..a.repeat {
-            for (i, p) in a.poses.iter().enumerate() {
-                let field = format!("accel.poses[{i}]");
-                let angles = resolve_pose_or_remount(&mut table, p, &field, &mut steps)?;
-                let up_b = table.c_t_b(&angles).inverse() * Vector3::z();
-                let v = nalgebra::Vector4::new(up_b.x, up_b.y, up_b.z, 1.0);
-                m += v * v.transpose();
-                let name = if a.repeat > 1 {
-                    format!(
-                        "accel {}/{} (pass {}): {}",
-                        i + 1,
-                        n_accel,
-                        rep + 1,
-                        p.label()
-                    )
-                } else {
-                    format!("accel {}/{}: {}", i + 1, n_accel, p.label())
-                };
-                push(
-                    &mut steps,
-                    name,
-                    Purpose::Accel,
-                    StepAction::Still {
-                        pose: p.label(),
-                        angles_deg: angles,
-                        settle_s: a.settle_s + if i > 0 { a.between_s } else { 0.0 },
-                        dwell_s: a.dwell_s,
-                        fixture_rpy_deg: fixture_field(&table),
-                    },
-                );
-            }
-        }
-        let sv = m.svd(false, false).singular_values;
-        if sv.min() < 1e-6 * sv.max() {
-            return Err(invalid(
-                "accel.poses",
-                "the poses' up directions do not span 3D: K and b cannot be determined (use each board axis up and down)",
-            ));
-        }
-        // Rate plan.
-        if r.axes.is_empty() || r.angles_deg.is_empty() {
-            return Err(invalid("rate", "needs at least one axis and one angle"));
-        }
-        let mut span = nalgebra::Matrix3::<f64>::zeros();
-        for ax in &r.axes {
-            span += ax.vector() * ax.vector().transpose();
-        }
-        if span.determinant().abs() < 1e-9 {
-            return Err(invalid(
-                "rate.axes",
-                "the rotation axes do not span 3D: every column of the gyro K needs a rotation (use X, Y and Z)",
-            ));
-        }
-        for ang in &r.angles_deg {
-            if !(ang.is_finite() && ang.abs() >= 90.0 && ang.abs() <= 1e6) {
+        if !self.sequence.is_empty() {
+            if self.accel != super::AccelPlan::default() || self.rate != super::RatePlan::default()
+            {
                 return Err(invalid(
-                    "rate.angles_deg",
-                    format!("{ang} deg: rotations must be between 90 and 1e6 deg in size"),
+                    "sequence",
+                    "a plan with a [[sequence]] runs only its sequence: leave [accel] and [rate] out",
                 ));
             }
-        }
-        for rep in 0..r.repeat {
-            for ax in &r.axes {
-                let (start, table_axis, sign) =
-                    rotation_setup_or_remount(&mut table, *ax, &mut steps, Purpose::Gyro)?;
-                check_motion("rate", r.rate_dps, r.acc_dps2, table_axis, limits)?;
-                for ang in &r.angles_deg {
-                    let name = if r.repeat > 1 {
-                        format!("rate {ax} {ang:+} deg (pass {})", rep + 1)
+            self.resolve_sequence(&mut table, limits, &mut steps, &fixture_field)?;
+        } else {
+            // Gravity directions must span 3D affinely: rank [u 1] = 4.
+            let mut m = Matrix4::<f64>::zeros();
+            let a = &self.accel;
+            check_positive("accel.dwell_s", a.dwell_s)?;
+            check_nonneg("accel.settle_s", a.settle_s)?;
+            check_nonneg("accel.between_s", a.between_s)?;
+            let r = &self.rate;
+            check_nonneg("rate.still_s", r.still_s)?;
+            if r.still_s < 1.0 {
+                return Err(invalid(
+                    "rate.still_s",
+                    "needs at least 1 s of still data around each rotation to check the table is at rest",
+                ));
+            }
+            check_positive("move.vel_dps", self.move_profile.vel_dps)?;
+            check_positive("move.acc_dps2", self.move_profile.acc_dps2)?;
+            if a.repeat == 0 || r.repeat == 0 {
+                return Err(invalid("repeat", "must be at least 1"));
+            }
+            if a.poses.len() < 4 {
+                return Err(invalid(
+                    "accel.poses",
+                    format!(
+                        "{} poses cannot determine K and b (12 unknowns need at least 4 poses spanning 3D)",
+                        a.poses.len()
+                    ),
+                ));
+            }
+            let n_accel = a.poses.len();
+            for rep in 0..a.repeat {
+                for (i, p) in a.poses.iter().enumerate() {
+                    let field = format!("accel.poses[{i}]");
+                    let angles = resolve_pose_or_remount(&mut table, p, &field, &mut steps)?;
+                    let up_b = table.c_t_b(&angles).inverse() * Vector3::z();
+                    let v = nalgebra::Vector4::new(up_b.x, up_b.y, up_b.z, 1.0);
+                    m += v * v.transpose();
+                    let name = if a.repeat > 1 {
+                        format!(
+                            "accel {}/{} (pass {}): {}",
+                            i + 1,
+                            n_accel,
+                            rep + 1,
+                            p.label()
+                        )
                     } else {
-                        format!("rate {ax} {ang:+} deg")
+                        format!("accel {}/{}: {}", i + 1, n_accel, p.label())
                     };
                     push(
                         &mut steps,
                         name,
-                        Purpose::Gyro,
-                        StepAction::Rotation {
-                            board_axis: *ax,
-                            table_axis,
-                            table_angle_deg: ang * sign,
-                            board_angle_deg: *ang,
-                            rate_dps: r.rate_dps,
-                            acc_dps2: r.acc_dps2,
-                            start_angles_deg: start,
-                            still_before_s: r.still_s,
-                            still_after_s: r.still_s,
+                        Purpose::Accel,
+                        StepAction::Still {
+                            pose: p.label(),
+                            angles_deg: angles,
+                            settle_s: a.settle_s + if i > 0 { a.between_s } else { 0.0 },
+                            dwell_s: a.dwell_s,
                             fixture_rpy_deg: fixture_field(&table),
                         },
                     );
+                }
+            }
+            let sv = m.svd(false, false).singular_values;
+            if sv.min() < 1e-6 * sv.max() {
+                return Err(invalid(
+                    "accel.poses",
+                    "the poses' up directions do not span 3D: K and b cannot be determined (use each board axis up and down)",
+                ));
+            }
+            // Rate plan.
+            if r.axes.is_empty() || r.angles_deg.is_empty() {
+                return Err(invalid("rate", "needs at least one axis and one angle"));
+            }
+            let mut span = nalgebra::Matrix3::<f64>::zeros();
+            for ax in &r.axes {
+                span += ax.vector() * ax.vector().transpose();
+            }
+            if span.determinant().abs() < 1e-9 {
+                return Err(invalid(
+                    "rate.axes",
+                    "the rotation axes do not span 3D: every column of the gyro K needs a rotation (use X, Y and Z)",
+                ));
+            }
+            for ang in &r.angles_deg {
+                if !(ang.is_finite() && ang.abs() >= 90.0 && ang.abs() <= 1e6) {
+                    return Err(invalid(
+                        "rate.angles_deg",
+                        format!("{ang} deg: rotations must be between 90 and 1e6 deg in size"),
+                    ));
+                }
+            }
+            for rep in 0..r.repeat {
+                for ax in &r.axes {
+                    let (start, table_axis, sign) =
+                        rotation_setup_or_remount(&mut table, *ax, &mut steps, Purpose::Gyro)?;
+                    check_motion("rate", r.rate_dps, r.acc_dps2, table_axis, limits)?;
+                    for ang in &r.angles_deg {
+                        let name = if r.repeat > 1 {
+                            format!("rate {ax} {ang:+} deg (pass {})", rep + 1)
+                        } else {
+                            format!("rate {ax} {ang:+} deg")
+                        };
+                        push(
+                            &mut steps,
+                            name,
+                            Purpose::Gyro,
+                            StepAction::Rotation {
+                                board_axis: *ax,
+                                table_axis,
+                                table_angle_deg: ang * sign,
+                                board_angle_deg: *ang,
+                                rate_dps: r.rate_dps,
+                                acc_dps2: r.acc_dps2,
+                                start_angles_deg: start,
+                                still_before_s: r.still_s,
+                                still_after_s: r.still_s,
+                                fixture_rpy_deg: fixture_field(&table),
+                            },
+                        );
+                    }
                 }
             }
         }
@@ -307,6 +318,140 @@ impl super::Plan {
             )?;
         }
         Ok(steps)
+    }
+
+    /// The steps of an explicit `[[sequence]]`, in its order.
+    fn resolve_sequence(
+        &self,
+        table: &mut TableGeometry,
+        limits: &PlanLimits,
+        steps: &mut Vec<Step>,
+        fixture_field: &dyn Fn(&TableGeometry) -> Option<[f64; 3]>,
+    ) -> Result<(), PlanError> {
+        let seq = &self.sequence;
+        let is_rotation = |s: &super::SequenceStep| s.rotate.is_some();
+        let n_still = seq.iter().filter(|s| !is_rotation(s)).count();
+        let n_rot = seq.len() - n_still;
+        let (mut k_still, mut k_rot) = (0, 0);
+        let mut m = Matrix4::<f64>::zeros();
+        let mut span = Matrix3::<f64>::zeros();
+        for (i, s) in seq.iter().enumerate() {
+            let field = format!("sequence[{i}]");
+            let refuse = |name: &str, given: bool, why: &str| {
+                if given {
+                    Err(invalid(&format!("{field}.{name}"), why.to_string()))
+                } else {
+                    Ok(())
+                }
+            };
+            let index = steps.len();
+            if let Some(ax) = s.rotate {
+                const WHY: &str = "not a field of a rotation step (rotate = ...): a rotation has angle_deg, rate_dps, acc_dps2 and still_s";
+                refuse("up", s.up.is_some(), WHY)?;
+                refuse("ref", s.reference.is_some(), WHY)?;
+                refuse("angles_deg", s.angles_deg.is_some(), WHY)?;
+                refuse("dwell_s", s.dwell_s.is_some(), WHY)?;
+                refuse("settle_s", s.settle_s.is_some(), WHY)?;
+                let need = |name: &str, v: Option<f64>| {
+                    v.ok_or_else(|| {
+                        invalid(
+                            &format!("{field}.{name}"),
+                            "a rotation step needs angle_deg, rate_dps and acc_dps2",
+                        )
+                    })
+                };
+                let ang = need("angle_deg", s.angle_deg)?;
+                let rate = need("rate_dps", s.rate_dps)?;
+                let acc = need("acc_dps2", s.acc_dps2)?;
+                let still = s.still_s.unwrap_or(10.0);
+                if !(ang.is_finite() && ang.abs() >= 90.0 && ang.abs() <= 1e6) {
+                    return Err(invalid(
+                        &format!("{field}.angle_deg"),
+                        format!("{ang} deg: rotations must be between 90 and 1e6 deg in size"),
+                    ));
+                }
+                if !(still.is_finite() && still >= 1.0) {
+                    return Err(invalid(
+                        &format!("{field}.still_s"),
+                        "needs at least 1 s of still data around each rotation to check the table is at rest",
+                    ));
+                }
+                let (start, table_axis, sign) =
+                    rotation_setup_or_remount(table, ax, steps, Purpose::Gyro)?;
+                check_motion(&field, rate, acc, table_axis, limits)?;
+                span += ax.vector() * ax.vector().transpose();
+                k_rot += 1;
+                steps.push(Step {
+                    index: steps.len(),
+                    name: format!("rate {ax} {ang:+} deg ({k_rot}/{n_rot})"),
+                    purpose: Purpose::Gyro,
+                    action: StepAction::Rotation {
+                        board_axis: ax,
+                        table_axis,
+                        table_angle_deg: ang * sign,
+                        board_angle_deg: ang,
+                        rate_dps: rate,
+                        acc_dps2: acc,
+                        start_angles_deg: start,
+                        still_before_s: still,
+                        still_after_s: still,
+                        fixture_rpy_deg: fixture_field(table),
+                    },
+                });
+            } else {
+                const WHY: &str = "not a field of a still step (up = ... or angles_deg = ...): a still has dwell_s and settle_s";
+                refuse("angle_deg", s.angle_deg.is_some(), WHY)?;
+                refuse("rate_dps", s.rate_dps.is_some(), WHY)?;
+                refuse("acc_dps2", s.acc_dps2.is_some(), WHY)?;
+                refuse("still_s", s.still_s.is_some(), WHY)?;
+                let dwell = s.dwell_s.ok_or_else(|| {
+                    invalid(
+                        &format!("{field}.dwell_s"),
+                        "a still step needs dwell_s (or rotate = AXIS for a rotation)",
+                    )
+                })?;
+                check_positive(&format!("{field}.dwell_s"), dwell)?;
+                let settle = s.settle_s.unwrap_or(5.0);
+                check_nonneg(&format!("{field}.settle_s"), settle)?;
+                let p = s.pose();
+                let angles = resolve_pose_or_remount(table, &p, &field, steps)?;
+                let up_b = table.c_t_b(&angles).inverse() * Vector3::z();
+                let v = nalgebra::Vector4::new(up_b.x, up_b.y, up_b.z, 1.0);
+                m += v * v.transpose();
+                k_still += 1;
+                steps.push(Step {
+                    index: steps.len(),
+                    name: format!("accel {k_still}/{n_still}: {}", p.label()),
+                    purpose: Purpose::Accel,
+                    action: StepAction::Still {
+                        pose: p.label(),
+                        angles_deg: angles,
+                        settle_s: settle,
+                        dwell_s: dwell,
+                        fixture_rpy_deg: fixture_field(table),
+                    },
+                });
+            }
+            debug_assert!(steps.len() > index);
+        }
+        if n_still < 4 || {
+            let sv = m.svd(false, false).singular_values;
+            sv.min() < 1e-6 * sv.max()
+        } {
+            return Err(invalid(
+                "sequence",
+                format!(
+                    "the {n_still} still poses' up directions do not span 3D: K and b cannot be determined (12 unknowns need at least 4 poses spanning 3D)"
+                ),
+            ));
+        }
+        if span.determinant().abs() < 1e-9 {
+            return Err(invalid(
+                "sequence",
+                "the rotation axes do not span 3D: every column of the gyro K needs a rotation (rotate about X, Y and Z)",
+            ));
+        }
+        Ok(())
     }
 }
 

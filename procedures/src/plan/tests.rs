@@ -137,3 +137,123 @@ fn plan_toml_is_strict() {
     );
     assert_eq!(p.rate.rate_dps, 20.0);
 }
+
+#[test]
+fn a_sequence_plan_runs_its_steps_in_its_order_with_their_durations() {
+    let text = r#"
+[[sequence]]
+up = "+Z"
+dwell_s = 30
+
+[[sequence]]
+rotate = "+X"
+angle_deg = -720
+rate_dps = 60
+acc_dps2 = 30
+still_s = 4
+
+[[sequence]]
+up = "-Z"
+dwell_s = 45
+settle_s = 2
+
+[[sequence]]
+up = "+X"
+dwell_s = 20
+
+[[sequence]]
+rotate = "+Y"
+angle_deg = 360
+rate_dps = 45
+acc_dps2 = 20
+
+[[sequence]]
+up = "-X"
+dwell_s = 20
+
+[[sequence]]
+up = "+Y"
+dwell_s = 20
+
+[[sequence]]
+rotate = "+Z"
+angle_deg = 360
+rate_dps = 90
+acc_dps2 = 90
+"#;
+    let p = Plan::from_toml(text).unwrap();
+    let steps = p.resolve(&TableGeometry::standard(2), &limits()).unwrap();
+    let cal: Vec<&Step> = steps
+        .iter()
+        .filter(|s| s.purpose != Purpose::Verify)
+        .collect();
+    assert_eq!(cal.len(), 8);
+    let kinds: Vec<Purpose> = cal.iter().map(|s| s.purpose).collect();
+    use Purpose::{Accel as A, Gyro as G};
+    assert_eq!(kinds, [A, G, A, A, G, A, A, G]);
+    match &cal[2].action {
+        StepAction::Still {
+            dwell_s, settle_s, ..
+        } => assert_eq!((*dwell_s, *settle_s), (45.0, 2.0)),
+        a => panic!("{a:?}"),
+    }
+    match &cal[1].action {
+        StepAction::Rotation {
+            board_angle_deg,
+            rate_dps,
+            still_before_s,
+            ..
+        } => assert_eq!(
+            (*board_angle_deg, *rate_dps, *still_before_s),
+            (-720.0, 60.0, 4.0)
+        ),
+        a => panic!("{a:?}"),
+    }
+    assert_eq!(cal[0].name, "accel 1/5: +Z up");
+    assert_eq!(cal[1].name, "rate +X -720 deg (1/3)");
+    // Written back, the file holds only the sequence and reads the same.
+    let out = p.to_toml().unwrap();
+    assert!(!out.contains("[accel]") && !out.contains("[rate]"), "{out}");
+    assert_eq!(Plan::from_toml(&out).unwrap(), p);
+    // The legacy form written as a sequence resolves to the same steps.
+    let legacy = Plan::default();
+    let as_seq = Plan {
+        sequence: legacy.calibration_sequence(),
+        ..Plan::default()
+    };
+    let a = legacy
+        .resolve(&TableGeometry::standard(2), &limits())
+        .unwrap();
+    let b = as_seq
+        .resolve(&TableGeometry::standard(2), &limits())
+        .unwrap();
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.action, y.action);
+    }
+}
+
+#[test]
+fn bad_sequences_are_refused_naming_the_step_and_field() {
+    let table = TableGeometry::standard(2);
+    let err = |text: &str| {
+        Plan::from_toml(text)
+            .unwrap()
+            .resolve(&table, &limits())
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err("[[sequence]]\nup = \"+Z\"\n");
+    assert!(e.contains("sequence[0].dwell_s"), "{e}");
+    let e = err(
+        "[[sequence]]\nrotate = \"+Z\"\nangle_deg = 360\nrate_dps = 10\nacc_dps2 = 5\ndwell_s = 3\n",
+    );
+    assert!(
+        e.contains("sequence[0].dwell_s") && e.contains("rotation"),
+        "{e}"
+    );
+    let e = err("[[sequence]]\nup = \"+Z\"\ndwell_s = 3\n[[sequence]]\nup = \"-Z\"\ndwell_s = 3\n");
+    assert!(e.contains("do not span 3D"), "{e}");
+    let e = err("[accel]\ndwell_s = 3\n[[sequence]]\nup = \"+Z\"\ndwell_s = 3\n");
+    assert!(e.contains("leave [accel] and [rate] out"), "{e}");
+}
