@@ -321,6 +321,13 @@ pub struct TurntableConfig {
     pub baud: u32,
     /// Host watchdog, ms (100..10000).
     pub watchdog_ms: u32,
+    /// The table's rate and acceleration limits for plans designed before
+    /// it is connected (`station plan design`), deg/s and deg/s^2, every
+    /// axis; unset: the make's factory limits.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_rate_dps: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_acc_dps2: Option<f64>,
     /// Azimuth of the table's reference direction, clockwise from north, deg.
     pub heading_deg: f64,
     /// The gimbal chain, outermost first.
@@ -339,6 +346,8 @@ impl Default for TurntableConfig {
             host: None,
             baud: 115_200,
             watchdog_ms: 1000,
+            max_rate_dps: None,
+            max_acc_dps2: None,
             heading_deg: 0.0,
             axes: drivers::turntable::geometry(2).chain,
             fixture_rpy_deg: [0.0; 3],
@@ -646,6 +655,16 @@ impl StationConfig {
                 "turntable.baud = {} (the RTC-3 takes 115200 or 9600)",
                 t.baud
             ));
+        }
+        for (name, v) in [
+            ("max_rate_dps", t.max_rate_dps),
+            ("max_acc_dps2", t.max_acc_dps2),
+        ] {
+            if let Some(v) = v
+                && !(v.is_finite() && v > 0.0)
+            {
+                return Err(format!("turntable.{name} = {v} must be a positive number"));
+            }
         }
         if !(100..=10_000).contains(&t.watchdog_ms) {
             return Err(format!(

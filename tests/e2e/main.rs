@@ -11,6 +11,7 @@ mod db;
 mod faults;
 mod makes;
 mod offline;
+mod plan_resume;
 mod pty;
 mod support;
 mod tui;

@@ -271,18 +271,19 @@ pub struct DesignContext {
 }
 
 /// The limits of a table built as `table` whose every axis reaches
-/// `max_rate_dps` and `max_acc_dps2` (a make's factory limits, for a design
-/// made before the table is connected; the make's driver knows them).
+/// `max_rate_dps` and `max_acc_dps2` (a make's factory limits or the
+/// configured ones, for a design made before the table is connected); a
+/// limited axis keeps its configured range (+-180 deg when none is given).
 pub fn table_limits(table: &TableGeometry, max_rate_dps: f64, max_acc_dps2: f64) -> TableInfo {
     TableInfo {
         identity: "factory limits".into(),
         axes: (1..=table.axis_count() as u8)
             .map(|n| AxisLimits {
                 kind: match table.chain.iter().find(|a| a.number == n) {
-                    Some(a) if !a.continuous => AxisKind::Limited {
-                        lo_deg: -180.0,
-                        hi_deg: 180.0,
-                    },
+                    Some(a) if !a.continuous => {
+                        let [lo_deg, hi_deg] = a.limits_deg.unwrap_or([-180.0, 180.0]);
+                        AxisKind::Limited { lo_deg, hi_deg }
+                    }
                     _ => AxisKind::Continuous,
                 },
                 max_rate_dps,

@@ -59,6 +59,9 @@ pub struct DesignOutcome {
     /// The least calibration time any plan needs for the targets on this
     /// table and chip class ([`super::lower_bound`]).
     pub bound: TimeBound,
+    /// The table limits designed for (their source: configured or the
+    /// make's factory limits).
+    pub limits: String,
     /// Plans evaluated in the search.
     pub evaluations: usize,
 }
@@ -651,6 +654,10 @@ pub fn design(
         reference,
         reference_predicted,
         bound: lower_bound(targets, ctx),
+        limits: ctx.limits.table.as_ref().map_or_else(
+            || "no table limits (the gyro range only)".to_string(),
+            |t| t.identity.clone(),
+        ),
         evaluations: search.evaluations,
     })
 }

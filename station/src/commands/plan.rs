@@ -121,28 +121,78 @@ pub fn render_table(spec: &TargetSpec, o: &DesignOutcome, out: &Path) -> String 
         o.predicted.table_time_s,
         o.reference_predicted.table_time_s,
     );
-    let p = &o.plan;
     s.push_str(&format!(
-        "\n{} poses x {} s, rotations {} deg at {} deg/s ({} deg/s^2), {} s still around each; moves at {} deg/s\n",
-        p.accel.poses.len(),
-        p.accel.dwell_s,
-        p.rate
-            .angles_deg
-            .iter()
-            .map(|a| format!("{a:+}"))
-            .collect::<Vec<_>>()
-            .join("/"),
-        p.rate.rate_dps,
-        p.rate.acc_dps2,
-        p.rate.still_s,
-        p.move_profile.vel_dps,
+        "{:<12} {:<6} {:>10} {:>10}  no plan can meet the target in less ({})\n",
+        "lower bound",
+        "min:s",
+        "",
+        mmss(o.bound.min_calibration_s),
+        bound_why(o)
     ));
+    s.push_str(&format!("\n{}\n", plan_summary(&o.plan)));
+    s.push_str(&format!("table limits: {}\n", o.limits));
     s.push_str(&format!(
         "1-sigma predicted per group (RMS over its elements) for the ICM20602 board: white noise, bias drift, warm-up; table time includes the moves and the verification drive\nwrote {} (run it with `station run --plan {}`)\n",
         out.display(),
         out.display()
     ));
     s
+}
+
+/// What the lower bound is made of, per group.
+fn bound_why(o: &DesignOutcome) -> String {
+    let mut v: Vec<String> = o
+        .bound
+        .groups
+        .iter()
+        .map(|b| format!("{} {} of {}", b.group, mmss(b.min_time_s), b.of))
+        .collect();
+    if !o.bound.unbounded.is_empty() {
+        v.push(format!(
+            "no bound for {}",
+            o.bound
+                .unbounded
+                .iter()
+                .map(|g| g.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    v.join(", ")
+}
+
+/// One line on what the plan's calibration does, in its order.
+fn plan_summary(p: &procedures::plan::Plan) -> String {
+    let seq = p.calibration_sequence();
+    let range = |v: &[f64]| {
+        let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = v.iter().copied().fold(0.0f64, f64::max);
+        if (hi - lo).abs() < 0.05 {
+            format!("{lo}")
+        } else {
+            format!("{lo}-{hi}")
+        }
+    };
+    let dwell: Vec<f64> = seq.iter().filter_map(|s| s.dwell_s).collect();
+    let angle: Vec<f64> = seq
+        .iter()
+        .filter_map(|s| s.angle_deg.map(f64::abs))
+        .collect();
+    let rate: Vec<f64> = seq.iter().filter_map(|s| s.rate_dps).collect();
+    let order: String = seq
+        .iter()
+        .map(|s| if s.rotate.is_some() { 'R' } else { 'S' })
+        .collect();
+    format!(
+        "{} poses x {} s ({} s in all), {} rotations of {} deg at {} deg/s; order {order} (S still, R rotation); moves at {} deg/s",
+        dwell.len(),
+        range(&dwell),
+        dwell.iter().sum::<f64>().round(),
+        angle.len(),
+        range(&angle),
+        range(&rate),
+        p.move_profile.vel_dps,
+    )
 }
 
 fn groups_json(p: &Prediction) -> serde_json::Value {
@@ -176,6 +226,15 @@ pub fn render_json(spec: &TargetSpec, o: &DesignOutcome, out: &Path) -> serde_js
         "units": units,
         "designed": groups_json(&o.predicted),
         "reference": groups_json(&o.reference_predicted),
+        "lower_bound": {
+            "calibration_time_s": o.bound.min_calibration_s,
+            "groups": o.bound.groups.iter().map(|b| serde_json::json!({
+                "group": b.group.name(),
+                "min_time_s": b.min_time_s,
+                "of": b.of,
+            })).collect::<Vec<_>>(),
+        },
+        "table_limits": o.limits,
         "plan_file": out.display().to_string(),
     })
 }
@@ -204,7 +263,10 @@ pub fn run_design(args: &PlanDesignArgs) -> Result<String> {
     outcome.reference_predicted = design::predict(&outcome.reference, &ctx)?;
     let text = format!(
         "# Calibration plan designed by `station plan design --target {spec}`\n# (max time {max_time:.0} s). Run it with `station run --plan <this file>`\n# or set plan_file in station.toml.\n{}",
-        toml::to_string(&outcome.plan).context("cannot write the plan as TOML")?
+        outcome
+            .plan
+            .to_toml()
+            .context("cannot write the plan as TOML")?
     );
     crate::session::rundir::write_atomic(&args.out, text.as_bytes())
         .with_context(|| format!("cannot write the plan file '{}'", args.out.display()))?;

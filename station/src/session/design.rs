@@ -10,20 +10,55 @@ use procedures::design::{self, DesignContext, Group};
 use procedures::plan::PlanLimits;
 use procedures::signal::ChipClass;
 
-/// The design context of a configuration: its table, site, gyro range and
-/// output rate, the ICM20602 board's noise, drift and warm-up.
+/// The design context of a configuration: its table (the `[turntable]`
+/// geometry, continuous or limited axes, and its `max_rate_dps` and
+/// `max_acc_dps2` where configured, else the make's factory limits), site,
+/// gyro range and output rate, the ICM20602 board's noise, drift and
+/// warm-up. The limits' `identity` says which limits these are.
 pub fn context(cfg: &StationConfig) -> DesignContext {
     let table = cfg.turntable.geometry();
-    let mut ctx = DesignContext::for_class(
-        table.clone(),
-        drivers::turntable::factory_limits(&table),
-        cfg.site,
-        ChipClass::Realistic,
-    );
+    let factory = drivers::turntable::factory_limits(&table);
+    let t = &cfg.turntable;
+    let limits = if t.max_rate_dps.is_some() || t.max_acc_dps2.is_some() {
+        let f = factory.axes.first();
+        let rate = t
+            .max_rate_dps
+            .unwrap_or_else(|| f.map_or(0.0, |a| a.max_rate_dps));
+        let acc = t
+            .max_acc_dps2
+            .unwrap_or_else(|| f.map_or(0.0, |a| a.max_acc_dps2));
+        procedures::device::TableInfo {
+            identity: format!(
+                "the configured limits ([turntable] {rate} deg/s, {acc} deg/s^2{})",
+                match (t.max_rate_dps, t.max_acc_dps2) {
+                    (Some(_), None) => ", the acceleration the factory's",
+                    (None, Some(_)) => ", the rate the factory's",
+                    _ => "",
+                }
+            ),
+            ..design::table_limits(&table, rate, acc)
+        }
+    } else {
+        let a = factory.axes.first();
+        procedures::device::TableInfo {
+            identity: format!(
+                "the RTC-3 factory limits ({} deg/s, {} deg/s^2; none configured in [turntable]{})",
+                a.map_or(0.0, |a| a.max_rate_dps),
+                a.map_or(0.0, |a| a.max_acc_dps2),
+                if t.model == crate::config::TableModel::Rtc3 {
+                    ""
+                } else {
+                    ", none known for this make: set max_rate_dps and max_acc_dps2"
+                }
+            ),
+            ..factory
+        }
+    };
+    let mut ctx = DesignContext::for_class(table, limits.clone(), cfg.site, ChipClass::Realistic);
     ctx.config.rate_hz = cfg.array.rate_hz;
     ctx.config.gyro_fs_dps = cfg.array.gyro_range_dps as f64;
     ctx.limits = PlanLimits {
-        table: Some(drivers::turntable::factory_limits(&table)),
+        table: Some(limits),
         gyro_fs_dps: cfg.array.gyro_range_dps as f64,
     };
     ctx
