@@ -1,0 +1,284 @@
+//! The i2Nav IMU-Array raw format: one file per chip,
+//! `ImuArray_<row>_<col>_IMU.bin` (row 1..2, col 1..8; chip index
+//! `(row-1)*8 + (col-1)`), little-endian f64, 7 columns per sample: time
+//! (s), gyro x y z (deg/s), accel x y z (m/s^2), already in board axes and
+//! physical units.
+//!
+//! Windows are found from the data: the board-mean gyro (its median, the
+//! still bias, removed) tells still from moving; a long still run is an
+//! accelerometer pose whose up axis is where the board-mean specific force
+//! points; a moving run whose integrated rate is about one board axis and
+//! as large as a plan rotation is a rotation (axis, sense and size from
+//! the integral). Every pose and rotation of the plan must be found, once,
+//! in any order (the published recordings interleave them: +Z up, the Z
+//! rotations, -Y up, the Y rotations, ...); a pose or a rotation the plan
+//! does not have is an error.
+//!
+//! Assumptions (the files carry no more): the time column is true time;
+//! every chip's axes are the board's; chips sit on a 2 x 8 grid of
+//! [`GRID_PITCH_M`] unless a geometry is given; the poses are exactly
+//! axis-aligned (the up axis the accelerometers show is vertical) and
+//! the rotation angles are the plan's. Every window's heading is carried
+//! by the gyros from the first window's ([`Layout::propagate`]), whose
+//! attitude is the plan's pose there resolved on a three-axis table at
+//! `heading_deg`: the only attitude assumed.
+//!
+//! [`solve_recording`] streams the files: [`scan_dir`] makes one pass
+//! for the board mean, [`detect_mean`] and [`layout`] find and lay out
+//! the windows, then each chip is read, cut, solved and dropped on its
+
+mod attitude;
+mod detect;
+mod format;
+mod sums;
+
+pub use attitude::*;
+pub use detect::*;
+pub use format::*;
+pub use sums::*;
+
+use crate::dataset::BoardDataset;
+use crate::device::ArrayConfig;
+use crate::earth::Site;
+use crate::kinematics::TableGeometry;
+use crate::plan::{Plan, PlanError, PlanLimits, Step};
+use crate::solve::{ChipCalibration, SolveError, SolveOptions};
+use format::workers;
+use nalgebra::{Matrix3, Vector3};
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// Chips of an i2Nav array.
+pub const CHIPS: usize = 16;
+/// f64 values per sample.
+pub const COLUMNS: usize = 7;
+/// Bytes per sample.
+pub const SAMPLE_BYTES: usize = COLUMNS * 8;
+/// Assumed chip pitch of the 2 x 8 grid, m.
+pub const GRID_PITCH_M: f64 = 0.01;
+/// A board-mean rate (bias removed) above this is motion, deg/s.
+pub const MOVING_DPS: f64 = 0.5;
+/// Data kept away from motion at each end of a still run, s.
+pub const STILL_MARGIN_S: f64 = 0.5;
+
+/// What can go wrong reading, recognising or solving a recording.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ImportError {
+    #[error("reading '{path}': {detail}")]
+    Io { path: PathBuf, detail: String },
+    #[error("'{dir}' has no file '{file}' (chip {chip}); an i2Nav recording has all 16")]
+    MissingChip {
+        dir: PathBuf,
+        file: String,
+        chip: usize,
+    },
+    #[error(
+        "'{path}' is {bytes} bytes long, not a multiple of {SAMPLE_BYTES} (7 little-endian f64 per sample)"
+    )]
+    BadLength { path: PathBuf, bytes: u64 },
+    #[error("'{path}' holds no samples")]
+    Empty { path: PathBuf },
+    #[error("'{path}' sample {sample}: time {t_s} s does not follow {prev_s} s")]
+    NonMonotonic {
+        path: PathBuf,
+        sample: usize,
+        prev_s: f64,
+        t_s: f64,
+    },
+    #[error("'{path}' sample {sample}: column {column} ({name}) is {value}")]
+    NonFinite {
+        path: PathBuf,
+        sample: usize,
+        column: usize,
+        name: &'static str,
+        value: f64,
+    },
+    #[error(
+        "'{path}' has {samples} samples but '{first}' has {expected}; the chips are sampled together"
+    )]
+    SampleCount {
+        path: PathBuf,
+        samples: usize,
+        first: PathBuf,
+        expected: usize,
+    },
+    #[error("'{path}' sample {sample}: time {t_s} s differs from chip 0's {t0_s} s")]
+    TimeMismatch {
+        path: PathBuf,
+        sample: usize,
+        t_s: f64,
+        t0_s: f64,
+    },
+    #[error("the recording does not follow the plan: {0}")]
+    PlanMismatch(String),
+    #[error("recognising windows: {0}")]
+    Detection(String),
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    #[error("a synthetic recording needs {CHIPS} chips, the run has {0}")]
+    ChipCount(usize),
+}
+
+/// Wall time of each phase of [`solve_recording`], s.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    /// The pass over every file (board mean).
+    pub scan_s: f64,
+    /// Finding the windows, laying them out, the first attitudes.
+    pub segment_s: f64,
+    /// Every chip read, built and solved (spread over the cores).
+    pub chips_s: f64,
+    /// Summed over the chips (CPU time of the workers): reading and
+    /// hashing a chip's file into its windows...
+    pub read_cpu_s: f64,
+    /// ...and solving it (every attitude iteration).
+    pub solve_cpu_s: f64,
+}
+
+/// An i2Nav recording solved chip by chip.
+#[derive(Debug, Clone)]
+pub struct RecordingSolve {
+    /// The windows with the board's truth (attitudes carried with the
+    /// board-mean gyro under the mean calibration); no chip's samples
+    /// (each chip's were dropped after its solve).
+    pub dataset: BoardDataset,
+    pub chips: Vec<ChipSolve>,
+    /// SHA-256 of each chip's file, chip order.
+    pub file_sha256: Vec<[u8; 32]>,
+    /// Heading (see [`board_heading_deg`]) of every window, deg.
+    pub window_headings_deg: Vec<(String, f64)>,
+    pub timings: Timings,
+}
+
+impl RecordingSolve {
+    pub fn calibrations(&self) -> Vec<Result<ChipCalibration, SolveError>> {
+        self.chips.iter().map(|c| c.calibration.clone()).collect()
+    }
+}
+
+/// Read, recognise, check and solve an i2Nav recording streamed from
+/// its files: one pass for the board mean and the windows, then every
+/// chip on its own (read, its windows built, its attitudes carried,
+/// solved, its samples dropped), spread over the cores. Memory: the
+/// board mean and a few chips' windows, never the whole recording.
+pub fn solve_recording(
+    dir: &Path,
+    plan: Option<&Plan>,
+    site: Site,
+    heading_deg: f64,
+    opts: &SolveOptions,
+) -> Result<RecordingSolve, ImportError> {
+    let default_plan = Plan::reference_i2nav();
+    let plan = plan.unwrap_or(&default_plan);
+    let (table, steps) = reference_steps(plan, heading_deg)?;
+    let t = std::time::Instant::now();
+    let bm = scan_dir(dir)?;
+    let scan_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let det = detect_mean(&bm, &steps)?;
+    let mut lay = layout(&bm, &steps, &det, &table, site, &geometry())?;
+    drop(bm);
+    let segment_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    type Slot = Result<(ChipSolve, [u8; 32], f64, f64), ImportError>;
+    let slots: Vec<std::sync::Mutex<Option<Slot>>> =
+        (0..CHIPS).map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|sc| {
+        for _ in 0..workers().min(CHIPS) {
+            sc.spawn(|| {
+                loop {
+                    let chip = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if chip >= CHIPS {
+                        break;
+                    }
+                    let r = (|| {
+                        let t0 = std::time::Instant::now();
+                        let mut h = Sha256::new();
+                        let w = lay.read_chip_windows(chip, &dir.join(file_name(chip)), &mut h)?;
+                        let read = t0.elapsed().as_secs_f64();
+                        let t1 = std::time::Instant::now();
+                        let s = lay.solve_chip(&w, opts)?;
+                        Ok((s, h.finalize().into(), read, t1.elapsed().as_secs_f64()))
+                    })();
+                    *slots[chip].lock().expect("slot") = Some(r);
+                }
+            });
+        }
+    });
+    let mut chips = Vec::with_capacity(CHIPS);
+    let mut file_sha256 = Vec::with_capacity(CHIPS);
+    let (mut read_cpu_s, mut solve_cpu_s) = (0.0, 0.0);
+    for s in slots {
+        let (c, h, r, v) = s.into_inner().expect("slot").expect("every chip ran")?;
+        chips.push(c);
+        file_sha256.push(h);
+        read_cpu_s += r;
+        solve_cpu_s += v;
+    }
+    let chips_s = t.elapsed().as_secs_f64();
+    // The board's truth: the mean calibration of the chips solved.
+    let ok: Vec<&ChipCalibration> = chips
+        .iter()
+        .filter_map(|c| c.calibration.as_ref().ok())
+        .collect();
+    if !ok.is_empty() {
+        let k = ok.iter().map(|c| c.gyro.k).sum::<Matrix3<f64>>() / ok.len() as f64;
+        let b = ok.iter().map(|c| c.gyro.b).sum::<Vector3<f64>>() / ok.len() as f64;
+        if let Some(ki) = k.try_inverse() {
+            let att = lay.propagate(&lay.carry_gyro_mean, &ki, &b)?;
+            lay.set_attitudes(&att);
+        }
+    }
+    let window_headings_deg = lay
+        .dataset
+        .still
+        .iter()
+        .map(|w| (w.name.clone(), board_heading_deg(&w.c_n_b)))
+        .collect();
+    Ok(RecordingSolve {
+        dataset: lay.dataset,
+        chips,
+        file_sha256,
+        window_headings_deg,
+        timings: Timings {
+            scan_s,
+            segment_s,
+            chips_s,
+            read_cpu_s,
+            solve_cpu_s,
+        },
+    })
+}
+
+/// The plan resolved on the three-axis table the recordings were made on.
+pub fn reference_steps(
+    plan: &Plan,
+    heading_deg: f64,
+) -> Result<(TableGeometry, Vec<Step>), ImportError> {
+    let mut table = TableGeometry::standard(3);
+    table.heading_deg = heading_deg;
+    let steps = plan.resolve(
+        &table,
+        &PlanLimits {
+            table: None,
+            gyro_fs_dps: ArrayConfig::DEFAULT.gyro_fs_dps,
+        },
+    )?;
+    Ok((table, steps))
+}
+
+/// Read, recognise, check and solve an i2Nav recording (`plan` defaults
+/// to [`Plan::reference_i2nav`]).
+pub fn solve_i2nav(
+    dir: &Path,
+    plan: Option<&Plan>,
+    site: Site,
+    heading_deg: f64,
+) -> Result<(BoardDataset, Vec<Result<ChipCalibration, SolveError>>), ImportError> {
+    let default_plan = Plan::reference_i2nav();
+    let plan = plan.unwrap_or(&default_plan);
+    let r = solve_recording(dir, Some(plan), site, heading_deg, &SolveOptions::default())?;
+    let cal = r.calibrations();
+    Ok((r.dataset, cal))
+}
