@@ -48,7 +48,7 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
     let cals = solved.calibrations();
     let ds = &solved.dataset;
     // The recording's identity: the SHA-256 of its 16 files' SHA-256s, in
-    // chip order (each file hashed while it was read for its chip).
+    // chip order (each file hashed in the one pass that reads it).
     let digests: Vec<u8> = solved.file_sha256.iter().flatten().copied().collect();
     let serial = args
         .dir
@@ -90,22 +90,25 @@ pub fn cmd_solve(args: &SolveArgs) -> Result<()> {
     if std::env::var_os("STATION_TIMINGS").is_some() {
         let tm = &solved.timings;
         eprintln!(
-            "timing read+check (board mean, one pass): {:.3} s",
-            tm.scan_s
+            "timing read (one pass over the files: read, hash, check, board mean): {:.3} s",
+            tm.read_s
         );
         eprintln!(
             "timing segment (windows, first attitudes): {:.3} s",
             tm.segment_s
         );
         eprintln!(
-            "timing chips (read+build+solve, {} chips over the cores): {:.3} s wall; per chip summed: read+hash+build {:.3} s, solve {:.3} s",
+            "timing build ({} chips' window sums over the cores): {:.3} s",
             cals.len(),
-            tm.chips_s,
-            tm.read_cpu_s,
-            tm.solve_cpu_s
+            tm.build_s
         );
         eprintln!(
-            "timing total solve {solve_s:.3} s, write (verify, assemble, file) {write_s:.3} s"
+            "timing solve ({} attitude propagations of the board, every chip solved per iteration): {:.3} s",
+            tm.propagations, tm.solve_s
+        );
+        eprintln!(
+            "timing write (verify, assemble, file): {write_s:.3} s; total {:.3} s",
+            solve_s + write_s
         );
         let it: Vec<usize> = solved.chips.iter().map(|c| c.iterations).collect();
         eprintln!("attitude iterations per chip: {it:?}");

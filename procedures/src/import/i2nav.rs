@@ -23,9 +23,14 @@
 //! attitude is the plan's pose there resolved on a three-axis table at
 //! `heading_deg`: the only attitude assumed.
 //!
-//! [`solve_recording`] streams the files: [`scan_dir`] makes one pass
-//! for the board mean, [`detect_mean`] and [`layout`] find and lay out
-//! the windows, then each chip is read, cut, solved and dropped on its
+//! [`solve_recording`] reads every file once ([`scan_dir_hashed`]: each
+//! chip's file mapped, hashed and checked in order, the board mean summed
+//! on the way, the chips split over the cores); [`detect_mean`] and
+//! [`layout`] find and lay out the windows; each chip's windows are then
+//! summed from its mapped file (only their samples are touched again, and
+//! nothing is checked twice), and [`Layout::solve_board`] solves the chips
+//! against the attitudes the board-mean gyro carries, iterated with the
+//! chips' mean calibration until they no longer move.
 
 mod attitude;
 mod detect;
@@ -44,8 +49,6 @@ use crate::kinematics::TableGeometry;
 use crate::plan::{Plan, PlanError, PlanLimits, Step};
 use crate::solve::{ChipCalibration, SolveError, SolveOptions};
 use format::workers;
-use nalgebra::{Matrix3, Vector3};
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// Chips of an i2Nav array.
@@ -122,25 +125,24 @@ pub enum ImportError {
 /// Wall time of each phase of [`solve_recording`], s.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Timings {
-    /// The pass over every file (board mean).
-    pub scan_s: f64,
+    /// The one pass over every file: read, hash, check, board mean.
+    pub read_s: f64,
     /// Finding the windows, laying them out, the first attitudes.
     pub segment_s: f64,
-    /// Every chip read, built and solved (spread over the cores).
-    pub chips_s: f64,
-    /// Summed over the chips (CPU time of the workers): reading and
-    /// hashing a chip's file into its windows...
-    pub read_cpu_s: f64,
-    /// ...and solving it (every attitude iteration).
-    pub solve_cpu_s: f64,
+    /// Every chip's window sums (its windows' samples, mapped again).
+    pub build_s: f64,
+    /// The solves and the board's attitude propagations, every iteration.
+    pub solve_s: f64,
+    /// Attitude propagations made (the board's, one per iteration and the
+    /// layout's first).
+    pub propagations: usize,
 }
 
 /// An i2Nav recording solved chip by chip.
 #[derive(Debug, Clone)]
 pub struct RecordingSolve {
     /// The windows with the board's truth (attitudes carried with the
-    /// board-mean gyro under the mean calibration); no chip's samples
-    /// (each chip's were dropped after its solve).
+    /// board-mean gyro under the mean calibration); no chip's samples.
     pub dataset: BoardDataset,
     pub chips: Vec<ChipSolve>,
     /// SHA-256 of each chip's file, chip order.
@@ -156,11 +158,11 @@ impl RecordingSolve {
     }
 }
 
-/// Read, recognise, check and solve an i2Nav recording streamed from
-/// its files: one pass for the board mean and the windows, then every
-/// chip on its own (read, its windows built, its attitudes carried,
-/// solved, its samples dropped), spread over the cores. Memory: the
-/// board mean and a few chips' windows, never the whole recording.
+/// Read, recognise, check and solve an i2Nav recording: one pass over the
+/// files for the board mean, their hashes and the windows, every chip's
+/// windows reduced to sums, then the board solved (see the module's
+/// overview). Memory: the board mean, the chips' sums and the files being
+/// mapped, never the recording.
 pub fn solve_recording(
     dir: &Path,
     plan: Option<&Plan>,
@@ -172,82 +174,60 @@ pub fn solve_recording(
     let plan = plan.unwrap_or(&default_plan);
     let (table, steps) = reference_steps(plan, heading_deg)?;
     let t = std::time::Instant::now();
-    let bm = scan_dir(dir)?;
-    let scan_s = t.elapsed().as_secs_f64();
+    let scan = scan_dir_hashed(dir)?;
+    let read_s = t.elapsed().as_secs_f64();
     let t = std::time::Instant::now();
-    let det = detect_mean(&bm, &steps)?;
-    let mut lay = layout(&bm, &steps, &det, &table, site, &geometry())?;
-    drop(bm);
+    let det = detect_mean(&scan.mean, &steps)?;
+    let mut lay = layout(&scan.mean, &steps, &det, &table, site, &geometry())?;
+    drop(scan.mean);
     let segment_s = t.elapsed().as_secs_f64();
     let t = std::time::Instant::now();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    type Slot = Result<(ChipSolve, [u8; 32], f64, f64), ImportError>;
-    let slots: Vec<std::sync::Mutex<Option<Slot>>> =
-        (0..CHIPS).map(|_| std::sync::Mutex::new(None)).collect();
-    std::thread::scope(|sc| {
-        for _ in 0..workers().min(CHIPS) {
-            sc.spawn(|| {
-                loop {
-                    let chip = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    if chip >= CHIPS {
-                        break;
-                    }
-                    let r = (|| {
-                        let t0 = std::time::Instant::now();
-                        let mut h = Sha256::new();
-                        let w = lay.read_chip_windows(chip, &dir.join(file_name(chip)), &mut h)?;
-                        let read = t0.elapsed().as_secs_f64();
-                        let t1 = std::time::Instant::now();
-                        let s = lay.solve_chip(&w, opts)?;
-                        Ok((s, h.finalize().into(), read, t1.elapsed().as_secs_f64()))
-                    })();
-                    *slots[chip].lock().expect("slot") = Some(r);
-                }
-            });
-        }
-    });
-    let mut chips = Vec::with_capacity(CHIPS);
-    let mut file_sha256 = Vec::with_capacity(CHIPS);
-    let (mut read_cpu_s, mut solve_cpu_s) = (0.0, 0.0);
-    for s in slots {
-        let (c, h, r, v) = s.into_inner().expect("slot").expect("every chip ran")?;
-        chips.push(c);
-        file_sha256.push(h);
-        read_cpu_s += r;
-        solve_cpu_s += v;
-    }
-    let chips_s = t.elapsed().as_secs_f64();
-    // The board's truth: the mean calibration of the chips solved.
-    let ok: Vec<&ChipCalibration> = chips
-        .iter()
-        .filter_map(|c| c.calibration.as_ref().ok())
-        .collect();
-    if !ok.is_empty() {
-        let k = ok.iter().map(|c| c.gyro.k).sum::<Matrix3<f64>>() / ok.len() as f64;
-        let b = ok.iter().map(|c| c.gyro.b).sum::<Vector3<f64>>() / ok.len() as f64;
-        if let Some(ki) = k.try_inverse() {
-            let att = lay.propagate(&lay.carry_gyro_mean, &ki, &b)?;
-            lay.set_attitudes(&att);
-        }
-    }
+    let sums = chip_sums(&lay, dir)?;
+    let build_s = t.elapsed().as_secs_f64();
+    let t = std::time::Instant::now();
+    let (chips, att) = lay.solve_board(&sums, opts)?;
+    lay.set_attitudes(&att);
+    let solve_s = t.elapsed().as_secs_f64();
     let window_headings_deg = lay
         .dataset
         .still
         .iter()
         .map(|w| (w.name.clone(), board_heading_deg(&w.c_n_b)))
         .collect();
+    let propagations = 1 + chips.first().map_or(0, |c| c.iterations);
     Ok(RecordingSolve {
         dataset: lay.dataset,
         chips,
-        file_sha256,
+        file_sha256: scan.file_sha256,
         window_headings_deg,
         timings: Timings {
-            scan_s,
+            read_s,
             segment_s,
-            chips_s,
-            read_cpu_s,
-            solve_cpu_s,
+            build_s,
+            solve_s,
+            propagations,
         },
+    })
+}
+
+/// Every chip's window sums from its file, the chips spread over the cores.
+fn chip_sums(lay: &Layout, dir: &Path) -> Result<Vec<crate::solve::ChipSums>, ImportError> {
+    let per = CHIPS.div_ceil(workers().clamp(1, CHIPS));
+    let chips: Vec<usize> = (0..CHIPS).collect();
+    std::thread::scope(|sc| {
+        let jobs: Vec<_> = chips
+            .chunks(per)
+            .map(|part| {
+                sc.spawn(move || {
+                    part.iter()
+                        .map(|&c| lay.read_chip_sums(c, &dir.join(file_name(c))))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        jobs.into_iter()
+            .flat_map(|j| j.join().expect("sums thread"))
+            .collect()
     })
 }
 

@@ -60,6 +60,8 @@ pub struct Layout {
     pub t_origin_s: f64,
     /// Sample period, s.
     pub dt_s: f64,
+    /// The attitudes the windows' truth holds (see [`Layout::set_attitudes`]).
+    pub attitudes: Attitudes,
 }
 
 /// Attitudes from the gyros: C_n_b of every still run it reached, and
@@ -358,6 +360,10 @@ pub fn layout(
         carry_gyro_mean,
         t_origin_s: t_origin,
         dt_s: dt,
+        attitudes: Attitudes {
+            rest: Vec::new(),
+            rotation_earth_deg: Vec::new(),
+        },
     };
     let att = out.propagate(&out.carry_gyro_mean, &Matrix3::identity(), &det.bias_dps)?;
     out.set_attitudes(&att);
@@ -452,6 +458,7 @@ impl Layout {
     /// Put the attitudes' truth into the windows.
     pub fn set_attitudes(&mut self, att: &Attitudes) {
         set_truth(&mut self.dataset, &self.still_spans, att);
+        self.attitudes = att.clone();
     }
 }
 

@@ -215,28 +215,12 @@ pub fn write_dir(
 /// Samples per read.
 pub(super) const CHUNK_SAMPLES: usize = 16 * 1024;
 
-pub(super) fn read_full(f: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
-    use std::io::Read;
-    let mut got = 0;
-    while got < buf.len() {
-        match f.read(&mut buf[got..]) {
-            Ok(0) => break,
-            Ok(k) => got += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(got)
-}
-
 #[inline]
 pub(super) fn sample(buf: &[u8], i: usize) -> [f64; COLUMNS] {
     let s = &buf[i * SAMPLE_BYTES..(i + 1) * SAMPLE_BYTES];
     std::array::from_fn(|k| f64::from_le_bytes(s[8 * k..8 * k + 8].try_into().expect("8 bytes")))
 }
 
-/// Build the dataset (every chip's samples) from a recording in memory
-/// and its detection; the attitudes are carried with the board-mean
 /// Every file of a recording: (path, samples), checked for length.
 fn files(dir: &Path) -> Result<Vec<(PathBuf, usize)>, ImportError> {
     let mut out = Vec::with_capacity(CHIPS);
@@ -278,149 +262,257 @@ pub(super) fn workers() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
+/// The one pass over a recording's files: the board mean, and each file's
+/// SHA-256.
+#[derive(Debug, Clone)]
+pub struct Scan {
+    pub mean: BoardMean,
+    /// SHA-256 of each chip's file, chip order.
+    pub file_sha256: Vec<[u8; 32]>,
+}
+
 /// One pass over a recording's files (every value checked: finite,
-/// time increasing and common to all chips): the board mean. The
-/// samples are split over the cores; memory is the board mean only.
+/// time increasing and common to all chips): the board mean.
 pub fn scan_dir(dir: &Path) -> Result<BoardMean, ImportError> {
-    use std::os::unix::fs::FileExt;
+    Ok(scan_dir_hashed(dir)?.mean)
+}
+
+/// A worker's share of the board mean: the sums over its chips, and the
+/// earliest and latest time of each sample among them (the common-time
+/// check, made once every chip is read).
+struct Partial {
+    gyro: Vec<Vector3<f64>>,
+    accel: Vec<Vector3<f64>>,
+    t_min: Vec<f64>,
+    t_max: Vec<f64>,
+}
+
+impl Partial {
+    fn new(n: usize) -> Partial {
+        Partial {
+            gyro: vec![Vector3::zeros(); n],
+            accel: vec![Vector3::zeros(); n],
+            t_min: vec![f64::INFINITY; n],
+            t_max: vec![f64::NEG_INFINITY; n],
+        }
+    }
+}
+
+/// [`scan_dir`] with each file's SHA-256: every file is read once, in
+/// order, hashed and checked as it is read; the chips are split over the
+/// cores (a fixed share each, so the sums are the same from run to run).
+/// Memory: the board mean and each worker's sums, never a chip's samples.
+pub fn scan_dir_hashed(dir: &Path) -> Result<Scan, ImportError> {
+    use sha2::{Digest, Sha256};
     let files = files(dir)?;
     let n = files[0].1;
-    let open = |p: &Path| {
-        std::fs::File::open(p).map_err(|e| ImportError::Io {
-            path: p.into(),
-            detail: e.to_string(),
-        })
-    };
-    let handles: Vec<std::fs::File> = files
-        .iter()
-        .map(|(p, _)| open(p))
-        .collect::<Result<_, _>>()?;
-    let read_at = |chip: usize, i: usize, buf: &mut [u8]| {
-        handles[chip]
-            .read_exact_at(buf, (i * SAMPLE_BYTES) as u64)
-            .map_err(|e| ImportError::Io {
-                path: files[chip].0.clone(),
-                detail: e.to_string(),
-            })
-    };
-    // The tolerance of the common time: half the mean period.
-    let period = if n > 1 {
-        let mut a = [0u8; SAMPLE_BYTES];
-        let mut b = [0u8; SAMPLE_BYTES];
-        read_at(0, 0, &mut a)?;
-        read_at(0, n - 1, &mut b)?;
-        (sample(&b, 0)[0] - sample(&a, 0)[0]) / (n - 1) as f64
-    } else {
-        1.0
-    };
-    let mut t_s = vec![0.0; n];
-    let mut gyro = vec![Vector3::zeros(); n];
-    let mut accel = vec![Vector3::zeros(); n];
-    let parts = workers().clamp(1, n.div_ceil(CHUNK_SAMPLES).max(1));
-    let per = n.div_ceil(parts);
+    let parts = workers().clamp(1, CHIPS);
+    let per = CHIPS.div_ceil(parts);
+    // Chip 0's time column, written by the worker that reads chip 0.
+    let t_s = std::sync::Mutex::new(Vec::new());
+    let mut hashes = vec![[0u8; 32]; CHIPS];
+    let mut partials = Vec::new();
     // (chip, sample, error): the first in file order wins.
     let mut errors: Vec<(usize, usize, ImportError)> = Vec::new();
     std::thread::scope(|sc| {
-        let mut jobs = Vec::new();
-        let (mut t_rest, mut g_rest, mut a_rest) = (&mut t_s[..], &mut gyro[..], &mut accel[..]);
-        for p in 0..parts {
-            let s0 = p * per;
-            let len = per.min(n - s0);
-            let (t, tr) = t_rest.split_at_mut(len);
-            let (g, gr) = g_rest.split_at_mut(len);
-            let (a, ar) = a_rest.split_at_mut(len);
-            (t_rest, g_rest, a_rest) = (tr, gr, ar);
-            let files = &files;
-            let read_at = &read_at;
-            jobs.push(
-                sc.spawn(move || -> Result<(), (usize, usize, ImportError)> {
-                    let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
-                    for (chip, (path, _)) in files.iter().enumerate() {
-                        // The sample before the part, to check time order.
-                        let mut prev = if s0 > 0 {
-                            let mut b = [0u8; SAMPLE_BYTES];
-                            read_at(chip, s0 - 1, &mut b).map_err(|e| (chip, s0, e))?;
-                            Some(sample(&b, 0)[0])
+        let jobs: Vec<_> = hashes
+            .chunks_mut(per)
+            .enumerate()
+            .map(|(p, hash_out)| {
+                let files = &files;
+                let t_s = &t_s;
+                sc.spawn(move || -> (Partial, Vec<(usize, usize, ImportError)>) {
+                    let mut part = Partial::new(n);
+                    let mut errs = Vec::new();
+                    for (k, out) in hash_out.iter_mut().enumerate() {
+                        let chip = p * per + k;
+                        let path = &files[chip].0;
+                        let mut h = Sha256::new();
+                        let mut t0 = if chip == 0 {
+                            Vec::with_capacity(n)
                         } else {
-                            None
+                            Vec::new()
                         };
-                        let mut i = 0;
-                        while i < len {
-                            let k = CHUNK_SAMPLES.min(len - i);
-                            let bytes = &mut buf[..k * SAMPLE_BYTES];
-                            read_at(chip, s0 + i, bytes).map_err(|e| (chip, s0 + i, e))?;
-                            for j in 0..k {
+                        let r = read_checked(path, n, |bytes, at| {
+                            h.update(bytes);
+                            for j in 0..bytes.len() / SAMPLE_BYTES {
                                 let v = sample(bytes, j);
-                                let idx = s0 + i + j;
-                                if let Some(c) = v.iter().position(|x| !x.is_finite()) {
-                                    return Err((
-                                        chip,
-                                        idx,
-                                        ImportError::NonFinite {
-                                            path: path.clone(),
-                                            sample: idx,
-                                            column: c,
-                                            name: COLUMN_NAMES[c],
-                                            value: v[c],
-                                        },
-                                    ));
-                                }
-                                if let Some(p) = prev
-                                    && v[0].partial_cmp(&p) != Some(std::cmp::Ordering::Greater)
-                                {
-                                    return Err((
-                                        chip,
-                                        idx,
-                                        ImportError::NonMonotonic {
-                                            path: path.clone(),
-                                            sample: idx,
-                                            prev_s: p,
-                                            t_s: v[0],
-                                        },
-                                    ));
-                                }
-                                prev = Some(v[0]);
-                                let at = i + j;
+                                let i = at + j;
+                                part.gyro[i] += Vector3::new(v[1], v[2], v[3]);
+                                part.accel[i] += Vector3::new(v[4], v[5], v[6]);
+                                part.t_min[i] = part.t_min[i].min(v[0]);
+                                part.t_max[i] = part.t_max[i].max(v[0]);
                                 if chip == 0 {
-                                    t[at] = v[0];
-                                } else if (v[0] - t[at]).abs() > 0.5 * period {
-                                    return Err((
-                                        chip,
-                                        idx,
-                                        ImportError::TimeMismatch {
-                                            path: path.clone(),
-                                            sample: idx,
-                                            t_s: v[0],
-                                            t0_s: t[at],
-                                        },
-                                    ));
+                                    t0.push(v[0]);
                                 }
-                                g[at] += Vector3::new(v[1], v[2], v[3]);
-                                a[at] += Vector3::new(v[4], v[5], v[6]);
                             }
-                            i += k;
+                        });
+                        match r {
+                            Ok(()) => *out = h.finalize().into(),
+                            Err((i, e)) => errs.push((chip, i, e)),
+                        }
+                        if chip == 0 {
+                            *t_s.lock().expect("time column") = t0;
                         }
                     }
-                    let k = 1.0 / CHIPS as f64;
-                    g.iter_mut().for_each(|x| *x *= k);
-                    a.iter_mut().for_each(|x| *x *= k);
-                    Ok(())
-                }),
-            );
-        }
+                    (part, errs)
+                })
+            })
+            .collect();
         for j in jobs {
-            if let Err(e) = j.join().expect("scan thread") {
-                errors.push(e);
-            }
+            let (part, errs) = j.join().expect("scan thread");
+            partials.push(part);
+            errors.extend(errs);
         }
     });
+    let t_s = t_s.into_inner().expect("time column");
+    if errors.is_empty() {
+        // The tolerance of the common time: half the mean period.
+        let period = if n > 1 {
+            (t_s[n - 1] - t_s[0]) / (n - 1) as f64
+        } else {
+            1.0
+        };
+        let off = (0..n).find(|&i| {
+            partials
+                .iter()
+                .any(|p| p.t_max[i] - t_s[i] > 0.5 * period || t_s[i] - p.t_min[i] > 0.5 * period)
+        });
+        if let Some(i) = off {
+            errors.push(time_mismatch(&files, i, t_s[i], period)?);
+        }
+    }
     if let Some((_, _, e)) = errors.into_iter().min_by_key(|(c, s, _)| (*c, *s)) {
         return Err(e);
     }
-    Ok(BoardMean {
-        dir: dir.into(),
-        t_s,
-        gyro_dps: gyro,
-        accel_mps2: accel,
+    let mut parts = partials.into_iter();
+    let mut mean = parts.next().expect("one worker at least");
+    for p in parts {
+        mean.gyro.iter_mut().zip(&p.gyro).for_each(|(a, b)| *a += b);
+        mean.accel
+            .iter_mut()
+            .zip(&p.accel)
+            .for_each(|(a, b)| *a += b);
+    }
+    let k = 1.0 / CHIPS as f64;
+    mean.gyro.iter_mut().for_each(|x| *x *= k);
+    mean.accel.iter_mut().for_each(|x| *x *= k);
+    Ok(Scan {
+        mean: BoardMean {
+            dir: dir.into(),
+            t_s,
+            gyro_dps: mean.gyro,
+            accel_mps2: mean.accel,
+        },
+        file_sha256: hashes,
+    })
+}
+
+/// Map chip file `path` for reading.
+pub(super) fn map_chip(path: &Path) -> Result<memmap2::Mmap, ImportError> {
+    let io = |e: std::io::Error| ImportError::Io {
+        path: path.into(),
+        detail: e.to_string(),
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    // SAFETY: the map is only read, as bytes. A recording is input that
+    // nothing writes while it is imported; were it changed meanwhile, the
+    // values read would be wrong (and checked as any others), and a file
+    // cut short under the map would stop the process with SIGBUS, the same
+    // contract as any program that maps its input.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
+    // Read front to back: the kernel reads ahead and drops behind.
+    let _ = map.advise(memmap2::Advice::Sequential);
+    Ok(map)
+}
+
+/// The `n` samples of `path` checked in order (finite, time increasing),
+/// each chunk and the index of its first sample handed to `each`. An
+/// error carries the sample it is about.
+fn read_checked(
+    path: &Path,
+    n: usize,
+    mut each: impl FnMut(&[u8], usize),
+) -> Result<(), (usize, ImportError)> {
+    let map = map_chip(path).map_err(|e| (0, e))?;
+    if map.len() != n * SAMPLE_BYTES {
+        // Changed since its length was checked.
+        return Err((
+            0,
+            ImportError::Io {
+                path: path.into(),
+                detail: format!(
+                    "the file changed while it was read ({} bytes, was {})",
+                    map.len(),
+                    n * SAMPLE_BYTES
+                ),
+            },
+        ));
+    }
+    let mut prev: Option<f64> = None;
+    for (c, bytes) in map.chunks(CHUNK_SAMPLES * SAMPLE_BYTES).enumerate() {
+        let at = c * CHUNK_SAMPLES;
+        for j in 0..bytes.len() / SAMPLE_BYTES {
+            let v = sample(bytes, j);
+            let i = at + j;
+            if let Some(c) = v.iter().position(|x| !x.is_finite()) {
+                return Err((
+                    i,
+                    ImportError::NonFinite {
+                        path: path.into(),
+                        sample: i,
+                        column: c,
+                        name: COLUMN_NAMES[c],
+                        value: v[c],
+                    },
+                ));
+            }
+            if let Some(p) = prev
+                && v[0].partial_cmp(&p) != Some(std::cmp::Ordering::Greater)
+            {
+                return Err((
+                    i,
+                    ImportError::NonMonotonic {
+                        path: path.into(),
+                        sample: i,
+                        prev_s: p,
+                        t_s: v[0],
+                    },
+                ));
+            }
+            prev = Some(v[0]);
+        }
+        each(bytes, at);
+    }
+    Ok(())
+}
+
+/// The first chip whose time at sample `i` is off chip 0's `t0` by more
+/// than half the `period` (read back from the files: an error's path).
+fn time_mismatch(
+    files: &[(PathBuf, usize)],
+    i: usize,
+    t0: f64,
+    period: f64,
+) -> Result<(usize, usize, ImportError), ImportError> {
+    for (chip, (path, _)) in files.iter().enumerate().skip(1) {
+        let map = map_chip(path)?;
+        let t = sample(&map, i)[0];
+        if (t - t0).abs() > 0.5 * period {
+            return Ok((
+                chip,
+                i,
+                ImportError::TimeMismatch {
+                    path: path.clone(),
+                    sample: i,
+                    t_s: t,
+                    t0_s: t0,
+                },
+            ));
+        }
+    }
+    Err(ImportError::Io {
+        path: files[0].0.clone(),
+        detail: format!("the files changed while they were read (times at sample {i})"),
     })
 }

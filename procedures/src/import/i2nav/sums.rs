@@ -1,10 +1,12 @@
-//! A chip's windows reduced to sums, and its solve.
+//! A chip's windows reduced to sums, and the board's solve: every chip
+//! solved against the attitudes the board-mean gyro carries, iterated until
+//! they no longer move.
 
 use super::attitude::{
     ATTITUDE_TOL_RAD, Attitudes, Layout, MAX_ATTITUDE_ITERATIONS, layout, set_truth,
 };
 use super::detect::{Detection, board_mean};
-use super::format::{CHUNK_SAMPLES, ChipRecording, I2navRecording, read_full, sample};
+use super::format::{ChipRecording, I2navRecording, map_chip, sample, workers};
 use super::{ImportError, SAMPLE_BYTES};
 use crate::board::BoardGeometry;
 use crate::dataset::{BoardDataset, ChipSeries};
@@ -16,27 +18,16 @@ use crate::solve::{
     solve_chip_from,
 };
 use nalgebra::{Matrix3, Vector3};
-use sha2::{Digest, Sha256};
 use std::path::Path;
-
-/// One chip's windows reduced to their sums, and its gyro over every
-/// carried motion (the only samples kept: the attitude is carried
-/// through them at every iteration).
-#[derive(Debug, Clone)]
-pub struct ChipWindows {
-    pub sums: ChipSums,
-    pub carry_gyro: Vec<Vec<Vector3<f64>>>,
-}
 
 /// Where a sample range goes.
 #[derive(Clone, Copy)]
 enum Sink {
     Still(usize),
     Rotation(usize),
-    Carry(usize),
 }
 
-/// A chip's windows being filled, sample by sample.
+/// A chip's windows being filled, range by range.
 struct WindowsBuilder<'a> {
     lay: &'a Layout,
     rails: Rails,
@@ -44,25 +35,50 @@ struct WindowsBuilder<'a> {
     rotations: Vec<WindowSums>,
     /// The rotation windows' sample times (for their received truth).
     rot_t_us: Vec<Vec<u64>>,
-    carry_gyro: Vec<Vec<Vector3<f64>>>,
 }
 
 impl WindowsBuilder<'_> {
-    #[inline]
-    fn push(&mut self, sink: Sink, t_s: f64, g: Vector3<f64>, a: Vector3<f64>) {
-        let t_us = || ((t_s - self.lay.t_origin_s) * 1e6).round() as u64;
+    fn t_us(&self, t_s: f64) -> u64 {
+        ((t_s - self.lay.t_origin_s) * 1e6).round() as u64
+    }
+
+    /// Add the samples `(t_s, gyro_dps, accel_mps2)` of one window's range
+    /// (each window has one range).
+    fn push_range(
+        &mut self,
+        sink: Sink,
+        samples: impl Iterator<Item = (f64, Vector3<f64>, Vector3<f64>)>,
+    ) {
         match sink {
-            Sink::Still(i) => self.still[i].push(t_us(), &a, &g, &self.rails),
-            Sink::Rotation(i) => {
-                let t = t_us();
-                self.rotations[i].push(t, &a, &g, &self.rails);
-                self.rot_t_us[i].push(t);
+            Sink::Still(i) => {
+                // A still window's sums need the time of its first and last
+                // sample only.
+                let mut w = self.still[i];
+                let mut last_t = None;
+                for (t, g, a) in samples {
+                    if w.n == 0 {
+                        w.push(self.t_us(t), &a, &g, &self.rails);
+                    } else {
+                        w.push(w.first_t_us, &a, &g, &self.rails);
+                    }
+                    last_t = Some(t);
+                }
+                if let Some(t) = last_t {
+                    w.last_t_us = self.t_us(t);
+                }
+                self.still[i] = w;
             }
-            Sink::Carry(i) => self.carry_gyro[i].push(g),
+            Sink::Rotation(i) => {
+                for (t, g, a) in samples {
+                    let t = self.t_us(t);
+                    self.rotations[i].push(t, &a, &g, &self.rails);
+                    self.rot_t_us[i].push(t);
+                }
+            }
         }
     }
 
-    fn finish(self, chip: usize) -> ChipWindows {
+    fn finish(self, chip: usize) -> ChipSums {
         let rotations = self
             .rotations
             .into_iter()
@@ -70,21 +86,17 @@ impl WindowsBuilder<'_> {
             .zip(&self.lay.dataset.rotations)
             .map(|((s, t), w)| RotationSums::new(s, w, t))
             .collect();
-        ChipWindows {
-            sums: ChipSums {
-                chip,
-                still: self.still,
-                rotations,
-            },
-            carry_gyro: self.carry_gyro,
+        ChipSums {
+            chip,
+            still: self.still,
+            rotations,
         }
     }
 }
 
 impl Layout {
     fn sinks(&self) -> Vec<(usize, usize, Sink)> {
-        let mut v: Vec<(usize, usize, Sink)> = self
-            .still_spans
+        self.still_spans
             .iter()
             .enumerate()
             .map(|(i, s)| (s.0, s.1, Sink::Still(i)))
@@ -94,15 +106,7 @@ impl Layout {
                     .enumerate()
                     .map(|(i, s)| (s.0, s.1, Sink::Rotation(i))),
             )
-            .chain(
-                self.carries
-                    .iter()
-                    .enumerate()
-                    .map(|(i, c)| (c.start, c.end, Sink::Carry(i))),
-            )
-            .collect();
-        v.sort_by_key(|s| s.0);
-        v
+            .collect()
     }
 
     fn builder(&self) -> WindowsBuilder<'_> {
@@ -115,11 +119,6 @@ impl Layout {
                 .rot_spans
                 .iter()
                 .map(|s| Vec::with_capacity(s.1 - s.0))
-                .collect(),
-            carry_gyro: self
-                .carries
-                .iter()
-                .map(|c| Vec::with_capacity(c.end - c.start))
                 .collect(),
         }
     }
@@ -145,86 +144,59 @@ impl Layout {
         )
     }
 
-    /// A chip's windows from a recording in memory.
-    pub fn chip_windows(&self, chip: usize, c: &ChipRecording) -> ChipWindows {
+    /// A chip's window sums from a recording in memory.
+    pub fn chip_sums(&self, chip: usize, c: &ChipRecording) -> ChipSums {
         let mut w = self.builder();
         for (s, e, sink) in self.sinks() {
-            for i in s..e.min(c.t_s.len()) {
-                w.push(sink, c.t_s[i], c.gyro_dps[i], c.accel_mps2[i]);
-            }
+            let r = s..e.min(c.t_s.len());
+            w.push_range(sink, r.map(|i| (c.t_s[i], c.gyro_dps[i], c.accel_mps2[i])));
         }
         w.finish(chip)
     }
 
-    /// A chip's windows streamed from its file (hashed on the way).
-    pub(super) fn read_chip_windows(
-        &self,
-        chip: usize,
-        path: &Path,
-        hasher: &mut Sha256,
-    ) -> Result<ChipWindows, ImportError> {
-        let io = |e: std::io::Error| ImportError::Io {
-            path: path.into(),
-            detail: e.to_string(),
-        };
-        let mut file = std::fs::File::open(path).map_err(io)?;
-        let sinks = self.sinks();
+    /// A chip's window sums from its file (checked by the scan before):
+    /// the file mapped, only the windows' samples read.
+    pub fn read_chip_sums(&self, chip: usize, path: &Path) -> Result<ChipSums, ImportError> {
+        let map = map_chip(path)?;
+        let n = map.len() / SAMPLE_BYTES;
         let mut w = self.builder();
-        let mut buf = vec![0u8; CHUNK_SAMPLES * SAMPLE_BYTES];
-        let mut at = 0usize;
-        loop {
-            let got = read_full(&mut file, &mut buf).map_err(io)?;
-            if got == 0 {
-                break;
-            }
-            hasher.update(&buf[..got]);
-            let k = got / SAMPLE_BYTES;
-            let (c0, c1) = (at, at + k);
-            for &(s, e, sink) in &sinks {
-                let (lo, hi) = (s.max(c0), e.min(c1));
-                for i in lo..hi {
-                    let v = sample(&buf, i - c0);
-                    w.push(
-                        sink,
+        for (s, e, sink) in self.sinks() {
+            let r = s.min(n)..e.min(n);
+            w.push_range(
+                sink,
+                r.map(|i| {
+                    let v = sample(&map, i);
+                    (
                         v[0],
                         Vector3::new(v[1], v[2], v[3]),
                         Vector3::new(v[4], v[5], v[6]),
-                    );
-                }
-            }
-            at = c1;
-            if got < buf.len() {
-                break;
-            }
+                    )
+                }),
+            );
         }
         Ok(w.finish(chip))
     }
 
-    /// Solve one chip from its windows: the attitudes carried with the
-    /// chip's own gyro, first uncalibrated, then with the calibration
-    /// being solved, until they no longer move. Each iteration costs the
-    /// carried motions' samples and O(windows) for the solve.
-    pub fn solve_chip(
+    /// Solve every chip from its sums against the attitudes the board-mean
+    /// gyro carries: first uncalibrated (the layout's), then under the mean
+    /// of the chips' gyro calibrations, until no window's attitude moves by
+    /// [`ATTITUDE_TOL_RAD`]. The board mean under the mean calibration is
+    /// the rate every chip saw (the model is linear in K and b), with a
+    /// quarter of one chip's noise, so one propagation per iteration serves
+    /// every chip; the chips' solves are spread over the cores. Returns
+    /// each chip's solve and the attitudes of the last mean calibration.
+    pub fn solve_board(
         &self,
-        w: &ChipWindows,
+        sums: &[ChipSums],
         opts: &SolveOptions,
-    ) -> Result<ChipSolve, ImportError> {
+    ) -> Result<(Vec<ChipSolve>, Attitudes), ImportError> {
         let mut ds = self.dataset.clone();
-        let still_samples: usize = w.sums.still.iter().map(|s| s.n).sum();
-        let b0 = w
-            .sums
-            .still
-            .iter()
-            .map(|s| s.gyro.sum)
-            .sum::<Vector3<f64>>()
-            / still_samples.max(1) as f64;
-        let (mut k_inv, mut b) = (Matrix3::identity(), b0);
+        let mut att = self.attitudes.clone();
         let mut prev: Option<Attitudes> = None;
-        let mut result = None;
+        let mut results: Vec<Result<ChipCalibration, SolveError>> = Vec::new();
         let mut iterations = 0;
         let mut change = f64::INFINITY;
         for _ in 0..MAX_ATTITUDE_ITERATIONS {
-            let att = self.propagate(&w.carry_gyro, &k_inv, &b)?;
             if let Some(p) = &prev {
                 change = att.max_change_rad(p);
                 if change < ATTITUDE_TOL_RAD {
@@ -232,34 +204,71 @@ impl Layout {
                 }
             }
             set_truth(&mut ds, &self.still_spans, &att);
-            let r = solve_chip_from(&ds, &w.sums, opts);
+            results = solve_all(&ds, sums, opts);
             iterations += 1;
-            let next = match &r {
-                Ok(c) => c.gyro.k.try_inverse().map(|ki| (ki, c.gyro.b)),
-                Err(_) => None,
-            };
-            result = Some(r);
-            prev = Some(att);
-            let Some((ki, bb)) = next else { break };
-            (k_inv, b) = (ki, bb);
+            let ok: Vec<&ChipCalibration> =
+                results.iter().filter_map(|c| c.as_ref().ok()).collect();
+            if ok.is_empty() {
+                break;
+            }
+            let k = ok.iter().map(|c| c.gyro.k).sum::<Matrix3<f64>>() / ok.len() as f64;
+            let b = ok.iter().map(|c| c.gyro.b).sum::<Vector3<f64>>() / ok.len() as f64;
+            let Some(k_inv) = k.try_inverse() else { break };
+            let next = self.propagate(&self.carry_gyro_mean, &k_inv, &b)?;
+            prev = Some(std::mem::replace(&mut att, next));
         }
-        Ok(ChipSolve {
-            calibration: result.expect("at least one solve"),
-            iterations,
-            last_change_rad: change,
-        })
+        let chips = results
+            .into_iter()
+            .map(|calibration| ChipSolve {
+                calibration,
+                iterations,
+                last_change_rad: change,
+            })
+            .collect();
+        Ok((chips, att))
     }
+}
+
+/// Every chip solved against `ds`, spread over the cores; chip order.
+fn solve_all(
+    ds: &BoardDataset,
+    sums: &[ChipSums],
+    opts: &SolveOptions,
+) -> Vec<Result<ChipCalibration, SolveError>> {
+    let per = sums
+        .len()
+        .div_ceil(workers().clamp(1, sums.len().max(1)))
+        .max(1);
+    std::thread::scope(|sc| {
+        let jobs: Vec<_> = sums
+            .chunks(per)
+            .map(|part| {
+                sc.spawn(move || {
+                    part.iter()
+                        .map(|s| solve_chip_from(ds, s, opts))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        jobs.into_iter()
+            .flat_map(|j| j.join().expect("solve thread"))
+            .collect()
+    })
 }
 
 /// One chip's solve from the data's attitudes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChipSolve {
     pub calibration: Result<ChipCalibration, SolveError>,
-    /// Solves made while the attitudes converged.
+    /// Solves made while the attitudes converged (the board's, every chip
+    /// solved once per iteration).
     pub iterations: usize,
     /// How far the attitudes moved in the last iteration, rad.
     pub last_change_rad: f64,
 }
+
+/// Build the dataset (every chip's samples) from a recording in memory
+/// and its detection; the attitudes are carried with the board-mean
 /// gyro, uncalibrated.
 pub fn build_dataset(
     rec: &I2navRecording,
