@@ -420,9 +420,9 @@ pub(super) fn map_chip(path: &Path) -> Result<memmap2::Mmap, ImportError> {
     // values read would be wrong (and checked as any others), and a file
     // cut short under the map would stop the process with SIGBUS, the same
     // contract as any program that maps its input.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
-    // Read front to back: the kernel reads ahead and drops behind.
-    let _ = map.advise(memmap2::Advice::Sequential);
+    // Populated at once: one call maps every page (the file is in the
+    // page cache or about to be read whole), not a fault per 64 KiB.
+    let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(io)?;
     Ok(map)
 }
 
