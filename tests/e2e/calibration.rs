@@ -69,10 +69,86 @@ fn check_run(run: &SimRun) {
     }
 }
 
+/// The report's Allan-deviation section (the longest accelerometer pose,
+/// every chip compensated, and the fused array): present in `report.json`
+/// and in the markdown, every chip's white-noise level (the -1/2 slope at
+/// 1 s) the simulated ICM20602 densities within `tol` (relative), the fused
+/// array about sqrt(16) quieter.
+fn check_allan(run: &SimRun, tol: f64) {
+    let density = procedures::signal::NoiseDensity::ICM20602;
+    for serial in &run.serials {
+        let dir = run.run_dir().join(serial);
+        let json = std::fs::read_to_string(dir.join(reports::report::REPORT_JSON)).unwrap();
+        let report: reports::report::RunReport = serde_json::from_str(&json).unwrap();
+        let a = report
+            .allan
+            .as_ref()
+            .expect("the report has an Allan analysis");
+        assert!(
+            a.record_s >= reports::allan::ALLAN_MIN_RECORD_S,
+            "record {} is {} s",
+            a.record,
+            a.record_s
+        );
+        assert_eq!(a.chips.len(), 16);
+        for c in &a.chips {
+            let arw = c.gyro.mean_random_walk();
+            let vrw = c.accel.mean_random_walk();
+            let (ge, ae) = (
+                arw / density.gyro_dps_rthz - 1.0,
+                vrw / density.accel_mps2_rthz - 1.0,
+            );
+            assert!(
+                ge.abs() < tol && ae.abs() < tol,
+                "board {serial} chip {:?}: ARW {arw:.5} deg/sqrt(s) ({:+.1} %), VRW {vrw:.6} m/s/sqrt(s) ({:+.1} %) against {} and {}",
+                c.index,
+                100.0 * ge,
+                100.0 * ae,
+                density.gyro_dps_rthz,
+                density.accel_mps2_rthz
+            );
+            for k in 0..3 {
+                let (t, v) = (&c.gyro.curves[k].tau_s, &c.gyro.curves[k].adev);
+                assert!(
+                    t.len() >= 8 && t.len() == v.len(),
+                    "chip {:?} curve {k}",
+                    c.index
+                );
+            }
+        }
+        for (name, r) in [("gyro", a.gyro_improvement), ("accel", a.accel_improvement)] {
+            assert!(
+                (3.2..4.8).contains(&r),
+                "board {serial}: the fused {name} is {r:.2}x quieter than a chip (16 chips: about 4)"
+            );
+        }
+        // The markdown shows the same numbers.
+        let md = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| p.extension().is_some_and(|x| x == "md"))
+            .expect("markdown report");
+        let text = std::fs::read_to_string(&md).unwrap();
+        let mean_arw_h = a
+            .chips
+            .iter()
+            .map(|c| c.gyro.mean_random_walk() * 60.0)
+            .sum::<f64>()
+            / a.chips.len() as f64;
+        assert!(text.contains("Allan deviation"), "{}", md.display());
+        let row = text
+            .lines()
+            .find(|l| l.contains("ARW (deg/sqrt(h))"))
+            .unwrap_or_else(|| panic!("no ARW row in {}", md.display()));
+        assert!(row.contains(&format!("{mean_arw_h:.4}")), "{row}");
+    }
+}
+
 #[test]
 fn one_board_default_plan_matches_truth() {
     let run = run_sim(base_config(false), spec(1, &[]), |_, _| None);
     check_run(&run);
+    check_allan(&run, 0.15);
     // Nothing was lost on a clean link.
     let res = run.results();
     assert_eq!(res.boards[0].counters.crc_failures, 0);
@@ -114,6 +190,7 @@ fn one_ideal_board_default_plan_matches_truth() {
     // `--fault model=ideal`: today's chips (meas = K u + b, white noise).
     let run = run_sim(base_config(false), spec(1, &["model=ideal"]), |_, _| None);
     check_run(&run);
+    check_allan(&run, 0.1);
     // The ideal board warms from 30 degC towards 32.5 (time constant 20
     // min); its chips do not care, and the tempcos come out at zero within
     // their sigma.
