@@ -1526,3 +1526,56 @@ fn window_sums_solve_exactly_as_per_sample_rows() {
     eprintln!("window sums against per-sample rows: worst relative difference {worst:.2e}");
     assert!(worst < 1e-9, "worst relative difference {worst:e}");
 }
+
+#[test]
+fn the_one_pass_scan_names_bad_data_and_hashes_every_file() {
+    use procedures::import::i2nav::{self, ImportError};
+    use sha2::{Digest, Sha256};
+    let dir = tempfile::tempdir().unwrap();
+    tiny_recording(dir.path(), 40_000);
+    let scan = i2nav::scan_dir_hashed(dir.path()).unwrap();
+    assert_eq!(scan.mean.samples(), 40_000);
+    for i in 0..16 {
+        let bytes = std::fs::read(dir.path().join(i2nav::file_name(i))).unwrap();
+        let want: [u8; 32] = Sha256::digest(&bytes).into();
+        assert_eq!(scan.file_sha256[i], want, "chip {i}");
+    }
+    assert!((scan.mean.accel_mps2[123].z - 9.79).abs() < 1e-12);
+    assert!((scan.mean.gyro_dps[39_999].x - 0.1).abs() < 1e-12);
+
+    // Chip 11's clock 3 periods late from sample 30 000 on (past the
+    // first read chunk, in the second core's share).
+    let f = dir.path().join(i2nav::file_name(11));
+    let good = std::fs::read(&f).unwrap();
+    let mut bad = good.clone();
+    for k in 30_000..40_000 {
+        let t = (k as f64 + 3.0) * 0.005;
+        bad[k * 56..k * 56 + 8].copy_from_slice(&t.to_le_bytes());
+    }
+    std::fs::write(&f, &bad).unwrap();
+    let e = i2nav::scan_dir_hashed(dir.path()).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::TimeMismatch { path, sample: 30_000, .. } if path == &f),
+        "{e}"
+    );
+    // NaN in chip 11's gyro z, and time going backwards in chip 3: the
+    // first chip's error is the one reported.
+    let mut bad = good.clone();
+    bad[25_000 * 56 + 3 * 8..25_000 * 56 + 4 * 8].copy_from_slice(&f64::NAN.to_le_bytes());
+    std::fs::write(&f, &bad).unwrap();
+    let e = i2nav::scan_dir_hashed(dir.path()).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::NonFinite { path, sample: 25_000, column: 3, .. } if path == &f),
+        "{e}"
+    );
+    let f3 = dir.path().join(i2nav::file_name(3));
+    let mut bad3 = std::fs::read(&f3).unwrap();
+    bad3[33_000 * 56..33_000 * 56 + 8].copy_from_slice(&1.0f64.to_le_bytes());
+    std::fs::write(&f3, &bad3).unwrap();
+    let e = i2nav::scan_dir_hashed(dir.path()).unwrap_err();
+    assert!(
+        matches!(&e, ImportError::NonMonotonic { path, sample: 33_000, .. } if path == &f3),
+        "{e}"
+    );
+    assert!(e.to_string().contains("ImuArray_1_4_IMU.bin"), "{e}");
+}
