@@ -18,7 +18,7 @@ pub const CARRY_MARGIN_S: f64 = 0.25;
 /// this between two iterations, rad (10 arcsec: an Earth-rate error under
 /// 0.001 deg/h, a few thousandths of a chip's gyro-bias uncertainty).
 pub const ATTITUDE_TOL_RAD: f64 = 5e-5;
-/// Most solves per chip while the attitudes converge.
+/// Most iterations (every chip solved once each) while the attitudes converge.
 pub const MAX_ATTITUDE_ITERATIONS: usize = 6;
 
 /// A motion the gyros carry the attitude through: samples [start, end)

@@ -212,7 +212,8 @@ pub fn write_dir(
     Ok(())
 }
 
-/// Samples per read.
+/// Samples per chunk of the one pass (checked, hashed and summed while
+/// still in the cache).
 pub(super) const CHUNK_SAMPLES: usize = 16 * 1024;
 
 #[inline]
