@@ -17,7 +17,8 @@
 //! - [`sensor`]: the one sensor model ([`sensor::SensorModel`]): measure, compensate, regressor;
 //! - [`signal`]: the chips' measurement model and ground truth, for simulation;
 //! - [`thermal`]: the thermal model: per parameter a polynomial in temperature
-//!   fitted to calibrations at several temperature points ([`thermal::fit`]).
+//!   fitted to calibrations at several temperature points ([`thermal::fit`]),
+//!   per chip ([`thermal::fit_chip`], [`thermal::ChipThermal::models_at`]).
 //!
 //! Nothing here touches a serial port or a terminal, and nothing prints.
 

@@ -16,8 +16,21 @@
 //! their sigmas say). The model is valid over the span of the points;
 //! [`ThermalFit::eval`] clamps outside it to the nearest edge and says so.
 //! Degenerate input is a typed [`ThermalError`], never NaN.
+//!
+//! Per chip ([`chip`]): [`fit_chip`] fits every parameter of both sensors
+//! ([`Param`]: the biases, every element of K, the gyro's G where the
+//! points estimated it) from one [`ChipCalibration`](crate::solve::ChipCalibration)
+//! per temperature point ([`ChipPoint`]), about one reference temperature,
+//! into a [`ChipThermal`]; [`ChipThermal::models_at`] gives back the
+//! chip's [`SensorModel`](crate::sensor::SensorModel)s at a temperature for
+//! compensation.
 
 use nalgebra::{DMatrix, DVector};
+
+pub mod chip;
+pub use chip::{
+    ChipPoint, ChipThermal, Param, ParamThermal, SensorThermal, ThermalModels, fit_chip,
+};
 
 /// One calibration point of one parameter.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,6 +85,19 @@ pub enum ThermalError {
         "the fit of order {order} is singular (the points' temperatures do not separate its terms)"
     )]
     Singular { order: usize },
+    #[error("point {index} is chip {got}'s calibration, point 0 chip {want}'s: one chip per fit")]
+    MixedChips {
+        index: usize,
+        want: usize,
+        got: usize,
+    },
+    #[error("chip {chip} {sensor} {param}: {source}")]
+    InParam {
+        chip: usize,
+        sensor: crate::sensor::Sensor,
+        param: String,
+        source: Box<ThermalError>,
+    },
 }
 
 /// Which edge a temperature was clamped to.
@@ -145,6 +171,22 @@ impl ThermalFit {
             temp_c: t,
             clamped,
         }
+    }
+
+    /// The slope dp/dT at `temp_c` (parameter unit per degC); zero outside
+    /// the valid range, where the model is clamped to its edge.
+    pub fn slope(&self, temp_c: f64) -> f64 {
+        let (lo, hi) = self.valid_c;
+        if temp_c < lo || temp_c > hi {
+            return 0.0;
+        }
+        let x = temp_c - self.ref_c;
+        self.coeffs
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(k, c)| k as f64 * c * x.powi(k as i32 - 1))
+            .sum()
     }
 }
 
