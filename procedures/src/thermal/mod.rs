@@ -176,17 +176,43 @@ impl ThermalFit {
     /// The slope dp/dT at `temp_c` (parameter unit per degC); zero outside
     /// the valid range, where the model is clamped to its edge.
     pub fn slope(&self, temp_c: f64) -> f64 {
+        self.slope_row(temp_c)
+            .iter()
+            .zip(&self.coeffs)
+            .map(|(a, c)| a * c)
+            .sum()
+    }
+
+    /// The 1-sigma of [`ThermalFit::slope`] from the coefficients' covariance.
+    pub fn slope_sigma(&self, temp_c: f64) -> f64 {
+        let row = self.slope_row(temp_c);
+        let n = self.coeffs.len();
+        let mut var = 0.0;
+        for i in 0..n {
+            for j in 0..n {
+                var += row[i] * self.covariance[i * n + j] * row[j];
+            }
+        }
+        var.max(0.0).sqrt()
+    }
+
+    /// d/dT of the powers of (T - ref) at `temp_c`; zeros outside the range.
+    fn slope_row(&self, temp_c: f64) -> Vec<f64> {
         let (lo, hi) = self.valid_c;
+        let n = self.coeffs.len();
         if temp_c < lo || temp_c > hi {
-            return 0.0;
+            return vec![0.0; n];
         }
         let x = temp_c - self.ref_c;
-        self.coeffs
-            .iter()
-            .enumerate()
-            .skip(1)
-            .map(|(k, c)| k as f64 * c * x.powi(k as i32 - 1))
-            .sum()
+        (0..n)
+            .map(|k| {
+                if k == 0 {
+                    0.0
+                } else {
+                    k as f64 * x.powi(k as i32 - 1)
+                }
+            })
+            .collect()
     }
 }
 

@@ -32,6 +32,10 @@
 //! [`load`] rejects, naming the file and the field: an unknown
 //! `schema_version`, a missing or unknown field, NaN or infinity, a singular
 //! K, a checksum mismatch, and a board serial that is not its directory's.
+//!
+//! A thermal calibration (the chips' parameters as polynomials in
+//! temperature) is schema version 3: see [`thermal`] and
+//! [`CalibrationFile::assemble_thermal`].
 
 use crate::verify::{BoardVerification, Verdict, Worst};
 use crate::{ReportError, Result, io_err};
@@ -50,7 +54,15 @@ use std::fmt::Display;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-/// The schema this version writes: 2, the sensor model with its
+pub mod thermal;
+pub use thermal::{
+    ChipThermalEntry, ParamEntry, THERMAL_SCHEMA_VERSION, ThermalChip, ThermalSection,
+};
+
+/// The newest schema this version reads and writes (a thermal calibration).
+pub const NEWEST_SCHEMA_VERSION: u32 = THERMAL_SCHEMA_VERSION;
+
+/// The schema this version writes for a calibration at one temperature: 2, the sensor model with its
 /// temperature part and G. It also reads version 1 (the linear model).
 pub const SCHEMA_VERSION: u32 = 2;
 /// The oldest schema this version reads.
@@ -408,6 +420,9 @@ pub struct ChipEntry {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub temperature: Option<TempRange>,
     pub verification: ChipVerificationEntry,
+    /// The chip's thermal model (schema version 3 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thermal: Option<ChipThermalEntry>,
 }
 
 impl ChipEntry {
@@ -434,6 +449,9 @@ pub struct CalibrationFile {
     pub verdict: Verdict,
     /// The plan the run followed.
     pub plan: Plan,
+    /// How the thermal model was made (schema version 3 only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thermal: Option<ThermalSection>,
     pub chip: Vec<ChipEntry>,
 }
 
@@ -529,6 +547,7 @@ impl CalibrationFile {
                 gyro,
                 temperature: cal.as_ref().ok().and_then(|c| c.temperature),
                 verification,
+                thermal: None,
             });
         }
         let mut f = CalibrationFile {
@@ -540,6 +559,7 @@ impl CalibrationFile {
             capture: meta.capture,
             verdict: verification.verdict.clone(),
             plan: meta.plan,
+            thermal: None,
             chip,
         };
         let here = PathBuf::from("<new calibration>");
@@ -615,11 +635,11 @@ impl CalibrationFile {
             field: f,
             reason,
         };
-        if !(OLDEST_SCHEMA_VERSION..=SCHEMA_VERSION).contains(&self.schema_version) {
+        if !(OLDEST_SCHEMA_VERSION..=NEWEST_SCHEMA_VERSION).contains(&self.schema_version) {
             return Err(field(
                 "schema_version".into(),
                 format!(
-                    "unknown schema version {} (this station reads {OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION})",
+                    "unknown schema version {} (this station reads {OLDEST_SCHEMA_VERSION} to {NEWEST_SCHEMA_VERSION})",
                     self.schema_version
                 ),
             ));
@@ -733,7 +753,7 @@ impl CalibrationFile {
                 }
             }
         }
-        Ok(())
+        self.check_thermal(path)
     }
 }
 
@@ -913,12 +933,12 @@ pub fn parse(text: &str, path: &Path) -> Result<CalibrationFile> {
     match tree.get("schema_version") {
         None => return Err(field("schema_version", "missing".into())),
         Some(toml::Value::Integer(v))
-            if (OLDEST_SCHEMA_VERSION as i64..=SCHEMA_VERSION as i64).contains(v) => {}
+            if (OLDEST_SCHEMA_VERSION as i64..=NEWEST_SCHEMA_VERSION as i64).contains(v) => {}
         Some(v) => {
             return Err(field(
                 "schema_version",
                 format!(
-                    "unknown schema version {v} (this station reads {OLDEST_SCHEMA_VERSION} to {SCHEMA_VERSION})"
+                    "unknown schema version {v} (this station reads {OLDEST_SCHEMA_VERSION} to {NEWEST_SCHEMA_VERSION})"
                 ),
             ));
         }

@@ -18,7 +18,7 @@ fn passing() -> CalibrationFile {
 }
 
 /// Error text with the temporary directory replaced, for snapshots.
-fn msg(e: &ReportError, dir: &Path) -> String {
+pub fn msg(e: &ReportError, dir: &Path) -> String {
     e.to_string().replace(&dir.display().to_string(), "<out>")
 }
 
@@ -143,7 +143,7 @@ fn the_file_reads_as_documented() {
 }
 
 /// `text` without the first line that starts with `prefix`.
-fn without_line(text: &str, prefix: &str) -> String {
+pub fn without_line(text: &str, prefix: &str) -> String {
     let start = text
         .find(&format!("\n{prefix}"))
         .unwrap_or_else(|| panic!("fixture text has no line '{prefix}'"))
@@ -210,7 +210,7 @@ fn a_version_1_file_loads_as_the_linear_model() {
     );
 }
 
-fn tamper(text: &str, from: &str, to: &str) -> String {
+pub fn tamper(text: &str, from: &str, to: &str) -> String {
     assert!(text.contains(from), "fixture text has no '{from}'");
     text.replacen(from, to, 1)
 }
@@ -224,7 +224,7 @@ fn loading_rejects_bad_files_naming_file_and_field() {
         fs::write(&path, text).unwrap();
         msg(&load(&path).unwrap_err(), out.path())
     };
-    let schema = reject(tamper(&good, "schema_version = 2", "schema_version = 3"));
+    let schema = reject(tamper(&good, "schema_version = 2", "schema_version = 4"));
     let tag = reject(tamper(&good, "model = \"linear\"", "model = \"quadratic\""));
     let no_sigma = reject(without_line(&good, "scale_tc_sigma_per_c = "));
     let accel_g = reject(tamper(

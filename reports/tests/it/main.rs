@@ -8,4 +8,6 @@ mod report;
 // The same exact test-data generator the fusion tests use (one copy).
 #[path = "../../../procedures/tests/fusion_support/synth.rs"]
 mod synth;
+mod thermal;
+mod thermal_fixture;
 mod verify;
