@@ -4,8 +4,13 @@
 use crate::calfile::{msg, tamper, without_line};
 use crate::fixture::DEAD;
 use crate::thermal_fixture::{TEMPS, thermal_fixture};
+use nalgebra::{Matrix3, Vector3};
 use procedures::sensor::Sensor;
 use reports::calfile::{THERMAL_SCHEMA_VERSION, load, write};
+use reports::export::{
+    BLOB_HEADER_LEN, BLOB_MAGIC, BLOB_V3_CHIP_LEN, c_header, crc32, flat_binary_thermal,
+    thermal_csv, thermal_json, thermal_rows,
+};
 use std::fs;
 use std::path::Path;
 
@@ -150,4 +155,223 @@ fn loading_a_bad_thermal_part_names_the_field() {
     );
     fs::write(&path, &good).unwrap();
     assert!(load(&path).is_ok());
+}
+
+/// A chip record of the layout 3 blob, decoded as firmware would.
+struct Record {
+    flags: u8,
+    t: [f32; 3],
+    axes: [f32; 9],
+    groups: Vec<Vec<[f32; 4]>>,
+}
+
+fn f32s(b: &[u8]) -> Vec<f32> {
+    b.chunks(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect()
+}
+
+fn record(blob: &[u8], i: usize) -> Record {
+    let r = &blob[BLOB_HEADER_LEN + BLOB_V3_CHIP_LEN * i..][..BLOB_V3_CHIP_LEN];
+    assert_eq!(r[0] as usize, i);
+    let v = f32s(&r[4..]);
+    let mut at = 12;
+    let mut groups = Vec::new();
+    for n in [9, 3, 9, 3, 9] {
+        groups.push(
+            (0..n)
+                .map(|e| std::array::from_fn(|k| v[at + 4 * e + k]))
+                .collect(),
+        );
+        at += 4 * n;
+    }
+    assert_eq!(4 + 4 * at, BLOB_V3_CHIP_LEN);
+    Record {
+        flags: r[1],
+        t: [v[0], v[1], v[2]],
+        axes: std::array::from_fn(|k| v[3 + k]),
+        groups,
+    }
+}
+
+impl Record {
+    /// The module docs' compensation, in f64 over the blob's f32 values.
+    fn compensate(
+        &self,
+        temp_c: f64,
+        accel_c: Vector3<f64>,
+        gyro_c: Vector3<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>) {
+        let t = temp_c.clamp(self.t[1] as f64, self.t[2] as f64);
+        let d = t - self.t[0] as f64;
+        let p = |c: &[f32; 4]| c.iter().rev().fold(0.0, |acc, x| acc * d + *x as f64);
+        let m9 = |g: &Vec<[f32; 4]>| Matrix3::from_fn(|r, c| p(&g[3 * r + c]));
+        let v3 = |g: &Vec<[f32; 4]>| Vector3::new(p(&g[0]), p(&g[1]), p(&g[2]));
+        let c = Matrix3::from_fn(|r, k| self.axes[3 * r + k] as f64);
+        let a = m9(&self.groups[0]).try_inverse().unwrap() * (c * accel_c - v3(&self.groups[1]));
+        let w = m9(&self.groups[2]).try_inverse().unwrap()
+            * (c * gyro_c - v3(&self.groups[3]) - m9(&self.groups[4]) * a);
+        (a, w)
+    }
+}
+
+#[test]
+fn the_layout_3_blob_carries_the_polynomials_byte_by_byte() {
+    let fx = thermal_fixture();
+    let b = flat_binary_thermal(&fx.file).unwrap();
+    assert_eq!(b.len(), BLOB_HEADER_LEN + 16 * BLOB_V3_CHIP_LEN + 4);
+    assert_eq!(b.len(), 9336);
+    assert_eq!(&b[0..8], b"IMUCAL03");
+    // A reader of layouts 1 and 2 tells it apart: magic and version.
+    assert_ne!(&b[0..8], BLOB_MAGIC);
+    assert_eq!(u16::from_le_bytes([b[8], b[9]]), 3);
+    assert_eq!(u16::from_le_bytes([b[10], b[11]]), 16);
+    assert_eq!(&b[12..22], b"A16-000123");
+    let crc = u32::from_le_bytes(b[b.len() - 4..].try_into().unwrap());
+    assert_eq!(crc, crc32(&b[..b.len() - 4]));
+    let dead = record(&b, DEAD);
+    assert_eq!(dead.flags & 1, 0);
+    assert!(
+        b[BLOB_HEADER_LEN + BLOB_V3_CHIP_LEN * DEAD + 4..][..BLOB_V3_CHIP_LEN - 4]
+            .iter()
+            .all(|x| *x == 0)
+    );
+    let geometry = &crate::fixture::fixture().ds.geometry;
+    for (i, c) in fx.chips.iter().enumerate() {
+        let Ok(c) = c else { continue };
+        let r = record(&b, i);
+        assert_eq!(r.flags & 0b1101, 0b1101, "chip {i}: calibrated, thermal, G");
+        let th = &c.thermal;
+        assert_eq!(
+            r.t,
+            [th.ref_c as f32, th.valid_c.0 as f32, th.valid_c.1 as f32]
+        );
+        // Compensating chip-axes outputs matches the station's model at
+        // every temperature, clamped outside the range, to f32 precision.
+        let to_chip = geometry.chips[i].axes.board_to_chip();
+        let (accel_b, gyro_b) = (Vector3::new(0.3, -9.5, 1.2), Vector3::new(40.0, -3.0, 12.0));
+        for t in [-20.0, -10.0, 3.0, 27.5, 49.0, 65.0, 80.0] {
+            let m = th.models_at(t);
+            let f = accel_b;
+            let meas_a = to_chip * m.accel.measure(&accel_b, &f, m.temp_c);
+            let meas_g = to_chip * m.gyro.measure(&gyro_b, &f, m.temp_c);
+            let (a, w) = r.compensate(t, meas_a, meas_g);
+            assert!((a - accel_b).norm() < 2e-5, "chip {i} at {t}: {a}");
+            assert!((w - gyro_b).norm() < 2e-4, "chip {i} at {t}: {w}");
+        }
+    }
+    // A file without a thermal model has no layout 3.
+    let e = flat_binary_thermal(&crate::fixture::fixture().file).unwrap_err();
+    assert!(e.to_string().contains("no thermal model"), "{e}");
+}
+
+#[test]
+fn the_c_header_of_a_thermal_file_compensates_as_the_station_does() {
+    let fx = thermal_fixture();
+    let h = c_header(&fx.file).unwrap();
+    for key in [
+        "#define IMUCAL_LAYOUT 3",
+        "#define IMUCAL_BLOB_LEN 9336",
+        "imucal_gyro_g[IMUCAL_CHIPS][9][4]",
+        "imucal_accel_b[IMUCAL_CHIPS][3][4]",
+        "static inline int imucal_compensate(",
+        "magic \"IMUCAL03\"",
+    ] {
+        assert!(h.contains(key), "missing {key}");
+    }
+    // Built and run by the C compiler of the machine: the header's own
+    // function gives the station's answer.
+    let dir = tempfile::tempdir().unwrap();
+    fs::write(dir.path().join("imucal.h"), &h).unwrap();
+    let main = r#"
+#include <stdio.h>
+#include "imucal.h"
+int main(void) {
+    const float ac[3] = {0.5f, -9.0f, 1.5f}, gc[3] = {30.0f, -5.0f, 8.0f};
+    float a[3], g[3];
+    int clamped;
+    const float temps[3] = {-30.0f, 12.5f, 41.0f};
+    for (int k = 0; k < 3; k++) {
+        int ok = imucal_compensate(7, temps[k], ac, gc, a, g, &clamped);
+        printf("%d %d %.6e %.6e %.6e %.6e %.6e %.6e\n", ok, clamped, a[0], a[1], a[2], g[0], g[1], g[2]);
+    }
+    printf("%d\n", imucal_compensate(4, 20.0f, ac, gc, a, g, &clamped));
+    return 0;
+}
+"#;
+    fs::write(dir.path().join("main.c"), main).unwrap();
+    let exe = dir.path().join("imucal");
+    let built = std::process::Command::new("cc")
+        .args(["-std=c99", "-Wall", "-Werror", "-O1", "-o"])
+        .arg(&exe)
+        .arg(dir.path().join("main.c"))
+        .arg("-lm")
+        .output()
+        .expect("a C compiler (cc) to check the header with");
+    assert!(
+        built.status.success(),
+        "{}",
+        String::from_utf8_lossy(&built.stderr)
+    );
+    let out = std::process::Command::new(&exe).output().unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 4, "{text}");
+    assert_eq!(lines[3], "0", "an uncalibrated chip is refused");
+    let r = record(&flat_binary_thermal(&fx.file).unwrap(), 7);
+    for (line, t) in lines[..3].iter().zip([-30.0, 12.5, 41.0]) {
+        let v: Vec<f64> = line.split(' ').map(|x| x.parse().unwrap()).collect();
+        assert_eq!(v[0], 1.0);
+        assert_eq!(
+            v[1],
+            if t < -10.0 { 1.0 } else { 0.0 },
+            "clamped flag at {t}"
+        );
+        let (a, w) = r.compensate(
+            t,
+            Vector3::new(0.5, -9.0, 1.5),
+            Vector3::new(30.0, -5.0, 8.0),
+        );
+        let (ca, cw) = (
+            Vector3::new(v[2], v[3], v[4]),
+            Vector3::new(v[5], v[6], v[7]),
+        );
+        assert!(
+            (ca - a).norm() < 1e-4 && (cw - w).norm() < 1e-3,
+            "{t}: {ca} {a} {cw} {w}"
+        );
+    }
+}
+
+#[test]
+fn the_analysis_table_has_a_row_per_chip_sensor_and_parameter() {
+    let fx = thermal_fixture();
+    let rows = thermal_rows(&fx.file).unwrap();
+    // 15 calibrated chips, 12 accelerometer and 21 gyro parameters each.
+    assert_eq!(rows.len(), 15 * 33);
+    let json: serde_json::Value = serde_json::from_str(&thermal_json(&fx.file).unwrap()).unwrap();
+    assert_eq!(json["board"], "A16-000123");
+    assert_eq!(json["rows"].as_array().unwrap().len(), rows.len());
+    let r0 = &json["rows"][0];
+    let want = &fx.chips[0].as_ref().unwrap().thermal.accel.params[0];
+    assert_eq!(r0["param"], "K_xx");
+    assert_eq!(r0["coeffs"][0].as_f64().unwrap(), want.fit.coeffs[0]);
+    let csv = thermal_csv(&fx.file).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), rows.len() + 1);
+    let mut rd = csv::Reader::from_reader(csv.as_bytes());
+    for (rec, row) in rd.records().zip(&rows) {
+        let rec = rec.unwrap();
+        assert_eq!(rec.len(), 19);
+        assert_eq!(rec[2], row.param);
+        for k in 0..4 {
+            match row.coeffs.get(k) {
+                Some(c) => assert_eq!(rec[5 + k].parse::<f64>().unwrap(), *c),
+                None => assert_eq!(&rec[5 + k], ""),
+            }
+        }
+    }
+    insta::assert_snapshot!("thermal_csv_head", lines[..4].join("\n"));
+    let e = thermal_csv(&crate::fixture::fixture().file).unwrap_err();
+    insta::assert_snapshot!("thermal_export_of_a_linear_file", e.to_string());
 }

@@ -67,6 +67,20 @@
 //! (or the version field) and so refuses a version 2 blob instead of
 //! misreading it; [`flat_binary_v1`] still writes the version 1 layout
 //! (the model at the reference temperature only).
+//!
+//! A thermal calibration (schema version 3) is exported by [`thermal`]: the
+//! flat binary and C header in layout version 3 with every polynomial
+//! ([`flat_binary_thermal`], [`c_header_thermal`]; [`c_header`] of a thermal
+//! file is the layout 3 header), and the polynomials as a table for
+//! analysis ([`thermal_json`], [`thermal_csv`]). Of a thermal file, the
+//! i2Nav text and the layout 1 and 2 blobs hold the model at its reference
+//! temperature (the first-order model of the version 2 fields).
+
+pub mod thermal;
+pub use thermal::{
+    BLOB_V3_CHIP_LEN, BLOB_V3_MAGIC, BLOB_V3_VERSION, ThermalRow, c_header_thermal,
+    flat_binary_thermal, thermal_csv, thermal_json, thermal_rows,
+};
 
 use crate::calfile::CalibrationFile;
 use crate::{ReportError, Result};
@@ -357,6 +371,9 @@ fn c_float(x: f64) -> String {
 /// the flat binary with its CRC-32 (for firmware that stores the blob in
 /// flash and checks it at boot).
 pub fn c_header(cal: &CalibrationFile) -> Result<String> {
+    if cal.is_thermal() {
+        return c_header_thermal(cal);
+    }
     let blob = flat_binary(cal)?;
     let crc = u32::from_le_bytes(blob[blob.len() - 4..].try_into().expect("4 bytes"));
     let n = cal.chip.len();
