@@ -523,6 +523,22 @@ pub fn verify_board<E: Display>(
     cals: &[Result<ChipCalibration, E>],
     limits: &VerifyLimits,
 ) -> BoardVerification {
+    let comps: Vec<Result<Compensator, String>> = cals
+        .iter()
+        .map(|c| match c {
+            Err(e) => Err(format!("calibration failed: {e}")),
+            Ok(c) => Compensator::new(c).map_err(|e| format!("calibration unusable: {e}")),
+        })
+        .collect();
+    verify_compensated(ds, &comps, limits)
+}
+
+/// [`verify_board`] over each chip's compensator (or why it has none).
+fn verify_compensated(
+    ds: &BoardDataset,
+    cals: &[Result<Compensator, String>],
+    limits: &VerifyLimits,
+) -> BoardVerification {
     let still: Vec<&StillWindow> = ds.still_for(Purpose::Verify).collect();
     let rotations: Vec<&RotationWindow> = ds.rotations_for(Purpose::Verify).collect();
     let n = ds.geometry.len().max(cals.len());
@@ -536,14 +552,11 @@ pub fn verify_board<E: Display>(
     for (i, slot) in compensators.iter_mut().enumerate() {
         let cal_error = match cals.get(i) {
             None => Some("no calibration".to_string()),
-            Some(Err(e)) => Some(format!("calibration failed: {e}")),
-            Some(Ok(c)) => match Compensator::new(c) {
-                Ok(comp) => {
-                    *slot = Some(comp);
-                    None
-                }
-                Err(e) => Some(format!("calibration unusable: {e}")),
-            },
+            Some(Err(e)) => Some(e.clone()),
+            Some(Ok(c)) => {
+                *slot = Some(*c);
+                None
+            }
         };
         let v = match (&cal_error, *slot) {
             (None, Some(comp)) => {
@@ -673,4 +686,154 @@ fn array_noise(
         required_ratio: limits.array_noise_ratio_for(used),
         ideal_ratio: (used as f64).sqrt(),
     })
+}
+
+// ---------------------------------------------------------------- thermal
+
+use procedures::thermal::{ChipThermal, Clamp};
+
+/// How one chip's thermal model was applied to the verification drive.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ThermalApplied {
+    pub index: usize,
+    /// The chip's mean temperature over the verification windows, degC
+    /// (`None`: the data carry none; the model's reference was used).
+    pub verify_temp_c: Option<f64>,
+    /// The temperature the model was evaluated at (the mean clamped to the
+    /// valid range), degC.
+    pub model_temp_c: f64,
+    /// The model's valid range, degC.
+    pub valid_c: (f64, f64),
+    /// Set when the verification mean was outside the valid range.
+    pub clamped: Option<ClampSide>,
+    /// Verification samples outside the valid range (compensated at the
+    /// edge's model, to first order), of all the chip's verification samples.
+    pub samples_outside: usize,
+    pub samples: usize,
+}
+
+/// Which edge of the valid range a temperature was clamped to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClampSide {
+    Below,
+    Above,
+}
+
+impl From<Clamp> for ClampSide {
+    fn from(c: Clamp) -> Self {
+        match c {
+            Clamp::Below => ClampSide::Below,
+            Clamp::Above => ClampSide::Above,
+        }
+    }
+}
+
+/// A board's verification with its thermal calibration applied.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ThermalVerification {
+    pub board: BoardVerification,
+    /// One per chip with a thermal model, in index order.
+    pub applied: Vec<ThermalApplied>,
+}
+
+impl ThermalVerification {
+    /// What the clamping flags say, one line per flagged chip.
+    pub fn flags(&self) -> Vec<String> {
+        self.applied
+            .iter()
+            .filter(|a| a.clamped.is_some() || a.samples_outside > 0)
+            .map(|a| {
+                format!(
+                    "chip {}: {} of {} verification samples outside the thermal model's valid range {:.1}..{:.1} degC{}",
+                    a.index,
+                    a.samples_outside,
+                    a.samples,
+                    a.valid_c.0,
+                    a.valid_c.1,
+                    match a.clamped {
+                        Some(_) => format!(
+                            " (mean {:.1} degC clamped to {:.1} degC)",
+                            a.verify_temp_c.unwrap_or(f64::NAN),
+                            a.model_temp_c
+                        ),
+                        None => String::new(),
+                    }
+                )
+            })
+            .collect()
+    }
+}
+
+/// Verify a board with its thermal calibration: each chip's models at its
+/// mean temperature over the verification windows
+/// ([`ChipThermal::models_at`]: clamped to the valid range and flagged),
+/// applied to every sample at the sample's own temperature (the models'
+/// first-order terms there are the polynomials' slopes, zero when clamped),
+/// then judged as [`verify_board`] judges. `thermals` is indexed by chip
+/// index; an `Err` fails that chip with its reason.
+pub fn verify_board_thermal<E: Display>(
+    ds: &BoardDataset,
+    thermals: &[Result<ChipThermal, E>],
+    limits: &VerifyLimits,
+) -> ThermalVerification {
+    let mut applied = Vec::new();
+    let comps: Vec<Result<Compensator, String>> = thermals
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let t = t.as_ref().map_err(|e| format!("calibration failed: {e}"))?;
+            let (mut n, mut sum, mut outside) = (0usize, 0.0, 0usize);
+            let windows = ds
+                .still_for(Purpose::Verify)
+                .map(|w| &w.chips)
+                .chain(ds.rotations_for(Purpose::Verify).map(|w| &w.chips));
+            let mut samples = 0usize;
+            for chips in windows {
+                let Some(s) = chips.get(i) else { continue };
+                samples += s.len();
+                for x in s.temp_c.iter().filter(|x| x.is_finite()) {
+                    n += 1;
+                    sum += x;
+                    if *x < t.valid_c.0 || *x > t.valid_c.1 {
+                        outside += 1;
+                    }
+                }
+            }
+            let verify_temp_c = (n > 0).then(|| sum / n as f64);
+            let m = t.models_at(verify_temp_c.unwrap_or(t.ref_c));
+            applied.push(ThermalApplied {
+                index: i,
+                verify_temp_c,
+                model_temp_c: m.temp_c,
+                valid_c: t.valid_c,
+                clamped: m.clamped.map(ClampSide::from),
+                samples_outside: outside,
+                samples,
+            });
+            let inv = |k: &nalgebra::Matrix3<f64>, what: &str| {
+                k.try_inverse()
+                    .filter(|x| x.iter().all(|v| v.is_finite()))
+                    .ok_or_else(|| {
+                        format!(
+                            "calibration unusable: the thermal model's {what} K at {:.1} degC is singular",
+                            m.temp_c
+                        )
+                    })
+            };
+            Ok(Compensator {
+                accel_model: m.accel,
+                gyro_model: m.gyro,
+                index: i,
+                accel_k_inv: inv(&m.accel.k, "accelerometer")?,
+                accel_b_mps2: m.accel.b,
+                gyro_k_inv: inv(&m.gyro.k, "gyro")?,
+                gyro_b_dps: m.gyro.b,
+            })
+        })
+        .collect();
+    ThermalVerification {
+        board: verify_compensated(ds, &comps, limits),
+        applied,
+    }
 }

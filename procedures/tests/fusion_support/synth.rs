@@ -24,6 +24,8 @@ pub struct Synth {
     pub models: Vec<ChipModel>,
     /// Board clock of the next 1 kHz instant, us.
     pub t_us: u64,
+    /// Every chip's die temperature, degC.
+    pub temp_c: f64,
 }
 
 fn sensor_cal(k: Matrix3<f64>, b: Vector3<f64>, sigma: f64) -> SensorCalibration {
@@ -77,6 +79,7 @@ impl Synth {
             cfg: ArrayConfig::DEFAULT,
             models,
             t_us: 1_000_000,
+            temp_c: 30.0,
         }
     }
 
@@ -137,7 +140,7 @@ impl Synth {
                 let input = ChipInput {
                     f_mps2: m.specific_force_at(&self.geometry.chips[i].pos_m),
                     omega_dps: m.omega_ib_b_dps(),
-                    temp_c: 30.0,
+                    temp_c: self.temp_c,
                 };
                 model.sample_1khz(&input, &self.cfg);
             }

@@ -11,6 +11,7 @@ use reports::export::{
     BLOB_HEADER_LEN, BLOB_MAGIC, BLOB_V3_CHIP_LEN, c_header, crc32, flat_binary_thermal,
     thermal_csv, thermal_json, thermal_rows,
 };
+use reports::verify::{VerifyLimits, verify_board_thermal};
 use std::fs;
 use std::path::Path;
 
@@ -374,4 +375,104 @@ fn the_analysis_table_has_a_row_per_chip_sensor_and_parameter() {
     insta::assert_snapshot!("thermal_csv_head", lines[..4].join("\n"));
     let e = thermal_csv(&crate::fixture::fixture().file).unwrap_err();
     insta::assert_snapshot!("thermal_export_of_a_linear_file", e.to_string());
+}
+
+/// The fixture's board on a verification drive at `temp_c`, its chips
+/// measuring with their thermal truth there.
+fn drive_at(temp_c: f64) -> procedures::dataset::BoardDataset {
+    let fx = thermal_fixture();
+    let mut s = crate::synth::Synth::new(42, procedures::signal::NoiseDensity::ICM20602);
+    s.models[DEAD].dead = true;
+    s.temp_c = temp_c;
+    for (m, t) in s.models.iter_mut().zip(&fx.truth) {
+        m.truth.accel = t.at(Sensor::Accel, temp_c);
+        m.truth.gyro = t.at(Sensor::Gyro, temp_c);
+    }
+    let (still, rotations) = s.verify_drive(4.0);
+    s.dataset("A16-000123", still, rotations)
+}
+
+fn thermals() -> Vec<Result<procedures::thermal::ChipThermal, String>> {
+    thermal_fixture()
+        .chips
+        .iter()
+        .map(|c| c.as_ref().map(|c| c.thermal.clone()).map_err(Clone::clone))
+        .collect()
+}
+
+#[test]
+fn verification_between_points_passes_with_the_thermal_model_applied() {
+    let limits = VerifyLimits::default();
+    // Midway between the 35 and 50 degC points: a temperature no point used.
+    let ds = drive_at(42.5);
+    let v = verify_board_thermal(&ds, &thermals(), &limits);
+    let others: Vec<&String> = v
+        .board
+        .verdict
+        .failures
+        .iter()
+        .filter(|f| !f.starts_with("chip 4:"))
+        .collect();
+    assert!(others.is_empty(), "{others:#?}");
+    assert!(v.flags().is_empty(), "{:?}", v.flags());
+    assert_eq!(v.applied.len(), 15);
+    for a in &v.applied {
+        assert_eq!(a.verify_temp_c, Some(42.5));
+        assert_eq!((a.model_temp_c, a.clamped), (42.5, None));
+    }
+    // The gyro bias left (per chip, the mean over the poses, which
+    // averages the noise down) is the fit's uncertainty there, not the
+    // 75 deg/h that 15 degC of the bias tempco would leave.
+    let thermal = systematic_gyro_dph(&v.board);
+    assert!(thermal < 15.0, "gyro bias left {thermal} deg/h RMS");
+    // The reference model (what a schema 2 reader gets, first order about
+    // 27.5 degC) applied the same way leaves the second-order term.
+    let cals = thermal_fixture().file.chip_calibrations();
+    let single = systematic_gyro_dph(&reports::verify::verify_board(&ds, &cals, &limits));
+    assert!(single > 2.0 * thermal, "{single} vs {thermal} deg/h");
+}
+
+/// RMS over the calibrated chips of |mean over the poses of the gyro bias
+/// residual|, deg/h.
+fn systematic_gyro_dph(v: &reports::verify::BoardVerification) -> f64 {
+    let per_chip: Vec<f64> = v
+        .chips
+        .iter()
+        .filter(|c| !c.poses.is_empty())
+        .map(|c| {
+            let n = c.poses.len() as f64;
+            let m: Vector3<f64> = c
+                .poses
+                .iter()
+                .map(|p| Vector3::from(p.gyro_bias_residual_dph))
+                .sum::<Vector3<f64>>()
+                / n;
+            m.norm()
+        })
+        .collect();
+    (per_chip.iter().map(|x| x * x).sum::<f64>() / per_chip.len() as f64).sqrt()
+}
+
+#[test]
+fn verification_outside_the_range_is_clamped_and_flagged() {
+    let ds = drive_at(80.0);
+    let v = verify_board_thermal(&ds, &thermals(), &VerifyLimits::default());
+    let a = v.applied[0];
+    assert_eq!(a.model_temp_c, 65.05);
+    assert_eq!(a.clamped, Some(reports::verify::ClampSide::Above));
+    assert_eq!(a.samples_outside, a.samples);
+    let flags = v.flags();
+    assert_eq!(flags.len(), 15);
+    insta::assert_snapshot!("thermal_verify_clamped", flags[0]);
+    // 15 degC beyond the edge, the bias tempco shows in the verdict.
+    assert!(!v.board.verdict.pass);
+    assert!(
+        v.board
+            .verdict
+            .failures
+            .iter()
+            .any(|f| f.contains("gyro bias")),
+        "{:#?}",
+        v.board.verdict.failures
+    );
 }
