@@ -12,6 +12,8 @@
 //!   off it, for single chips and the fused array;
 //! - [`report`]: `report.md` and a self-contained `report.html` with inline
 //!   SVG plots ([`report::RunReport`], [`report::write_report`]);
+//! - [`thermal_report`]: the report's thermal section (per chip and
+//!   parameter against temperature, the run's temperatures);
 //! - [`atomic`]: the one way the station writes a file (temporary file,
 //!   fsync, rename, directory fsync).
 //!
@@ -30,6 +32,7 @@ pub mod db;
 pub mod export;
 mod plot;
 pub mod report;
+pub mod thermal_report;
 pub mod verify;
 
 /// UTC now, RFC 3339 with seconds (`2026-12-18T00:30:00Z`): the one format

@@ -476,3 +476,48 @@ fn verification_outside_the_range_is_clamped_and_flagged() {
         v.board.verdict.failures
     );
 }
+
+#[test]
+fn the_thermal_report_section_shows_every_parameter_against_temperature() {
+    use reports::thermal_report::{TemperatureTrace, ThermalReport};
+    let fx = thermal_fixture();
+    let chips: Vec<_> = fx
+        .chips
+        .iter()
+        .filter_map(|c| c.as_ref().ok())
+        .map(|c| c.thermal.clone())
+        .take(2)
+        .collect();
+    // A run's temperatures: the chamber stepping through the points, the
+    // chips a few minutes behind it.
+    let t_s: Vec<f64> = (0..=120).map(|k| k as f64 * 300.0).collect();
+    let chamber_c: Vec<f64> = t_s
+        .iter()
+        .map(|t| TEMPS[((t / 6000.0) as usize).min(5)])
+        .collect();
+    let chip_c: Vec<f64> = chamber_c
+        .iter()
+        .scan(23.0, |b, a| {
+            *b += (a - *b) * 0.5;
+            Some(*b + 1.5)
+        })
+        .collect();
+    let report = ThermalReport {
+        chips,
+        trace: Some(TemperatureTrace {
+            t_s,
+            chamber_c,
+            chips_c: vec![(0, chip_c.clone()), (1, chip_c)],
+        }),
+    };
+    let md = report.markdown();
+    insta::assert_snapshot!("thermal_report_md", md);
+    let html = report.html().unwrap();
+    // The run's temperatures, then per chip and sensor the biases and the
+    // residuals.
+    assert_eq!(html.matches("<svg").count(), 1 + 2 * 2 * 2);
+    assert!(html.contains("chamber and chip temperatures over the run"));
+    assert!(html.contains("chip 0 gyro bias against temperature"));
+    assert!(html.contains("chip 1 accelerometer: residuals at the points"));
+    assert_eq!(html.matches("<table>").count(), 4);
+}
