@@ -9,4 +9,6 @@ mod temperature;
 // The same exact test-data generator the fusion tests use (one copy).
 #[path = "../../../procedures/tests/fusion_support/synth.rs"]
 mod synth;
+mod thermal;
+mod thermal_fixture;
 mod verify;
