@@ -15,9 +15,9 @@ use std::path::Path;
 const LAYERS: &[&str] = &[
     // One small function per `station` subcommand; nothing imports them.
     "commands", // The argument types: parsed by `main`, read by the commands only.
-    "cli", // Consumers of the session's event stream: JSON lines, the terminal UI.
-    "outputs", // The one place that owns a run.
-    "session", // Real or simulated devices opened from the configuration.
+    "cli",      // Consumers of the session's event stream: JSON lines, the terminal UI.
+    "outputs",  // The one place that owns a run.
+    "session",  // Real or simulated devices opened from the configuration.
     "devices", "config", "hint", // Exit codes and error printing.
     "exit",
 ];

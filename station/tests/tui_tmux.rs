@@ -3,6 +3,10 @@
 //! pressed until the abort: the screen must follow the run by itself (it
 //! never says that nothing moves once the engine has the go-ahead) and the
 //! table panel lists the simulated table's two axes only.
+//!
+//! `station verify` shows the same screens: the set-up waits for the
+//! confirmation, then the run screen follows the verification drive, then
+//! the verdict.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -127,4 +131,62 @@ fn with_yes_the_screen_follows_the_moving_table_without_a_key() {
     });
     assert!(s.contains("resume"), "the resume command is named:\n{s}");
     assert!(screens > 0);
+}
+
+#[test]
+fn verify_shows_the_set_up_then_the_run_then_the_verdict() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = dir.path().join("out");
+    // A calibration to verify: a quick simulated run, headless.
+    let run = Command::new(env!("CARGO_BIN_EXE_station"))
+        .args(["run", "--sim", "--quick", "--headless", "--out"])
+        .arg(&out)
+        .output()
+        .expect("station run");
+    assert!(
+        run.status.success(),
+        "the quick run failed:\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let cal = std::fs::read_dir(out.join("calibrations"))
+        .expect("calibrations written")
+        .filter_map(|e| e.ok())
+        .map(|e| e.path().join("latest.toml"))
+        .find(|p| p.is_file())
+        .expect("a latest.toml");
+    let name = format!("station-tui-verify-{}", std::process::id());
+    let cmd = format!(
+        "{} verify --sim --quick --speed 3 --out {} {} ; sleep 30",
+        env!("CARGO_BIN_EXE_station"),
+        out.display(),
+        cal.display()
+    );
+    let Some(t) = Tmux::start(&name, &cmd) else {
+        return;
+    };
+    // Nothing moves before the confirmation: the set-up screen waits.
+    let s = t.watch_until(
+        "Nothing moves until you confirm",
+        Duration::from_secs(90),
+        |_| {},
+    );
+    assert!(s.contains(" SET-UP "), "the set-up screen:\n{s}");
+    assert!(
+        s.contains("verification: "),
+        "the plan is the verification drive:\n{s}"
+    );
+    assert!(
+        !s.contains("six-position") && !s.contains("rotations "),
+        "a verification names no calibration steps:\n{s}"
+    );
+    t.keys("Enter");
+    let s = t.watch_until(" RUN ", Duration::from_secs(60), |_| {});
+    assert!(
+        !s.contains("Nothing moves until you confirm"),
+        "the run screen replaced the set-up:\n{s}"
+    );
+    // The verdict of the one board, and its report.
+    let s = t.watch_until(" RESULTS ", Duration::from_secs(120), |_| {});
+    assert!(s.contains("1 of 1 boards PASS"), "the verdict:\n{s}");
+    assert!(s.contains("-verify"), "the verification run's files:\n{s}");
 }

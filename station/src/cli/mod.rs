@@ -220,6 +220,19 @@ pub struct VerifyArgs {
     /// Use the short demonstration plan's verification drive.
     #[arg(long)]
     pub quick: bool,
+    /// Print one JSON object per line instead of the terminal UI; exit 0 on
+    /// pass, 1 on a failed verification, 2 on an error.
+    #[arg(long)]
+    pub headless: bool,
+    /// Simulation speed relative to real time (default: as fast as possible).
+    #[arg(long, requires = "sim")]
+    pub speed: Option<f64>,
+    /// Operator name for the run record.
+    #[arg(long)]
+    pub operator: Option<String>,
+    /// Start motion without the set-up confirmation (terminal UI only).
+    #[arg(long)]
+    pub yes: bool,
 }
 
 #[derive(Debug, Args)]

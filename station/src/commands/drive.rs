@@ -9,7 +9,7 @@ use crate::exit::EXIT_ERROR;
 use crate::outputs::headless::{report_error, run_headless};
 use crate::session::engine::StopControl;
 use crate::session::events::UiEvent;
-use crate::session::run::{RunRequest, operator_name};
+use crate::session::run::{Job, RunRequest, operator_name};
 use anyhow::{Context, Result};
 use std::time::Duration;
 use tokio::sync::mpsc;
@@ -72,6 +72,19 @@ pub fn drive(
     yes: bool,
     clear_faults: bool,
 ) -> i32 {
+    drive_job(req, headless, speed, yes, clear_faults, Job::Calibrate)
+}
+
+/// Do the job (a calibration or a verification) with the chosen UI;
+/// returns the exit code.
+pub fn drive_job(
+    req: RunRequest,
+    headless: bool,
+    speed: Option<f64>,
+    yes: bool,
+    clear_faults: bool,
+    job: Job,
+) -> i32 {
     let caught_up = crate::session::db::catch_up(&req.out_dir, &req.cfg);
     let rt = match runtime(req.sim.is_some()) {
         Ok(rt) => rt,
@@ -115,9 +128,10 @@ pub fn drive(
                 .await;
         }
         if headless {
-            run_headless(req, devices, ui_tx, ui_rx, stop).await
+            run_headless(req, devices, ui_tx, ui_rx, stop, job).await
         } else {
-            crate::outputs::tui::drive::run_with_tui(req, devices, ui_tx, ui_rx, stop, yes).await
+            crate::outputs::tui::drive::run_with_tui(req, devices, ui_tx, ui_rx, stop, yes, job)
+                .await
         }
     })
 }

@@ -7,7 +7,7 @@
 use crate::exit::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS, print_error};
 use crate::session::engine::StopControl;
 use crate::session::events::UiEvent;
-use crate::session::run::{Confirm, RunRequest};
+use crate::session::run::{Confirm, Job, RunRequest};
 use procedures::exec::ExecEvent;
 use serde_json::{Value, json};
 use std::io::Write;
@@ -117,27 +117,50 @@ pub fn report_error(headless: bool, e: &anyhow::Error) {
     print_error(e);
 }
 
-/// Run or resume printing JSON lines; returns the exit code.
+/// Run the job (a calibration, its resume, or a verification) printing JSON
+/// lines; returns the exit code. A verification also prints its verdict.
 pub async fn run_headless(
     req: RunRequest,
     devices: crate::devices::Devices,
     ui_tx: mpsc::Sender<UiEvent>,
     ui_rx: mpsc::Receiver<UiEvent>,
     stop: StopControl,
+    job: Job,
 ) -> i32 {
+    let verify = matches!(job, Job::Verify { .. });
     let printer = tokio::spawn(print_events(ui_rx));
-    let r = crate::session::run::run(req, devices, ui_tx.clone(), stop, Confirm::Auto).await;
+    let r = job
+        .run(req, devices, ui_tx.clone(), stop, Confirm::Auto)
+        .await;
     let code = match &r {
         Ok(res) => {
-            let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
+            if !verify {
+                let _ = ui_tx.send(UiEvent::Results(Box::new(res.clone()))).await;
+            }
             if res.all_pass() { EXIT_PASS } else { EXIT_FAIL }
         }
         Err(_) => EXIT_ERROR,
     };
     drop(ui_tx);
     let _ = printer.await;
-    if let Err(e) = r {
-        report_error(true, &e);
+    match r {
+        Ok(res) if verify => {
+            for b in &res.boards {
+                println!(
+                    "verification of board {}: {}",
+                    b.serial,
+                    if b.pass { "PASS" } else { "FAIL" }
+                );
+                for f in &b.failures {
+                    println!("  failed: {f}");
+                }
+                for f in &b.report_files {
+                    println!("  report {f}");
+                }
+            }
+        }
+        Ok(_) => {}
+        Err(e) => report_error(true, &e),
     }
     code
 }

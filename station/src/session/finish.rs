@@ -195,7 +195,7 @@ pub fn board_dataset(
 }
 
 /// A chip's calibration, or why it has none.
-type ChipCal = std::result::Result<ChipCalibration, String>;
+pub type ChipCal = std::result::Result<ChipCalibration, String>;
 
 /// Each board's solved calibration waits in its directory of the run for the
 /// verification drive that applies it.
@@ -323,7 +323,8 @@ pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<S
     Ok(out)
 }
 
-fn chip_result(
+/// One chip's result for the screens: its calibration and its verification.
+pub fn chip_result(
     c: &ChipCal,
     v: Option<&reports::verify::ChipVerification>,
     index: usize,

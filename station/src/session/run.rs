@@ -8,7 +8,7 @@ use crate::config::StationConfig;
 use crate::devices::Devices;
 use crate::devices::rig::SimSpec;
 use crate::session::engine::{self, StopControl};
-use crate::session::events::{RunResults, SetupInfo, UiEvent};
+use crate::session::events::{BoardResult, RunResults, SetupInfo, UiEvent};
 use crate::session::finish;
 use crate::session::rundir::RunDir;
 use anyhow::{Context, Result, bail};
@@ -371,17 +371,10 @@ pub async fn run(
     Ok(results)
 }
 
-/// What a verification-only run found.
-#[derive(Debug, Clone, PartialEq)]
-pub struct VerifyOutcome {
-    pub serial: String,
-    pub pass: bool,
-    pub failures: Vec<String>,
-    pub report_files: Vec<String>,
-}
-
 /// `station verify`: only the verification plan, judged with an existing
-/// calibration file (which is not modified).
+/// calibration file (which is not modified). The set-up is announced and
+/// the go-ahead awaited as for a run; the result has the one board, with no
+/// calibration file of its own.
 pub async fn verify_only(
     req: RunRequest,
     devices: Devices,
@@ -389,7 +382,8 @@ pub async fn verify_only(
     stop: StopControl,
     calibration: reports::calfile::CalibrationFile,
     calibration_file: &Path,
-) -> Result<VerifyOutcome> {
+    confirm: Confirm,
+) -> Result<RunResults> {
     let cfg = &req.cfg;
     let (mut table, info, mut links, steps) = connect_and_plan(devices, cfg, &stop).await?;
     let serial = calibration.board.serial.clone();
@@ -402,7 +396,7 @@ pub async fn verify_only(
     if split == steps.len() {
         bail!("the plan has no verification steps ([plan.verify] poses and rotations)");
     }
-    engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
+    let warnings = engine::check_mounting(&mut links, table.as_mut(), &geometry).await?;
     let run_dir = RunDir::create(
         &req.out_dir,
         &format!("{}-verify", crate::session::rundir::utc_stamp()),
@@ -411,6 +405,29 @@ pub async fn verify_only(
     manifest.verify_only = true;
     run_dir.write_manifest(&manifest)?;
     crate::session::db::write_verify_link(&run_dir, &serial, calibration_file)?;
+    let _ = ui
+        .send(UiEvent::Setup(SetupInfo {
+            run_dir: run_dir.path.display().to_string(),
+            table_identity: info.identity.clone(),
+            boards: links
+                .iter()
+                .map(|l| (l.source.port().to_string(), l.identity.clone()))
+                .collect(),
+            steps: steps[split..]
+                .iter()
+                .map(|s| (s.name.clone(), s.nominal_s()))
+                .collect(),
+            warnings: warnings.clone(),
+            predicted: Vec::new(),
+        }))
+        .await;
+    for w in &warnings {
+        let _ = ui.send(UiEvent::Warning(w.clone())).await;
+    }
+    if !confirm.wait().await {
+        bail!("the operator declined the set-up; nothing moved");
+    }
+    let _ = ui.send(UiEvent::Started).await;
     let boards = engine::start_captures(links, &run_dir, 1, &stop).await?;
     manifest.sessions.push(engine::session_entry(1, &boards));
     run_dir.write_manifest(&manifest)?;
@@ -473,14 +490,28 @@ pub async fn verify_only(
     for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, None) {
         let _ = ui.send(UiEvent::Warning(w)).await;
     }
-    Ok(VerifyOutcome {
-        serial,
-        pass: verification.verdict.pass,
-        failures: verification.verdict.failures,
-        report_files: vec![
-            paths.html.display().to_string(),
-            paths.markdown.display().to_string(),
-        ],
+    let chips = cals
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let v = verification.chips.iter().find(|v| v.index == Some(i));
+            finish::chip_result(c, v, i)
+        })
+        .collect();
+    Ok(RunResults {
+        run_dir: run_dir.path.display().to_string(),
+        boards: vec![BoardResult {
+            serial,
+            pass: verification.verdict.pass,
+            failures: verification.verdict.failures,
+            calibration_file: None,
+            report_files: vec![
+                paths.html.display().to_string(),
+                paths.markdown.display().to_string(),
+            ],
+            chips,
+            counters: data.dataset.counters,
+        }],
     })
 }
 
@@ -490,5 +521,35 @@ pub fn operator_name(cfg: &StationConfig) -> String {
         "the operator".into()
     } else {
         format!("operator {}", cfg.operator)
+    }
+}
+
+/// What a session does: a whole calibration (or its resume), or the
+/// verification drive of an existing calibration.
+pub enum Job {
+    Calibrate,
+    Verify {
+        calibration: Box<reports::calfile::CalibrationFile>,
+        /// Where the calibration was read from (the run record links it).
+        file: PathBuf,
+    },
+}
+
+impl Job {
+    /// Run the job; the outcome as [`run`] and [`verify_only`] give it.
+    pub async fn run(
+        self,
+        req: RunRequest,
+        devices: Devices,
+        ui: mpsc::Sender<UiEvent>,
+        stop: StopControl,
+        confirm: Confirm,
+    ) -> Result<RunResults> {
+        match self {
+            Job::Calibrate => run(req, devices, ui, stop, confirm).await,
+            Job::Verify { calibration, file } => {
+                verify_only(req, devices, ui, stop, *calibration, &file, confirm).await
+            }
+        }
     }
 }

@@ -11,7 +11,7 @@ use crate::outputs::tui::model::{
 };
 use crate::session::engine::StopControl;
 use crate::session::events::{RunResults, SetupInfo, UiEvent};
-use crate::session::run::{self, Confirm, RunRequest};
+use crate::session::run::{Confirm, Job, RunRequest};
 use procedures::exec::ExecEvent;
 use std::io::IsTerminal;
 use tokio::sync::{mpsc, oneshot};
@@ -41,17 +41,21 @@ pub fn setup_view(s: &SetupInfo, req: &RunRequest) -> SetupView {
         }
     }
     let r = &cfg.plan.rate;
-    plan.push(format!(
-        "rotations {:?} deg about {} at {} deg/s, {} deg/s^2",
-        r.angles_deg,
-        r.axes
-            .iter()
-            .map(|a| a.to_string())
-            .collect::<Vec<_>>()
-            .join(" "),
-        r.rate_dps,
-        r.acc_dps2
-    ));
+    // A verification has no rate steps: its set-up names none.
+    let rates = s.steps.iter().any(|(n, _)| n.starts_with("rate"));
+    plan.extend(rates.then(|| {
+        format!(
+            "rotations {:?} deg about {} at {} deg/s, {} deg/s^2",
+            r.angles_deg,
+            r.axes
+                .iter()
+                .map(|a| a.to_string())
+                .collect::<Vec<_>>()
+                .join(" "),
+            r.rate_dps,
+            r.acc_dps2
+        )
+    }));
     if !s.predicted.is_empty() {
         let groups: Vec<String> = s
             .predicted
@@ -173,7 +177,8 @@ fn health_view(h: &crate::session::events::BoardHealth, rate_hz: f64) -> BoardHe
     }
 }
 
-/// Run with the terminal UI. Without a terminal, runs headless instead.
+/// Run the job (a calibration or a verification) with the terminal UI:
+/// the same screens for both. Without a terminal, runs headless instead.
 pub async fn run_with_tui(
     req: RunRequest,
     devices: Devices,
@@ -181,11 +186,12 @@ pub async fn run_with_tui(
     mut ui_rx: mpsc::Receiver<UiEvent>,
     stop: StopControl,
     yes: bool,
+    job: Job,
 ) -> i32 {
     use crate::exit::{EXIT_ERROR, EXIT_FAIL, EXIT_PASS};
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         eprintln!("station: no terminal: running headless (JSON lines on standard output)");
-        return crate::outputs::headless::run_headless(req, devices, ui_tx, ui_rx, stop).await;
+        return crate::outputs::headless::run_headless(req, devices, ui_tx, ui_rx, stop, job).await;
     }
     let rate_hz = req.cfg.array.rate_hz as f64;
     // Operator steps (remounts): the prompt shows on screen, Enter confirms.
@@ -249,7 +255,7 @@ pub async fn run_with_tui(
     let engine_ui = ui_tx.clone();
     let engine_stop = stop.clone();
     let mut engine =
-        tokio::spawn(async move { run::run(req, devices, engine_ui, engine_stop, confirm).await });
+        tokio::spawn(async move { job.run(req, devices, engine_ui, engine_stop, confirm).await });
     drop(ui_tx);
     // Connect and check before showing anything: errors here print plainly.
     let mut early = Vec::new();
