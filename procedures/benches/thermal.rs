@@ -16,7 +16,9 @@
 //!   temperature; each point is solved with the temperature-aware solver and
 //!   the six solves fitted per chip.
 //! - Ramp method: the same plan repeated during a slow continuous ramp
-//!   -10 -> 65 degC; each repetition solved with the temperature-aware
+//!   (0.5 and 0.25 degC/min, rounded so that the repetitions' mean
+//!   temperatures fall every few degC from -10 to 65 degC: the ramp runs
+//!   half a repetition beyond each end); each repetition solved with the temperature-aware
 //!   solver over its own windows (its bias tempco estimated from the ramp
 //!   inside it), the repetitions fitted per chip. (Within a repetition the
 //!   truth is the chip's model linearised at the repetition's middle: the
@@ -358,22 +360,25 @@ fn main() {
                 }
             }
         }
-        // Ramp method.
+        // Ramp method: the repetitions' mean temperatures equally spaced
+        // over the range (so the model is valid over all of it), the ramp
+        // running half a repetition beyond each end.
         for (r, &rate) in ramp_rates.iter().enumerate() {
             let span = RANGE_C.1 - RANGE_C.0;
-            let per_rep = rate / 60.0 * sequence_s;
-            let reps = (span / per_rep).round().max(2.0) as usize;
+            let reps = ((span / (rate / 60.0 * sequence_s)).round() as usize + 1).max(2);
+            let per_rep = span / (reps - 1) as f64;
+            let actual = per_rep / sequence_s; // degC/s
             ramp_reps[r] = reps;
             let mut pts: Vec<Vec<ChipPoint>> = vec![Vec::new(); truths.len()];
             for k in 0..reps {
-                let t0 = RANGE_C.0 + span * k as f64 / reps as f64;
-                let mid = t0 + 0.5 * per_rep;
+                let mid = RANGE_C.0 + per_rep * k as f64;
+                let t0 = mid - 0.5 * per_rep;
                 let at: Vec<ChipTruth> = truths.iter().map(|t| t.at(mid)).collect();
                 // A near-linear ramp over the repetition: T0 + rise (1 - e^-t/tau).
                 let tau = 20.0 * sequence_s;
                 let warm = Warmup {
                     start_c: t0,
-                    rise_c: rate / 60.0 * tau,
+                    rise_c: actual * tau,
                     tau_s: tau,
                     chip_spread_c: 0.0,
                 };
@@ -412,12 +417,12 @@ fn main() {
     let point_h = ch.t_s / 3600.0;
     // Chamber time of the ramp method: to -10 degC and soak, then the ramp.
     let mut ramp_h = Vec::new();
-    for (&rate, &reps) in ramp_rates.iter().zip(&ramp_reps) {
+    for &reps in &ramp_reps {
+        let per_rep = (RANGE_C.1 - RANGE_C.0) / (reps - 1) as f64;
         let mut ch = Chamber::new();
-        ch.go_to(RANGE_C.0);
+        ch.go_to(RANGE_C.0 - 0.5 * per_rep);
         let ramp_s = reps as f64 * sequence_s;
         ramp_h.push((ch.t_s + ramp_s) / 3600.0);
-        let _ = rate;
     }
 
     println!(

@@ -242,8 +242,14 @@ pub struct InitArgs {
 pub enum ExportFormat {
     /// The i2Nav 16-line text layout.
     I2nav,
-    /// A C header with the matrices and a CRC for firmware.
+    /// A C header with the matrices and a CRC for firmware (of a thermal
+    /// calibration: layout 3, the polynomials and a compensation function).
     CHeader,
+    /// A thermal calibration's polynomials as JSON, one row per chip,
+    /// sensor and parameter.
+    ThermalJson,
+    /// The same table as CSV.
+    ThermalCsv,
 }
 
 #[derive(Debug, Args)]

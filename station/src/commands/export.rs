@@ -13,6 +13,8 @@ pub fn cmd_export(format: ExportFormat, cal: &Path, out: Option<&Path>) -> Resul
     let text = match format {
         ExportFormat::I2nav => reports::export::i2nav_export(&file)?,
         ExportFormat::CHeader => reports::export::c_header(&file)?,
+        ExportFormat::ThermalJson => reports::export::thermal_json(&file)?,
+        ExportFormat::ThermalCsv => reports::export::thermal_csv(&file)?,
     };
     match out {
         Some(p) => {
