@@ -7,8 +7,8 @@
 
 use drivers::chamber::p300::{self, LineDecoder, Mode, NaReason, Reply};
 use drivers::chamber::{
-    Chamber, ChamberFaults, Kind, Knob, P300Client, P300Config, P300Handle, P300Options, P300Sim,
-    alarm_code,
+    Chamber, ChamberFaults, ChamberMode, ChamberSnapshot, Kind, Knob, P300Client, P300Config,
+    P300Handle, P300Options, P300Sim, alarm_code,
 };
 use procedures::device::DeviceError;
 use proptest::prelude::*;
@@ -36,6 +36,11 @@ fn with_faults(faults: ChamberFaults) -> P300Config {
     }
 }
 
+/// The make's codes of the active alarms.
+fn codes(s: &ChamberSnapshot) -> Vec<u16> {
+    s.alarms.iter().map(|a| a.code).collect()
+}
+
 async fn minutes(m: f64) {
     tokio::time::sleep(Duration::from_secs_f64(m * 60.0)).await;
 }
@@ -61,8 +66,8 @@ async fn connect_hold_ramp_and_standby_over_tcp() {
     assert_eq!(info.temp_max_c, 150.0);
     let s = c.status().await.unwrap();
     assert_eq!(
-        (s.air_c, s.setpoint_c, s.mode, s.alarms.clone()),
-        (23.0, 23.0, Mode::Standby, vec![])
+        (s.air_c, s.setpoint_c, s.mode, codes(&s)),
+        (23.0, 23.0, ChamberMode::Standby, vec![])
     );
     assert_eq!((s.hi_limit_c, s.lo_limit_c), (150.0, -40.0));
     assert!(!s.controlling());
@@ -236,8 +241,8 @@ async fn an_alarm_stops_the_chamber_until_cleared() {
     assert!(c.status().await.unwrap().controlling());
     minutes(2.0).await;
     let s = c.status().await.unwrap();
-    assert_eq!(s.alarms, vec![alarm_code::EQUIPMENT]);
-    assert_eq!(s.mode, Mode::Standby);
+    assert_eq!(codes(&s), vec![alarm_code::EQUIPMENT]);
+    assert_eq!(s.mode, ChamberMode::Standby);
     assert!(!s.controlling());
     let at_alarm = s.air_c;
     minutes(30.0).await;
@@ -257,8 +262,8 @@ async fn an_alarm_stops_the_chamber_until_cleared() {
     tokio::time::sleep(Duration::from_secs(2)).await;
     let s = c.status().await.unwrap();
     assert!(s.air_c > 50.0, "{s:?}");
-    assert_eq!(s.alarms, vec![alarm_code::HIGH_LIMIT]);
-    assert_eq!(s.mode, Mode::Standby);
+    assert_eq!(codes(&s), vec![alarm_code::HIGH_LIMIT]);
+    assert_eq!(s.mode, ChamberMode::Standby);
 }
 
 /// The texts an operator reads when the chamber says no or goes away.
@@ -317,16 +322,20 @@ async fn the_door_switch() {
     assert!((cold.air_c + 20.0).abs() <= 0.2, "{cold:?}");
     minutes(3.0).await;
     let s = c.status().await.unwrap();
-    assert_eq!(s.alarms, vec![alarm_code::DOOR]);
+    assert_eq!(codes(&s), vec![alarm_code::DOOR]);
     // Two minutes open: the room air floods in (tau 120 s).
     assert!(s.air_c > cold.air_c + 15.0, "{s:?}");
     minutes(4.0).await;
     let s = c.status().await.unwrap();
     assert!(s.alarms.is_empty(), "closing the door clears its alarm");
-    assert_eq!(s.mode, Mode::Standby, "but the chamber waits for a restart");
+    assert_eq!(
+        s.mode,
+        ChamberMode::Standby,
+        "but the chamber waits for a restart"
+    );
     // Opened by hand (the handle's switch).
     h.open_door();
-    assert_eq!(c.status().await.unwrap().alarms, vec![alarm_code::DOOR]);
+    assert_eq!(codes(&c.status().await.unwrap()), vec![alarm_code::DOOR]);
     h.close_door();
     assert!(c.status().await.unwrap().alarms.is_empty());
 }

@@ -1,5 +1,6 @@
-//! The devices as the procedures see them: the [`Turntable`] and the
-//! [`ArraySource`] traits, the data they deliver, and the one error type they
+//! The devices as the procedures see them: the [`Turntable`], the
+//! [`ArraySource`] and the [`Chamber`] traits (and the boards' chip
+//! temperatures, [`ChipThermometer`]), the data they deliver, and the one error type they
 //! report. The `drivers` crate implements them, one module per make (real
 //! links and in-process simulators alike).
 //!
@@ -81,6 +82,16 @@ pub enum DeviceError {
     Io { port: String, detail: String },
     #[error("operator abort")]
     OperatorAbort,
+    /// A chamber alarm: what it means, and the make's own words and codes.
+    #[error("{port}: chamber alarm: {detail}")]
+    ChamberAlarm {
+        port: String,
+        faults: Vec<ChamberFault>,
+        detail: String,
+    },
+    /// The chamber's door switch says the door is open.
+    #[error("{port}: the chamber door is open")]
+    DoorOpen { port: String },
 }
 
 impl DeviceError {
@@ -584,4 +595,172 @@ pub trait ArraySource: Send {
     /// Returns Ok with an empty batch on timeout; `LinkLost` when the link died.
     async fn read(&mut self, batch: &mut Batch, timeout: Duration) -> DeviceResult<()>;
     fn counters(&self) -> LinkCounters;
+}
+
+// ---------------------------------------------------------------- thermal chamber
+
+/// What a chamber says about itself on connect.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChamberInfo {
+    /// Make and controller, e.g. the vendor and model.
+    pub model: String,
+    /// Firmware, as the controller reports it.
+    pub firmware: String,
+    /// Highest temperature the chamber is built for, degC.
+    pub temp_max_c: f64,
+}
+
+/// What the chamber's controller does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChamberMode {
+    /// Powered off.
+    Off,
+    /// Not controlling: the air drifts to the room.
+    Standby,
+    /// Holding a constant set point.
+    Constant,
+    /// Running a program (a ramp): the set point moves.
+    Program,
+}
+
+/// A chamber alarm by what it means. Every make maps its own alarm codes
+/// onto these.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum ChamberFault {
+    /// The air went above the high temperature alarm limit.
+    HighLimit,
+    /// The air went below the low temperature alarm limit.
+    LowLimit,
+    /// The door is open.
+    DoorOpen,
+    /// A heater, refrigerator, fan or sensor failed.
+    Equipment,
+    /// An alarm none of the above covers, in the make's words.
+    Other(String),
+}
+
+impl std::fmt::Display for ChamberFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = match self {
+            ChamberFault::HighLimit => "air above the high temperature limit",
+            ChamberFault::LowLimit => "air below the low temperature limit",
+            ChamberFault::DoorOpen => "door open",
+            ChamberFault::Equipment => "equipment fault (heater, refrigerator, fan or sensor)",
+            ChamberFault::Other(s) => s,
+        };
+        f.write_str(s)
+    }
+}
+
+/// One active alarm: what it means and the make's own number for it.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct ChamberAlarm {
+    pub fault: ChamberFault,
+    /// The make's alarm code (for the chamber's manual).
+    pub code: u16,
+}
+
+/// One poll of the chamber.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChamberSnapshot {
+    /// The chamber's own air sensor, degC.
+    pub air_c: f64,
+    /// The set point it controls to now (in a ramp: where the ramp is), degC.
+    pub setpoint_c: f64,
+    /// The high and low temperature alarm limits, degC.
+    pub hi_limit_c: f64,
+    pub lo_limit_c: f64,
+    pub mode: ChamberMode,
+    /// Active alarms; empty when none.
+    pub alarms: Vec<ChamberAlarm>,
+    /// The product sensor (a probe on the board), degC, when fitted.
+    pub product_c: Option<f64>,
+}
+
+impl ChamberSnapshot {
+    /// True while the chamber controls temperature (no alarm, running).
+    pub fn controlling(&self) -> bool {
+        self.alarms.is_empty() && matches!(self.mode, ChamberMode::Constant | ChamberMode::Program)
+    }
+
+    pub fn door_open(&self) -> bool {
+        self.alarms
+            .iter()
+            .any(|a| a.fault == ChamberFault::DoorOpen)
+    }
+
+    /// The error this state means for a run in progress, if any: an open
+    /// door first (the operator is at the chamber), then any other alarm.
+    pub fn error(&self, port: &str) -> Option<DeviceError> {
+        if self.door_open() {
+            return Some(DeviceError::DoorOpen { port: port.into() });
+        }
+        if self.alarms.is_empty() {
+            return None;
+        }
+        let detail = self
+            .alarms
+            .iter()
+            .map(|a| format!("alarm {}: {}", a.code, a.fault))
+            .collect::<Vec<_>>()
+            .join(", ");
+        Some(DeviceError::ChamberAlarm {
+            port: port.into(),
+            faults: self.alarms.iter().map(|a| a.fault.clone()).collect(),
+            detail,
+        })
+    }
+}
+
+/// A thermal chamber, by what it does. Every call is bounded by a timeout
+/// and never retried; after a lost link every call fails with `LinkLost`.
+#[async_trait]
+pub trait Chamber: Send {
+    /// Where the chamber is (`tcp://host:port` or the serial device).
+    fn port(&self) -> &str;
+
+    /// Identify the controller (and say so if another device answers).
+    async fn connect(&mut self) -> DeviceResult<ChamberInfo>;
+
+    /// Air, set point, mode and alarms, at one time.
+    async fn status(&mut self) -> DeviceResult<ChamberSnapshot>;
+
+    /// Set the high and low temperature alarm limits, degC.
+    async fn set_alarm_limits(&mut self, lo_c: f64, hi_c: f64) -> DeviceResult<()>;
+
+    /// Control to `sp_c` and hold it (reached as fast as the chamber can).
+    async fn hold(&mut self, sp_c: f64) -> DeviceResult<()>;
+
+    /// Ramp the set point linearly from `from_c` to `to_c` at no more than
+    /// `rate_c_per_min`, then hold `to_c`. Returns the ramp's duration.
+    async fn ramp(&mut self, from_c: f64, to_c: f64, rate_c_per_min: f64)
+    -> DeviceResult<Duration>;
+
+    /// Stop controlling (the chamber drifts back to the room).
+    async fn standby(&mut self) -> DeviceResult<()>;
+
+    /// The safe state on every way out of a run: hold `safe_sp_c` when one
+    /// is configured, else standby. With an alarm active the chamber does
+    /// not control (a real controller refuses to start): standby then.
+    async fn make_safe(&mut self, safe_sp_c: Option<f64>) -> DeviceResult<()> {
+        match safe_sp_c {
+            Some(sp) => match self.hold(sp).await {
+                Ok(()) => Ok(()),
+                Err(e @ DeviceError::LinkLost { .. }) => Err(e),
+                Err(e) => match self.standby().await {
+                    Ok(()) => Ok(()),
+                    Err(_) => Err(e),
+                },
+            },
+            None => self.standby().await,
+        }
+    }
+}
+
+/// The chips' own temperatures as the boards report them in their frames
+/// (a soak is judged from these, not from the chamber's sensor).
+pub trait ChipThermometer: Send + Sync {
+    /// The latest temperature of every chip of every board, degC, in a
+    /// fixed order; `None` until the boards have sent frames.
+    fn chip_temps_c(&self) -> Option<Vec<f64>>;
 }

@@ -47,6 +47,12 @@ impl Hint for DeviceError {
             }
             DeviceError::Io { .. } => "check the cable and the port",
             DeviceError::OperatorAbort => "resume with `station resume <run-dir>` when ready",
+            DeviceError::ChamberAlarm { .. } => {
+                "find the alarm's cause at the chamber (its manual lists the code), clear it at the panel, then resume the run with `station resume <run-dir>`"
+            }
+            DeviceError::DoorOpen { .. } => {
+                "close the chamber door, then resume the run with `station resume <run-dir>` (the interrupted temperature point is soaked again)"
+            }
         }
     }
 }

@@ -3,7 +3,7 @@
 //! driver drives it there in real time.
 
 use crate::support::station_bin;
-use drivers::chamber::{Chamber, Mode, P300Client, P300Options};
+use drivers::chamber::{Chamber, ChamberMode, P300Client, P300Options};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
@@ -48,9 +48,9 @@ fn station_sim_serves_the_chamber_beside_the_table_and_the_board() {
         assert_eq!(info.model, "ESPEC P300");
         c.hold(30.0).await.unwrap();
         let s = c.status().await.unwrap();
-        assert_eq!((s.mode, s.setpoint_c), (Mode::Constant, 30.0));
+        assert_eq!((s.mode, s.setpoint_c), (ChamberMode::Constant, 30.0));
         c.standby().await.unwrap();
-        assert_eq!(c.status().await.unwrap().mode, Mode::Standby);
+        assert_eq!(c.status().await.unwrap().mode, ChamberMode::Standby);
     });
 }
 

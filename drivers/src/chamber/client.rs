@@ -11,7 +11,7 @@
 //! says the link cannot be trusted, which the operator must know.
 
 use super::p300::{self, Controller, LineDecoder, NaReason, Reply};
-use super::{Chamber, ChamberInfo, ChamberStatus};
+use super::{Chamber, ChamberInfo, ChamberSnapshot, alarm_meaning, mode_meaning};
 use async_trait::async_trait;
 use procedures::device::{DeviceError, DeviceResult};
 use std::collections::VecDeque;
@@ -381,7 +381,7 @@ impl Chamber for P300Client {
 
     /// `MON?`, `TEMP?`, `ALARM?` when the monitor counts alarms, and
     /// `MON PTC?` when the product sensor is read.
-    async fn status(&mut self) -> DeviceResult<ChamberStatus> {
+    async fn status(&mut self) -> DeviceResult<ChamberSnapshot> {
         let m = self.query("MON?").await?;
         let mon = p300::parse_mon(&m)
             .ok_or_else(|| self.protocol("MON?", format!("unexpected answer '{m}'")))?;
@@ -405,13 +405,13 @@ impl Chamber for P300Client {
         } else {
             None
         };
-        Ok(ChamberStatus {
+        Ok(ChamberSnapshot {
             air_c: mon.temp_c,
             setpoint_c: temp.sp_c,
             hi_limit_c: temp.hi_limit_c,
             lo_limit_c: temp.lo_limit_c,
-            mode: mon.mode,
-            alarms,
+            mode: mode_meaning(mon.mode),
+            alarms: alarms.into_iter().map(alarm_meaning).collect(),
             product_c,
         })
     }
