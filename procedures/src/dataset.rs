@@ -897,7 +897,10 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 input.table.axis_count()
             )));
         }
-        if matches!(rec.kind, StepKind::Operator { .. }) {
+        if matches!(
+            rec.kind,
+            StepKind::Operator { .. } | StepKind::Chamber { .. }
+        ) {
             continue;
         }
         // After an operator remount the board sits on another fixture.
@@ -1160,7 +1163,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 still.extend(still_after);
                 rotations.push(window);
             }
-            StepKind::Operator { .. } => {}
+            StepKind::Operator { .. } | StepKind::Chamber { .. } => {}
         }
     }
     Ok(BoardDataset {

@@ -95,6 +95,29 @@ pub enum DeviceError {
 }
 
 impl DeviceError {
+    /// The port (address, simulator name) of the device the error is of;
+    /// `None` for an operator abort.
+    pub fn port(&self) -> Option<&str> {
+        match self {
+            DeviceError::NotFound { port }
+            | DeviceError::PermissionDenied { port }
+            | DeviceError::PortBusy { port }
+            | DeviceError::Timeout { port, .. }
+            | DeviceError::Refused { port, .. }
+            | DeviceError::Fault { port, .. }
+            | DeviceError::EStop { port }
+            | DeviceError::WatchdogTrip { port }
+            | DeviceError::Aborted { port }
+            | DeviceError::LinkLost { port, .. }
+            | DeviceError::Protocol { port, .. }
+            | DeviceError::WrongDevice { port, .. }
+            | DeviceError::Io { port, .. }
+            | DeviceError::ChamberAlarm { port, .. }
+            | DeviceError::DoorOpen { port } => Some(port),
+            DeviceError::OperatorAbort => None,
+        }
+    }
+
     /// The link is gone: nothing more can be said to the device.
     pub fn is_link_lost(&self) -> bool {
         matches!(self, DeviceError::LinkLost { .. })

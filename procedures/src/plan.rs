@@ -244,6 +244,9 @@ pub struct Plan {
     pub verify: VerifyPlan,
     #[serde(rename = "move")]
     pub move_profile: MoveProfile,
+    /// `[plan.thermal]`: the temperature points of a thermal run.
+    #[serde(skip_serializing_if = "crate::thermal_plan::ThermalPlan::is_default")]
+    pub thermal: crate::thermal_plan::ThermalPlan,
 }
 
 impl Plan {
@@ -299,6 +302,7 @@ impl Plan {
                 vel_dps: 120.0,
                 acc_dps2: 180.0,
             },
+            thermal: crate::thermal_plan::ThermalPlan::default(),
         }
     }
 
@@ -351,6 +355,9 @@ pub enum StepAction {
         /// The fixture after the remount (board to platform, roll/pitch/yaw deg).
         fixture_rpy_deg: [f64; 3],
     },
+    /// The chamber goes to a temperature point and the chips soak there;
+    /// the table stays parked (a thermal plan: [`crate::thermal_plan`]).
+    Chamber(crate::thermal_plan::ChamberStep),
 }
 
 impl Step {
@@ -373,6 +380,7 @@ impl Step {
                     + profile_duration_s(table_angle_deg.abs(), *rate_dps, *acc_dps2)
             }
             StepAction::Operator { .. } => 0.0,
+            StepAction::Chamber(c) => c.nominal_s(),
         }
     }
 
@@ -415,6 +423,10 @@ impl Step {
             } => StepKind::Operator {
                 instruction: instruction.clone(),
                 fixture_rpy_deg: Some(*fixture_rpy_deg),
+            },
+            StepAction::Chamber(c) => StepKind::Chamber {
+                point: c.point,
+                setpoint_c: c.setpoint_c,
             },
         }
     }

@@ -381,6 +381,8 @@ pub fn simulate_with(
                 rec.t_s += still_after_s;
                 marks.push(rec.mark(MarkLabel::StepEnd));
             }
+            // The table stays parked while the chamber soaks: no data.
+            StepAction::Chamber(_) => {}
             StepAction::Operator { .. } => {
                 return Err(SynthError::Operator {
                     step: step.index,

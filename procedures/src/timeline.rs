@@ -58,6 +58,14 @@ pub enum StepKind {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         fixture_rpy_deg: Option<[f64; 3]>,
     },
+    /// The chamber went to a temperature point and the chips soaked there
+    /// (the table parked), no calibration data.
+    Chamber {
+        /// The calibration point (0-based); absent: the verification temperature.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        point: Option<usize>,
+        setpoint_c: f64,
+    },
 }
 
 /// Which boundary a mark sits on.
@@ -106,7 +114,7 @@ impl StepRecord {
             | StepKind::Rotation {
                 fixture_rpy_deg, ..
             } => *fixture_rpy_deg,
-            StepKind::Operator { .. } => None,
+            StepKind::Operator { .. } | StepKind::Chamber { .. } => None,
         }
     }
 
@@ -154,6 +162,7 @@ impl StepRecord {
                 }
             }
             StepKind::Operator { .. } => {}
+            StepKind::Chamber { setpoint_c, .. } => finite("setpoint_c", &[*setpoint_c])?,
         }
         let order = [
             MarkLabel::StepStart,

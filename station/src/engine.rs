@@ -446,13 +446,7 @@ pub fn describe_exec_error(
     // The operator's abort may reach the executor as the table's own
     // `! ABORTED` before the cancellation does: either way it was the operator.
     if stop.operator.is_cancelled() {
-        let step = match e {
-            ExecError::Device { step, .. }
-            | ExecError::Aborted { step }
-            | ExecError::MoveTimeout { step, .. }
-            | ExecError::Quality { step, .. }
-            | ExecError::Sink { step, .. } => step.clone(),
-        };
+        let step = e.step().to_string();
         return anyhow!("step '{step}': operator abort: the abort byte went out at once").context(
             format!(
                 "run stopped; {state} (hint: resume with `station resume <run-dir>` when ready)"

@@ -192,7 +192,7 @@ pub fn board_dataset(
     let mut longest: Option<(usize, u64)> = None;
     for r in records
         .iter()
-        .filter(|r| !matches!(r.kind, StepKind::Operator { .. }))
+        .filter(|r| !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. }))
     {
         // Every other record of the run numbers the pulses.
         let others: Vec<StepRecord> = all
@@ -506,7 +506,8 @@ pub fn finish_run(
         let driven = records
             .iter()
             .filter(|r| {
-                r.purpose == Purpose::Verify && !matches!(r.kind, StepKind::Operator { .. })
+                r.purpose == Purpose::Verify
+                    && !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. })
             })
             .count();
         if driven < planned {

@@ -52,6 +52,17 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
             json!({"event": "warning", "message": w})
         }
         UiEvent::Exec(ExecEvent::Log(l)) | UiEvent::Log(l) => json!({"event": "log", "message": l}),
+        UiEvent::Exec(ExecEvent::Chamber {
+            index,
+            air_c,
+            setpoint_c,
+            chips_c,
+            spread_c,
+            stable_s,
+        }) => json!({
+            "event": "chamber", "index": index, "air_c": air_c, "setpoint_c": setpoint_c,
+            "chips_c": chips_c.map(|(lo, hi)| [lo, hi]), "spread_c": spread_c, "stable_s": stable_s
+        }),
         UiEvent::Exec(ExecEvent::PlanStarted { steps, start }) => {
             json!({"event": "plan_started", "start": start, "steps": steps.iter().map(|(n, d)| json!({"name": n, "nominal_s": d})).collect::<Vec<_>>()})
         }

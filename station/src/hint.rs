@@ -69,6 +69,12 @@ impl Hint for ExecError {
                 "check the board's cable and mounting (vibration, loose fixture), then resume the run"
             }
             ExecError::Sink { .. } => "check the output directory (disk space, permissions)",
+            ExecError::Soak { .. } => {
+                "check that the chamber reaches the point (door sealed, capacity) and the boards' mounting, or widen chamber.soak; then resume the run"
+            }
+            ExecError::Chamber { .. } => {
+                "check the chamber at its panel and its link, then resume the run with `station resume <run-dir>`"
+            }
         }
     }
 }

@@ -236,7 +236,7 @@ pub fn check_step(
                 }
             }
         }
-        StepKind::Operator { .. } => {}
+        StepKind::Operator { .. } | StepKind::Chamber { .. } => {}
     }
     Ok(())
 }
@@ -258,7 +258,10 @@ pub fn solve_check(
     station: &crate::config::StationConfig,
     serial: &str,
 ) -> Result<(), String> {
-    if matches!(record.kind, StepKind::Operator { .. }) {
+    if matches!(
+        record.kind,
+        StepKind::Operator { .. } | StepKind::Chamber { .. }
+    ) {
         return Ok(());
     }
     let rejected: Vec<StepRecord> = session_records
@@ -328,7 +331,7 @@ pub fn solve_refusals(
         let geometry = entry.geometry()?;
         for rec in records
             .iter()
-            .filter(|r| !matches!(r.kind, StepKind::Operator { .. }))
+            .filter(|r| !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. }))
         {
             let rejected: Vec<StepRecord> = all
                 .iter()

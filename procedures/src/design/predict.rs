@@ -178,6 +178,8 @@ fn timeline(steps: &[Step], plan: &Plan, ctx: &DesignContext) -> Result<Timeline
                     }
                 }
             }
+            // A thermal plan's chamber steps are not designed here.
+            StepAction::Chamber(_) => {}
             StepAction::Operator { .. } => {
                 return Err(DesignError::Operator {
                     step: step.name.clone(),

@@ -99,6 +99,7 @@ impl Recipe {
             },
             verify: VerifyPlan::default(),
             move_profile: mv,
+            thermal: Default::default(),
         }
     }
 }

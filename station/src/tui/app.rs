@@ -541,6 +541,8 @@ impl App {
             }
             ExecEvent::Warning(text) => self.push_log(LogLevel::Warn, text),
             ExecEvent::Log(text) => self.push_log(LogLevel::Info, text),
+            // The soak's progress shows as its step's progress.
+            ExecEvent::Chamber { .. } => {}
         }
     }
 

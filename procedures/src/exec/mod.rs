@@ -1,8 +1,23 @@
 //! The step executor: runs resolved plan steps on a [`Turntable`] while the
 //! boards stream, records the [`timeline`](crate::timeline), emits progress
 //! events, honours cancellation and always leaves the table stopped and safe.
+//! In a thermal run ([`Executor::with_chamber`]) it drives the chamber too:
+//! a chamber step ramps to its temperature point and soaks until the chips
+//! are stable, the chamber is watched during every step, and every way out
+//! but success also puts the chamber in its safe state.
+//!
+//! - this module: the events, options, errors, the sink, and the run with
+//!   its way out;
+//! - [`table`]: moves, holds and the calibration steps;
+//! - [`chamber`]: chamber steps, the soak ([`SoakJudge`]) and the
+//!   chamber's safe state.
 //!
 //! [`Turntable`]: crate::device::Turntable
+
+mod chamber;
+mod table;
+
+pub use chamber::{CHAMBER_SAFE_LIMIT, SoakJudge, ThermalRig};
 
 use crate::timeline::StepRecord;
 
@@ -42,14 +57,23 @@ pub enum ExecEvent {
         rate_dps: [f64; 3],
         moving: bool,
     },
+    /// The chamber during a soak: its air and set point, the chips'
+    /// lowest and highest temperature now and the largest move of any chip
+    /// over the `stable_s` seconds the soak has been judged over, degC.
+    Chamber {
+        index: usize,
+        air_c: f64,
+        setpoint_c: f64,
+        chips_c: Option<(f64, f64)>,
+        spread_c: Option<f64>,
+        stable_s: f64,
+    },
     Warning(String),
     Log(String),
 }
 
-use crate::device::{DeviceError, Mark, Profile, TableEvent, TableSnapshot, Turntable};
-use crate::kinematics::wrap180;
-use crate::plan::{MoveProfile, Step, StepAction, profile_duration_s};
-use crate::timeline::{MarkLabel, TableSample};
+use crate::device::{DeviceError, TableEvent, TableSnapshot, Turntable};
+use crate::plan::{MoveProfile, Step, StepAction};
 use async_trait::async_trait;
 use futures::FutureExt;
 use std::time::Duration;
@@ -75,6 +99,9 @@ pub struct ExecOptions {
     pub max_repeats: u32,
     /// Extra time allowed beyond a move's nominal duration before it is an error.
     pub move_slack: Duration,
+    /// How often the chamber is polled during calibration steps (during a
+    /// soak: every second).
+    pub chamber_poll: Duration,
 }
 
 impl Default for ExecOptions {
@@ -84,6 +111,7 @@ impl Default for ExecOptions {
             move_profile: MoveProfile::default(),
             max_repeats: 2,
             move_slack: Duration::from_secs(15),
+            chamber_poll: Duration::from_secs(5),
         }
     }
 }
@@ -148,6 +176,28 @@ pub enum ExecError {
     },
     #[error("step '{step}': {detail}")]
     Sink { step: String, detail: String },
+    /// The chips did not settle at a temperature point.
+    #[error("step '{step}': soak failed: {detail}")]
+    Soak { step: String, detail: String },
+    /// The chamber does not do what the run needs (none connected, or it
+    /// stopped controlling without an alarm).
+    #[error("step '{step}': {detail}")]
+    Chamber { step: String, detail: String },
+}
+
+impl ExecError {
+    /// The step the run stopped in.
+    pub fn step(&self) -> &str {
+        match self {
+            ExecError::Device { step, .. }
+            | ExecError::Aborted { step }
+            | ExecError::MoveTimeout { step, .. }
+            | ExecError::Quality { step, .. }
+            | ExecError::Sink { step, .. }
+            | ExecError::Soak { step, .. }
+            | ExecError::Chamber { step, .. } => step,
+        }
+    }
 }
 
 /// Runs steps on the table. Owns nothing but the table borrow: boards stream
@@ -161,14 +211,8 @@ pub struct Executor<'a> {
     axes: usize,
     last: Option<TableSnapshot>,
     safe: Option<bool>,
-}
-
-enum Wait {
-    /// Wait until this axis has arrived: its motion-done event, or a state
-    /// that shows it in position and still.
-    Arrive(u8),
-    /// Just hold still.
-    Still,
+    chamber: Option<chamber::ChamberState<'a>>,
+    chamber_safe: Option<bool>,
 }
 
 impl<'a> Executor<'a> {
@@ -189,13 +233,51 @@ impl<'a> Executor<'a> {
             axes,
             last: None,
             safe: None,
+            chamber: None,
+            chamber_safe: None,
         }
+    }
+
+    /// Drive a chamber too (a thermal plan's chamber steps need one): it is
+    /// watched during every step, and put in its safe state on every way
+    /// out but success (then [`Executor::finish_chamber`] does it, once the
+    /// last part of the run is done).
+    pub fn with_chamber(mut self, rig: ThermalRig<'a>) -> Self {
+        self.chamber = Some(chamber::ChamberState {
+            rig,
+            next_poll: Instant::now(),
+            active: false,
+            last: None,
+        });
+        self
     }
 
     /// After [`Executor::run`]: whether the table was confirmed stopped and
     /// disarmed on the way out.
     pub fn table_made_safe(&self) -> Option<bool> {
         self.safe
+    }
+
+    /// After a run that failed, or [`Executor::finish_chamber`]: whether
+    /// the chamber was put in its safe state (`None`: no chamber, or it was
+    /// left holding its point after a run that succeeded).
+    pub fn chamber_made_safe(&self) -> Option<bool> {
+        self.chamber_safe
+    }
+
+    /// The chamber as last polled.
+    pub fn chamber_state(&self) -> Option<&crate::device::ChamberSnapshot> {
+        self.chamber.as_ref().and_then(|c| c.last.as_ref())
+    }
+
+    /// The run is over: put the chamber in its safe state.
+    pub async fn finish_chamber(&mut self) -> Result<(), DeviceError> {
+        if self.chamber.is_none() {
+            return Ok(());
+        }
+        let r = self.chamber_safe_out().await;
+        self.chamber_safe = Some(r.is_ok());
+        r
     }
 
     fn emit(&self, ev: ExecEvent) {
@@ -246,12 +328,15 @@ impl<'a> Executor<'a> {
             Ok(r) => r,
             Err(panic) => {
                 let _ = self.safe_out(true, false).await;
+                let _ = self.chamber_safe_out().await;
                 std::panic::resume_unwind(panic);
             }
         };
         let operator = matches!(result, Err(ExecError::Aborted { .. }));
-        let silent =
-            matches!(&result, Err(ExecError::Device { source, .. }) if source.is_silence());
+        // Only the table's silence calls for its abort byte (a silent
+        // chamber is the chamber's matter).
+        let silent = matches!(&result, Err(ExecError::Device { source, .. })
+            if source.is_silence() && source.port() == Some(self.table.port()));
         if silent {
             // The table stopped answering while it may be moving: the abort
             // byte needs no protocol state, so it goes out now, before any
@@ -268,6 +353,17 @@ impl<'a> Executor<'a> {
         }
         let safe = self.safe_out(operator, silent).await;
         self.safe = Some(safe.is_ok());
+        // The table first (it moves); then the chamber, on every way out
+        // but success (a run in parts keeps its temperature between them).
+        if result.is_err() && self.chamber.is_some() {
+            let c = self.chamber_safe_out().await;
+            self.chamber_safe = Some(c.is_ok());
+            if let Err(e) = c {
+                self.emit(ExecEvent::Warning(format!(
+                    "the chamber could not be put in its safe state ({e}): check it at its panel"
+                )));
+            }
+        }
         match (result, safe) {
             (Ok(()), Err(e)) => Err(ExecError::Device {
                 step: "shutdown".into(),
@@ -411,337 +507,5 @@ impl<'a> Executor<'a> {
             }
         }
         Ok(())
-    }
-
-    async fn mark(
-        &mut self,
-        step: &str,
-        label: MarkLabel,
-        marks: &mut Vec<(MarkLabel, Mark)>,
-    ) -> Result<(), ExecError> {
-        let m = self.table.time_mark().await.map_err(Self::dev(step))?;
-        marks.push((label, m));
-        Ok(())
-    }
-
-    /// Poll the state and events for `dur` (Wait::Still) or until the axis arrives.
-    async fn hold(
-        &mut self,
-        step: &Step,
-        wait: Wait,
-        dur: Duration,
-        samples: &mut Vec<TableSample>,
-        progress: (f64, f64),
-        step_t0: Instant,
-    ) -> Result<(), ExecError> {
-        let name = step.name.as_str();
-        let t0 = Instant::now();
-        let deadline = t0 + dur;
-        let mut next_poll = t0;
-        loop {
-            // Events first: a fault must stop the step at once.
-            loop {
-                match self.table_events.try_recv() {
-                    Ok(ev) => {
-                        if let Some(err) = ev.error(self.table.port()) {
-                            return Err(Self::dev(name)(err));
-                        }
-                        if let (Wait::Arrive(axis), TableEvent::MotionDone { axis: a }) =
-                            (&wait, &ev)
-                            && a == axis
-                        {
-                            return Ok(());
-                        }
-                    }
-                    Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
-                    Err(_) => break,
-                }
-            }
-            let now = Instant::now();
-            if matches!(wait, Wait::Still) && now >= deadline {
-                return Ok(());
-            }
-            if let Wait::Arrive(axis) = wait
-                && now >= deadline
-            {
-                return Err(ExecError::MoveTimeout {
-                    step: name.into(),
-                    axis,
-                    limit_s: dur.as_secs_f64(),
-                });
-            }
-            if now >= next_poll {
-                let st = self.table.state().await.map_err(Self::dev(name))?;
-                if let Some(err) = st.error(self.table.port()) {
-                    return Err(Self::dev(name)(err));
-                }
-                samples.push(TableSample {
-                    t_ms: st.t_ms,
-                    pos_deg: st.pos_deg(),
-                    rate_dps: st.rate_dps(),
-                });
-                let moving = st.moving();
-                self.emit(ExecEvent::Table {
-                    pos_deg: st.pos_deg(),
-                    rate_dps: st.rate_dps(),
-                    moving,
-                });
-                let elapsed = (Instant::now() - step_t0).as_secs_f64();
-                let (p0, span) = progress;
-                let frac = match wait {
-                    Wait::Still => {
-                        p0 + span
-                            * ((now - t0).as_secs_f64() / dur.as_secs_f64().max(1e-9)).min(1.0)
-                    }
-                    Wait::Arrive(_) => p0,
-                };
-                self.emit(ExecEvent::StepProgress {
-                    index: step.index,
-                    fraction: frac.clamp(0.0, 1.0),
-                    elapsed_s: elapsed,
-                });
-                // The motion-done event can race with a poll that already
-                // shows the axis in position (and a make may have no such event).
-                if let Wait::Arrive(axis) = wait
-                    && let Some(a) = st.axes.get(axis as usize - 1)
-                    && a.in_position
-                    && !a.moving
-                    && (now - t0) > Duration::from_millis(100)
-                {
-                    self.last = Some(st);
-                    return Ok(());
-                }
-                self.last = Some(st);
-                next_poll = now + self.opts.poll;
-            }
-            let until = if matches!(wait, Wait::Still) {
-                next_poll.min(deadline)
-            } else {
-                next_poll
-            };
-            tokio::select! {
-                _ = self.cancel.cancelled() => {
-                    return Err(ExecError::Aborted { step: name.into() });
-                }
-                ev = self.table_events.recv() => {
-                    match ev {
-                        Ok(ev) => {
-                            if let Some(err) = ev.error(self.table.port()) {
-                                return Err(Self::dev(name)(err));
-                            }
-                            if let (Wait::Arrive(axis), TableEvent::MotionDone { axis: a }) = (&wait, &ev)
-                                && *a == *axis
-                            {
-                                return Ok(());
-                            }
-                        }
-                        Err(broadcast::error::RecvError::Lagged(_)) => {}
-                        Err(broadcast::error::RecvError::Closed) => {
-                            return Err(Self::dev(name)(DeviceError::LinkLost {
-                                port: self.table.port().into(),
-                                reason: "event stream closed".into(),
-                            }));
-                        }
-                    }
-                }
-                _ = tokio::time::sleep_until(until) => {}
-            }
-        }
-    }
-
-    /// Move every axis to `target` (shortest way on continuous axes).
-    async fn move_to(
-        &mut self,
-        step: &Step,
-        target: &[f64; 3],
-        samples: &mut Vec<TableSample>,
-        step_t0: Instant,
-    ) -> Result<(), ExecError> {
-        let name = step.name.clone();
-        let current = match &self.last {
-            Some(s) => s.pos_deg(),
-            None => self
-                .table
-                .state()
-                .await
-                .map_err(Self::dev(&name))?
-                .pos_deg(),
-        };
-        let prof = self.opts.move_profile;
-        for axis in 1..=self.axes as u8 {
-            let k = axis as usize - 1;
-            let delta = wrap180(target[k] - current[k]);
-            if delta.abs() < 1e-4 {
-                continue;
-            }
-            self.drain_events(&name)?;
-            let profile = Profile {
-                rate_dps: prof.vel_dps,
-                acc_dps2: prof.acc_dps2,
-            };
-            self.table
-                .move_to(axis, current[k] + delta, profile)
-                .await
-                .map_err(Self::dev(&name))?;
-            let limit =
-                Duration::from_secs_f64(profile_duration_s(delta, prof.vel_dps, prof.acc_dps2))
-                    + self.opts.move_slack;
-            self.hold(
-                step,
-                Wait::Arrive(axis),
-                limit,
-                samples,
-                (0.0, 0.0),
-                step_t0,
-            )
-            .await?;
-        }
-        Ok(())
-    }
-
-    fn drain_events(&mut self, step: &str) -> Result<(), ExecError> {
-        loop {
-            match self.table_events.try_recv() {
-                Ok(ev) => {
-                    if let Some(err) = ev.error(self.table.port()) {
-                        return Err(Self::dev(step)(err));
-                    }
-                }
-                Err(broadcast::error::TryRecvError::Lagged(_)) => continue,
-                Err(_) => return Ok(()),
-            }
-        }
-    }
-
-    async fn run_step(
-        &mut self,
-        step: &Step,
-        session: u32,
-        attempt: u32,
-    ) -> Result<StepRecord, ExecError> {
-        if self.cancel.is_cancelled() {
-            return Err(ExecError::Aborted {
-                step: step.name.clone(),
-            });
-        }
-        self.emit(ExecEvent::StepStarted {
-            index: step.index,
-            name: step.name.clone(),
-            attempt,
-        });
-        let t0 = Instant::now();
-        let mut marks = Vec::new();
-        let mut samples = Vec::new();
-        let secs = Duration::from_secs_f64;
-        match &step.action {
-            StepAction::Still {
-                angles_deg,
-                settle_s,
-                dwell_s,
-                ..
-            } => {
-                self.move_to(step, angles_deg, &mut samples, t0).await?;
-                let total = (settle_s + dwell_s).max(1e-9);
-                self.hold(
-                    step,
-                    Wait::Still,
-                    secs(*settle_s),
-                    &mut samples,
-                    (0.0, settle_s / total),
-                    t0,
-                )
-                .await?;
-                self.mark(&step.name, MarkLabel::StepStart, &mut marks)
-                    .await?;
-                self.hold(
-                    step,
-                    Wait::Still,
-                    secs(*dwell_s),
-                    &mut samples,
-                    (settle_s / total, dwell_s / total),
-                    t0,
-                )
-                .await?;
-                self.mark(&step.name, MarkLabel::StepEnd, &mut marks)
-                    .await?;
-            }
-            StepAction::Rotation {
-                table_axis,
-                table_angle_deg,
-                rate_dps,
-                acc_dps2,
-                start_angles_deg,
-                still_before_s,
-                still_after_s,
-                ..
-            } => {
-                self.move_to(step, start_angles_deg, &mut samples, t0)
-                    .await?;
-                let motion_s = profile_duration_s(*table_angle_deg, *rate_dps, *acc_dps2);
-                let total = still_before_s + still_after_s + motion_s;
-                self.mark(&step.name, MarkLabel::StepStart, &mut marks)
-                    .await?;
-                self.hold(
-                    step,
-                    Wait::Still,
-                    secs(*still_before_s),
-                    &mut samples,
-                    (0.0, still_before_s / total),
-                    t0,
-                )
-                .await?;
-                self.drain_events(&step.name)?;
-                self.mark(&step.name, MarkLabel::MotionStart, &mut marks)
-                    .await?;
-                let profile = Profile {
-                    rate_dps: *rate_dps,
-                    acc_dps2: *acc_dps2,
-                };
-                self.table
-                    .turn_by(*table_axis, *table_angle_deg, profile)
-                    .await
-                    .map_err(Self::dev(&step.name))?;
-                self.hold(
-                    step,
-                    Wait::Arrive(*table_axis),
-                    secs(motion_s) + self.opts.move_slack,
-                    &mut samples,
-                    (still_before_s / total, 0.0),
-                    t0,
-                )
-                .await?;
-                self.mark(&step.name, MarkLabel::MotionEnd, &mut marks)
-                    .await?;
-                self.hold(
-                    step,
-                    Wait::Still,
-                    secs(*still_after_s),
-                    &mut samples,
-                    ((still_before_s + motion_s) / total, still_after_s / total),
-                    t0,
-                )
-                .await?;
-                self.mark(&step.name, MarkLabel::StepEnd, &mut marks)
-                    .await?;
-            }
-            StepAction::Operator { instruction, .. } => {
-                self.emit(ExecEvent::Log(format!("operator: {instruction} (done)")));
-            }
-        }
-        self.emit(ExecEvent::StepProgress {
-            index: step.index,
-            fraction: 1.0,
-            elapsed_s: (Instant::now() - t0).as_secs_f64(),
-        });
-        Ok(StepRecord {
-            index: step.index,
-            name: step.name.clone(),
-            purpose: step.purpose,
-            kind: step.record_kind(),
-            session,
-            attempt,
-            marks,
-            samples,
-        })
     }
 }
