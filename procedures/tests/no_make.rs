@@ -8,7 +8,15 @@ use std::path::{Path, PathBuf};
 
 /// Words that belong to a make's protocol or to the station, not the core.
 /// Matched case-sensitively, except the make names (any case).
-const MAKE_NAMES: &[&str] = &["rtc3", "rtc-3", "acutrol", "acutronic"];
+const MAKE_NAMES: &[&str] = &[
+    "rtc3",
+    "rtc-3",
+    "acutrol",
+    "acutronic",
+    "p300",
+    "scp220",
+    "scp-220",
+];
 const WIRE_WORDS: &[&str] = &[
     "MARK",
     "STATUS?",
@@ -33,6 +41,12 @@ const WIRE_WORDS: &[&str] = &[
     "stat::",
     "FAULT_BITS",
     "DRIVE_FAULT",
+    "MON?",
+    "TEMP?",
+    "ALARM?",
+    "MODE,",
+    "RUN PRGM",
+    "NA:",
 ];
 const STATION_WORDS: &[&str] = &[
     "station.toml",

@@ -1,0 +1,774 @@
+//! The executor on a thermal plan over fake devices, on tokio's paused
+//! clock (hours of chamber time in a moment): a fake chamber whose air
+//! follows its set point (ramped at the asked rate) and whose board lags
+//! the air, the chips' temperatures read from that board, and a fake table
+//! that arrives at once. Every way out (a chamber alarm, an open door, a
+//! lost chamber link, a table fault, an operator abort, a soak that never
+//! settles) leaves the table stopped and disarmed AND the chamber in its
+//! safe state; a run that succeeds leaves the chamber holding its last
+//! point until the run is finished.
+
+use async_trait::async_trait;
+use procedures::device::{
+    AbortSwitch, AxisKind, AxisLimits, AxisMode, AxisSnapshot, Chamber, ChamberAlarm, ChamberFault,
+    ChamberInfo, ChamberMode, ChamberSnapshot, ChipThermometer, DeviceError, DeviceResult, Mark,
+    Profile, TableEvent, TableFault, TableInfo, TableSnapshot, Turntable,
+};
+use procedures::exec::{
+    ExecError, ExecEvent, ExecOptions, Executor, Quality, SoakJudge, StepSink, ThermalRig,
+};
+use procedures::kinematics::TableGeometry;
+use procedures::plan::{Plan, PlanLimits, Step, StepAction};
+use procedures::thermal_plan::{ChamberLimits, Soak, ThermalPlan, point_spans};
+use procedures::timeline::{StepKind, StepRecord};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc};
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+
+const TABLE: &str = "fake-table";
+const CHAMBER: &str = "fake-chamber";
+
+// ---------------------------------------------------------------- the fake table
+
+#[derive(Debug, Default)]
+struct TableModel {
+    pos: [f64; 3],
+    armed: bool,
+    aborts: u32,
+    /// Latch a drive fault at the n-th turn (1-based).
+    fault_turn: Option<u32>,
+    turns: u32,
+    faulted: bool,
+}
+
+struct FakeTable {
+    m: Arc<Mutex<TableModel>>,
+    tx: broadcast::Sender<TableEvent>,
+}
+
+struct FakeAbort(Arc<Mutex<TableModel>>);
+impl AbortSwitch for FakeAbort {
+    fn abort_now(&self) {
+        self.0.lock().unwrap().aborts += 1;
+    }
+}
+
+impl FakeTable {
+    fn new(m: Arc<Mutex<TableModel>>) -> Self {
+        FakeTable {
+            m,
+            tx: broadcast::channel(64).0,
+        }
+    }
+    fn arrive(&self, axis: u8) {
+        let _ = self.tx.send(TableEvent::MotionDone { axis });
+    }
+}
+
+#[async_trait]
+impl Turntable for FakeTable {
+    fn port(&self) -> &str {
+        TABLE
+    }
+    async fn connect(&mut self) -> DeviceResult<TableInfo> {
+        let ax = AxisLimits {
+            kind: AxisKind::Continuous,
+            max_rate_dps: 500.0,
+            max_acc_dps2: 500.0,
+        };
+        Ok(TableInfo {
+            identity: "fake".into(),
+            axes: vec![ax; 3],
+            keepalive: None,
+        })
+    }
+    async fn state(&mut self) -> DeviceResult<TableSnapshot> {
+        tokio::time::sleep(Duration::from_millis(2)).await;
+        let m = self.m.lock().unwrap();
+        let faults = if m.faulted {
+            vec![TableFault::Drive]
+        } else {
+            vec![]
+        };
+        Ok(TableSnapshot {
+            t_ms: Instant::now().elapsed().as_millis() as u64,
+            axes: (0..3)
+                .map(|k| AxisSnapshot {
+                    mode: if m.armed {
+                        AxisMode::Pos
+                    } else {
+                        AxisMode::Off
+                    },
+                    pos_deg: m.pos[k],
+                    rate_dps: 0.0,
+                    armed: m.armed,
+                    moving: false,
+                    in_position: true,
+                    faults: if k == 0 { faults.clone() } else { vec![] },
+                    fault_detail: if k == 0 && m.faulted {
+                        "drive".into()
+                    } else {
+                        String::new()
+                    },
+                })
+                .collect(),
+            estop: false,
+            watchdog_tripped: false,
+            aborted: false,
+        })
+    }
+    async fn arm(&mut self) -> DeviceResult<()> {
+        self.m.lock().unwrap().armed = true;
+        Ok(())
+    }
+    async fn move_to(&mut self, axis: u8, deg: f64, _p: Profile) -> DeviceResult<()> {
+        self.m.lock().unwrap().pos[axis as usize - 1] = deg;
+        self.arrive(axis);
+        Ok(())
+    }
+    async fn turn_by(&mut self, axis: u8, deg: f64, _p: Profile) -> DeviceResult<()> {
+        let fault = {
+            let mut m = self.m.lock().unwrap();
+            m.turns += 1;
+            m.pos[axis as usize - 1] += deg;
+            m.faulted |= m.fault_turn == Some(m.turns);
+            m.faulted
+        };
+        if fault {
+            let _ = self.tx.send(TableEvent::Fault {
+                axis: 1,
+                faults: vec![TableFault::Drive],
+                detail: "drive".into(),
+            });
+        } else {
+            self.arrive(axis);
+        }
+        Ok(())
+    }
+    async fn hold_rate(&mut self, _a: u8, _r: f64, _acc: f64) -> DeviceResult<()> {
+        Ok(())
+    }
+    async fn stop(&mut self) -> DeviceResult<()> {
+        Ok(())
+    }
+    async fn disarm(&mut self) -> DeviceResult<()> {
+        self.m.lock().unwrap().armed = false;
+        Ok(())
+    }
+    async fn clear_faults(&mut self) -> DeviceResult<()> {
+        Ok(())
+    }
+    async fn time_mark(&mut self) -> DeviceResult<Mark> {
+        Ok(Mark { no: 1, t_ms: 0 })
+    }
+    fn subscribe(&self) -> broadcast::Receiver<TableEvent> {
+        self.tx.subscribe()
+    }
+    fn abort_switch(&self) -> Arc<dyn AbortSwitch> {
+        Arc::new(FakeAbort(self.m.clone()))
+    }
+}
+
+// ---------------------------------------------------------------- the fake chamber
+
+/// A chamber: the set point ramps linearly, the air follows it (tau 60 s),
+/// the board follows the air (tau 300 s) 1 degC above it; integrated in
+/// 1 s steps up to now on every look.
+#[derive(Debug)]
+struct ChamberModel {
+    t: Instant,
+    mode: ChamberMode,
+    ramp: Option<(Instant, f64, f64, f64)>,
+    sp: f64,
+    air: f64,
+    board: f64,
+    alarms: Vec<ChamberAlarm>,
+    /// An alarm (code, fault) raised at this time after power-up.
+    alarm_at: Option<(Duration, ChamberFault)>,
+    lost_at: Option<Duration>,
+    t0: Instant,
+    /// Chip noise: each chip's reading jumps by this much every second.
+    chip_jitter_c: f64,
+    log: Vec<String>,
+}
+
+impl ChamberModel {
+    fn new() -> Self {
+        let now = Instant::now();
+        ChamberModel {
+            t: now,
+            mode: ChamberMode::Standby,
+            ramp: None,
+            sp: 23.0,
+            air: 23.0,
+            board: 23.0,
+            alarms: vec![],
+            alarm_at: None,
+            lost_at: None,
+            t0: now,
+            chip_jitter_c: 0.0,
+            log: vec![],
+        }
+    }
+    fn setpoint(&self, t: Instant) -> f64 {
+        match (self.mode, self.ramp) {
+            (ChamberMode::Program, Some((t0, from, to, dur_s))) => {
+                let f = ((t - t0).as_secs_f64() / dur_s).clamp(0.0, 1.0);
+                from + (to - from) * f
+            }
+            _ => self.sp,
+        }
+    }
+    fn advance(&mut self) {
+        let now = Instant::now();
+        while self.t < now {
+            let dt = (now - self.t).min(Duration::from_secs(1));
+            self.t += dt;
+            let dt = dt.as_secs_f64();
+            let target = if self.alarms.is_empty()
+                && matches!(self.mode, ChamberMode::Constant | ChamberMode::Program)
+            {
+                self.setpoint(self.t)
+            } else {
+                23.0
+            };
+            self.air = target + (self.air - target) * (-dt / 60.0).exp();
+            let drive = self.air + 1.0;
+            self.board = drive + (self.board - drive) * (-dt / 300.0).exp();
+            if let Some((at, f)) = self.alarm_at.clone()
+                && self.t - self.t0 >= at
+            {
+                self.alarm_at = None;
+                self.alarms.push(ChamberAlarm { fault: f, code: 9 });
+                self.mode = ChamberMode::Standby;
+            }
+        }
+    }
+    fn lost(&self) -> bool {
+        self.lost_at.is_some_and(|at| self.t - self.t0 >= at)
+    }
+    fn safe(&self) -> bool {
+        !(self.alarms.is_empty()
+            && matches!(self.mode, ChamberMode::Constant | ChamberMode::Program))
+            || (self.mode == ChamberMode::Constant && (self.sp - 23.0).abs() < 1e-9)
+    }
+}
+
+struct FakeChamber(Arc<Mutex<ChamberModel>>);
+
+impl FakeChamber {
+    fn go(&self, what: &str) -> DeviceResult<std::sync::MutexGuard<'_, ChamberModel>> {
+        let mut m = self.0.lock().unwrap();
+        m.advance();
+        if m.lost() {
+            return Err(DeviceError::LinkLost {
+                port: CHAMBER.into(),
+                reason: "the adapter closed the connection".into(),
+            });
+        }
+        m.log.push(what.into());
+        Ok(m)
+    }
+}
+
+#[async_trait]
+impl Chamber for FakeChamber {
+    fn port(&self) -> &str {
+        CHAMBER
+    }
+    async fn connect(&mut self) -> DeviceResult<ChamberInfo> {
+        Ok(ChamberInfo {
+            model: "fake".into(),
+            firmware: "1".into(),
+            temp_max_c: 150.0,
+        })
+    }
+    async fn status(&mut self) -> DeviceResult<ChamberSnapshot> {
+        tokio::time::sleep(Duration::from_millis(30)).await;
+        let m = self.go("status")?;
+        Ok(ChamberSnapshot {
+            air_c: (m.air * 10.0).round() / 10.0,
+            setpoint_c: (m.setpoint(m.t) * 10.0).round() / 10.0,
+            hi_limit_c: 150.0,
+            lo_limit_c: -40.0,
+            mode: m.mode,
+            alarms: m.alarms.clone(),
+            product_c: None,
+        })
+    }
+    async fn set_alarm_limits(&mut self, _lo: f64, _hi: f64) -> DeviceResult<()> {
+        Ok(())
+    }
+    async fn hold(&mut self, sp_c: f64) -> DeviceResult<()> {
+        let mut m = self.go(&format!("hold {sp_c}"))?;
+        if !m.alarms.is_empty() {
+            return Err(DeviceError::Refused {
+                port: CHAMBER.into(),
+                command: "hold".into(),
+                reason: "not ready (alarm)".into(),
+            });
+        }
+        m.sp = sp_c;
+        m.mode = ChamberMode::Constant;
+        m.ramp = None;
+        Ok(())
+    }
+    async fn ramp(&mut self, from: f64, to: f64, rate: f64) -> DeviceResult<Duration> {
+        let mut m = self.go(&format!("ramp {from:.1} {to} {rate}"))?;
+        let dur_s = ((to - from).abs() / rate * 60.0).max(60.0);
+        let now = m.t;
+        m.ramp = Some((now, from, to, dur_s));
+        m.sp = to;
+        m.mode = ChamberMode::Program;
+        Ok(Duration::from_secs_f64(dur_s))
+    }
+    async fn standby(&mut self) -> DeviceResult<()> {
+        let mut m = self.go("standby")?;
+        m.mode = ChamberMode::Standby;
+        m.ramp = None;
+        Ok(())
+    }
+}
+
+/// 16 chips on the board, 0.05 degC apart, optionally jittering.
+struct Chips(Arc<Mutex<ChamberModel>>);
+impl ChipThermometer for Chips {
+    fn chip_temps_c(&self) -> Option<Vec<f64>> {
+        let mut m = self.0.lock().unwrap();
+        m.advance();
+        let secs = (m.t - m.t0).as_secs();
+        let j = if secs.is_multiple_of(2) {
+            m.chip_jitter_c
+        } else {
+            0.0
+        };
+        Some((0..16).map(|i| m.board + 0.05 * i as f64 + j).collect())
+    }
+}
+
+// ---------------------------------------------------------------- the run
+
+#[derive(Default)]
+struct Sink {
+    records: Vec<StepRecord>,
+    /// The board temperature when each step finished.
+    board_c: Vec<f64>,
+    chamber: Option<Arc<Mutex<ChamberModel>>>,
+    cancel_at_step: Option<(usize, CancellationToken)>,
+}
+
+#[async_trait]
+impl StepSink for Sink {
+    async fn step_done(&mut self, record: &StepRecord) -> Result<Quality, ExecError> {
+        self.records.push(record.clone());
+        if let Some(c) = &self.chamber {
+            self.board_c.push(c.lock().unwrap().board);
+        }
+        if let Some((k, t)) = &self.cancel_at_step
+            && *k == record.index
+        {
+            t.cancel();
+        }
+        Ok(Quality::Accept)
+    }
+}
+
+fn steps() -> Vec<Step> {
+    let t = ThermalPlan {
+        points_c: vec![10.0, 40.0],
+        ..ThermalPlan::quick()
+    };
+    t.resolve(
+        &Plan::quick(),
+        &TableGeometry::standard(3),
+        &PlanLimits {
+            table: None,
+            gyro_fs_dps: 2000.0,
+        },
+        &ChamberLimits {
+            min_c: -20.0,
+            max_c: 70.0,
+            max_ramp_c_per_min: 3.0,
+            start_c: 23.0,
+        },
+        &soak(),
+    )
+    .unwrap()
+}
+
+fn soak() -> Soak {
+    Soak {
+        band_c: 0.2,
+        stable_s: 120.0,
+        timeout_s: 4.0 * 3600.0,
+    }
+}
+
+struct Outcome {
+    result: Result<(), ExecError>,
+    table_safe: Option<bool>,
+    chamber_safe: Option<bool>,
+    sink: Sink,
+    events: Vec<ExecEvent>,
+}
+
+struct Rig {
+    table: Arc<Mutex<TableModel>>,
+    chamber: Arc<Mutex<ChamberModel>>,
+    safe_sp: Option<f64>,
+    cancel: CancellationToken,
+    cancel_at_step: Option<usize>,
+}
+
+impl Rig {
+    fn new() -> Self {
+        Rig {
+            table: Arc::new(Mutex::new(TableModel::default())),
+            chamber: Arc::new(Mutex::new(ChamberModel::new())),
+            safe_sp: None,
+            cancel: CancellationToken::new(),
+            cancel_at_step: None,
+        }
+    }
+
+    async fn run(&self, steps: &[Step], todo: &[usize], finish: bool) -> Outcome {
+        let mut table = FakeTable::new(self.table.clone());
+        let mut chamber = FakeChamber(self.chamber.clone());
+        let (tx, mut rx) = mpsc::channel(100_000);
+        let mut sink = Sink {
+            chamber: Some(self.chamber.clone()),
+            cancel_at_step: self.cancel_at_step.map(|k| (k, self.cancel.clone())),
+            ..Sink::default()
+        };
+        let (result, table_safe, chamber_safe) = {
+            let mut exec = Executor::new(
+                &mut table,
+                3,
+                tx,
+                self.cancel.clone(),
+                ExecOptions::default(),
+            )
+            .with_chamber(ThermalRig {
+                chamber: &mut chamber,
+                thermometer: Arc::new(Chips(self.chamber.clone())),
+                safe_setpoint_c: self.safe_sp,
+            });
+            let r = exec.run_steps(steps, todo, 1, &mut sink).await;
+            if finish && r.is_ok() {
+                exec.finish_chamber().await.unwrap();
+            }
+            (r, exec.table_made_safe(), exec.chamber_made_safe())
+        };
+        let mut events = Vec::new();
+        while let Ok(e) = rx.try_recv() {
+            events.push(e);
+        }
+        Outcome {
+            result,
+            table_safe,
+            chamber_safe,
+            sink,
+            events,
+        }
+    }
+
+    fn assert_all_safe(&self, o: &Outcome) {
+        assert_eq!(o.table_safe, Some(true), "{:?}", o.result);
+        assert!(!self.table.lock().unwrap().armed, "table left armed");
+        assert_eq!(o.chamber_safe, Some(true), "{:?}", o.result);
+        let mut c = self.chamber.lock().unwrap();
+        c.advance();
+        assert!(c.safe(), "chamber not safe: {:?} sp {}", c.mode, c.sp);
+    }
+}
+
+fn all(steps: &[Step]) -> Vec<usize> {
+    (0..steps.len()).collect()
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_thermal_plan_soaks_each_point_on_the_chips_then_calibrates_there() {
+    let steps = steps();
+    let rig = Rig::new();
+    let o = rig.run(&steps, &all(&steps), false).await;
+    o.result.as_ref().unwrap();
+    assert_eq!(o.sink.records.len(), steps.len());
+    let spans = point_spans(&steps);
+    for p in &spans {
+        let r = &o.sink.records[p.chamber_step];
+        assert!(
+            matches!(r.kind, StepKind::Chamber { setpoint_c, .. } if setpoint_c == p.setpoint_c)
+        );
+        assert!(r.marks.is_empty() && r.samples.is_empty());
+        // The board is within the band of its steady state (air + 1) when
+        // the soak ends: stable means settled, not just slow.
+        let board = o.sink.board_c[p.chamber_step];
+        assert!(
+            (board - (p.setpoint_c + 1.0)).abs() < 1.5,
+            "point {:?}: board {board}",
+            p.point
+        );
+        // The point's calibration steps ran at its temperature.
+        for i in p.steps.clone() {
+            assert!((o.sink.board_c[i] - (p.setpoint_c + 1.0)).abs() < 1.5);
+        }
+    }
+    // Success leaves the chamber holding the last point (the run goes on
+    // with its solve); the table is stopped and disarmed as always.
+    assert_eq!(o.table_safe, Some(true));
+    assert_eq!(o.chamber_safe, None);
+    assert!(!rig.chamber.lock().unwrap().safe());
+    // The soak's progress was reported.
+    assert!(o.events.iter().any(|e| matches!(
+        e,
+        ExecEvent::Chamber {
+            spread_c: Some(_),
+            ..
+        }
+    )));
+    assert!(
+        o.events
+            .iter()
+            .any(|e| matches!(e, ExecEvent::Log(l) if l.starts_with("chamber: soaked at 40 degC")))
+    );
+    // The ramps went at the plan's rate from where the chamber was.
+    let log = rig.chamber.lock().unwrap().log.clone();
+    let ramps: Vec<&String> = log.iter().filter(|l| l.starts_with("ramp")).collect();
+    assert_eq!(
+        ramps,
+        ["ramp 23.0 10 3", "ramp 10.0 40 3", "ramp 40.0 25 3"]
+    );
+    // Finishing the run puts the chamber in standby.
+    let rig2 = Rig::new();
+    let o2 = rig2.run(&steps, &all(&steps), true).await;
+    o2.result.as_ref().unwrap();
+    rig2.assert_all_safe(&o2);
+    assert_eq!(rig2.chamber.lock().unwrap().mode, ChamberMode::Standby);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_chamber_alarm_at_point_two_stops_table_and_chamber_safely() {
+    let steps = steps();
+    let rig = Rig::new();
+    // Point 1 (10 degC) takes well over half an hour; the alarm comes in
+    // point 2's ramp.
+    rig.chamber.lock().unwrap().alarm_at =
+        Some((Duration::from_secs(22 * 60), ChamberFault::HighLimit));
+    let o = rig.run(&steps, &all(&steps), false).await;
+    let e = o.result.as_ref().unwrap_err();
+    assert!(
+        matches!(e, ExecError::Device { source: DeviceError::ChamberAlarm { faults, .. }, step }
+            if faults == &[ChamberFault::HighLimit] && step.starts_with("T2/2")),
+        "{e}"
+    );
+    assert!(
+        e.to_string()
+            .contains("chamber alarm: alarm 9: air above the high temperature limit"),
+        "{e}"
+    );
+    rig.assert_all_safe(&o);
+    // The table's abort byte is for the table's own silence, not a chamber fault.
+    assert_eq!(rig.table.lock().unwrap().aborts, 0);
+    // Point 1 was recorded whole.
+    let spans = point_spans(&steps);
+    assert!(o.sink.records.len() >= spans[1].chamber_step);
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_open_door_during_a_calibration_step_stops_both() {
+    let steps = steps();
+    let spans = point_spans(&steps);
+    // Run point 1's soak to know when its calibration steps happen.
+    let first = spans[0].steps.start;
+    let probe = Rig::new();
+    let o = probe.run(&steps, &[0], false).await;
+    o.result.unwrap();
+    let soak_end = {
+        let m = probe.chamber.lock().unwrap();
+        m.t - m.t0
+    };
+    let mut rig = Rig::new();
+    rig.safe_sp = Some(23.0);
+    rig.chamber.lock().unwrap().alarm_at =
+        Some((soak_end + Duration::from_secs(20), ChamberFault::DoorOpen));
+    let o = rig.run(&steps, &all(&steps), false).await;
+    let e = o.result.as_ref().unwrap_err();
+    assert!(
+        matches!(e, ExecError::Device { source: DeviceError::DoorOpen { port }, step }
+            if port == CHAMBER && !step.contains("soak")),
+        "{e}"
+    );
+    assert!(
+        o.sink.records.len() > first,
+        "stopped in a calibration step"
+    );
+    // The safe set point is held (the alarm gone once the door is shut:
+    // here the fake keeps it, so the chamber falls back to standby).
+    rig.assert_all_safe(&o);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_lost_chamber_link_stops_the_table_and_says_the_chamber_is_unconfirmed() {
+    let steps = steps();
+    let rig = Rig::new();
+    rig.chamber.lock().unwrap().lost_at = Some(Duration::from_secs(10 * 60));
+    let o = rig.run(&steps, &all(&steps), false).await;
+    let e = o.result.as_ref().unwrap_err();
+    assert!(
+        matches!(e, ExecError::Device { source: DeviceError::LinkLost { port, .. }, .. } if port == CHAMBER),
+        "{e}"
+    );
+    assert_eq!(o.table_safe, Some(true));
+    assert!(!rig.table.lock().unwrap().armed);
+    assert_eq!(rig.table.lock().unwrap().aborts, 0);
+    // Nothing can be said to a chamber whose link is gone: the run says so.
+    assert_eq!(o.chamber_safe, Some(false));
+    assert!(o.events.iter().any(|e| matches!(e, ExecEvent::Warning(w)
+        if w.starts_with("the chamber could not be put in its safe state"))));
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_table_fault_in_a_thermal_run_puts_the_chamber_in_its_safe_state() {
+    let steps = steps();
+    let mut rig = Rig::new();
+    rig.safe_sp = Some(23.0);
+    rig.table.lock().unwrap().fault_turn = Some(2);
+    let o = rig.run(&steps, &all(&steps), false).await;
+    let e = o.result.as_ref().unwrap_err();
+    assert!(
+        matches!(e, ExecError::Device { source: DeviceError::Fault { port, .. }, .. } if port == TABLE),
+        "{e}"
+    );
+    rig.assert_all_safe(&o);
+    let c = rig.chamber.lock().unwrap();
+    assert_eq!(
+        (c.mode, c.sp),
+        (ChamberMode::Constant, 23.0),
+        "the safe set point is held"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_operator_abort_during_a_soak_stops_both() {
+    let steps = steps();
+    let mut rig = Rig::new();
+    // Abort once the second point's soak has begun (after point 1's last step).
+    let spans = point_spans(&steps);
+    rig.cancel_at_step = Some(spans[1].chamber_step - 1);
+    let cancel = rig.cancel.clone();
+    let o = {
+        let r = &mut rig;
+        // The token is cancelled by the sink at the end of point 1; the next
+        // step is point 2's soak, which must see it at once.
+        r.run(&steps, &all(&steps), false).await
+    };
+    assert!(cancel.is_cancelled());
+    let e = o.result.as_ref().unwrap_err();
+    assert!(
+        matches!(e, ExecError::Aborted { step } if step.starts_with("T2/2")),
+        "{e}"
+    );
+    rig.assert_all_safe(&o);
+    assert!(
+        rig.table.lock().unwrap().aborts >= 1,
+        "an operator abort sends the abort byte"
+    );
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_soak_that_never_settles_times_out_and_stops_safely() {
+    let steps = steps();
+    let rig = Rig::new();
+    rig.chamber.lock().unwrap().chip_jitter_c = 0.5;
+    let o = rig.run(&steps, &all(&steps), false).await;
+    let e = o.result.as_ref().unwrap_err();
+    assert!(
+        matches!(e, ExecError::Soak { step, .. } if step.starts_with("T1/2")),
+        "{e}"
+    );
+    assert!(
+        e.to_string()
+            .contains("not stable within 0.2 degC after 14400 s at 10 degC"),
+        "{e}"
+    );
+    rig.assert_all_safe(&o);
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_chamber_step_without_a_chamber_is_refused_before_anything_moves() {
+    let steps = steps();
+    let table_m = Arc::new(Mutex::new(TableModel::default()));
+    let mut table = FakeTable::new(table_m.clone());
+    let (tx, _rx) = mpsc::channel(1000);
+    let mut sink = Sink::default();
+    let mut exec = Executor::new(
+        &mut table,
+        3,
+        tx,
+        CancellationToken::new(),
+        ExecOptions::default(),
+    );
+    let e = exec
+        .run_steps(&steps, &all(&steps), 1, &mut sink)
+        .await
+        .unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("a thermal plan needs a chamber, and none is connected"),
+        "{e}"
+    );
+    assert!(sink.records.is_empty());
+    assert!(table_m.lock().unwrap().pos.iter().all(|p| *p == 0.0));
+    assert!(matches!(steps[0].action, StepAction::Chamber(_)));
+}
+
+#[test]
+fn the_soak_judge_needs_every_chip_in_the_band_for_the_whole_time() {
+    let s = Soak {
+        band_c: 0.2,
+        stable_s: 300.0,
+        timeout_s: 1000.0,
+    };
+    let mut j = SoakJudge::new(&s);
+    // Two chips settling exponentially (tau 100 s) from 5 degC away.
+    for k in 0..=2000 {
+        let t = k as f64;
+        let e = 5.0 * (-t / 100.0).exp();
+        j.push(t, &[20.0 + e, 21.0 + 0.5 * e]);
+        let (spread, _, _) = j.spread_c().unwrap();
+        // Stable exactly when the first chip moved less than the band over
+        // the last 300 s: 5 e^{-t/100} (e^3 - 1) <= 0.2.
+        let want_t = 100.0 * (5.0 * ((3.0f64).exp() - 1.0) / 0.2).ln();
+        if j.stable() {
+            assert!(
+                t >= want_t - 1.0,
+                "stable too early at {t} (spread {spread})"
+            );
+            assert!(t <= want_t + 2.0);
+            return;
+        }
+    }
+    panic!("never stable");
+}
+
+#[test]
+fn the_soak_judge_starts_over_when_the_chips_change() {
+    let s = Soak {
+        band_c: 0.2,
+        stable_s: 10.0,
+        timeout_s: 100.0,
+    };
+    let mut j = SoakJudge::new(&s);
+    for k in 0..20 {
+        j.push(k as f64, &[20.0, 20.1]);
+    }
+    assert!(j.stable());
+    // A chip dropped out: the window starts again.
+    j.push(20.0, &[20.0]);
+    assert!(!j.stable());
+    assert_eq!(j.covered_s(), 0.0);
+    j.push(21.0, &[f64::NAN]);
+    assert!(j.spread_c().is_none());
+}
