@@ -613,3 +613,71 @@ fn kind(e: &DeviceError) -> String {
         .unwrap_or_default()
         .to_string()
 }
+
+/// A board in the chamber: its chips' temperatures in the frames follow
+/// the chamber simulator's board (which lags the air), not the board's own
+/// warm-up; without a chamber the warm-up stays.
+#[tokio::test(start_paused = true)]
+async fn a_board_in_the_chamber_reads_the_chambers_board_temperature() {
+    use drivers::array::client::ArrayClient;
+    use drivers::array::sim::{SimBoard, SimBoardConfig};
+    use drivers::sim::{StaticMotion, SyncLine};
+    use procedures::device::{ArrayConfig, ArraySource, Batch};
+
+    async fn mean_chip_temp(c: &mut ArrayClient) -> f64 {
+        let mut b = Batch::default();
+        while b.frames.len() < 10 {
+            c.read(&mut b, Duration::from_secs(1)).await.unwrap();
+        }
+        let f = b.frames.last().unwrap();
+        let conf = ArrayConfig::DEFAULT;
+        (0..16)
+            .map(|i| conf.to_physical(&f.chips[i]).temp_c)
+            .sum::<f64>()
+            / 16.0
+    }
+    let (mut chamber, h) = rig(P300Config::standard()).await;
+    let mut cfg = SimBoardConfig::new(3);
+    cfg.external_temp = Some(h.board_temperature());
+    // The chips' mean offset from the board's temperature.
+    let spread: f64 = SimBoard::new(cfg.clone())
+        .handle()
+        .temp_offsets_c()
+        .iter()
+        .sum::<f64>()
+        / 16.0;
+    let board = SimBoard::new(cfg);
+    let (host, dev) = tokio::io::duplex(64 * 1024);
+    let motion = Arc::new(StaticMotion(Default::default()));
+    tokio::spawn(board.serve(dev, motion, SyncLine::new()));
+    let mut c = ArrayClient::new("sim:array1".into(), host);
+    c.start().await.unwrap();
+    let t0 = mean_chip_temp(&mut c).await;
+    assert!((t0 - spread - 23.0).abs() < 0.05, "{t0}");
+    // The board does not stream while the chamber works (the simulated
+    // chips cost their 1 kHz samples only while it does).
+    c.stop().await.unwrap();
+    chamber.hold(60.0).await.unwrap();
+    // 2 h: the air at 60, the board 1.5 above it.
+    minutes(120.0).await;
+    c.start().await.unwrap();
+    let hot = mean_chip_temp(&mut c).await;
+    assert!(
+        (hot - spread - 61.5).abs() < 0.05,
+        "{hot} vs {}",
+        h.board_c()
+    );
+    // Half-way up the ramp the board lags the air, and the chips say so.
+    c.stop().await.unwrap();
+    chamber.hold(20.0).await.unwrap();
+    minutes(5.0).await;
+    c.start().await.unwrap();
+    let mid = mean_chip_temp(&mut c).await;
+    assert!((mid - spread - h.board_c()).abs() < 0.05);
+    assert!(
+        h.board_c() > h.air_c() + 5.0,
+        "{} {}",
+        h.board_c(),
+        h.air_c()
+    );
+}

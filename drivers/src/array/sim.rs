@@ -100,6 +100,17 @@ pub struct SimBoardFaults {
     pub clock_resyncs: Vec<ClockResync>,
 }
 
+/// A board temperature set from outside the board, degC at a time (the
+/// time on tokio's clock, the simulators' shared one).
+#[derive(Clone)]
+pub struct ExternalTemperature(pub Arc<dyn Fn(Instant) -> f64 + Send + Sync>);
+
+impl std::fmt::Debug for ExternalTemperature {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ExternalTemperature(..)")
+    }
+}
+
 /// Everything that makes one simulated board.
 #[derive(Debug, Clone)]
 pub struct SimBoardConfig {
@@ -134,6 +145,11 @@ pub struct SimBoardConfig {
     pub temp_tau_s: f64,
     /// 1-sigma spread of the chips' temperatures around the board's, degC.
     pub temp_chip_spread_c: f64,
+    /// The board's temperature set from outside (the board in a thermal
+    /// chamber: the chamber simulator's board temperature); `None`: the
+    /// board's own warm-up above (`temp_start_c`, `temp_rise_c`,
+    /// `temp_tau_s`). The chips' spread applies either way.
+    pub external_temp: Option<ExternalTemperature>,
     /// The board clock's reading at power-on (the board had been running
     /// before the simulation started), microseconds.
     pub clock_offset_us: u64,
@@ -189,6 +205,7 @@ impl SimBoardConfig {
             temp_rise_c: warm.rise_c,
             temp_tau_s: warm.tau_s,
             temp_chip_spread_c: warm.chip_spread_c,
+            external_temp: None,
             clock_offset_us: 5_000_000 + (rng.uniform() * 60e6) as u64,
             clock_drift_ppm: 20.0 * (2.0 * rng.uniform() - 1.0),
             power_on_config: ArrayConfig::DEFAULT,
@@ -514,13 +531,13 @@ impl SimBoard {
         Some(s.start + Duration::from_secs_f64((s.k + 1) as f64 * p))
     }
 
-    fn chip_temp_c(&self, i: usize, t: Instant) -> f64 {
+    /// The board's temperature at `t` (its own warm-up), degC.
+    fn board_temp_c(&self, t: Instant) -> f64 {
         let since = t
             .saturating_duration_since(self.handle.power_on())
             .as_secs_f64();
         self.cfg.temp_start_c
             + self.cfg.temp_rise_c * (1.0 - (-since / self.cfg.temp_tau_s.max(1e-9)).exp())
-            + self.handle.temp_offsets_c()[i]
     }
 
     /// Sample the chips over the period ending at `t_end` and put its frame
@@ -563,6 +580,9 @@ impl SimBoard {
             0
         };
 
+        // A chamber's board moves over minutes: one reading of it per
+        // frame is plenty (and keeps the chamber simulator's lock cold).
+        let external_c = self.cfg.external_temp.as_ref().map(|s| (s.0)(t_end));
         for j in lost_samples..per {
             let back = (per - 1 - j) as f64 * ms_true;
             let t = t_end
@@ -571,9 +591,10 @@ impl SimBoard {
             let state = motion.state_at(t);
             let m = self.cfg.table.motion(&state, &self.cfg.site);
             let omega_dps = m.omega_ib_b_dps();
+            let board_c = external_c.unwrap_or_else(|| self.board_temp_c(t));
             let mut temps_c = [0.0; MAX_CHIPS];
             for (i, temp) in temps_c.iter_mut().enumerate().take(n) {
-                *temp = self.chip_temp_c(i, t);
+                *temp = board_c + self.handle.temp_offsets_c()[i];
             }
             for (i, chip) in self.chips.iter_mut().enumerate().take(n) {
                 let r = self.cfg.centre_offset_m + self.cfg.geometry.chips[i].pos_m;

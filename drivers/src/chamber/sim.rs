@@ -646,6 +646,20 @@ impl P300Handle {
     pub fn board_c(&self) -> f64 {
         self.with(|c| c.board_c())
     }
+    /// True board temperature at `t` (not before the controller's now),
+    /// degC: the board simulator's temperature source
+    /// ([`crate::array::sim::ExternalTemperature`]). Wakes no one.
+    pub fn board_c_at(&self, t: Instant) -> f64 {
+        let t_s = self.t_of(t);
+        let mut c = self.lock();
+        c.advance_to(t_s);
+        c.board_c()
+    }
+    /// The board simulator's temperature source: this chamber's board.
+    pub fn board_temperature(&self) -> crate::array::sim::ExternalTemperature {
+        let h = self.clone();
+        crate::array::sim::ExternalTemperature(Arc::new(move |t| h.board_c_at(t)))
+    }
     pub fn mode(&self) -> Mode {
         self.with(|c| c.mode())
     }
