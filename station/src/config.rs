@@ -617,6 +617,45 @@ impl StationConfig {
         })
     }
 
+    /// The thermal plan's steps (`[plan.thermal]` with the configured
+    /// plan's sequence; `quick`: the short demonstration version, three
+    /// points with short soaks on the quick plan, ramped no faster than the
+    /// chamber allows), checked against `[chamber]` (range, ramp rate, the
+    /// soak criteria) and the table before anything moves. `start_c`: where
+    /// the chamber is now (the first ramp's length). No chamber configured:
+    /// the error that says so.
+    pub fn thermal_steps(
+        &self,
+        quick: bool,
+        limits: &procedures::plan::PlanLimits,
+        start_c: f64,
+    ) -> Result<Vec<procedures::plan::Step>, String> {
+        use procedures::thermal_plan::{ChamberLimits, Soak, ThermalPlan};
+        let c = self.chamber()?;
+        let chamber = ChamberLimits {
+            min_c: c.min_c,
+            max_c: c.max_c,
+            max_ramp_c_per_min: c.max_ramp_c_per_min,
+            start_c,
+        };
+        let (base, thermal, soak) = if quick {
+            let mut t = ThermalPlan::quick();
+            t.ramp_c_per_min = t.ramp_c_per_min.min(c.max_ramp_c_per_min);
+            (Plan::quick(), t, ThermalPlan::quick_soak())
+        } else {
+            let s = &c.soak;
+            let soak = Soak {
+                band_c: s.band_c,
+                stable_s: s.stable_s,
+                timeout_s: s.timeout_s,
+            };
+            (self.plan.clone(), self.plan.thermal.clone(), soak)
+        };
+        thermal
+            .resolve(&base, &self.turntable.geometry(), limits, &chamber, &soak)
+            .map_err(|e| format!("thermal plan: {e}"))
+    }
+
     /// Range checks that serde cannot express. Names the field.
     pub fn validate(&self) -> Result<(), String> {
         self.site.validate()?;
@@ -769,6 +808,52 @@ mod chamber_tests {
         assert_eq!(cfg.chamber, None);
         let e = cfg.chamber().unwrap_err();
         assert!(e.contains("no [chamber] section"), "{e}");
+        let e = cfg.thermal_steps(false, &limits(), 23.0).unwrap_err();
+        assert!(e.starts_with("a thermal plan needs a chamber"), "{e}");
+    }
+
+    fn limits() -> procedures::plan::PlanLimits {
+        procedures::plan::PlanLimits {
+            table: None,
+            gyro_fs_dps: 2000.0,
+        }
+    }
+
+    const CHAMBER: &str = "[chamber]\nmake = \"p300\"\nhost = \"192.168.53.20\"\n";
+
+    #[test]
+    fn the_thermal_plan_is_checked_against_the_chamber() {
+        use procedures::thermal_plan::point_spans;
+        let cfg = with(CHAMBER).unwrap();
+        let steps = cfg.thermal_steps(false, &limits(), 23.0).unwrap();
+        let sp: Vec<f64> = point_spans(&steps).iter().map(|p| p.setpoint_c).collect();
+        assert_eq!(sp, [-10.0, 5.0, 20.0, 35.0, 50.0, 65.0, 27.5]);
+        // The quick version ramps no faster than this chamber's 1 degC/min.
+        let quick = cfg.thermal_steps(true, &limits(), 23.0).unwrap();
+        assert_eq!(point_spans(&quick).len(), 4);
+        assert!(quick.iter().all(|s| match &s.action {
+            procedures::plan::StepAction::Chamber(c) => c.ramp_c_per_min == 1.0,
+            _ => true,
+        }));
+        // [plan.thermal] in the configuration, checked against [chamber].
+        let text =
+            format!("{DEFAULT_TOML}\n[plan.thermal]\npoints_c = [0.0, 40.0, 75.0]\n{CHAMBER}");
+        let cfg: StationConfig = parse_toml(&text, "station.toml").unwrap();
+        let e = cfg.thermal_steps(false, &limits(), 23.0).unwrap_err();
+        assert!(
+            e.contains("plan.thermal.points_c[2]': 75 degC is outside the chamber's allowed range -20..70 degC"),
+            "{e}"
+        );
+        let text = format!("{DEFAULT_TOML}\n[plan.thermal]\nramp_c_per_min = 2.0\n{CHAMBER}");
+        let cfg: StationConfig = parse_toml(&text, "station.toml").unwrap();
+        let e = cfg.thermal_steps(false, &limits(), 23.0).unwrap_err();
+        assert!(
+            e.contains("faster than the chamber's maximum of 1 degC/min"),
+            "{e}"
+        );
+        let text = format!("{DEFAULT_TOML}\n[plan.thermal]\npoint = [1.0]\n{CHAMBER}");
+        let e = parse_toml::<StationConfig>(&text, "station.toml").unwrap_err();
+        assert!(e.text.contains("unknown field `point`"), "{}", e.text);
     }
 
     #[test]
