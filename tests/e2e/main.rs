@@ -13,4 +13,5 @@ mod makes;
 mod offline;
 mod pty;
 mod support;
+mod thermal;
 mod tui;
