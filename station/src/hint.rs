@@ -50,6 +50,12 @@ impl Hint for DeviceError {
             }
             DeviceError::Io { .. } => "check the cable and the port",
             DeviceError::OperatorAbort => "resume with `station resume <run-dir>` when ready",
+            DeviceError::ChamberAlarm { .. } => {
+                "find the alarm's cause at the chamber (its manual lists the code), clear it at the panel, then resume the run with `station resume <run-dir>`"
+            }
+            DeviceError::DoorOpen { .. } => {
+                "close the chamber door, then resume the run with `station resume <run-dir>` (the interrupted temperature point is soaked again)"
+            }
         }
     }
 }
@@ -66,6 +72,12 @@ impl Hint for ExecError {
                 "check the board's cable and mounting (vibration, loose fixture), then resume the run"
             }
             ExecError::Sink { .. } => "check the output directory (disk space, permissions)",
+            ExecError::Soak { .. } => {
+                "check that the chamber reaches the point (door sealed, capacity) and the boards' mounting, or widen chamber.soak; then resume the run"
+            }
+            ExecError::Chamber { .. } => {
+                "check the chamber at its panel and its link, then resume the run with `station resume <run-dir>`"
+            }
         }
     }
 }

@@ -14,4 +14,5 @@ mod offline;
 mod plan_resume;
 mod pty;
 mod support;
+mod thermal;
 mod tui;

@@ -286,7 +286,10 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
     let positions: Vec<Vector3<f64>> = geometry.chips.iter().map(|c| c.pos_m).collect();
     for rec in last_attempts(input.steps) {
         check_record(rec, input.table)?;
-        if matches!(rec.kind, StepKind::Operator { .. }) {
+        if matches!(
+            rec.kind,
+            StepKind::Operator { .. } | StepKind::Chamber { .. }
+        ) {
             continue;
         }
         // After an operator remount the board sits on another fixture.
@@ -329,7 +332,7 @@ pub fn build_with(input: &DatasetInput, limits: &GapLimits) -> Result<BoardDatas
                 still.extend(after);
                 rotations.push(window);
             }
-            StepKind::Operator { .. } => {}
+            StepKind::Operator { .. } | StepKind::Chamber { .. } => {}
         }
     }
     Ok(BoardDataset {

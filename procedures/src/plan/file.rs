@@ -242,6 +242,9 @@ pub struct Plan {
     /// `[accel]` and `[rate]` (which must then be left out).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sequence: Vec<SequenceStep>,
+    /// `[plan.thermal]`: the temperature points of a thermal run.
+    #[serde(skip_serializing_if = "crate::thermal_plan::ThermalPlan::is_default")]
+    pub thermal: crate::thermal_plan::ThermalPlan,
 }
 
 /// One step of an explicit calibration sequence: a still pose (`up`, `ref`
@@ -382,6 +385,7 @@ impl Plan {
                 acc_dps2: 180.0,
             },
             sequence: Vec::new(),
+            thermal: crate::thermal_plan::ThermalPlan::default(),
         }
     }
 

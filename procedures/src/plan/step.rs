@@ -46,6 +46,9 @@ pub enum StepAction {
         /// The fixture after the remount (board to platform, roll/pitch/yaw deg).
         fixture_rpy_deg: [f64; 3],
     },
+    /// The chamber goes to a temperature point and the chips soak there;
+    /// the table stays parked (a thermal plan: [`crate::thermal_plan`]).
+    Chamber(crate::thermal_plan::ChamberStep),
 }
 
 impl Step {
@@ -68,6 +71,7 @@ impl Step {
                     + profile_duration_s(table_angle_deg.abs(), *rate_dps, *acc_dps2)
             }
             StepAction::Operator { .. } => 0.0,
+            StepAction::Chamber(c) => c.nominal_s(),
         }
     }
 
@@ -110,6 +114,10 @@ impl Step {
             } => StepKind::Operator {
                 instruction: instruction.clone(),
                 fixture_rpy_deg: Some(*fixture_rpy_deg),
+            },
+            StepAction::Chamber(c) => StepKind::Chamber {
+                point: c.point,
+                setpoint_c: c.setpoint_c,
             },
         }
     }
