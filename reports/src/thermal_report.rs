@@ -238,12 +238,11 @@ fn max(v: &[f64]) -> f64 {
 /// fitted curves.
 fn bias_plot(c: &ChipThermal, sensor: Sensor) -> PlotSpec {
     let mut series = Vec::new();
-    for axis in 0..3 {
+    for (axis, &color) in PALETTE.iter().enumerate().take(3) {
         let Some(p) = c.sensor(sensor).get(Param::B { axis }) else {
             continue;
         };
         let (_, s, _) = display(p.param, sensor);
-        let color = PALETTE[axis];
         series.push(Series {
             name: Some(p.param.name()),
             points: p.points.iter().map(|q| (q.temp_c, q.value * s)).collect(),
@@ -291,7 +290,8 @@ fn bias_plot(c: &ChipThermal, sensor: Sensor) -> PlotSpec {
 /// Every parameter's residuals at the points, in its own sigmas.
 fn residual_plot(c: &ChipThermal, sensor: Sensor) -> PlotSpec {
     let st = c.sensor(sensor);
-    let groups: [(&str, fn(&Param) -> bool); 3] = [
+    type Pick = fn(&Param) -> bool;
+    let groups: [(&str, Pick); 3] = [
         ("K", |p| matches!(p, Param::K { .. })),
         ("b", |p| matches!(p, Param::B { .. })),
         ("G", |p| matches!(p, Param::G { .. })),

@@ -69,8 +69,12 @@ fn not_thermal() -> ReportError {
     }
 }
 
+/// One chip of the file: its index, its thermal model with its axis map
+/// (none if it failed calibration), and whether it passed.
+type ChipRow = (usize, Option<(ChipThermal, Matrix3<f64>)>, bool);
+
 /// Every calibrated chip's thermal model with its axis map, file order.
-fn chips(cal: &CalibrationFile) -> Result<Vec<(usize, Option<(ChipThermal, Matrix3<f64>)>, bool)>> {
+fn chips(cal: &CalibrationFile) -> Result<Vec<ChipRow>> {
     if !cal.is_thermal() {
         return Err(not_thermal());
     }
