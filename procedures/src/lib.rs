@@ -8,7 +8,7 @@
 //! - [`design`]: predicted accuracy of a plan and plans designed for a target;
 //! - [`plan`]: calibration plans ([`plan::Plan`]) and their resolution into steps;
 //! - [`exec`]: the step executor;
-//! - [`thermal_plan`]: the calibration repeated at temperature points in a chamber;
+//! - [`plan::thermal`]: the calibration repeated at temperature points in a chamber;
 //! - [`timeline`]: what the executor records;
 //! - [`dataset`]: a board's data cut into still and rotation windows;
 //! - [`solve`]: the per-chip least-squares solvers;
@@ -40,5 +40,4 @@ pub mod signal;
 pub mod solve;
 pub mod synth;
 pub mod thermal;
-pub mod thermal_plan;
 pub mod timeline;

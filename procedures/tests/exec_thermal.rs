@@ -18,8 +18,8 @@ use procedures::exec::{
     ExecError, ExecEvent, ExecOptions, Executor, Quality, SoakJudge, StepSink, ThermalRig,
 };
 use procedures::kinematics::TableGeometry;
+use procedures::plan::thermal::{ChamberLimits, Soak, ThermalPlan, point_spans};
 use procedures::plan::{Plan, PlanLimits, Step, StepAction};
-use procedures::thermal_plan::{ChamberLimits, Soak, ThermalPlan, point_spans};
 use procedures::timeline::{StepKind, StepRecord};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

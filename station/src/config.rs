@@ -642,7 +642,7 @@ impl StationConfig {
         limits: &procedures::plan::PlanLimits,
         start_c: f64,
     ) -> Result<Vec<procedures::plan::Step>, String> {
-        use procedures::thermal_plan::{ChamberLimits, Soak, ThermalPlan};
+        use procedures::plan::thermal::{ChamberLimits, Soak, ThermalPlan};
         let c = self.chamber()?;
         let chamber = ChamberLimits {
             min_c: c.min_c,
@@ -845,7 +845,7 @@ mod chamber_tests {
 
     #[test]
     fn the_thermal_plan_is_checked_against_the_chamber() {
-        use procedures::thermal_plan::point_spans;
+        use procedures::plan::thermal::point_spans;
         let cfg = with(CHAMBER).unwrap();
         let steps = cfg.thermal_steps(false, &limits(), 23.0).unwrap();
         let sp: Vec<f64> = point_spans(&steps).iter().map(|p| p.setpoint_c).collect();

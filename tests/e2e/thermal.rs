@@ -20,8 +20,8 @@ use procedures::device::{
     ArrayConfig, ArraySource, Batch, ChipThermometer, DeviceError, Turntable,
 };
 use procedures::exec::{ExecError, ExecOptions, Executor, Quality, StepSink, ThermalRig};
+use procedures::plan::thermal::{ChamberLimits, Soak, ThermalPlan, point_spans};
 use procedures::plan::{Plan, PlanLimits, Step};
-use procedures::thermal_plan::{ChamberLimits, Soak, ThermalPlan, point_spans};
 use procedures::timeline::StepRecord;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

@@ -7,7 +7,7 @@ use super::table::Wait;
 use super::{ExecError, ExecEvent, Executor};
 use crate::device::{Chamber, ChamberSnapshot, ChipThermometer, DeviceError};
 use crate::plan::Step;
-use crate::thermal_plan::{ChamberStep, Soak};
+use crate::plan::thermal::{ChamberStep, Soak};
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Duration;

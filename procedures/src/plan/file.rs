@@ -243,8 +243,8 @@ pub struct Plan {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sequence: Vec<SequenceStep>,
     /// `[plan.thermal]`: the temperature points of a thermal run.
-    #[serde(skip_serializing_if = "crate::thermal_plan::ThermalPlan::is_default")]
-    pub thermal: crate::thermal_plan::ThermalPlan,
+    #[serde(skip_serializing_if = "super::thermal::ThermalPlan::is_default")]
+    pub thermal: super::thermal::ThermalPlan,
 }
 
 /// One step of an explicit calibration sequence: a still pose (`up`, `ref`
@@ -385,7 +385,7 @@ impl Plan {
                 acc_dps2: 180.0,
             },
             sequence: Vec::new(),
-            thermal: crate::thermal_plan::ThermalPlan::default(),
+            thermal: super::thermal::ThermalPlan::default(),
         }
     }
 

@@ -9,13 +9,16 @@
 //! - [`file`]: the plan file's types, the presets and the strict loading;
 //! - [`step`]: the resolved steps the executor runs and their durations;
 //! - [`resolve`]: checking a plan against the devices and turning it into
-//!   steps for one table.
+//!   steps for one table;
+//! - [`thermal`]: the calibration repeated at temperature points in a
+//!   chamber.
 
 use crate::kinematics::PoseError;
 
 mod file;
 mod resolve;
 mod step;
+pub mod thermal;
 
 pub use file::*;
 pub use resolve::*;

@@ -47,8 +47,8 @@ pub enum StepAction {
         fixture_rpy_deg: [f64; 3],
     },
     /// The chamber goes to a temperature point and the chips soak there;
-    /// the table stays parked (a thermal plan: [`crate::thermal_plan`]).
-    Chamber(crate::thermal_plan::ChamberStep),
+    /// the table stays parked (a thermal plan: [`super::thermal`]).
+    Chamber(super::thermal::ChamberStep),
 }
 
 impl Step {

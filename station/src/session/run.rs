@@ -58,6 +58,25 @@ async fn connect_and_plan(
     let steps = engine::resolve_plan(cfg, &info, &links)?;
     Ok((table, info, links, steps))
 }
+/// The end of a session, whatever happened: the boards stop streaming (their
+/// files are complete), and a session that stopped is recorded as such.
+async fn end_session(
+    boards: Vec<engine::BoardRun>,
+    outcome: &Result<()>,
+    run_dir: &RunDir,
+    out_dir: &Path,
+    cfg: &StationConfig,
+    ui: &mpsc::Sender<UiEvent>,
+) {
+    for b in boards {
+        let _ = b.capture.stop().await;
+    }
+    if let Err(e) = outcome {
+        for w in crate::session::db::record_run(run_dir, out_dir, cfg, Some(e)) {
+            let _ = ui.send(UiEvent::Warning(w)).await;
+        }
+    }
+}
 
 /// The solve stage, off the runtime's threads (the boards keep streaming; on
 /// the simulated clock no time passes meanwhile): every board's solved
@@ -344,15 +363,7 @@ pub async fn run(
         )
         .await;
     }
-    // Boards stop streaming whatever happened; their files are complete.
-    for b in boards {
-        let _ = b.capture.stop().await;
-    }
-    if let Err(e) = &outcome {
-        for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
-            let _ = ui.send(UiEvent::Warning(w)).await;
-        }
-    }
+    end_session(boards, &outcome, &run_dir, &req.out_dir, cfg, &ui).await;
     outcome.with_context(|| {
         format!(
             "run directory {} is consistent; continue with `station resume {}`",
@@ -446,14 +457,7 @@ pub async fn verify_only(
         Vec::new(),
     )
     .await;
-    for bd in boards {
-        let _ = bd.capture.stop().await;
-    }
-    if let Err(e) = &outcome {
-        for w in crate::session::db::record_run(&run_dir, &req.out_dir, cfg, Some(e)) {
-            let _ = ui.send(UiEvent::Warning(w)).await;
-        }
-    }
+    end_session(boards, &outcome, &run_dir, &req.out_dir, cfg, &ui).await;
     outcome.with_context(|| {
         format!(
             "verification run {} stopped; start `station verify` again",

@@ -19,8 +19,8 @@
 //! own steps and a resume restarts the interrupted point with its soak
 //! ([`resume_todo`]).
 
+use super::{Plan, PlanError, PlanLimits, RatePlan, Step, StepAction};
 use crate::kinematics::TableGeometry;
-use crate::plan::{Plan, PlanError, PlanLimits, RatePlan, Step, StepAction};
 use crate::timeline::Purpose;
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
