@@ -27,10 +27,14 @@
 //! [`VerifyLimits`] holds the pass/fail limits; [`Verdict`] names every
 //! failed limit with the chip, the value and where it happened.
 
+mod stream;
+
+pub use stream::VerifyStream;
+
 use crate::MG_MPS2;
 use nalgebra::Vector3;
-use procedures::dataset::{BoardDataset, ChipSeries, GapLimits, RotationWindow, StillWindow};
-use procedures::fusion::{Compensator, FusedSeries};
+use procedures::dataset::{BoardDataset, GapLimits, RotationWindow};
+use procedures::fusion::Compensator;
 use procedures::solve::ChipCalibration;
 use procedures::timeline::Purpose;
 use serde::{Deserialize, Serialize};
@@ -405,97 +409,6 @@ fn judge(
     out
 }
 
-fn verify_series(
-    index: Option<usize>,
-    still: &[&StillWindow],
-    rotations: &[&RotationWindow],
-    series: &dyn Fn(Window<'_>) -> Option<Series>,
-    limits: &VerifyLimits,
-) -> ChipVerification {
-    let who = match index {
-        Some(i) => format!("chip {i}"),
-        None => "array".to_string(),
-    };
-    let mut failures = Vec::new();
-    if still.is_empty() && rotations.is_empty() {
-        // Nothing was checked: never report a pass on no evidence.
-        failures.push(format!(
-            "{who}: not verified (no verification drive in the data)"
-        ));
-    }
-    let mut poses = Vec::new();
-    for w in still {
-        match series(Window::Still(w)) {
-            Some(s) if !s.t_us.is_empty() => {
-                let f_true = match index {
-                    Some(i) => w.f_chip_b_mps2.get(i).copied().unwrap_or(w.f_centre_b_mps2),
-                    None => w.f_centre_b_mps2,
-                };
-                poses.push(pose_check(
-                    &w.name,
-                    &s.accel,
-                    &s.gyro,
-                    &f_true,
-                    &w.omega_b_dps,
-                ));
-            }
-            _ => failures.push(format!("{who}: no valid samples at '{}'", w.name)),
-        }
-    }
-    let mut rots = Vec::new();
-    for w in rotations {
-        match series(Window::Rotation(w)) {
-            Some(s) if !s.t_us.is_empty() => match rotation_check(w, &s.t_us, &s.gyro) {
-                Ok(r) => rots.push(r),
-                Err(e) => failures.push(format!(
-                    "{who}: the angle on '{}' cannot be checked: {e}",
-                    w.name
-                )),
-            },
-            _ => failures.push(format!("{who}: no valid samples on '{}'", w.name)),
-        }
-    }
-    failures.extend(judge(&who, &poses, &rots, limits));
-    ChipVerification {
-        index,
-        calibration_error: None,
-        worst: worst_of(&poses, &rots),
-        poses,
-        rotations: rots,
-        verdict: Verdict::from_failures(failures),
-    }
-}
-
-enum Window<'a> {
-    Still(&'a StillWindow),
-    Rotation(&'a RotationWindow),
-}
-
-impl Window<'_> {
-    fn chips(&self) -> &[ChipSeries] {
-        match self {
-            Window::Still(w) => &w.chips,
-            Window::Rotation(w) => &w.chips,
-        }
-    }
-}
-
-struct Series {
-    t_us: Vec<u64>,
-    accel: Vec<Vector3<f64>>,
-    gyro: Vec<Vector3<f64>>,
-}
-
-impl From<FusedSeries> for Series {
-    fn from(f: FusedSeries) -> Self {
-        Series {
-            t_us: f.t_us,
-            accel: f.accel_mps2,
-            gyro: f.gyro_dps,
-        }
-    }
-}
-
 /// White noise per sample: sd of first differences / sqrt 2 (a constant or
 /// slowly drifting signal drops out), mean of the three axes.
 pub fn white_noise_per_sample(v: &[Vector3<f64>]) -> Option<f64> {
@@ -523,169 +436,21 @@ pub fn verify_board<E: Display>(
     cals: &[Result<ChipCalibration, E>],
     limits: &VerifyLimits,
 ) -> BoardVerification {
-    let comps: Vec<Result<Compensator, String>> = cals
-        .iter()
-        .map(|c| match c {
-            Err(e) => Err(format!("calibration failed: {e}")),
-            Ok(c) => Compensator::new(c).map_err(|e| format!("calibration unusable: {e}")),
-        })
-        .collect();
-    verify_compensated(ds, &comps, limits)
+    let mut stream = VerifyStream::of_calibrations(&ds.geometry, cals, limits);
+    stream.add(0, ds);
+    stream.finish()
 }
 
-/// [`verify_board`] over each chip's compensator (or why it has none).
+/// [`verify_board`] over each chip's compensator (or why it has none): the
+/// whole dataset's windows through one [`VerifyStream`].
 fn verify_compensated(
     ds: &BoardDataset,
-    cals: &[Result<Compensator, String>],
+    cals: Vec<Result<Compensator, String>>,
     limits: &VerifyLimits,
 ) -> BoardVerification {
-    let still: Vec<&StillWindow> = ds.still_for(Purpose::Verify).collect();
-    let rotations: Vec<&RotationWindow> = ds.rotations_for(Purpose::Verify).collect();
-    let n = ds.geometry.len().max(cals.len());
-    let mut compensators: Vec<Option<Compensator>> = vec![None; n];
-    let mut chips = Vec::with_capacity(n);
-    let mut failures = Vec::new();
-    if still.is_empty() && rotations.is_empty() {
-        failures
-            .push("board: the dataset has no verification windows (Purpose::Verify)".to_string());
-    }
-    for (i, slot) in compensators.iter_mut().enumerate() {
-        let cal_error = match cals.get(i) {
-            None => Some("no calibration".to_string()),
-            Some(Err(e)) => Some(e.clone()),
-            Some(Ok(c)) => {
-                *slot = Some(*c);
-                None
-            }
-        };
-        let v = match (&cal_error, *slot) {
-            (None, Some(comp)) => {
-                let series = |w: Window<'_>| {
-                    w.chips().get(i).map(|s| {
-                        let s = comp.series(s);
-                        Series {
-                            t_us: s.t_us,
-                            accel: s.accel_mps2,
-                            gyro: s.gyro_dps,
-                        }
-                    })
-                };
-                verify_series(Some(i), &still, &rotations, &series, limits)
-            }
-            _ => {
-                let reason = cal_error.unwrap_or_default();
-                ChipVerification {
-                    index: Some(i),
-                    calibration_error: Some(reason.clone()),
-                    poses: Vec::new(),
-                    rotations: Vec::new(),
-                    worst: Worst::default(),
-                    verdict: Verdict::from_failures(vec![format!("chip {i}: {reason}")]),
-                }
-            }
-        };
-        failures.extend(v.verdict.failures.iter().cloned());
-        chips.push(v);
-    }
-    let used = compensators.iter().filter(|c| c.is_some()).count();
-    let fuse = |w: Window<'_>| {
-        procedures::fusion::fuse_window(w.chips(), &ds.geometry, &compensators)
-            .ok()
-            .map(Series::from)
-    };
-    let array = (used > 0).then(|| verify_series(None, &still, &rotations, &fuse, limits));
-    if let Some(a) = &array {
-        failures.extend(a.verdict.failures.iter().cloned());
-    } else {
-        failures.push("array: no chip has a usable calibration".to_string());
-    }
-    let noise = array_noise(&still, &ds.geometry, &compensators, limits);
-    match &noise {
-        Some(nz) => {
-            for (what, r) in [("accelerometer", nz.accel_ratio), ("gyro", nz.gyro_ratio)] {
-                if r.is_nan() || r < nz.required_ratio {
-                    failures.push(format!(
-                        "array: {what} noise ratio {r:.2} is below the limit of {:.2} for {} chips (ideal {:.2})",
-                        nz.required_ratio, nz.chips, nz.ideal_ratio
-                    ));
-                }
-            }
-        }
-        None if used > 1 => {
-            failures.push("array: no still verification pose to check the array noise on".into())
-        }
-        None => {}
-    }
-    BoardVerification {
-        limits: *limits,
-        chips,
-        array,
-        noise,
-        verdict: Verdict::from_failures(failures),
-    }
-}
-
-fn array_noise(
-    still: &[&StillWindow],
-    geometry: &procedures::board::BoardGeometry,
-    compensators: &[Option<Compensator>],
-    limits: &VerifyLimits,
-) -> Option<ArrayNoise> {
-    let used = compensators.iter().filter(|c| c.is_some()).count();
-    if used < 2 {
-        return None;
-    }
-    let (mut sa, mut sg, mut fa, mut fg, mut windows) = (0.0, 0.0, 0.0, 0.0, 0usize);
-    for w in still {
-        let Ok(fused) = procedures::fusion::fuse_window(&w.chips, geometry, compensators) else {
-            continue;
-        };
-        let (Some(a), Some(g)) = (
-            white_noise_per_sample(&fused.accel_mps2),
-            white_noise_per_sample(&fused.gyro_dps),
-        ) else {
-            continue;
-        };
-        let mut single = (0.0, 0.0, 0usize);
-        for (i, c) in compensators.iter().enumerate() {
-            let (Some(c), Some(s)) = (c, w.chips.get(i)) else {
-                continue;
-            };
-            let s = c.series(s);
-            if let (Some(a), Some(g)) = (
-                white_noise_per_sample(&s.accel_mps2),
-                white_noise_per_sample(&s.gyro_dps),
-            ) {
-                single.0 += a;
-                single.1 += g;
-                single.2 += 1;
-            }
-        }
-        if single.2 == 0 {
-            continue;
-        }
-        sa += single.0 / single.2 as f64;
-        sg += single.1 / single.2 as f64;
-        fa += a;
-        fg += g;
-        windows += 1;
-    }
-    if windows == 0 {
-        return None;
-    }
-    let k = windows as f64;
-    let (sa, sg, fa, fg) = (sa / k, sg / k, fa / k, fg / k);
-    Some(ArrayNoise {
-        chips: used,
-        single_accel_mps2: sa,
-        single_gyro_dps: sg,
-        fused_accel_mps2: fa,
-        fused_gyro_dps: fg,
-        accel_ratio: sa / fa,
-        gyro_ratio: sg / fg,
-        required_ratio: limits.array_noise_ratio_for(used),
-        ideal_ratio: (used as f64).sqrt(),
-    })
+    let mut stream = VerifyStream::new(&ds.geometry, cals, limits);
+    stream.add(0, ds);
+    stream.finish()
 }
 
 // ---------------------------------------------------------------- thermal
@@ -833,7 +598,7 @@ pub fn verify_board_thermal<E: Display>(
         })
         .collect();
     ThermalVerification {
-        board: verify_compensated(ds, &comps, limits),
+        board: verify_compensated(ds, comps, limits),
         applied,
     }
 }

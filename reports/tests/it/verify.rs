@@ -1,7 +1,10 @@
 use crate::fixture::{DEAD, fixture};
 use crate::synth::Synth;
+use nalgebra::Vector3;
+use procedures::fusion::{Compensator, fuse_window};
 use procedures::signal::NoiseDensity;
-use reports::verify::{VerifyLimits, verify_board, white_noise_per_sample};
+use procedures::timeline::Purpose;
+use reports::verify::{VerifyLimits, VerifyStream, verify_board, white_noise_per_sample};
 
 #[test]
 fn exact_calibration_passes_every_chip_but_the_dead_one() {
@@ -274,4 +277,95 @@ fn rotation_angles_are_checked_over_the_samples_received() {
         ]
     );
     assert!(v.chips[6].verdict.pass, "{:?}", v.chips[6].verdict.failures);
+}
+
+/// The verification streamed a window at a time (each window alone in its
+/// part, every other window's samples absent, the parts in reverse order)
+/// judges as the whole dataset does, and its numbers are the ones the
+/// samples give when computed here directly: the pose means, the rotation
+/// integrals and the array noise over the compensated and fused series.
+#[test]
+fn streamed_verification_equals_the_sample_based_one() {
+    let f = fixture();
+    let limits = VerifyLimits::default();
+    let mut stream = VerifyStream::of_calibrations(&f.ds.geometry, &f.cals, &limits);
+    let alone = || {
+        let mut part = f.ds.clone();
+        part.still.clear();
+        part.rotations.clear();
+        part
+    };
+    for (k, w) in f.ds.rotations.iter().enumerate().rev() {
+        let mut part = alone();
+        part.rotations.push(w.clone());
+        stream.add(k, &part);
+    }
+    for (k, w) in f.ds.still.iter().enumerate().rev() {
+        let mut part = alone();
+        part.still.push(w.clone());
+        stream.add(k, &part);
+    }
+    let streamed = stream.finish();
+    assert_eq!(streamed, verify_board(&f.ds, &f.cals, &limits));
+
+    let comps: Vec<Option<Compensator>> = f
+        .cals
+        .iter()
+        .map(|c| c.as_ref().ok().map(|c| Compensator::new(c).unwrap()))
+        .collect();
+    let close = |a: f64, b: f64, what: &str| {
+        assert!(
+            (a - b).abs() <= 1e-9 * b.abs().max(1e-6),
+            "{what}: {a} vs {b}"
+        );
+    };
+    let still: Vec<_> = f.ds.still_for(Purpose::Verify).collect();
+    let chip = 3;
+    let comp = comps[chip].unwrap();
+    for (w, p) in still.iter().zip(&streamed.chips[chip].poses) {
+        let s = comp.series(&w.chips[chip]);
+        let mean = |v: &[Vector3<f64>]| v.iter().sum::<Vector3<f64>>() / v.len() as f64;
+        let bias = (mean(&s.accel_mps2) - w.f_chip_b_mps2[chip]) / reports::MG_MPS2;
+        let gyro = (mean(&s.gyro_dps) - w.omega_b_dps) * 3600.0;
+        for k in 0..3 {
+            close(p.accel_bias_residual_mg[k], bias[k], "accelerometer bias");
+            close(p.gyro_bias_residual_dph[k], gyro[k], "gyro bias");
+        }
+        assert_eq!(p.samples, s.len());
+    }
+    let rotations: Vec<_> = f.ds.rotations_for(Purpose::Verify).collect();
+    for (w, r) in rotations.iter().zip(&streamed.chips[chip].rotations) {
+        let s = comp.series(&w.chips[chip]);
+        let truth = w.received_truth(&s.t_us).unwrap().theta_true_deg;
+        let theta = s.gyro_dps.iter().sum::<Vector3<f64>>() * w.dt_s;
+        let err = (theta - truth).map(f64::to_radians) * 1e3;
+        close(r.angle_error_mrad, err.norm(), "angle error");
+    }
+    // The array noise: per still window, the fused series' white noise and
+    // the mean of the chips', averaged over the windows.
+    let (mut single, mut fused) = ([0.0; 2], [0.0; 2]);
+    for w in &still {
+        let fz = fuse_window(&w.chips, &f.ds.geometry, &comps).unwrap();
+        fused[0] += white_noise_per_sample(&fz.accel_mps2).unwrap();
+        fused[1] += white_noise_per_sample(&fz.gyro_dps).unwrap();
+        let each: Vec<_> = comps
+            .iter()
+            .zip(&w.chips)
+            .filter_map(|(c, s)| c.map(|c| c.series(s)))
+            .filter_map(|s| {
+                Some((
+                    white_noise_per_sample(&s.accel_mps2)?,
+                    white_noise_per_sample(&s.gyro_dps)?,
+                ))
+            })
+            .collect();
+        single[0] += each.iter().map(|x| x.0).sum::<f64>() / each.len() as f64;
+        single[1] += each.iter().map(|x| x.1).sum::<f64>() / each.len() as f64;
+    }
+    let k = still.len() as f64;
+    let n = streamed.noise.unwrap();
+    close(n.single_accel_mps2, single[0] / k, "single accel noise");
+    close(n.single_gyro_dps, single[1] / k, "single gyro noise");
+    close(n.fused_accel_mps2, fused[0] / k, "fused accel noise");
+    close(n.fused_gyro_dps, fused[1] / k, "fused gyro noise");
 }

@@ -17,16 +17,16 @@ use procedures::device::BoardIdentity;
 use procedures::solve::{self, ChipCalibration};
 use procedures::timeline::{Purpose, StepKind, StepRecord};
 use reports::calfile::{CalibrationFile, CalibrationMeta, CaptureSection, StationSection};
-use reports::verify::BoardVerification;
+use reports::verify::{BoardVerification, VerifyStream};
 use std::path::{Path, PathBuf};
 use tokio::sync::mpsc;
 
 /// A board's data from the run directory.
 pub struct BoardData {
     pub entry: BoardEntry,
-    /// Every window with its truth; the samples are kept only where the
-    /// reports read them (the verification windows and the longest
-    /// accelerometer pose, for the Allan analysis): the solve reads `sums`.
+    /// Every window with its truth; the samples are kept only where a
+    /// caller asked for them ([`board_dataset`]: the verification windows):
+    /// the solve reads `sums`.
     pub dataset: BoardDataset,
     /// Per chip, its samples of every window reduced to sums.
     pub sums: Vec<solve::ChipSums>,
@@ -38,104 +38,180 @@ pub struct BoardData {
 /// timeline `lines` (every other attempt's marks still number the pulses).
 /// The captures are streamed step by step ([`BoardCaptures`]) and each
 /// chip's samples reduced to window sums at once, so memory holds one
-/// step's frames and samples and the windows the reports read, never the
-/// run's frames or samples.
+/// step's frames and samples and the verification windows, never the run's
+/// frames or samples.
 pub fn board_dataset(
     run_dir: &RunDir,
     manifest: &Manifest,
     lines: &[crate::session::rundir::TimelineLine],
     b: usize,
 ) -> Result<BoardData> {
-    let records = accepted_records(lines);
-    let all: Vec<StepRecord> = lines.iter().map(|l| l.record.clone()).collect();
-    let captures = BoardCaptures::of_board(run_dir, manifest, b)?;
-    let board = BoardInput::of(manifest, b, captures.counters)?;
-    let steps: Vec<&StepRecord> = records
-        .iter()
-        .filter(|r| !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. }))
-        .collect();
-    let chips = board.geometry.len();
-    let mut kept = Kept::new(steps.len());
-    captures.for_each_step(&steps, &all, &mut |pos, r, sessions| {
-        let others = others(&all, r);
-        let step = dataset::build(&board.input(std::slice::from_ref(r), &others, sessions))
-            .map_err(|e| anyhow!("board {}: {e}", board.serial))?;
-        kept.take(pos, step, chips);
-        Ok(())
-    })?;
-    let (dataset, sums) = match kept.assemble() {
-        Some(d) => d,
-        // No step to cut: the full build (over the clock's anchors) says why.
-        None => {
-            let sessions = captures.anchor_sessions();
-            let ds = dataset::build(&board.input(&records, &[], &sessions))
-                .map_err(|e| anyhow!("board {}: {e}", board.serial))?;
-            let sums = (0..chips).map(|c| solve::ChipSums::of(&ds, c)).collect();
-            (ds, sums)
-        }
-    };
-    Ok(BoardData {
-        entry: manifest.boards[b].clone(),
-        dataset,
-        sums,
-        capture_sha256: captures.sha256,
-        capture_files: captures.files,
-    })
+    BoardCut::open(run_dir, manifest, lines, b)?.data(manifest, b, Keep::Verify)
+}
+
+/// What a cut keeps of the windows' samples besides their sums.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Keep {
+    /// Nothing: the reports read the samples in a second read
+    /// ([`BoardCut::verify`]).
+    Nothing,
+    /// The verification windows' (for a caller that verifies from the
+    /// dataset).
+    Verify,
+}
+
+/// One board's captures after their first read (hashed, counted, the
+/// clock's anchors kept), with the run's steps to cut from them.
+struct BoardCut {
+    captures: BoardCaptures,
+    board: BoardInput,
+    /// The accepted records of the run.
+    records: Vec<StepRecord>,
+    /// Every record of the run: their marks number the pulses.
+    all: Vec<StepRecord>,
+}
+
+impl BoardCut {
+    fn open(
+        run_dir: &RunDir,
+        manifest: &Manifest,
+        lines: &[crate::session::rundir::TimelineLine],
+        b: usize,
+    ) -> Result<Self> {
+        let captures = BoardCaptures::of_board(run_dir, manifest, b)?;
+        let board = BoardInput::of(manifest, b, captures.counters)?;
+        Ok(BoardCut {
+            captures,
+            board,
+            records: accepted_records(lines),
+            all: lines.iter().map(|l| l.record.clone()).collect(),
+        })
+    }
+
+    /// The accepted steps that have windows, in run order.
+    fn steps(&self) -> Vec<&StepRecord> {
+        self.records
+            .iter()
+            .filter(|r| !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. }))
+            .collect()
+    }
+
+    /// Cut each of `steps` alone, with its samples: `f(position in steps,
+    /// its windows)`, in the order the captures hold them.
+    fn cut(
+        &self,
+        steps: &[&StepRecord],
+        f: &mut dyn FnMut(usize, BoardDataset) -> Result<()>,
+    ) -> Result<()> {
+        self.captures
+            .for_each_step(steps, &self.all, &mut |pos, r, sessions| {
+                let others = others(&self.all, r);
+                let step =
+                    dataset::build(&self.board.input(std::slice::from_ref(r), &others, sessions))
+                        .map_err(|e| anyhow!("board {}: {e}", self.board.serial))?;
+                f(pos, step)
+            })
+    }
+
+    /// Every window of the run, each chip's samples reduced to sums, and
+    /// the samples `keep` says.
+    fn data(&self, manifest: &Manifest, b: usize, keep: Keep) -> Result<BoardData> {
+        let steps = self.steps();
+        let chips = self.board.geometry.len();
+        let mut kept = Kept::new(steps.len(), keep);
+        self.cut(&steps, &mut |pos, step| {
+            kept.take(pos, step, chips);
+            Ok(())
+        })?;
+        let (dataset, sums) = match kept.assemble() {
+            Some(d) => d,
+            // No step to cut: the full build (over the clock's anchors) says why.
+            None => {
+                let sessions = self.captures.anchor_sessions();
+                let ds = dataset::build(&self.board.input(&self.records, &[], &sessions))
+                    .map_err(|e| anyhow!("board {}: {e}", self.board.serial))?;
+                let sums = (0..chips).map(|c| solve::ChipSums::of(&ds, c)).collect();
+                (ds, sums)
+            }
+        };
+        Ok(BoardData {
+            entry: manifest.boards[b].clone(),
+            dataset,
+            sums,
+            capture_sha256: self.captures.sha256.clone(),
+            capture_files: self.captures.files.clone(),
+        })
+    }
+
+    /// The reports' read of the samples, once `ds` (the windows, from
+    /// [`BoardCut::data`]) is solved into `cals`: the verification steps and
+    /// the step holding the Allan record ([`allan_record`]) cut again one at
+    /// a time, each verification window checked as it comes
+    /// ([`reports::verify::VerifyStream`]: a few numbers kept a window) and
+    /// the Allan analysis made on its window, every sample dropped with its
+    /// step.
+    fn verify(
+        &self,
+        ds: &BoardDataset,
+        cals: &[ChipCal],
+        limits: &reports::verify::VerifyLimits,
+    ) -> Result<(BoardVerification, Option<reports::allan::BoardAllan>)> {
+        let record = allan_record(ds);
+        let steps: Vec<&StepRecord> = self
+            .steps()
+            .into_iter()
+            .filter(|r| r.purpose == Purpose::Verify || record.is_some_and(|(i, _)| i == r.index))
+            .collect();
+        let mut stream = VerifyStream::of_calibrations(&ds.geometry, cals, limits);
+        let comps: Vec<_> = cals
+            .iter()
+            .map(|c| {
+                c.as_ref()
+                    .ok()
+                    .and_then(|c| procedures::fusion::Compensator::new(c).ok())
+            })
+            .collect();
+        let mut allan = None;
+        self.cut(&steps, &mut |pos, step| {
+            stream.add(pos, &step);
+            if let Some(w) = step
+                .still
+                .iter()
+                .find(|w| w.purpose == Purpose::Accel && record == Some((w.step, w.t0_us)))
+            {
+                allan =
+                    reports::allan::board_allan(w, &ds.geometry, &comps, ds.config.period_s()).ok();
+            }
+            Ok(())
+        })?;
+        Ok((stream.finish(), allan))
+    }
 }
 
 /// The steps' windows as they are cut, in whatever order the captures hold
-/// them, with each chip's sums; a window keeps its samples only where the
-/// reports read them: a verification window, and the longest accelerometer
-/// pose (ties to the later step, as [`allan_for`] picks it).
+/// them, with each chip's sums; a window keeps its samples only where
+/// `keep` says.
 struct Kept {
     /// By the step's position in the run.
     steps: Vec<Option<(BoardDataset, Vec<solve::ChipSums>)>>,
-    /// (length us, step position, window index) of the longest accel pose.
-    longest: Option<(u64, usize, usize)>,
+    keep: Keep,
 }
 
 impl Kept {
-    fn new(steps: usize) -> Self {
+    fn new(steps: usize, keep: Keep) -> Self {
         Kept {
             steps: (0..steps).map(|_| None).collect(),
-            longest: None,
+            keep,
         }
     }
 
     fn take(&mut self, pos: usize, mut step: BoardDataset, chips: usize) {
         let sums = (0..chips).map(|c| solve::ChipSums::of(&step, c)).collect();
-        let clear = |w: &mut dataset::StillWindow| {
+        let dropped = |p: Purpose| !(self.keep == Keep::Verify && p == Purpose::Verify);
+        for w in step.still.iter_mut().filter(|w| dropped(w.purpose)) {
             w.chips.iter_mut().for_each(|c| *c = Default::default());
-        };
-        for wi in 0..step.still.len() {
-            let w = &step.still[wi];
-            let key = (w.t1_us.saturating_sub(w.t0_us), pos, wi);
-            let keep = match w.purpose {
-                Purpose::Verify => true,
-                Purpose::Accel if self.longest.is_none_or(|l| key > l) => {
-                    match self.longest {
-                        Some((_, p, i)) if p == pos => clear(&mut step.still[i]),
-                        Some((_, p, i)) => {
-                            if let Some((d, _)) = self.steps[p].as_mut() {
-                                clear(&mut d.still[i]);
-                            }
-                        }
-                        None => {}
-                    }
-                    self.longest = Some(key);
-                    true
-                }
-                _ => false,
-            };
-            if !keep {
-                clear(&mut step.still[wi]);
-            }
         }
-        for w in step
-            .rotations
-            .iter_mut()
-            .filter(|w| w.purpose != Purpose::Verify)
-        {
+        for w in step.rotations.iter_mut().filter(|w| dropped(w.purpose)) {
             w.chips.iter_mut().for_each(|c| *c = Default::default());
             w.sample_truth = Vec::new();
         }
@@ -264,7 +340,11 @@ pub fn solve_stage(run_dir: &RunDir, ui: &mpsc::Sender<UiEvent>) -> Result<Vec<S
         let file = match load_solved(run_dir, serial)? {
             Some(f) => f,
             None => {
-                let data = board_dataset(run_dir, &manifest, &lines, b)?;
+                let data = BoardCut::open(run_dir, &manifest, &lines, b)?.data(
+                    &manifest,
+                    b,
+                    Keep::Nothing,
+                )?;
                 let cals = solve_board(&data, ui);
                 let pending = BoardVerification::pending(
                     &manifest.config.limits,
@@ -378,7 +458,8 @@ pub fn finish_run(
     let finished_utc = reports::utc_now();
     let mut boards = Vec::new();
     for b in 0..manifest.boards.len() {
-        let data = board_dataset(run_dir, &manifest, &lines, b)?;
+        let cut = BoardCut::open(run_dir, &manifest, &lines, b)?;
+        let data = cut.data(&manifest, b, Keep::Nothing)?;
         let serial = data.entry.serial.clone();
         // The verification applies the calibration as it was written before
         // the drive; a run that never reached the solve stage is solved now.
@@ -386,8 +467,8 @@ pub fn finish_run(
             Some(f) => f.chip_calibrations(),
             None => solve_board(&data, ui),
         };
-        let mut verification =
-            reports::verify::verify_board(&data.dataset, &cals, &manifest.config.limits);
+        let (mut verification, allan) =
+            cut.verify(&data.dataset, &cals, &manifest.config.limits)?;
         // A report rebuilt from a run that stopped in its verification drive
         // judges only what was driven: never a pass on part of the drive.
         let v = &manifest.config.plan.verify;
@@ -413,7 +494,6 @@ pub fn finish_run(
         } else {
             None
         };
-        let allan = allan_for(&data.dataset, &cals);
         let report = reports::report::RunReport {
             calibration: file.clone(),
             calibration_path: written.as_ref().map(|w| w.path.display().to_string()),
@@ -476,23 +556,15 @@ pub fn table_time_s(lines: &[crate::session::rundir::TimelineLine]) -> f64 {
         .sum()
 }
 
-/// Allan analysis of the longest still calibration window, when long enough.
-fn allan_for(ds: &BoardDataset, cals: &[ChipCal]) -> Option<reports::allan::BoardAllan> {
+/// The record of the Allan analysis: the longest still calibration window
+/// (ties to the later one), when long enough: its step index and first
+/// board time, us.
+fn allan_record(ds: &BoardDataset) -> Option<(usize, u64)> {
     let w = ds
         .still
         .iter()
         .filter(|w| w.purpose == Purpose::Accel)
         .max_by_key(|w| w.t1_us - w.t0_us)?;
-    if ((w.t1_us - w.t0_us) as f64) * 1e-6 < reports::allan::ALLAN_MIN_RECORD_S {
-        return None;
-    }
-    let comps: Vec<_> = cals
-        .iter()
-        .map(|c| {
-            c.as_ref()
-                .ok()
-                .and_then(|c| procedures::fusion::Compensator::new(c).ok())
-        })
-        .collect();
-    reports::allan::board_allan(w, &ds.geometry, &comps, ds.config.period_s()).ok()
+    (((w.t1_us - w.t0_us) as f64) * 1e-6 >= reports::allan::ALLAN_MIN_RECORD_S)
+        .then_some((w.step, w.t0_us))
 }
