@@ -16,8 +16,8 @@ use crate::fusion_window_series;
 use crate::{ReportError, Result};
 use nalgebra::Vector3;
 use procedures::board::BoardGeometry;
-use procedures::dataset::StillWindow;
-use procedures::fusion::Compensator;
+use procedures::dataset::{ChipSeries, StillWindow};
+use procedures::fusion::{Compensator, FusedSeries};
 use serde::{Deserialize, Serialize};
 
 /// sqrt(2 ln 2 / pi): the flicker floor of the Allan deviation is 0.664 B.
@@ -215,6 +215,69 @@ pub struct BoardAllan {
     pub gyro_bi_improvement: f64,
 }
 
+/// Samples of the fused series made at a time by [`fused_in_slices`]: 20 s
+/// at 200 Hz, whose 16 compensated chips take 2.6 MB.
+const FUSE_SLICE: usize = 4096;
+
+/// The fused array over `window`, as [`procedures::fusion::fuse_window`]
+/// makes it over the whole window, made `slice` of the chips' stamps at a
+/// time so that only one slice's compensated chips are in memory (the whole
+/// window's would be as large as its samples again). Each slice is fused
+/// with one stamp more on either side, whose outputs are dropped: every
+/// sample kept sees the neighbours it has in the whole window, so its
+/// central difference, and the series, are the same to the bit.
+fn fused_in_slices(
+    window: &StillWindow,
+    geometry: &BoardGeometry,
+    compensators: &[Option<Compensator>],
+    slice: usize,
+) -> Result<FusedSeries> {
+    let used = |i: usize| compensators.get(i).is_some_and(Option::is_some);
+    let mut stamps: Vec<u64> = (window.chips.iter().enumerate())
+        .filter(|(i, _)| used(*i))
+        .flat_map(|(_, s)| s.t_us.iter().copied())
+        .collect();
+    stamps.sort_unstable();
+    stamps.dedup();
+    if stamps.is_empty() {
+        // Nothing to slice: the whole window's fusion says why.
+        return fusion_window_series(&window.chips, geometry, compensators, &window.name);
+    }
+    let n = stamps.len();
+    let mut out = FusedSeries::default();
+    for lo in (0..n).step_by(slice.max(1)) {
+        let hi = (lo + slice.max(1)).min(n);
+        let (a, b) = (lo.saturating_sub(1), (hi + 1).min(n));
+        let (t0, t1) = (stamps[a], stamps[b - 1]);
+        let part: Vec<ChipSeries> = (window.chips.iter().enumerate())
+            .map(|(i, s)| {
+                if !used(i) {
+                    return ChipSeries::default();
+                }
+                let k0 = s.t_us.partition_point(|t| *t < t0);
+                let k1 = s.t_us.partition_point(|t| *t <= t1);
+                let temps = s.temp_c.len();
+                ChipSeries {
+                    t_us: s.t_us[k0..k1].to_vec(),
+                    accel_mps2: s.accel_mps2[k0..k1].to_vec(),
+                    gyro_dps: s.gyro_dps[k0..k1].to_vec(),
+                    temp_c: s.temp_c[k0.min(temps)..k1.min(temps)].to_vec(),
+                    invalid: 0,
+                    saturated: 0,
+                }
+            })
+            .collect();
+        let f = fusion_window_series(&part, geometry, compensators, &window.name)?;
+        let keep = (lo - a)..(lo - a) + (hi - lo);
+        out.t_us.extend_from_slice(&f.t_us[keep.clone()]);
+        out.accel_mps2
+            .extend_from_slice(&f.accel_mps2[keep.clone()]);
+        out.gyro_dps.extend_from_slice(&f.gyro_dps[keep.clone()]);
+        out.chips_used.extend_from_slice(&f.chips_used[keep]);
+    }
+    Ok(out)
+}
+
 /// The shortest static record worth an Allan analysis in the report, s: at
 /// 200 Hz it gives taus up to 15 s, enough for the -1/2 slope and a first
 /// look at the floor.
@@ -255,7 +318,7 @@ pub fn board_allan(
             reason: "no calibrated chip has samples in it".into(),
         });
     }
-    let fused = fusion_window_series(&window.chips, geometry, compensators, &window.name)?;
+    let fused = fused_in_slices(window, geometry, compensators, FUSE_SLICE)?;
     let fused = ChipNoise {
         index: None,
         accel: SensorNoise::of(
@@ -283,4 +346,76 @@ pub fn board_allan(
         chips,
         fused,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Rotation3};
+    use procedures::sensor::SensorModel;
+
+    fn compensator(i: usize) -> Compensator {
+        let x = i as f64 * 1e-3;
+        let ka = Matrix3::new(1.0 + x, 2e-3, -1e-3, 5e-4, 0.99, 3e-3, -2e-3, 1e-3, 1.002);
+        let kg = Matrix3::new(1.001, -x, 0.0, 1e-3, 1.0 - x, 2e-3, 0.0, -1e-3, 0.998);
+        let (ba, bg) = (Vector3::new(0.1, -0.2, x), Vector3::new(0.3, x, -0.1));
+        Compensator {
+            accel_model: SensorModel::linear(ka, ba),
+            gyro_model: SensorModel::linear(kg, bg),
+            index: i,
+            accel_k_inv: ka.try_inverse().unwrap(),
+            accel_b_mps2: ba,
+            gyro_k_inv: kg.try_inverse().unwrap(),
+            gyro_b_dps: bg,
+        }
+    }
+
+    /// Fused a few samples at a time, the series is the whole window's to
+    /// the bit: chips with gaps of their own, a chip without a compensator.
+    #[test]
+    fn fusing_in_slices_is_fusing_the_whole_window() {
+        let geometry = BoardGeometry::reference16();
+        let mut rng = procedures::rng::SimRng::new(11);
+        let chips: Vec<ChipSeries> = (0..4)
+            .map(|i| {
+                let keep = |k: usize| !(i == 1 && k % 9 == 4) && !(i == 2 && (40..47).contains(&k));
+                let ks: Vec<usize> = (0..500).filter(|&k| keep(k)).collect();
+                let mut v = |s: f64| Vector3::new(rng.normal(), rng.normal(), rng.normal()) * s;
+                ChipSeries {
+                    t_us: ks.iter().map(|&k| 5000 * (k as u64 + 1)).collect(),
+                    accel_mps2: ks.iter().map(|_| Vector3::z() * 9.8 + v(0.01)).collect(),
+                    gyro_dps: ks.iter().map(|_| v(0.5)).collect(),
+                    temp_c: ks.iter().map(|&k| 30.0 + k as f64 * 1e-3).collect(),
+                    invalid: 0,
+                    saturated: 0,
+                }
+            })
+            .collect();
+        let window = StillWindow {
+            step: 0,
+            name: "still".into(),
+            purpose: procedures::timeline::Purpose::Accel,
+            angles_deg: [0.0; 3],
+            c_n_b: Rotation3::identity(),
+            f_centre_b_mps2: Vector3::z() * 9.8,
+            omega_b_dps: Vector3::zeros(),
+            f_chip_b_mps2: vec![Vector3::z() * 9.8; 4],
+            t0_us: 0,
+            t1_us: 2_500_000,
+            chips,
+            lost_frames: 0,
+        };
+        let comps = vec![
+            Some(compensator(0)),
+            Some(compensator(1)),
+            Some(compensator(2)),
+            None,
+        ];
+        let whole = procedures::fusion::fuse_window(&window.chips, &geometry, &comps).unwrap();
+        assert_eq!(whole.len(), 500);
+        for slice in [1, 2, 7, 64, 499, 500, 4096] {
+            let sliced = fused_in_slices(&window, &geometry, &comps, slice).unwrap();
+            assert_eq!(sliced, whole, "slices of {slice}");
+        }
+    }
 }
