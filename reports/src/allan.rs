@@ -378,8 +378,8 @@ mod tests {
         let mut rng = procedures::rng::SimRng::new(11);
         let chips: Vec<ChipSeries> = (0..4)
             .map(|i| {
-                let keep = |k: usize| !(i == 1 && k % 9 == 4) && !(i == 2 && (40..47).contains(&k));
-                let ks: Vec<usize> = (0..500).filter(|&k| keep(k)).collect();
+                let lost = |k: usize| (i == 1 && k % 9 == 4) || (i == 2 && (40..47).contains(&k));
+                let ks: Vec<usize> = (0..500).filter(|&k| !lost(k)).collect();
                 let mut v = |s: f64| Vector3::new(rng.normal(), rng.normal(), rng.normal()) * s;
                 ChipSeries {
                     t_us: ks.iter().map(|&k| 5000 * (k as u64 + 1)).collect(),
