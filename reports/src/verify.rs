@@ -26,6 +26,13 @@
 //!
 //! [`VerifyLimits`] holds the pass/fail limits; [`Verdict`] names every
 //! failed limit with the chip, the value and where it happened.
+//!
+//! Every window is checked on its own and only its checks are kept
+//! ([`VerifyStream`], in `verify/stream.rs`): the station's finish feeds it
+//! the windows one step at a time as it reads the captures, and
+//! [`verify_board`] a whole dataset at once; both judge the same.
+//!
+//! Must not: keep a window's samples past its checks, or read a device.
 
 mod stream;
 

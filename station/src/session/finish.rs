@@ -6,6 +6,12 @@
 //! here works from the run directory alone, so `station report` and `station
 //! resume` reach the same results.
 //!
+//! The solve and the finish keep no sample: each board's captures are read
+//! once for every window's sums, and the finish reads them once more for the
+//! verification steps and the step of the Allan record only, checking each
+//! window as it is cut ([`reports::verify::VerifyStream`]) and dropping its
+//! samples with its step.
+//!
 //! Must not: talk to a device.
 
 use crate::session::capture::{BoardCaptures, BoardInput, others};
