@@ -5,22 +5,33 @@
 //! the chamber's and the chips' temperature over the run.
 //!
 //! [`ThermalReport`] is built from the chips' [`ChipThermal`] (as fitted,
-//! or read back with [`crate::calfile::CalibrationFile::chip_thermals`])
-//! and, when the run recorded it, a [`TemperatureTrace`]; it renders a
-//! Markdown part (tables) and an HTML part (tables and inline SVG plots).
+//! or read back with [`crate::calfile::CalibrationFile::chip_thermals`]),
+//! the plan's temperature points as the run left them ([`PointRecord`]:
+//! solved, or missing and why) and, when the run recorded it, a
+//! [`TemperatureTrace`]; it renders a Markdown part (tables) and an HTML
+//! part (tables and inline SVG plots). What it shows beside the
+//! calibration's models is [`ThermalRecord`], kept in the sealed
+//! `report.json` ([`crate::report::RunReport::thermal`]) so that `station
+//! report` redraws the section from it ([`ThermalReport::of`]).
+//!
+//! Must not: read the run directory or fit anything (the station does).
 //!
 //! Display units: K as ppm (its deviation from the identity), the gyro's b
 //! in deg/h, the accelerometer's b in mg, G in deg/h per m/s^2.
 
+use crate::calfile::CalibrationFile;
 use crate::plot::{self, GREY, Mark, PALETTE, PlotSpec, Series};
+use crate::report::esc;
 use crate::{MG_MPS2, Result};
 use plotters::prelude::SeriesLabelPosition;
 use procedures::sensor::Sensor;
 use procedures::thermal::{ChipThermal, Param, ParamThermal};
+use serde::{Deserialize, Serialize};
 
 /// The chamber's and the chips' temperature over the run, on one time
 /// base.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TemperatureTrace {
     /// Run time, s.
     pub t_s: Vec<f64>,
@@ -30,10 +41,44 @@ pub struct TemperatureTrace {
     pub chips_c: Vec<(usize, Vec<f64>)>,
 }
 
+/// One temperature point of the plan as the run left it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointRecord {
+    /// 1-based, as the steps name it (`T2/3`).
+    pub point: usize,
+    /// The chamber's set point, degC.
+    pub setpoint_c: f64,
+    /// The chips' measured temperature at the point (the mean over the
+    /// chips of each one's mean over the point's windows), degC; `None`
+    /// for a missing point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measured_c: Option<f64>,
+    /// Why the point has no calibration (`None`: it was solved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub missing: Option<String>,
+}
+
+/// The points a thermal model needs at the least.
+pub const MIN_POINTS: usize = 2;
+
+/// What the thermal section shows beside the calibration file's thermal
+/// models: `report.json`'s `thermal`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ThermalRecord {
+    /// Every calibration point of the plan, in run order.
+    pub points: Vec<PointRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trace: Option<TemperatureTrace>,
+}
+
 /// The thermal section's input.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ThermalReport {
     pub chips: Vec<ChipThermal>,
+    /// The plan's points (empty: not known, nothing said of them).
+    pub points: Vec<PointRecord>,
     pub trace: Option<TemperatureTrace>,
 }
 
@@ -104,13 +149,94 @@ const HEAD: [&str; 8] = [
 ];
 
 impl ThermalReport {
-    /// The Markdown part: per chip, its range and one table per sensor.
+    /// The section of a report: the thermal models `file` holds (its
+    /// calibrated chips') and `record`.
+    pub fn of(file: &CalibrationFile, record: &ThermalRecord) -> Self {
+        ThermalReport {
+            chips: file.chip_thermals().into_iter().flatten().collect(),
+            points: record.points.clone(),
+            trace: record.trace.clone(),
+        }
+    }
+
+    /// The points' table (point, set point, measured, status).
+    fn points_table(&self) -> (Vec<String>, Vec<Vec<String>>) {
+        let head = ["point", "set point (degC)", "chips at (degC)", "status"];
+        let rows = self
+            .points
+            .iter()
+            .map(|p| {
+                vec![
+                    p.point.to_string(),
+                    format!("{:.1}", p.setpoint_c),
+                    p.measured_c.map_or("-".into(), |t| format!("{t:.2}")),
+                    match &p.missing {
+                        None => "solved".into(),
+                        Some(why) => format!("missing: {why}"),
+                    },
+                ]
+            })
+            .collect();
+        (head.map(String::from).to_vec(), rows)
+    }
+
+    /// What the points allow, in words: nothing when every point was
+    /// solved.
+    pub fn points_note(&self) -> Option<String> {
+        let solved = self.points.iter().filter(|p| p.missing.is_none()).count();
+        let missing: Vec<String> = self
+            .points
+            .iter()
+            .filter(|p| p.missing.is_some())
+            .map(|p| format!("point {} ({} degC)", p.point, p.setpoint_c))
+            .collect();
+        if missing.is_empty() {
+            return None;
+        }
+        let of = format!(
+            "{solved} of {} temperature points solved, missing {}",
+            self.points.len(),
+            missing.join(", ")
+        );
+        Some(if solved < MIN_POINTS {
+            format!(
+                "Too few points for a thermal model: {of}; a thermal model needs {MIN_POINTS} or more. Resume the run to calibrate the missing points."
+            )
+        } else {
+            format!(
+                "The thermal model covers only the solved points: {of}. Resume the run to calibrate the missing points."
+            )
+        })
+    }
+
+    /// The Markdown part: the points, per chip its range and one table per
+    /// sensor.
     pub fn markdown(&self) -> String {
         let mut s = String::from("## Thermal model\n\n");
         s.push_str(
             "Per chip and parameter a polynomial in temperature about the chip's reference, its order chosen by the held-out residual; the worst residual is at the points, the worst 1-sigma the model's over its valid range (compensation clamps outside it).\n\n",
         );
-        s.push_str(&self.summary_md());
+        if !self.points.is_empty() {
+            let (head, rows) = self.points_table();
+            s.push_str(&format!(
+                "| {} |\n|{}\n",
+                head.join(" | "),
+                "---|".repeat(head.len())
+            ));
+            for r in rows {
+                s.push_str(&format!("| {} |\n", r.join(" | ")));
+            }
+            s.push('\n');
+        }
+        if let Some(note) = self.points_note() {
+            s.push_str(&note);
+            s.push_str("\n\n");
+        }
+        if self.chips.is_empty() {
+            s.push_str("No chip has a thermal model.\n\n");
+        } else {
+            s.push_str(&self.summary_md());
+        }
         for c in &self.chips {
             s.push_str(&format!(
                 "### Chip {}: reference {:.2} degC, valid {:.2}..{:.2} degC, {} points\n\n",
@@ -195,6 +321,32 @@ impl ThermalReport {
     /// temperatures over the run.
     pub fn html(&self) -> Result<String> {
         let mut h = String::from("<section id=\"thermal\">\n<h2>Thermal model</h2>\n");
+        if !self.points.is_empty() {
+            let (head, rows) = self.points_table();
+            h.push_str(&format!(
+                "<table>\n<tr><th>{}</th></tr>\n",
+                head.iter()
+                    .map(|c| esc(c))
+                    .collect::<Vec<_>>()
+                    .join("</th><th>")
+            ));
+            for r in rows {
+                h.push_str(&format!(
+                    "<tr><td>{}</td></tr>\n",
+                    r.iter()
+                        .map(|c| esc(c))
+                        .collect::<Vec<_>>()
+                        .join("</td><td>")
+                ));
+            }
+            h.push_str("</table>\n");
+        }
+        if let Some(note) = self.points_note() {
+            h.push_str(&format!("<p>{}</p>\n", esc(&note)));
+        }
+        if self.chips.is_empty() {
+            h.push_str("<p>No chip has a thermal model.</p>\n");
+        }
         if let Some(t) = &self.trace {
             h.push_str(&plot::render(&trace_plot(t))?);
             h.push('\n');

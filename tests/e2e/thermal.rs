@@ -220,18 +220,7 @@ fn a_thermal_run_without_a_chamber_is_refused_before_anything_moves() {
 
 #[test]
 fn a_chamber_alarm_at_the_second_point_is_resumed_by_soaking_that_point_again() {
-    let (cfg, spec) = thermal_quick();
-    // Once the chamber holds the second point (25 degC): an equipment alarm.
-    let run = run_sim(cfg, spec.clone(), |rig, _| {
-        let ch = rig.chamber.clone().expect("a chamber");
-        Some(tokio::spawn(async move {
-            while ch.with(|c| c.setpoint_c()) < 24.95 {
-                tokio::time::sleep(Duration::from_secs(5)).await;
-            }
-            tokio::time::sleep(Duration::from_secs(30)).await;
-            ch.raise_alarm(alarm_code::EQUIPMENT);
-        }))
-    });
+    let (run, spec) = alarm_at_the_second_point();
     let e = run.error_text();
     assert!(e.contains("T2/3: ramp to 25 degC and soak"), "{e}");
     assert!(e.contains("alarm 6"), "{e}");
@@ -452,4 +441,127 @@ async fn a_chamber_alarm_in_a_soak_leaves_the_table_disarmed_and_the_chamber_saf
     assert!(r.chamber_sim.safe());
     assert_eq!(r.chamber_sim.mode(), drivers::chamber::Mode::Standby);
     assert!(sink.0.is_empty(), "nothing recorded: the soak never ended");
+}
+
+/// The quick thermal run stopped by a chamber alarm once the chamber holds
+/// its second point (25 degC), and its rig's spec.
+fn alarm_at_the_second_point() -> (SimRun, station::devices::rig::SimSpec) {
+    let (cfg, spec) = thermal_quick();
+    let run = run_sim(cfg, spec.clone(), |rig, _| {
+        let ch = rig.chamber.clone().expect("a chamber");
+        Some(tokio::spawn(async move {
+            while ch.with(|c| c.setpoint_c()) < 24.95 {
+                tokio::time::sleep(Duration::from_secs(5)).await;
+            }
+            tokio::time::sleep(Duration::from_secs(30)).await;
+            ch.raise_alarm(alarm_code::EQUIPMENT);
+        }))
+    });
+    (run, spec)
+}
+
+/// `station report <run-dir>` on the binary: its standard output.
+fn station_report(dir: &std::path::Path) -> String {
+    let out = std::process::Command::new(crate::support::station_bin())
+        .arg("report")
+        .arg(dir)
+        .output()
+        .expect("station report");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "station report failed: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+#[test]
+fn a_finished_thermal_runs_report_is_redrawn_identically_with_its_thermal_section() {
+    let (cfg, spec) = thermal_quick();
+    let run = run_sim(cfg, spec, |_, _| None);
+    assert!(
+        run.results().all_pass(),
+        "{:?}",
+        run.results().boards[0].failures
+    );
+    let board = run.run_dir().join(&run.serials[0]);
+    let md = std::fs::read_to_string(board.join("report.md")).unwrap();
+    let html = std::fs::read_to_string(board.join("report.html")).unwrap();
+    // Every point solved, the models and the chamber's trace shown.
+    for row in ["| 1 | 10.0 |", "| 2 | 25.0 |", "| 3 | 40.0 |"] {
+        let line = md
+            .lines()
+            .find(|l| l.starts_with(row))
+            .unwrap_or_else(|| panic!("no row {row}: {md}"));
+        assert!(line.ends_with("| solved |"), "{line}");
+    }
+    assert!(md.contains("### Chip 15: reference"), "{md}");
+    assert!(md.contains("Temperatures over the run: chamber"), "{md}");
+    assert!(html.contains("chamber and chip temperatures over the run"));
+    assert!(html.contains("chip 0 gyro bias against temperature"));
+    std::fs::remove_file(board.join("report.md")).unwrap();
+    std::fs::remove_file(board.join("report.html")).unwrap();
+    let stdout = station_report(&run.run_dir());
+    assert!(stdout.contains("rebuilt"), "{stdout}");
+    assert_eq!(
+        std::fs::read_to_string(board.join("report.md")).unwrap(),
+        md
+    );
+    assert_eq!(
+        std::fs::read_to_string(board.join("report.html")).unwrap(),
+        html
+    );
+}
+
+#[test]
+fn an_interrupted_thermal_runs_report_is_a_thermal_report_naming_the_missing_points() {
+    let (run, _) = alarm_at_the_second_point();
+    assert!(run.error_text().contains("alarm 6"), "{}", run.error_text());
+    let dir = run.run_dir();
+    let board = dir.join(&run.serials[0]);
+    let stdout = station_report(&dir);
+    assert!(stdout.contains("FAIL"), "{stdout}");
+    assert!(
+        stdout.contains(
+            "thermal: 1 of 3 temperature points solved, 0 of 16 chips with a thermal model"
+        ),
+        "{stdout}"
+    );
+    let too_few = "Too few points for a thermal model: 1 of 3 temperature points solved, missing point 2 (25 degC), point 3 (40 degC)";
+    assert!(stdout.contains(too_few), "{stdout}");
+    let md = std::fs::read_to_string(board.join("report.md")).unwrap();
+    assert!(
+        md.contains("## Thermal model") && md.contains(too_few),
+        "{md}"
+    );
+    // Point 1 solved at the chips' measured temperature (the small
+    // chamber's board runs 1.5 degC above the air), the others missing.
+    let row = |k: &str| {
+        md.lines()
+            .find(|l| l.starts_with(&format!("| {k} |")))
+            .unwrap_or_else(|| panic!("no point {k}: {md}"))
+    };
+    let p1: Vec<&str> = row("1").split('|').map(str::trim).collect();
+    let t: f64 = p1[3].parse().unwrap();
+    assert!(t > 10.3 && t < 14.0 && p1[4] == "solved", "{p1:?}");
+    assert!(
+        row("2").contains("missing: incomplete (0 of"),
+        "{}",
+        row("2")
+    );
+    assert!(
+        row("3").contains("missing: incomplete (0 of"),
+        "{}",
+        row("3")
+    );
+    assert!(
+        md.contains("calibrated at 1 of 3 temperature points"),
+        "{md}"
+    );
+    assert!(md.contains("the verification drive is incomplete"), "{md}");
+    // Nothing but the reports written: no calibration file, no point file.
+    assert!(!run.out.path().join("calibrations").exists());
+    assert!(!board.join("points").exists());
+    assert!(!board.join(station::session::finish::SOLVED_FILE).exists());
 }

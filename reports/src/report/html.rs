@@ -4,6 +4,7 @@ use super::RunReport;
 use super::doc::{Block, esc, verdict_word};
 use super::sections::blocks;
 use crate::Result;
+use crate::thermal_report::ThermalReport;
 
 const CSS: &str = "body{font-family:sans-serif;margin:2em;color:#222}\
 table{border-collapse:collapse;margin:1em 0;font-size:0.9em}\
@@ -41,6 +42,9 @@ pub fn render_html(r: &RunReport) -> Result<String> {
                 out += &format!("<figure>\n{}\n</figure>\n", &svg[start..]);
             }
         }
+    }
+    if let Some(t) = &r.thermal {
+        out += &ThermalReport::of(&r.calibration, t).html()?;
     }
     out += "</body>\n</html>\n";
     Ok(out)

@@ -4,6 +4,7 @@ use super::RunReport;
 use super::doc::Block;
 use super::sections::blocks;
 use crate::Result;
+use crate::thermal_report::ThermalReport;
 use std::fmt::Write as _;
 
 /// The Markdown report (deterministic: everything comes from `r`).
@@ -32,6 +33,10 @@ pub fn render_markdown(r: &RunReport) -> Result<String> {
             }
             Block::Plot(_) => {}
         }
+    }
+    if let Some(t) = &r.thermal {
+        out += &ThermalReport::of(&r.calibration, t).markdown();
+        out.push('\n');
     }
     out += "Plots: see report.html beside this file.\n";
     Ok(out)

@@ -12,7 +12,9 @@
 //! the failed limits, per-chip tables for the accelerometers and the gyros
 //! (parameters, residuals before/after, verification), the verification per
 //! pose and rotation for the fused array, the array noise check, and the
-//! Allan analysis when a long enough static record exists. The HTML adds the
+//! Allan analysis when a long enough static record exists, and for a thermal
+//! run the thermal section ([`crate::thermal_report`], from the calibration's
+//! thermal models and `report.json`'s `thermal`). The HTML adds the
 //! plots: the chips' parameter spread, residuals before and after
 //! calibration, verification errors per pose, and the Allan deviation of
 //! single chips against the fused array.

@@ -5,6 +5,7 @@
 
 use crate::allan::BoardAllan;
 use crate::calfile::CalibrationFile;
+use crate::thermal_report::ThermalRecord;
 use crate::verify::BoardVerification;
 use procedures::dataset::BoardDataset;
 use procedures::device::LinkCounters;
@@ -48,6 +49,11 @@ pub struct RunReport {
     /// same data less the full solve.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub model_effect: Vec<ModelEffect>,
+    /// A thermal run's: its points as the run left them and the chamber's
+    /// and chips' temperatures; the thermal section shows them beside the
+    /// thermal models of `calibration` (absent: not a thermal run).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thermal: Option<ThermalRecord>,
 }
 
 /// One group's predicted 1-sigma.

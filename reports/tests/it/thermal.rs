@@ -479,7 +479,7 @@ fn verification_outside_the_range_is_clamped_and_flagged() {
 
 #[test]
 fn the_thermal_report_section_shows_every_parameter_against_temperature() {
-    use reports::thermal_report::{TemperatureTrace, ThermalReport};
+    use reports::thermal_report::{PointRecord, TemperatureTrace, ThermalReport};
     let fx = thermal_fixture();
     let chips: Vec<_> = fx
         .chips
@@ -502,8 +502,19 @@ fn the_thermal_report_section_shows_every_parameter_against_temperature() {
             Some(*b + 1.5)
         })
         .collect();
+    let points = TEMPS
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| PointRecord {
+            point: k + 1,
+            setpoint_c: t,
+            measured_c: Some(t + 1.5),
+            missing: None,
+        })
+        .collect();
     let report = ThermalReport {
         chips,
+        points,
         trace: Some(TemperatureTrace {
             t_s,
             chamber_c,
@@ -519,5 +530,39 @@ fn the_thermal_report_section_shows_every_parameter_against_temperature() {
     assert!(html.contains("chamber and chip temperatures over the run"));
     assert!(html.contains("chip 0 gyro bias against temperature"));
     assert!(html.contains("chip 1 accelerometer: residuals at the points"));
-    assert_eq!(html.matches("<table>").count(), 4);
+    // The points' table, then two per chip.
+    assert_eq!(html.matches("<table>").count(), 1 + 4);
+    assert!(!md.contains("missing"), "{md}");
+}
+
+/// A thermal run stopped before its second point: the section names the
+/// missing points and says that no model can be fitted.
+#[test]
+fn the_thermal_section_of_a_run_with_too_few_points_names_the_missing_ones() {
+    use reports::thermal_report::{PointRecord, ThermalReport};
+    let point = |k: usize, t: f64, missing: Option<&str>| PointRecord {
+        point: k,
+        setpoint_c: t,
+        measured_c: missing.is_none().then_some(t + 1.5),
+        missing: missing.map(String::from),
+    };
+    let report = ThermalReport {
+        chips: Vec::new(),
+        points: vec![
+            point(1, 10.0, None),
+            point(2, 25.0, Some("incomplete (3 of 9 steps accepted)")),
+            point(3, 40.0, Some("incomplete (0 of 9 steps accepted)")),
+        ],
+        trace: None,
+    };
+    let md = report.markdown();
+    insta::assert_snapshot!("thermal_report_too_few_points_md", md);
+    assert!(md.contains("Too few points for a thermal model"), "{md}");
+    let html = report.html().unwrap();
+    assert!(html.contains("missing: incomplete (0 of 9"), "{html}");
+    assert!(
+        html.contains("point 2 (25 degC), point 3 (40 degC)"),
+        "{html}"
+    );
+    assert_eq!(html.matches("<svg").count(), 0);
 }

@@ -10,7 +10,7 @@
 
 use crate::session::capture::{BoardCaptures, BoardInput, others};
 use crate::session::events::{BoardResult, ChipResult, RunResults, SolvedBoard, UiEvent};
-use crate::session::rundir::{BoardEntry, Manifest, RunDir, accepted_records};
+use crate::session::rundir::{BoardEntry, Manifest, RunDir, TimelineLine, accepted_records};
 use anyhow::{Context, Result, anyhow, bail};
 use procedures::dataset::{self, BoardDataset};
 use procedures::device::BoardIdentity;
@@ -170,7 +170,7 @@ pub type ChipCal = std::result::Result<ChipCalibration, String>;
 pub const SOLVED_FILE: &str = "solved.toml";
 
 /// Solve every chip of a board, saying so.
-fn solve_board(data: &BoardData, ui: &mpsc::Sender<UiEvent>) -> Vec<ChipCal> {
+pub fn solve_board(data: &BoardData, ui: &mpsc::Sender<UiEvent>) -> Vec<ChipCal> {
     let _ = ui.try_send(UiEvent::Log(format!(
         "board {}: solving {} chips",
         data.entry.serial,
@@ -351,6 +351,70 @@ pub fn chip_result(
     r
 }
 
+/// The notes of a run's repeated steps, one line each.
+pub fn repeated_notes(lines: &[TimelineLine]) -> Vec<String> {
+    lines
+        .iter()
+        .filter(|l| !l.accepted)
+        .map(|l| {
+            format!(
+                "step '{}' attempt {} repeated: {}",
+                l.record.name,
+                l.record.attempt,
+                l.reason.clone().unwrap_or_default()
+            )
+        })
+        .collect()
+}
+
+/// A report rebuilt from a run that stopped in its verification drive
+/// judges only what was driven: never a pass on part of the drive
+/// (`planned`: the drive's steps that move the table).
+pub fn judge_drive(v: &mut BoardVerification, records: &[StepRecord], planned: usize) {
+    let driven = records
+        .iter()
+        .filter(|r| {
+            r.purpose == Purpose::Verify
+                && !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. })
+        })
+        .count();
+    if driven < planned {
+        v.verdict.pass = false;
+        v.verdict.failures.push(format!(
+            "board: the verification drive is incomplete ({driven} of {planned} steps driven); resume the run to finish it"
+        ));
+    }
+}
+
+/// A finished board for the screens: its verdict, files and chips.
+pub fn board_result(
+    serial: &str,
+    v: &BoardVerification,
+    written: Option<reports::calfile::WrittenCalibration>,
+    paths: &reports::report::ReportPaths,
+    cals: &[ChipCal],
+    counters: procedures::device::LinkCounters,
+) -> BoardResult {
+    BoardResult {
+        serial: serial.to_string(),
+        pass: v.verdict.pass,
+        failures: v.verdict.failures.clone(),
+        calibration_file: written.map(|w| w.latest.unwrap_or(w.path).display().to_string()),
+        report_files: vec![
+            paths.html.display().to_string(),
+            paths.markdown.display().to_string(),
+            paths.json.display().to_string(),
+        ],
+        chips: (0..cals.len())
+            .map(|i| {
+                let found = v.chips.iter().find(|v| v.index == Some(i));
+                chip_result(&cals[i], found, i)
+            })
+            .collect(),
+        counters,
+    }
+}
+
 /// Solve, verify and write everything for every board of a finished run.
 /// `write_calibrations = false` only rebuilds the reports.
 pub fn finish_run(
@@ -363,18 +427,7 @@ pub fn finish_run(
     let manifest = run_dir.read_manifest()?;
     let lines = run_dir.read_timeline()?;
     let records = accepted_records(&lines);
-    let notes: Vec<String> = lines
-        .iter()
-        .filter(|l| !l.accepted)
-        .map(|l| {
-            format!(
-                "step '{}' attempt {} repeated: {}",
-                l.record.name,
-                l.record.attempt,
-                l.reason.clone().unwrap_or_default()
-            )
-        })
-        .collect();
+    let notes = repeated_notes(&lines);
     let finished_utc = reports::utc_now();
     let mut boards = Vec::new();
     for b in 0..manifest.boards.len() {
@@ -391,20 +444,11 @@ pub fn finish_run(
         // A report rebuilt from a run that stopped in its verification drive
         // judges only what was driven: never a pass on part of the drive.
         let v = &manifest.config.plan.verify;
-        let planned = v.poses.len() + v.rotations.len();
-        let driven = records
-            .iter()
-            .filter(|r| {
-                r.purpose == Purpose::Verify
-                    && !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. })
-            })
-            .count();
-        if driven < planned {
-            verification.verdict.pass = false;
-            verification.verdict.failures.push(format!(
-                "board: the verification drive is incomplete ({driven} of {planned} steps driven); resume the run to finish it"
-            ));
-        }
+        judge_drive(
+            &mut verification,
+            &records,
+            v.poses.len() + v.rotations.len(),
+        );
         let meta = calibration_meta(&manifest, &data, &finished_utc);
         let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &verification)
             .map_err(|e| anyhow!("board {serial}: {e}"))?;
@@ -436,28 +480,18 @@ pub fn finish_run(
                 &cals,
                 &solve::SolveOptions::default(),
             ),
+            thermal: None,
         };
         let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report)
             .map_err(|e| anyhow!("{e}"))?;
-        let chips = (0..data.dataset.geometry.len())
-            .map(|i| {
-                let v = verification.chips.iter().find(|v| v.index == Some(i));
-                chip_result(&cals[i], v, i)
-            })
-            .collect();
-        boards.push(BoardResult {
-            serial,
-            pass: verification.verdict.pass,
-            failures: verification.verdict.failures.clone(),
-            calibration_file: written.map(|w| w.latest.unwrap_or(w.path).display().to_string()),
-            report_files: vec![
-                paths.html.display().to_string(),
-                paths.markdown.display().to_string(),
-                paths.json.display().to_string(),
-            ],
-            chips,
-            counters: data.dataset.counters,
-        });
+        boards.push(board_result(
+            &serial,
+            &verification,
+            written,
+            &paths,
+            &cals,
+            data.dataset.counters,
+        ));
     }
     Ok(RunResults {
         run_dir: run_dir.path.display().to_string(),

@@ -5,7 +5,15 @@
 //! calibration file), then the verification drive at the verification
 //! temperature judged with the thermal model applied
 //! ([`reports::verify::verify_board_thermal`]), the final calibration file
-//! and the report with its thermal section.
+//! and the report with its thermal section (its points and the chamber's
+//! trace kept in the sealed `report.json`, so that `station report` redraws
+//! it).
+//!
+//! The same finish reports an unfinished run offline ([`finish_run`] with
+//! `write_calibrations = false`, its steps from [`offline_steps`]): the
+//! points whose steps were all accepted are solved (in memory: nothing is
+//! written but the reports), the chips fitted where two points or more
+//! were, and the section names the missing points.
 //!
 //! A point's temperature, per chip, is what that chip measured over the
 //! point's windows (the solve's mean temperature), never the set point; so
@@ -13,21 +21,22 @@
 //! repeats) is solved the same way.
 //!
 //! Must not: talk to a device, or restructure the single-temperature
-//! finish ([`crate::session::finish`] cuts the captures; this calls it).
+//! finish ([`crate::session::finish`] cuts the captures and says what a
+//! board's result is; this calls it).
 
 use crate::session::chamber::read_trace;
 use crate::session::events::{BoardResult, RunResults, SolvedBoard, UiEvent};
 use crate::session::finish::{self, BoardData, ChipCal, SOLVED_FILE};
 use crate::session::rundir::{Manifest, RunDir, TimelineLine, accepted_records, write_atomic};
 use anyhow::{Context, Result, anyhow, bail};
-use procedures::plan::Step;
 use procedures::plan::thermal::{PointSpan, point_spans};
-use procedures::solve;
+use procedures::plan::{PlanLimits, Step, StepAction};
 use procedures::thermal::{ChipPoint, ChipThermal, FitOptions, fit_chip};
-use procedures::timeline::{Purpose, StepKind};
-use reports::calfile::{CalibrationFile, ThermalChip, ThermalSection};
-use reports::thermal_report::{TemperatureTrace, ThermalReport};
-use reports::verify::BoardVerification;
+use procedures::timeline::Purpose;
+use reports::calfile::{CalibrationFile, ThermalChip, ThermalSection, WrittenCalibration};
+use reports::report::ReportPaths;
+use reports::thermal_report::{MIN_POINTS, PointRecord, TemperatureTrace, ThermalRecord};
+use reports::verify::{BoardVerification, ThermalVerification};
 use std::path::{Path, PathBuf};
 use tokio::sync::mpsc;
 
@@ -86,101 +95,241 @@ fn load_board_file(path: &Path, serial: &str) -> Result<CalibrationFile> {
     Ok(file)
 }
 
-/// Solve point `span` of board `b` from its own steps and write its file
-/// (once: a file already there, from before a resume, is kept).
-fn solve_point(
-    run_dir: &RunDir,
-    manifest: &Manifest,
-    lines: &[TimelineLine],
-    b: usize,
-    span: &PointSpan,
-    ui: &mpsc::Sender<UiEvent>,
-) -> Result<CalibrationFile> {
-    let serial = &manifest.boards[b].serial;
-    let k = span.point.expect("a calibration point") + 1;
-    let path = point_file(run_dir, serial, k);
-    if path.exists() {
-        return load_board_file(&path, serial);
+/// A thermal run as its directory holds it: what every part of the solve
+/// and the finish reads.
+struct Run<'a> {
+    dir: &'a RunDir,
+    manifest: Manifest,
+    lines: Vec<TimelineLine>,
+    steps: &'a [Step],
+    /// The calibration points (the verification temperature's left out).
+    spans: Vec<PointSpan>,
+    ui: &'a mpsc::Sender<UiEvent>,
+}
+
+impl<'a> Run<'a> {
+    fn read(dir: &'a RunDir, steps: &'a [Step], ui: &'a mpsc::Sender<UiEvent>) -> Result<Self> {
+        Ok(Run {
+            dir,
+            manifest: dir.read_manifest()?,
+            lines: dir.read_timeline()?,
+            steps,
+            spans: calibration_spans(steps),
+            ui,
+        })
     }
-    let data = finish::board_dataset(run_dir, manifest, &point_lines(lines, span), b)?;
-    let _ = ui.try_send(UiEvent::Log(format!(
-        "board {serial}: solving {} chips at point {k} ({} degC)",
-        data.dataset.geometry.len(),
+
+    fn serial(&self, b: usize) -> &str {
+        &self.manifest.boards[b].serial
+    }
+
+    fn chips(&self, b: usize) -> Result<usize> {
+        Ok(self.manifest.boards[b].geometry()?.len())
+    }
+}
+
+/// The steps a thermal run resolved, from its manifest alone (as `station
+/// resume` resolves them, without the devices): the configuration's
+/// thermal plan checked against its `[chamber]`, the gyro's full scale the
+/// boards reported. Where the chamber started is not recorded; it sets
+/// only the first ramp's nominal length, never which steps make a point
+/// (taken here as the trace's first air temperature, else the first point).
+/// A timeline whose steps are not these is refused, naming the step.
+pub fn offline_steps(run_dir: &RunDir, manifest: &Manifest) -> Result<Vec<Step>> {
+    let cfg = &manifest.config;
+    let gyro_fs = manifest
+        .boards
+        .iter()
+        .map(|b| b.config.gyro_fs_dps)
+        .fold(f64::INFINITY, f64::min);
+    let limits = PlanLimits {
+        table: None,
+        gyro_fs_dps: if gyro_fs.is_finite() {
+            gyro_fs
+        } else {
+            cfg.array.gyro_range_dps as f64
+        },
+    };
+    let start_c = match read_trace(run_dir)?.first() {
+        Some(l) => l.air_c,
+        None => cfg.plan.thermal.points_c.first().copied().unwrap_or(23.0),
+    };
+    let steps = cfg
+        .thermal_steps(false, &limits, start_c)
+        .map_err(|e| anyhow!("{e}").context("the run's thermal plan (manifest.json's config)"))?;
+    for l in run_dir.read_timeline()? {
+        let r = &l.record;
+        if steps.get(r.index).map(|s| s.name.as_str()) != Some(r.name.as_str()) {
+            bail!(
+                "timeline.jsonl step {} '{}' is not step {} of the thermal plan the manifest's configuration resolves ({} steps); the run directory is not one run",
+                r.index,
+                r.name,
+                r.index,
+                steps.len()
+            );
+        }
+    }
+    Ok(steps)
+}
+
+/// Why point `span` has no calibration: `None` when every step of it (its
+/// chamber step too) was accepted.
+fn point_missing(lines: &[TimelineLine], span: &PointSpan) -> Option<String> {
+    let accepted = |i: usize| lines.iter().any(|l| l.accepted && l.record.index == i);
+    let all = 1 + span.steps.len();
+    let done = std::iter::once(span.chamber_step)
+        .chain(span.steps.clone())
+        .filter(|&i| accepted(i))
+        .count();
+    (done < all).then(|| format!("incomplete ({done} of {all} steps accepted)"))
+}
+
+/// Point `span` of board `b` solved from its own steps (nothing written).
+fn solve_point(run: &Run, b: usize, span: &PointSpan) -> Result<CalibrationFile> {
+    let serial = run.serial(b);
+    let k = span.point.expect("a calibration point") + 1;
+    let _ = run.ui.try_send(UiEvent::Log(format!(
+        "board {serial}: temperature point {k} ({} degC)",
         span.setpoint_c
     )));
-    let cals = solve_chips(&data);
+    let data = finish::board_dataset(run.dir, &run.manifest, &point_lines(&run.lines, span), b)?;
+    let cals = finish::solve_board(&data, run.ui);
     let pending = BoardVerification::pending(
-        &manifest.config.limits,
+        &run.manifest.config.limits,
         "one temperature point of a thermal calibration: the thermal model is fitted over every point",
     );
-    let meta = finish::calibration_meta(manifest, &data, &reports::utc_now());
-    let file = CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &pending)
-        .map_err(|e| anyhow!("board {serial} point {k}: {e}"))?;
-    write_calibration(&path, &file)?;
-    Ok(file)
+    let meta = finish::calibration_meta(&run.manifest, &data, &reports::utc_now());
+    CalibrationFile::assemble(meta, &data.dataset.geometry, &cals, &pending)
+        .map_err(|e| anyhow!("board {serial} point {k}: {e}"))
 }
 
-fn solve_chips(data: &BoardData) -> Vec<ChipCal> {
-    let opts = solve::SolveOptions::default();
-    data.sums
+/// A calibration point of a board as the run left it.
+struct BoardPoint {
+    span: PointSpan,
+    /// Its calibration, or why it has none (not run, interrupted).
+    file: std::result::Result<CalibrationFile, String>,
+}
+
+/// Board `b`'s calibration points: a point's file where a solve stage
+/// wrote it, else the point solved now when its steps are all accepted
+/// (`keep`: and its file written, once; else nothing is written).
+fn board_points(run: &Run, b: usize, keep: bool) -> Result<Vec<BoardPoint>> {
+    let serial = run.serial(b);
+    let mut out = Vec::new();
+    for span in &run.spans {
+        let k = span.point.expect("a calibration point") + 1;
+        let path = point_file(run.dir, serial, k);
+        let file = if path.exists() {
+            Ok(load_board_file(&path, serial)?)
+        } else if let Some(why) = point_missing(&run.lines, span) {
+            Err(why)
+        } else {
+            let file = solve_point(run, b, span)?;
+            if keep {
+                write_calibration(&path, &file)?;
+            }
+            Ok(file)
+        };
+        out.push(BoardPoint {
+            span: span.clone(),
+            file,
+        });
+    }
+    Ok(out)
+}
+
+/// A point's chip calibrations, or why it has none: (1-based point, ...).
+type PointCals = (usize, std::result::Result<Vec<ChipCal>, String>);
+
+/// One chip's thermal model from the points (in run order): it needs
+/// [`MIN_POINTS`] or more with a calibration of it.
+fn fit_one(points: &[PointCals], i: usize) -> ChipFit {
+    let mut pts = Vec::new();
+    let mut failed = Vec::new();
+    for (k, cals) in points {
+        match cals.as_ref().map(|c| c.get(i)) {
+            Ok(Some(Ok(c))) => match ChipPoint::of(*c) {
+                Some(p) => pts.push(p),
+                None => failed.push(format!("point {k}: no temperature in its data")),
+            },
+            Ok(Some(Err(e))) => failed.push(format!("point {k}: {e}")),
+            Ok(None) => failed.push(format!("point {k}: no such chip")),
+            Err(why) => failed.push(format!("point {k}: {why}")),
+        }
+    }
+    if pts.len() < MIN_POINTS {
+        return Err(format!(
+            "calibrated at {} of {} temperature points, a thermal model needs {MIN_POINTS} or more ({})",
+            pts.len(),
+            points.len(),
+            failed.join("; ")
+        ));
+    }
+    let thermal = fit_chip(&pts, &FitOptions::default()).map_err(|e| e.to_string())?;
+    Ok(ThermalChip {
+        thermal,
+        points: pts,
+    })
+}
+
+/// A chip's thermal model and its points, or why it has none.
+type ChipFit = std::result::Result<ThermalChip, String>;
+
+/// Every chip's thermal model from the board's points.
+fn fit_chips(points: &[BoardPoint], chips: usize) -> Vec<ChipFit> {
+    let cals: Vec<PointCals> = points
         .iter()
-        .map(|s| solve::solve_chip_from(&data.dataset, s, &opts).map_err(|e| e.to_string()))
-        .collect()
-}
-
-/// Every chip's thermal model from its point calibrations (one file per
-/// point, in run order): a chip needs two points or more.
-fn fit_chips(points: &[CalibrationFile]) -> Vec<std::result::Result<ThermalChip, String>> {
-    let per_point: Vec<Vec<ChipCal>> = points.iter().map(|f| f.chip_calibrations()).collect();
-    let chips = per_point.first().map_or(0, Vec::len);
-    (0..chips)
-        .map(|i| {
-            let mut pts = Vec::new();
-            let mut failed = Vec::new();
-            for (k, cals) in per_point.iter().enumerate() {
-                match cals.get(i) {
-                    Some(Ok(c)) => match ChipPoint::of(*c) {
-                        Some(p) => pts.push(p),
-                        None => failed.push(format!("point {}: no temperature in its data", k + 1)),
-                    },
-                    Some(Err(e)) => failed.push(format!("point {}: {e}", k + 1)),
-                    None => failed.push(format!("point {}: no such chip", k + 1)),
-                }
-            }
-            if pts.len() < 2 {
-                return Err(format!(
-                    "calibrated at {} of {} temperature points, a thermal model needs 2 or more ({})",
-                    pts.len(),
-                    per_point.len(),
-                    failed.join("; ")
-                ));
-            }
-            let thermal = fit_chip(&pts, &FitOptions::default()).map_err(|e| e.to_string())?;
-            Ok(ThermalChip {
-                thermal,
-                points: pts,
-            })
+        .map(|p| {
+            let k = p.span.point.expect("a calibration point") + 1;
+            let cals = p.file.as_ref().map(CalibrationFile::chip_calibrations);
+            (k, cals.map_err(Clone::clone))
         })
-        .collect()
+        .collect();
+    (0..chips).map(|i| fit_one(&cals, i)).collect()
 }
 
-/// A board's point files, solving the missing ones.
-fn board_points(
-    run_dir: &RunDir,
-    manifest: &Manifest,
-    lines: &[TimelineLine],
-    spans: &[PointSpan],
-    b: usize,
-    ui: &mpsc::Sender<UiEvent>,
-) -> Result<Vec<CalibrationFile>> {
-    spans
+/// The plan's points as the report shows them.
+fn point_records(points: &[BoardPoint]) -> Vec<PointRecord> {
+    points
         .iter()
-        .map(|span| solve_point(run_dir, manifest, lines, b, span, ui))
+        .map(|p| {
+            let measured: Vec<f64> = p
+                .file
+                .iter()
+                .flat_map(|f| &f.chip)
+                .filter_map(|c| c.temperature.as_ref().map(|t| t.mean_c))
+                .collect();
+            PointRecord {
+                point: p.span.point.expect("a calibration point") + 1,
+                setpoint_c: p.span.setpoint_c,
+                measured_c: (!measured.is_empty())
+                    .then(|| measured.iter().sum::<f64>() / measured.len() as f64),
+                missing: p.file.as_ref().err().cloned(),
+            }
+        })
         .collect()
 }
 
 fn set_points(spans: &[PointSpan]) -> Vec<f64> {
     spans.iter().map(|s| s.setpoint_c).collect()
+}
+
+/// Board `b`'s thermal calibration from its points (each point's file
+/// written as it is solved), its verification pending.
+fn solve_board(run: &Run, b: usize) -> Result<CalibrationFile> {
+    let serial = run.serial(b);
+    let points = board_points(run, b, true)?;
+    let chips = fit_chips(&points, run.chips(b)?);
+    let pending = BoardVerification::pending(
+        &run.manifest.config.limits,
+        "the verification drive at the verification temperature applies this file next",
+    );
+    let first = points
+        .iter()
+        .find_map(|p| p.file.as_ref().ok())
+        .ok_or_else(|| anyhow!("board {serial}: no temperature point was calibrated"))?;
+    let meta = solved_meta(&run.manifest, first);
+    assemble(run, serial, meta, &chips, &pending)
 }
 
 /// Once every calibration point is done: solve each point of every board
@@ -193,27 +342,15 @@ pub fn solve_stage(
     steps: &[Step],
     ui: &mpsc::Sender<UiEvent>,
 ) -> Result<Vec<SolvedBoard>> {
-    let manifest = run_dir.read_manifest()?;
-    let lines = run_dir.read_timeline()?;
-    let spans = calibration_spans(steps);
+    let run = Run::read(run_dir, steps, ui)?;
     let mut out = Vec::new();
-    for (b, entry) in manifest.boards.iter().enumerate() {
-        let serial = &entry.serial;
+    for b in 0..run.manifest.boards.len() {
+        let serial = run.serial(b);
         let path = run_dir.board_dir(serial).join(SOLVED_FILE);
         let file = if path.exists() {
             load_board_file(&path, serial)?
         } else {
-            let points = board_points(run_dir, &manifest, &lines, &spans, b, ui)?;
-            let chips = fit_chips(&points);
-            let pending = BoardVerification::pending(
-                &manifest.config.limits,
-                "the verification drive at the verification temperature applies this file next",
-            );
-            let first = points
-                .first()
-                .ok_or_else(|| anyhow!("no temperature point"))?;
-            let meta = solved_meta(&manifest, first);
-            let file = assemble(&manifest, serial, meta, &chips, &pending, &spans)?;
+            let file = solve_board(&run, b)?;
             write_calibration(&path, &file)?;
             file
         };
@@ -245,14 +382,14 @@ fn solved_meta(manifest: &Manifest, first: &CalibrationFile) -> reports::calfile
 /// The schema 3 file of a board: the chips' thermal models and a
 /// verification.
 fn assemble(
-    manifest: &Manifest,
+    run: &Run,
     serial: &str,
     meta: reports::calfile::CalibrationMeta,
-    chips: &[std::result::Result<ThermalChip, String>],
+    chips: &[ChipFit],
     verification: &BoardVerification,
-    spans: &[PointSpan],
 ) -> Result<CalibrationFile> {
-    let geometry = manifest
+    let geometry = run
+        .manifest
         .boards
         .iter()
         .find(|e| e.serial == serial)
@@ -263,18 +400,30 @@ fn assemble(
         &geometry,
         chips,
         verification,
-        ThermalSection::new(&set_points(spans), &FitOptions::default()),
+        ThermalSection::new(&set_points(&run.spans), &FitOptions::default()),
     )
     .map_err(|e| anyhow!("board {serial}: {e}"))
 }
 
+/// At most this many lines of the chamber's trace go into a report (one
+/// in every few: a plot's worth, whatever the run's length).
+pub const TRACE_POINTS: usize = 2000;
+
 /// The chamber's and a board's chips' temperatures over the run, from
-/// `<run>/chamber.jsonl` (none written: `None`).
+/// `<run>/chamber.jsonl` (none written: `None`), thinned to
+/// [`TRACE_POINTS`] lines (its first and last kept).
 fn board_trace(run_dir: &RunDir, b: usize, chips: usize) -> Result<Option<TemperatureTrace>> {
-    let lines = read_trace(run_dir)?;
-    if lines.is_empty() {
+    let all = read_trace(run_dir)?;
+    let Some(last) = all.len().checked_sub(1) else {
         return Ok(None);
-    }
+    };
+    let every = all.len().div_ceil(TRACE_POINTS).max(1);
+    let lines: Vec<_> = all
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| k % every == 0 || *k == last)
+        .map(|(_, l)| l)
+        .collect();
     let mut chips_c: Vec<(usize, Vec<f64>)> = (0..chips).map(|i| (i, Vec::new())).collect();
     for l in &lines {
         for (i, series) in chips_c.iter_mut() {
@@ -294,27 +443,140 @@ fn board_trace(run_dir: &RunDir, b: usize, chips: usize) -> Result<Option<Temper
     }))
 }
 
-/// Add the thermal section to the report files written in `dir`.
-fn add_thermal_section(dir: &Path, section: &ThermalReport) -> Result<()> {
-    let md = dir.join(reports::report::REPORT_MD);
-    let html = dir.join(reports::report::REPORT_HTML);
-    let mut text =
-        std::fs::read_to_string(&md).with_context(|| format!("cannot read '{}'", md.display()))?;
-    text.push('\n');
-    text.push_str(&section.markdown());
-    write_atomic(&md, text.as_bytes())?;
-    let page = std::fs::read_to_string(&html)
-        .with_context(|| format!("cannot read '{}'", html.display()))?;
-    let part = section.html().map_err(|e| anyhow!("{e}"))?;
-    let page = match page.rfind("</body>") {
-        Some(at) => format!("{}{part}\n{}", &page[..at], &page[at..]),
-        None => format!("{page}{part}"),
-    };
-    write_atomic(&html, page.as_bytes())
+/// The models the verification drive applies: the solved file's, when the
+/// run reached its solve stage, else those fitted now (a report of a run
+/// stopped before it).
+fn applied_thermals(
+    run: &Run,
+    serial: &str,
+    fits: &[ChipFit],
+) -> Result<Vec<std::result::Result<ChipThermal, String>>> {
+    let path = run.dir.board_dir(serial).join(SOLVED_FILE);
+    if !path.exists() {
+        return Ok(fits
+            .iter()
+            .map(|f| f.as_ref().map(|c| c.thermal.clone()).map_err(Clone::clone))
+            .collect());
+    }
+    let solved = load_board_file(&path, serial)?;
+    Ok(solved
+        .chip_thermals()
+        .into_iter()
+        .zip(&solved.chip)
+        .map(|(t, c)| {
+            t.ok_or_else(|| {
+                c.failure
+                    .clone()
+                    .unwrap_or_else(|| "no thermal model".into())
+            })
+        })
+        .collect())
 }
 
-/// Verify, write the calibration files and the reports of a finished
-/// thermal run (`write_calibrations = false`: the reports only).
+/// The verification drive judged with the models applied; never a pass on
+/// part of the drive.
+fn verify(
+    run: &Run,
+    data: &BoardData,
+    thermals: &[std::result::Result<ChipThermal, String>],
+) -> ThermalVerification {
+    let limits = &run.manifest.config.limits;
+    let mut v = reports::verify::verify_board_thermal(&data.dataset, thermals, limits);
+    let planned = run
+        .steps
+        .iter()
+        .filter(|s| {
+            s.purpose == Purpose::Verify
+                && !matches!(
+                    s.action,
+                    StepAction::Chamber(_) | StepAction::Operator { .. }
+                )
+        })
+        .count();
+    finish::judge_drive(&mut v.board, &accepted_records(&run.lines), planned);
+    v
+}
+
+/// The report of a finished board, its thermal section's `thermal`.
+fn write_board_report(
+    run: &Run,
+    data: &BoardData,
+    file: &CalibrationFile,
+    written: Option<&WrittenCalibration>,
+    verification: &ThermalVerification,
+    thermal: ThermalRecord,
+) -> Result<ReportPaths> {
+    let mut notes = finish::repeated_notes(&run.lines);
+    notes.extend(verification.flags());
+    let report = reports::report::RunReport {
+        calibration: file.clone(),
+        calibration_path: written.map(|w| w.path.display().to_string()),
+        started_utc: run.manifest.created_utc.clone(),
+        finished_utc: reports::utc_now(),
+        table_time_s: Some(finish::table_time_s(&run.lines)),
+        counters: data.dataset.counters,
+        verification: Some(verification.board.clone()),
+        allan: None,
+        notes,
+        predicted: Vec::new(),
+        temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
+        model_effect: Vec::new(),
+        thermal: Some(thermal),
+    };
+    let dir = run.dir.board_dir(&file.board.serial);
+    reports::report::write_report(&dir, &report).map_err(|e| anyhow!("{e}"))
+}
+
+/// Verify board `b`, write its calibration file (`write_calibration`)
+/// and its report.
+fn finish_board(
+    run: &Run,
+    b: usize,
+    out_dir: &Path,
+    write_calibration: bool,
+) -> Result<BoardResult> {
+    let serial = run.serial(b);
+    let points = board_points(run, b, false)?;
+    let fits = fit_chips(&points, run.chips(b)?);
+    let thermals = applied_thermals(run, serial, &fits)?;
+    let data = finish::board_dataset(run.dir, &run.manifest, &run.lines, b)?;
+    let verification = verify(run, &data, &thermals);
+    // The file holds the models applied, each with the points of its fit.
+    let chips: Vec<ChipFit> = fits
+        .into_iter()
+        .zip(&thermals)
+        .map(|(fit, applied)| {
+            let applied = applied.clone()?;
+            fit.map(|c| ThermalChip {
+                thermal: applied,
+                points: c.points,
+            })
+        })
+        .collect();
+    let meta = finish::calibration_meta(&run.manifest, &data, &reports::utc_now());
+    let file = assemble(run, serial, meta, &chips, &verification.board)?;
+    let written = match write_calibration {
+        true => Some(reports::calfile::write(out_dir, &file).map_err(|e| anyhow!("{e}"))?),
+        false => None,
+    };
+    let thermal = ThermalRecord {
+        points: point_records(&points),
+        trace: board_trace(run.dir, b, data.dataset.geometry.len())?,
+    };
+    let paths = write_board_report(run, &data, &file, written.as_ref(), &verification, thermal)?;
+    Ok(finish::board_result(
+        serial,
+        &verification.board,
+        written,
+        &paths,
+        &file.chip_calibrations(),
+        data.dataset.counters,
+    ))
+}
+
+/// Verify, write the calibration files and the reports of a thermal run
+/// (`write_calibrations = false`: the reports only, also of a run that
+/// did not finish: see the module docs).
 pub fn finish_run(
     run_dir: &RunDir,
     out_dir: &Path,
@@ -322,139 +584,10 @@ pub fn finish_run(
     ui: &mpsc::Sender<UiEvent>,
     write_calibrations: bool,
 ) -> Result<RunResults> {
-    let manifest = run_dir.read_manifest()?;
-    let lines = run_dir.read_timeline()?;
-    let spans = calibration_spans(steps);
-    let notes: Vec<String> = lines
-        .iter()
-        .filter(|l| !l.accepted)
-        .map(|l| {
-            format!(
-                "step '{}' attempt {} repeated: {}",
-                l.record.name,
-                l.record.attempt,
-                l.reason.clone().unwrap_or_default()
-            )
-        })
-        .collect();
-    let driven = accepted_records(&lines)
-        .iter()
-        .filter(|r| {
-            r.purpose == Purpose::Verify
-                && !matches!(r.kind, StepKind::Operator { .. } | StepKind::Chamber { .. })
-        })
-        .count();
-    let planned = steps
-        .iter()
-        .filter(|s| {
-            s.purpose == Purpose::Verify
-                && !matches!(s.action, procedures::plan::StepAction::Chamber(_))
-        })
-        .count();
-    let mut boards = Vec::new();
-    for b in 0..manifest.boards.len() {
-        let serial = manifest.boards[b].serial.clone();
-        let solved = load_board_file(&run_dir.board_dir(&serial).join(SOLVED_FILE), &serial)?;
-        let thermals: Vec<std::result::Result<ChipThermal, String>> = solved
-            .chip_thermals()
-            .into_iter()
-            .zip(&solved.chip)
-            .map(|(t, c)| {
-                t.ok_or_else(|| {
-                    c.failure
-                        .clone()
-                        .unwrap_or_else(|| "no thermal model".into())
-                })
-            })
-            .collect();
-        let data = finish::board_dataset(run_dir, &manifest, &lines, b)?;
-        let mut verification = reports::verify::verify_board_thermal(
-            &data.dataset,
-            &thermals,
-            &manifest.config.limits,
-        );
-        if driven < planned {
-            verification.board.verdict.pass = false;
-            verification.board.verdict.failures.push(format!(
-                "board: the verification drive is incomplete ({driven} of {planned} steps driven); resume the run to finish it"
-            ));
-        }
-        let points = board_points(run_dir, &manifest, &lines, &spans, b, ui)?;
-        let chips: Vec<std::result::Result<ThermalChip, String>> = fit_chips(&points)
-            .into_iter()
-            .zip(&thermals)
-            .map(|(fit, applied)| {
-                let applied = applied.clone()?;
-                fit.map(|c| ThermalChip {
-                    thermal: applied,
-                    points: c.points,
-                })
-            })
-            .collect();
-        let meta = finish::calibration_meta(&manifest, &data, &reports::utc_now());
-        let file = assemble(
-            &manifest,
-            &serial,
-            meta,
-            &chips,
-            &verification.board,
-            &spans,
-        )?;
-        let written = if write_calibrations {
-            Some(reports::calfile::write(out_dir, &file).map_err(|e| anyhow!("{e}"))?)
-        } else {
-            None
-        };
-        let cals = file.chip_calibrations();
-        let mut notes = notes.clone();
-        notes.extend(verification.flags());
-        let report = reports::report::RunReport {
-            calibration: file.clone(),
-            calibration_path: written.as_ref().map(|w| w.path.display().to_string()),
-            started_utc: manifest.created_utc.clone(),
-            finished_utc: reports::utc_now(),
-            table_time_s: Some(finish::table_time_s(&lines)),
-            counters: data.dataset.counters,
-            verification: Some(verification.board.clone()),
-            allan: None,
-            notes,
-            predicted: Vec::new(),
-            temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
-            model_effect: Vec::new(),
-        };
-        let dir = run_dir.board_dir(&serial);
-        let paths = reports::report::write_report(&dir, &report).map_err(|e| anyhow!("{e}"))?;
-        let section = ThermalReport {
-            chips: thermals
-                .iter()
-                .filter_map(|t| t.as_ref().ok().cloned())
-                .collect(),
-            trace: board_trace(run_dir, b, data.dataset.geometry.len())?,
-        };
-        add_thermal_section(&dir, &section)?;
-        let v = &verification.board;
-        boards.push(BoardResult {
-            serial: serial.clone(),
-            pass: v.verdict.pass,
-            failures: v.verdict.failures.clone(),
-            calibration_file: written.map(|w| w.latest.unwrap_or(w.path).display().to_string()),
-            report_files: vec![
-                paths.html.display().to_string(),
-                paths.markdown.display().to_string(),
-                paths.json.display().to_string(),
-            ],
-            chips: (0..data.dataset.geometry.len())
-                .map(|i| {
-                    let c = cals
-                        .get(i)
-                        .cloned()
-                        .unwrap_or_else(|| Err("no chip".into()));
-                    finish::chip_result(&c, v.chips.iter().find(|v| v.index == Some(i)), i)
-                })
-                .collect(),
-            counters: data.dataset.counters,
-        });
-    }
+    let run = Run::read(run_dir, steps, ui)?;
+    let boards = (0..run.manifest.boards.len())
+        .map(|b| finish_board(&run, b, out_dir, write_calibrations))
+        .collect::<Result<Vec<_>>>()?;
     Ok(RunResults {
         run_dir: run_dir.path.display().to_string(),
         boards,
