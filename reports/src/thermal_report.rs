@@ -21,7 +21,6 @@
 
 use crate::calfile::CalibrationFile;
 use crate::plot::{self, GREY, Mark, PALETTE, PlotSpec, Series};
-use crate::report::esc;
 use crate::{MG_MPS2, Result};
 use plotters::prelude::SeriesLabelPosition;
 use procedures::sensor::Sensor;
@@ -377,6 +376,11 @@ impl ThermalReport {
         h.push_str("</section>\n");
         Ok(h)
     }
+}
+
+/// Text for HTML (as the report's own cells are escaped).
+fn esc(s: &str) -> String {
+    html_escape::encode_quoted_attribute(s).into_owned()
 }
 
 fn min(v: &[f64]) -> f64 {
