@@ -530,11 +530,10 @@ fn an_interrupted_thermal_runs_report_is_a_thermal_report_naming_the_missing_poi
     );
     let too_few = "Too few points for a thermal model: 1 of 3 temperature points solved, missing point 2 (25 degC), point 3 (40 degC)";
     assert!(stdout.contains(too_few), "{stdout}");
-    let md = std::fs::read_to_string(board.join("report.md")).unwrap();
-    assert!(
-        md.contains("## Thermal model") && md.contains(too_few),
-        "{md}"
-    );
+    let report = std::fs::read_to_string(board.join("report.md")).unwrap();
+    let at = report.find("## Thermal model").expect("a thermal section");
+    let md = &report[at..];
+    assert!(md.contains(too_few), "{md}");
     // Point 1 solved at the chips' measured temperature (the small
     // chamber's board runs 1.5 degC above the air), the others missing.
     let row = |k: &str| {
@@ -555,11 +554,15 @@ fn an_interrupted_thermal_runs_report_is_a_thermal_report_naming_the_missing_poi
         "{}",
         row("3")
     );
+    // Each chip says why it has no model; the drive was never reached.
     assert!(
-        md.contains("calibrated at 1 of 3 temperature points"),
-        "{md}"
+        report.contains("calibrated at 1 of 3 temperature points"),
+        "{report}"
     );
-    assert!(md.contains("the verification drive is incomplete"), "{md}");
+    assert!(
+        report.contains("the verification drive is incomplete"),
+        "{report}"
+    );
     // Nothing but the reports written: no calibration file, no point file.
     assert!(!run.out.path().join("calibrations").exists());
     assert!(!board.join("points").exists());
