@@ -131,6 +131,14 @@ pub trait StepSink: Send {
     /// captured data, say whether to keep it.
     async fn step_done(&mut self, record: &StepRecord) -> Result<Quality, ExecError>;
 
+    /// Called as each attempt of a step starts, before it asks anything of
+    /// the operator, the table or the chamber: a sink that holds data per
+    /// step gets ready for this one.
+    /// Nothing by default.
+    fn step_started(&mut self, step: &Step, attempt: u32) {
+        let _ = (step, attempt);
+    }
+
     /// An operator step (remount the board): the table is stopped and
     /// disarmed; return once the operator has done it. Without an operator
     /// (the default) the step cannot be done.
@@ -464,6 +472,7 @@ impl<'a> Executor<'a> {
         for step in todo.iter().filter_map(|&k| steps.get(k)) {
             let mut attempt = 1;
             loop {
+                sink.step_started(step, attempt);
                 if let StepAction::Operator {
                     instruction,
                     fixture_rpy_deg,

@@ -1,7 +1,9 @@
 //! One task per board: reads the array link continuously, appends the raw
 //! bytes to the capture file as they arrive (flushed at every step boundary),
 //! keeps the decoded frames the step checks need (one step's, and the board
-//! clock's anchors: [`CaptureState::retire`]) and the chips' health for the UI.
+//! clock's anchors: [`CaptureState::retire`]; during a step with nothing to
+//! check, such as a soak, only its last seconds: [`CaptureState::rolling`])
+//! and the chips' health for the UI.
 //! Reads the capture files back step by step for the solve and the reports
 //! ([`BoardCaptures`]), never a whole file into memory.
 //!
@@ -54,6 +56,13 @@ pub struct CaptureState {
     /// Set when the link died; the run must stop.
     pub error: Option<DeviceError>,
     pub bytes_written: u64,
+    /// While set, the step running has no frames to check (a chamber
+    /// step's ramp and soak: the table parked, no marks): frames are
+    /// retired as they arrive ([`CaptureState::retire`] with this `keep`,
+    /// once twice as many have come), so what is held stays a few seconds
+    /// of frames however long the soak. The engine sets it as such a step
+    /// starts and clears it when the step is done.
+    pub rolling: Option<usize>,
 }
 
 impl CaptureState {
@@ -61,11 +70,30 @@ impl CaptureState {
         self.frames.last().map(|f| f.sync_count)
     }
 
+    /// The memory the held frames take, bytes (their buffer's capacity).
+    pub fn held_bytes(&self) -> usize {
+        self.frames.capacity() * std::mem::size_of::<SampleFrame>()
+    }
+
+    /// Take newly arrived frames (retiring as they go while
+    /// [`CaptureState::rolling`] is set).
+    fn take(&mut self, frames: &[SampleFrame]) {
+        self.frames.extend_from_slice(frames);
+        self.frames_received += frames.len() as u64;
+        if let Some(keep) = self.rolling
+            && self.frames.len() - self.anchors > 2 * keep.max(1)
+        {
+            self.retire(keep);
+        }
+    }
+
     /// Drop the frames no later step check needs: all but the board
     /// clock's anchors and the last `keep` frames. Called when a step's
     /// checks are done (the next step's windows start after its marks, so
-    /// after every frame held now). The clock segments and the pulses the
-    /// checks fit ([`procedures::timeline::clock_segments`]) are the same
+    /// after every frame held now), and as frames arrive during a step
+    /// with nothing to check ([`CaptureState::rolling`]). The clock
+    /// segments and the pulses the checks fit
+    /// ([`procedures::timeline::clock_segments`]) are the same
     /// over what is kept as over every frame: memory stays at one step's
     /// frames plus a few per MARK, however long the session.
     pub fn retire(&mut self, keep: usize) {
@@ -263,8 +291,7 @@ fn absorb(
             }
         }
     }
-    s.frames.extend_from_slice(&batch.frames);
-    s.frames_received += batch.frames.len() as u64;
+    s.take(&batch.frames);
 }
 
 /// How far beyond a step's first and last marks its frames are read, board
@@ -769,6 +796,29 @@ mod tests {
             .collect()
     }
     type SyncMapKey = (u64, u64, usize);
+
+    #[test]
+    fn while_rolling_frames_are_retired_as_they_arrive_and_the_clock_fits_the_same() {
+        let (frames, marks) = session();
+        let keep = 100;
+        let mut st = CaptureState {
+            rolling: Some(keep),
+            ..CaptureState::default()
+        };
+        let mut peak = 0;
+        for batch in frames.chunks(20) {
+            st.take(batch);
+            peak = peak.max(st.frames.len());
+        }
+        assert_eq!(st.frames_received, 3000);
+        // The anchors (under 40: see below), then at most twice `keep`
+        // and a batch.
+        assert!(peak <= 40 + 2 * keep + 20, "{peak} frames held");
+        assert_eq!(maps(&st.frames, &marks), maps(&frames, &marks));
+        // The last `keep` frames at least are all there, in order.
+        let n = st.frames.len();
+        assert_eq!(&st.frames[n - keep..], &frames[3000 - keep..]);
+    }
 
     #[test]
     fn the_anchors_fit_the_clock_as_every_frame_does_with_any_span_in_place() {

@@ -29,7 +29,7 @@ use procedures::exec::{
     ExecError, ExecEvent, ExecOptions, Executor, Quality, StepSink, ThermalRig,
 };
 use procedures::kinematics::TableGeometry;
-use procedures::plan::{PlanLimits, Step};
+use procedures::plan::{PlanLimits, Step, StepAction};
 use procedures::timeline::{Purpose, StepRecord};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -278,6 +278,17 @@ impl StepSink for EngineSink<'_> {
             })
     }
 
+    /// A chamber step has no frames to check (the table parked, no marks;
+    /// the soak is judged from the chips' temperatures as they arrive):
+    /// its frames are retired as they come, however long it soaks.
+    fn step_started(&mut self, step: &Step, _attempt: u32) {
+        if matches!(step.action, StepAction::Chamber(_)) {
+            for b in self.boards {
+                b.capture.state.lock().expect("capture").rolling = Some(keep_frames(&b.config));
+            }
+        }
+    }
+
     async fn step_done(&mut self, record: &StepRecord) -> Result<Quality, ExecError> {
         let sink_err = |detail: String| ExecError::Sink {
             step: record.name.clone(),
@@ -299,6 +310,7 @@ impl StepSink for EngineSink<'_> {
         let mut reasons = Vec::new();
         for b in self.boards {
             let mut state = b.capture.state.lock().expect("capture");
+            state.rolling = None;
             let clock = quality::step_clock(
                 record,
                 &self.session_records,
@@ -336,7 +348,7 @@ impl StepSink for EngineSink<'_> {
                 reasons.push(r);
             }
             // This step's frames are checked; later steps start after them.
-            state.retire(2 * b.config.rate_hz.max(1) as usize);
+            state.retire(keep_frames(&b.config));
         }
         let accepted = reasons.is_empty();
         let reason = (!accepted).then(|| reasons.join("; "));
@@ -357,6 +369,11 @@ impl StepSink for EngineSink<'_> {
         }
         Ok(Quality::Accept)
     }
+}
+
+/// The frames a retire keeps after the last one checked: two seconds'.
+fn keep_frames(config: &ArrayConfig) -> usize {
+    2 * config.rate_hz.max(1) as usize
 }
 
 /// Operator abort and other stop requests, shared with the UI and signals.
@@ -557,6 +574,10 @@ pub async fn execute(
     if let Some(link) = link {
         link.made_safe = chamber_safe == Some(true);
     }
+    // A step that stopped before it was done leaves nothing to roll.
+    for b in boards {
+        b.capture.state.lock().expect("capture").rolling = None;
+    }
     watcher.abort();
     let _ = forward.await;
     for b in boards {
@@ -600,6 +621,8 @@ pub fn health_snapshot(boards: &[HealthSource]) -> Vec<BoardHealth> {
                     })
                     .collect(),
                 frames: s.frames_received as usize,
+                held_frames: s.frames.len(),
+                held_bytes: s.held_bytes(),
             }
         })
         .collect()

@@ -54,6 +54,10 @@ pub struct BoardHealth {
     /// Per chip: (valid samples, invalid, saturated, temp degC).
     pub chips: Vec<(u64, u64, u64, f64)>,
     pub frames: usize,
+    /// The frames the capture holds in memory for the step checks now, and
+    /// the bytes they take (the capture file has every frame).
+    pub held_frames: usize,
+    pub held_bytes: usize,
 }
 
 /// One chip's outcome, as the UIs show it.
