@@ -15,4 +15,5 @@ mod plan_resume;
 mod pty;
 mod support;
 mod thermal;
+mod thermal_faults;
 mod tui;

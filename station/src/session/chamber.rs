@@ -2,17 +2,19 @@
 //! limits before anything moves, the chips' temperatures the soaks are
 //! judged from (the boards' frames, [`FrameThermometer`]), the record of
 //! the chamber's and the chips' temperatures over the run
-//! (`<run>/chamber.jsonl`, [`ChamberTrace`]), and the chamber's safe state
-//! on every way out of the session ([`ChamberLink::make_safe`]).
+//! (`<run>/chamber.jsonl`, [`ChamberTrace`]), the chamber's safe state
+//! on every way out of the session ([`ChamberLink::make_safe`]), and what
+//! a stop the chamber caused means for the operator ([`chamber_stop`]).
 //!
 //! Must not: run steps (the executor ramps and soaks) or solve anything.
 
 use crate::config::ChamberConfig;
+use crate::hint::Hint;
 use crate::session::capture::CaptureState;
 use crate::session::rundir::RunDir;
 use anyhow::{Context, Result, anyhow};
-use procedures::device::{ArrayConfig, Chamber, ChamberInfo, ChipThermometer};
-use procedures::exec::CHAMBER_SAFE_LIMIT;
+use procedures::device::{ArrayConfig, Chamber, ChamberInfo, ChipThermometer, DeviceError};
+use procedures::exec::{CHAMBER_SAFE_LIMIT, ExecError};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::sync::{Arc, Mutex};
@@ -100,6 +102,34 @@ impl ChamberLink {
         }
         .context("THE CHAMBER COULD NOT BE PUT IN ITS SAFE STATE: set it to standby at its panel")
     }
+}
+
+/// The remedy for a stop the chamber's link caused: reconnect, resume.
+const RECONNECT: &str = "reconnect the chamber's cable (or its serial-to-Ethernet adapter) and check its power, then resume the run with `station resume <run-dir>` (the interrupted temperature point is soaked again)";
+
+/// A stop that the chamber on `port` caused (its door, an alarm, its
+/// link, its silence, a reply it refused or garbled): what happened in
+/// words, and what the operator does next. `None` for any other stop.
+pub fn chamber_stop(e: &ExecError, port: &str) -> Option<(&'static str, &'static str)> {
+    let ExecError::Device { source, .. } = e else {
+        return None;
+    };
+    if source.port() != Some(port) {
+        return None;
+    }
+    Some(match source {
+        DeviceError::DoorOpen { .. } => ("its door was opened", source.hint()),
+        DeviceError::ChamberAlarm { .. } => ("it raised an alarm", source.hint()),
+        DeviceError::LinkLost { .. } => ("the link to it was lost", RECONNECT),
+        e if e.is_silence() => (
+            "it stopped answering",
+            "check the chamber's power and its link (the cable or serial-to-Ethernet adapter, and chamber.host or chamber.port in station.toml), then resume the run with `station resume <run-dir>` (the interrupted temperature point is soaked again)",
+        ),
+        _ => (
+            "it refused or garbled a command",
+            "see the chamber make's manual (docs/chambers/) for its reply, check the chamber at its panel, then resume the run with `station resume <run-dir>`",
+        ),
+    })
 }
 
 /// The chips' temperatures from the boards' frames as they arrive, every

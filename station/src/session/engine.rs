@@ -419,11 +419,14 @@ impl StopControl {
 }
 
 /// Describe a failed run for people: the cause chain plus what to do.
+/// `chamber`: the port of a thermal run's chamber (a stop it caused is
+/// said to be the chamber's, with the chamber's remedy).
 pub fn describe_exec_error(
     e: &ExecError,
     boards: &[BoardRun],
     stop: &StopControl,
     safe: bool,
+    chamber: Option<&str>,
 ) -> anyhow::Error {
     let state = if safe {
         "the table is stopped and disarmed"
@@ -451,6 +454,13 @@ pub fn describe_exec_error(
                 ));
             }
         }
+    }
+    if let Some((port, (what, hint))) =
+        chamber.and_then(|port| Some((port, crate::session::chamber::chamber_stop(e, port)?)))
+    {
+        return anyhow!("{e}").context(format!(
+            "run stopped by the chamber on {port}: {what}; {state} (hint: {hint})"
+        ));
     }
     let hint = e.hint();
     anyhow!("{e}").context(format!("run stopped; {state} (hint: {hint})"))
@@ -548,6 +558,7 @@ pub async fn execute(
         ui: ui.clone(),
         operator: stop.operator_hook.lock().expect("operator hook").clone(),
     };
+    let chamber_port = thermal.as_ref().map(|t| t.link.chamber.port().to_string());
     let (last, mut link, thermometer) = match thermal {
         Some(t) => (t.last, Some(t.link), Some(t.thermometer)),
         None => (false, None, None),
@@ -584,7 +595,7 @@ pub async fn execute(
         b.capture.flush().await.ok();
     }
     result.map_err(|e| {
-        let e = describe_exec_error(&e, boards, stop, safe);
+        let e = describe_exec_error(&e, boards, stop, safe, chamber_port.as_deref());
         match chamber_safe {
             Some(true) => e.context("the chamber is in its safe state"),
             Some(false) => e.context(
