@@ -9,15 +9,30 @@
 //! its 1-sigma (widened by the temperature terms' 1-sigma times that shift,
 //! which is zero when `temp_c` is the solve's mean).
 //!
+//! Points taken back to back (the ramp method's repetitions, each a
+//! fraction of the bias drift's correlation time to a few of it) err
+//! together in their biases: the drift the solve models inside a point goes
+//! on into the next. [`fit_chip_in_time`] takes each point's time span
+//! ([`PointTime`], from the run's step records) and fits every bias by
+//! generalized least squares with the drift's covariance between the
+//! points (the drift averaged over each point's span); K and G, which the
+//! drift does not move, stay independent from point to point.
+//!
 //! The parameters ([`Param`]) are named as the sensor model names them
 //! ([`crate::sensor::PARAMS`]): `K_xy` is row x (the sensor's x output),
 //! column y of K, `b_z` the z bias, `G_yx` the gyro's y output per m/s^2 of
 //! specific force along x. Units are the sensor model's.
+//!
+//! Must not: read the run's files or its timeline (the station hands over
+//! the points and their times).
 
-use super::{Clamp, FitOptions, ThermalError, ThermalFit, ThermalPoint, fit};
+use super::{Clamp, FitOptions, ThermalError, ThermalFit, ThermalPoint, fit, fit_correlated};
+use crate::plan::thermal::PointSpan;
 use crate::sensor::{ModelKind, PARAMS, Sensor, SensorModel, col};
-use crate::solve::{ChipCalibration, SensorCalibration};
-use nalgebra::{Matrix3, Vector3};
+use crate::signal::BiasDrift;
+use crate::solve::{ChipCalibration, SensorCalibration, gm_overlap};
+use crate::timeline::StepRecord;
+use nalgebra::{DMatrix, Matrix3, Vector3};
 
 const AXES: [char; 3] = ['x', 'y', 'z'];
 
@@ -38,6 +53,79 @@ impl ChipPoint {
             temp_c: t.mean_c,
             cal,
         })
+    }
+}
+
+/// When a point's data were taken: from its first to its last sample, s,
+/// on one clock per connection session (the table controller's); points of
+/// different sessions are taken as far apart.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointTime {
+    pub session: u32,
+    pub t0_s: f64,
+    pub t1_s: f64,
+}
+
+impl PointTime {
+    /// When point `span`'s data were taken, from the records of its steps
+    /// (`records`: the run's accepted step records, any order): its first
+    /// to its last mark on the table controller's clock, in the session
+    /// most of its steps ran in (a point cut by a resume). `None` when no
+    /// step of the span has marks.
+    pub fn of_span(records: &[StepRecord], span: &PointSpan) -> Option<PointTime> {
+        let mine: Vec<&StepRecord> = records
+            .iter()
+            .filter(|r| span.steps.contains(&r.index) && !r.marks.is_empty())
+            .collect();
+        let count = |s: u32| mine.iter().filter(|r| r.session == s).count();
+        let session = mine.iter().map(|r| r.session).max_by_key(|s| count(*s))?;
+        let ms = mine
+            .iter()
+            .filter(|r| r.session == session)
+            .flat_map(|r| r.marks.iter().map(|(_, m)| m.t_ms));
+        let (lo, hi) = ms.fold((u64::MAX, 0), |(lo, hi), t| (lo.min(t), hi.max(t)));
+        Some(PointTime {
+            session,
+            t0_s: lo as f64 / 1000.0,
+            t1_s: hi as f64 / 1000.0,
+        })
+    }
+}
+
+/// The bias drift shared by points close in time: the chip's Gauss-Markov
+/// bias drift (`drift`, as the solve models it inside one point) goes on
+/// from one point to the next, so the biases of the points of one ramp,
+/// taken back to back, err together. [`fit_chip_in_time`] fits each bias
+/// with that correlation between its points.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct SharedDrift<'a> {
+    times: &'a [PointTime],
+    drift: BiasDrift,
+}
+
+impl SharedDrift<'_> {
+    /// The covariance of the biases of `sensor` at the points `used`
+    /// (indices into the times), whose own 1-sigmas are `sigmas`: each
+    /// point's bias error carries the drift averaged over its time span,
+    /// so two points share `sigma_d^2` times the mean of the drift's
+    /// correlation `exp(-|s - t| / tau)` over their spans. A point's
+    /// variance is its own, or that share if larger.
+    fn bias_covariance(&self, sensor: Sensor, used: &[usize], sigmas: &[f64]) -> DMatrix<f64> {
+        let sd = self.drift.sigma(sensor);
+        let tau = self.drift.tau_s.max(1e-9);
+        let n = used.len();
+        let mut c = DMatrix::from_fn(n, n, |a, b| {
+            let (p, q) = (self.times[used[a]], self.times[used[b]]);
+            if p.session != q.session || sd <= 0.0 {
+                return 0.0;
+            }
+            let (lp, lq) = ((p.t1_s - p.t0_s).max(1e-3), (q.t1_s - q.t0_s).max(1e-3));
+            sd * sd * gm_overlap(p.t0_s, p.t0_s + lp, q.t0_s, q.t0_s + lq, tau) / (lp * lq)
+        });
+        for (i, s) in sigmas.iter().enumerate() {
+            c[(i, i)] = c[(i, i)].max(s * s);
+        }
+        c
     }
 }
 
@@ -272,6 +360,7 @@ fn fit_sensor(
     chip: usize,
     sensor: Sensor,
     points: &[ChipPoint],
+    shared: Option<&SharedDrift>,
     opts: &FitOptions,
 ) -> Result<SensorThermal, ThermalError> {
     let cal_of = |p: &ChipPoint| match sensor {
@@ -280,35 +369,92 @@ fn fit_sensor(
     };
     let mut params = Vec::new();
     for param in Param::all() {
-        let used: Vec<ThermalPoint> = points
-            .iter()
-            .filter(|p| !matches!(param, Param::G { .. }) || cal_of(p).g.is_estimated())
-            .map(|p| point_of(param, &cal_of(p), p.temp_c))
+        let used: Vec<usize> = (0..points.len())
+            .filter(|i| !matches!(param, Param::G { .. }) || cal_of(&points[*i]).g.is_estimated())
             .collect();
         if used.is_empty() {
             // G not estimated at any point: not in the model.
             continue;
         }
-        let fit = fit(&used, opts).map_err(|e| ThermalError::InParam {
+        let mut pts: Vec<ThermalPoint> = used
+            .iter()
+            .map(|i| point_of(param, &cal_of(&points[*i]), points[*i].temp_c))
+            .collect();
+        let in_param = |e: ThermalError| ThermalError::InParam {
             chip,
             sensor,
             param: param.name(),
             source: Box::new(e),
-        })?;
+        };
+        let fitted = match shared {
+            // The drift is a bias's: the other parameters' errors stay
+            // independent from point to point.
+            Some(shared) if matches!(param, Param::B { .. }) => {
+                let sigmas: Vec<f64> = pts.iter().map(|p| p.sigma).collect();
+                let cov = shared.bias_covariance(sensor, &used, &sigmas);
+                for (i, p) in pts.iter_mut().enumerate() {
+                    p.sigma = cov[(i, i)].sqrt();
+                }
+                fit_correlated(&pts, &cov, opts)
+            }
+            _ => fit(&pts, opts),
+        };
         params.push(ParamThermal {
             param,
-            points: used,
-            fit,
+            points: pts,
+            fit: fitted.map_err(in_param)?,
         });
     }
     Ok(SensorThermal { sensor, params })
 }
 
 /// Fit a chip's thermal model from its calibrations at the temperature
-/// points (one chip; at least one point). The reference temperature is
-/// `opts.ref_c`, or the middle of the points' span; every parameter's
-/// order is chosen by its own held-out residual.
+/// points (one chip; at least one point), the points' errors independent
+/// (points far apart in time, as a point method's soaks put them). The
+/// reference temperature is `opts.ref_c`, or the middle of the points'
+/// span; every parameter's order is chosen by its own held-out residual.
 pub fn fit_chip(points: &[ChipPoint], opts: &FitOptions) -> Result<ChipThermal, ThermalError> {
+    fit_chip_with(points, None, opts)
+}
+
+/// [`fit_chip`] for points taken at `times` (one per point, in the same
+/// order), whose biases share the chip's bias `drift` ([`SharedDrift`]):
+/// the ramp method's repetitions, back to back, each a few drift
+/// correlation times long at most. Every bias is fitted by generalized
+/// least squares with that correlation, so its 1-sigma says what the
+/// points' shared drift leaves, where independent points would average it
+/// down as if each repetition drew it afresh.
+pub fn fit_chip_in_time(
+    points: &[ChipPoint],
+    times: &[PointTime],
+    drift: &BiasDrift,
+    opts: &FitOptions,
+) -> Result<ChipThermal, ThermalError> {
+    if times.len() != points.len() {
+        return Err(ThermalError::TimesMismatch {
+            points: points.len(),
+            times: times.len(),
+        });
+    }
+    for (index, t) in times.iter().enumerate() {
+        for (what, value) in [("t0_s", t.t0_s), ("t1_s", t.t1_s)] {
+            if !value.is_finite() {
+                return Err(ThermalError::NotFinite { index, what, value });
+            }
+        }
+    }
+    let shared = SharedDrift {
+        times,
+        drift: *drift,
+    };
+    fit_chip_with(points, Some(&shared), opts)
+}
+
+fn fit_chip_with(
+    points: &[ChipPoint],
+    shared: Option<&SharedDrift>,
+    opts: &FitOptions,
+) -> Result<ChipThermal, ThermalError> {
     let first = points.first().ok_or(ThermalError::NoPoints)?;
     let chip = first.cal.index;
     for (index, p) in points.iter().enumerate() {
@@ -344,340 +490,10 @@ pub fn fit_chip(points: &[ChipPoint], opts: &FitOptions) -> Result<ChipThermal, 
         ref_c: opts.ref_c.unwrap_or_default(),
         valid_c: (lo, hi),
         points_c: points.iter().map(|p| p.temp_c).collect(),
-        accel: fit_sensor(chip, Sensor::Accel, points, &opts)?,
-        gyro: fit_sensor(chip, Sensor::Gyro, points, &opts)?,
+        accel: fit_sensor(chip, Sensor::Accel, points, shared, &opts)?,
+        gyro: fit_sensor(chip, Sensor::Gyro, points, shared, &opts)?,
     })
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::rng::SimRng;
-    use crate::solve::{Estimate, NotEstimated, TempRange, decompose};
-
-    /// A truth whose every parameter moves with temperature: b and the
-    /// diagonal of K quadratically, the rest linearly, G constant.
-    fn truth(sensor: Sensor, t: f64) -> SensorModel {
-        let d = t - 25.0;
-        let (b0, b1, b2) = match sensor {
-            // deg/s: 0.3 deg/s, 18 deg/h per degC, a realistic curvature.
-            Sensor::Gyro => (0.3, 0.005, 4e-5),
-            // m/s^2: 30 mg, 0.15 mg per degC.
-            Sensor::Accel => (0.3, 1.5e-3, 1e-5),
-        };
-        let mut m = SensorModel {
-            kind: ModelKind::Thermal,
-            t_ref_c: t,
-            ..SensorModel::IDEAL
-        };
-        for i in 0..3 {
-            let s = 1.0 + i as f64 * 0.3;
-            m.b[i] = s * (b0 + b1 * d + b2 * d * d);
-            for j in 0..3 {
-                m.k[(i, j)] = if i == j {
-                    1.0 + 2e-3 * s + 40e-6 * d + 2e-7 * d * d
-                } else {
-                    1e-3 * (i as f64 - j as f64) + 5e-6 * d
-                };
-            }
-            if sensor == Sensor::Gyro {
-                m.g[(i, (i + 1) % 3)] = 0.01 * s;
-            }
-        }
-        m
-    }
-
-    /// A calibration of `truth` at `t` with noise `frac` of each sigma,
-    /// stated about `t_ref` (as a solve states it about its samples' mean).
-    fn calibration(
-        sensor: Sensor,
-        t: f64,
-        t_ref: f64,
-        rng: &mut SimRng,
-        g: bool,
-    ) -> SensorCalibration {
-        let tr = truth(sensor, t);
-        let mut sigma = SensorModel {
-            kind: ModelKind::Thermal,
-            t_ref_c: t_ref,
-            k: Matrix3::from_element(20e-6),
-            b: Vector3::from_element(if sensor == Sensor::Gyro { 2e-4 } else { 1e-4 }),
-            b_tc: Vector3::from_element(1e-5),
-            s_tc: Vector3::from_element(1e-6),
-            g: Matrix3::from_element(if g { 2e-4 } else { 0.0 }),
-        };
-        let mut model = tr;
-        for p in Param::all() {
-            let noisy = p.get(&tr) + p.get(&sigma) * rng.normal();
-            p.set(&mut model, noisy);
-        }
-        if !g {
-            model.g = Matrix3::zeros();
-        }
-        // The point's own temperature terms (as the solve finds them over
-        // the point's small span), then restated about t_ref.
-        let h = 0.5;
-        let up = truth(sensor, t + h);
-        let down = truth(sensor, t - h);
-        model.b_tc = (up.b - down.b) / (2.0 * h);
-        model.s_tc = (up.k - down.k).diagonal() / (2.0 * h);
-        let model = model.at_reference(t_ref);
-        sigma.t_ref_c = t_ref;
-        let est = |on: bool| {
-            if on {
-                Estimate::Estimated
-            } else {
-                Estimate::NotEstimated(NotEstimated::Disabled)
-            }
-        };
-        SensorCalibration {
-            k: model.k,
-            b: model.b,
-            k_sigma: sigma.k,
-            b_sigma: sigma.b,
-            model,
-            sigma,
-            bias_tc: Estimate::Estimated,
-            scale_tc: Estimate::Estimated,
-            g: est(g && sensor == Sensor::Gyro),
-            residual_rms: Vector3::zeros(),
-            raw_residual_rms: Vector3::zeros(),
-            condition: 10.0,
-            observations: 100,
-            decomposition: decompose(&model.k),
-        }
-    }
-
-    const TEMPS: [f64; 6] = [-10.0, 5.0, 20.0, 35.0, 50.0, 65.0];
-
-    fn points(chip: usize, seed: u64, g: bool) -> Vec<ChipPoint> {
-        let mut rng = SimRng::new(seed);
-        TEMPS
-            .iter()
-            .map(|&t| {
-                let t_ref = t + 0.3 * rng.normal();
-                ChipPoint {
-                    temp_c: t,
-                    cal: ChipCalibration {
-                        index: chip,
-                        accel: calibration(Sensor::Accel, t, t_ref, &mut rng, g),
-                        gyro: calibration(Sensor::Gyro, t, t_ref, &mut rng, g),
-                        temperature: Some(TempRange {
-                            mean_c: t,
-                            min_c: t - 0.1,
-                            max_c: t + 0.1,
-                        }),
-                    },
-                }
-            })
-            .collect()
-    }
-
-    #[test]
-    fn names_follow_the_sensor_model_and_parse_back() {
-        let names: Vec<String> = Param::all().map(|p| p.name()).collect();
-        assert_eq!(names.len(), 21);
-        assert_eq!(&names[..4], ["K_xx", "K_xy", "K_xz", "K_yx"]);
-        assert_eq!(&names[9..12], ["b_x", "b_y", "b_z"]);
-        assert_eq!(names[20], "G_zz");
-        for p in Param::all() {
-            assert_eq!(Param::parse(&p.name()), Some(p));
-        }
-        assert_eq!(Param::parse("K_xw"), None);
-        assert_eq!(Param::B { axis: 1 }.unit(Sensor::Gyro), "deg/s");
-        assert_eq!(Param::K { row: 0, col: 2 }.unit(Sensor::Accel), "1");
-        assert_eq!(
-            Param::G { row: 0, col: 2 }.unit(Sensor::Gyro),
-            "deg/s/(m/s^2)"
-        );
-    }
-
-    #[test]
-    fn the_chip_model_recovers_the_truth_over_the_range() {
-        let th = fit_chip(&points(3, 11, true), &FitOptions::default()).unwrap();
-        assert_eq!((th.index, th.ref_c, th.valid_c), (3, 27.5, (-10.0, 65.0)));
-        assert_eq!(th.points_c, TEMPS);
-        assert_eq!(th.accel.params.len(), 12);
-        assert_eq!(th.gyro.params.len(), 21);
-        assert!(!th.accel.has_g() && th.gyro.has_g());
-        // The quadratic bias needs order 2.
-        let bx = th.gyro.get(Param::B { axis: 0 }).unwrap();
-        assert!(bx.fit.order() >= 2, "{:?}", bx.fit.heldout);
-        for t in [-10.0, -3.0, 12.5, 27.5, 42.0, 57.5, 65.0] {
-            let m = th.models_at(t);
-            assert_eq!((m.temp_c, m.clamped), (t, None));
-            for (sensor, got) in [(Sensor::Accel, m.accel), (Sensor::Gyro, m.gyro)] {
-                let want = truth(sensor, t);
-                let tp = th.sensor(sensor);
-                for p in &tp.params {
-                    let e = p.fit.eval(t);
-                    let err = p.param.get(&got) - p.param.get(&want);
-                    assert!(
-                        err.abs() < 5.0 * e.sigma,
-                        "{sensor} {} at {t}: error {err} sigma {}",
-                        p.param,
-                        e.sigma
-                    );
-                }
-                // The slopes are the truth's temperature coefficients.
-                let h = 0.5;
-                let tc = (truth(sensor, t + h).b - truth(sensor, t - h).b) / (2.0 * h);
-                assert!((got.b_tc - tc).norm() < 0.05 * tc.norm(), "{sensor} {t}");
-            }
-            // Compensation at t inverts the truth at t.
-            let u = Vector3::new(10.0, -20.0, 5.0);
-            let f = Vector3::new(0.0, 0.0, 9.8);
-            let meas = truth(Sensor::Gyro, t).measure(&u, &f, t);
-            let back = m.gyro.compensate(&meas, &f, t).unwrap();
-            assert!((back - u).norm() < 0.01, "{t}: {back}");
-        }
-    }
-
-    #[test]
-    fn a_repetition_during_a_ramp_is_solved_unbiased_at_its_measured_mean() {
-        use crate::board::BoardGeometry;
-        use crate::dataset::{self, DatasetInput, SessionFrames};
-        use crate::device::{ArrayConfig, LinkCounters};
-        use crate::earth::Site;
-        use crate::kinematics::TableGeometry;
-        use crate::plan::{Plan, thermal::ThermalPlan};
-        use crate::signal::ChipClass;
-        use crate::solve::{SolveOptions, solve_chip_with};
-        use crate::synth::{self, SynthOptions};
-        // The default thermal subset while the board ramps at 1 degC/min
-        // from 20 degC: about 8 degC over the repetition, sample by sample.
-        let mut plan = ThermalPlan::default().point_plan(&Plan::default());
-        plan.verify.poses.clear();
-        plan.verify.rotations.clear();
-        let table = TableGeometry::standard(2);
-        let geometry = BoardGeometry::reference16();
-        let truths = synth::draw_chips_of(7, 16, ChipClass::Realistic);
-        let opts = SynthOptions {
-            board_temp_c: vec![(0.0, 20.0), (1000.0, 20.0 + 1000.0 / 60.0)],
-            ..SynthOptions::default()
-        };
-        let run = synth::simulate_with(
-            &plan,
-            &table,
-            &Site::REFERENCE,
-            &geometry,
-            &truths,
-            7,
-            &opts,
-        )
-        .unwrap();
-        let sessions = [SessionFrames {
-            session: 1,
-            frames: &run.frames,
-            sync_count_before: run.sync_count_before,
-        }];
-        let ds = dataset::build(&DatasetInput {
-            serial: "RAMP".into(),
-            steps: &run.steps,
-            rejected: &[],
-            sessions: &sessions,
-            geometry: &geometry,
-            config: ArrayConfig::DEFAULT,
-            table: &table,
-            site: Site::REFERENCE,
-            counters: LinkCounters::default(),
-        })
-        .unwrap();
-        let (mut worst_a, mut worst_g, mut off_a) = (0.0f64, 0.0f64, 0.0f64);
-        for (c, truth) in truths.iter().enumerate() {
-            let cal = solve_chip_with(&ds, c, &SolveOptions::default()).unwrap();
-            let p = ChipPoint::of(cal).unwrap();
-            let span = p.cal.temperature.map(|t| t.max_c - t.min_c).unwrap();
-            assert!(span > 6.0, "chip {c}: {span} degC over the repetition");
-            // The point's temperature: the chip's measured mean, inside the ramp.
-            let t = p.temp_c;
-            assert!(t > 22.0 && t < 27.0, "chip {c}: {t}");
-            let (a, g) = (&p.cal.accel, &p.cal.gyro);
-            let ea = (a.model.b_at(t) - truth.accel.b_at(t)).component_div(&a.sigma.b);
-            let eg = (g.model.b_at(t) - truth.gyro.b_at(t)).component_div(&g.sigma.b);
-            worst_a = worst_a.max(ea.amax());
-            worst_g = worst_g.max(eg.amax());
-            // At the repetition's first temperature instead of its mean
-            // the bias would be off by many sigma: the test can tell.
-            let start = t - 0.5 * span;
-            let ea0 = (a.model.b_at(t) - truth.accel.b_at(start)).component_div(&a.sigma.b);
-            off_a = off_a.max(ea0.amax());
-        }
-        assert!(worst_a < 4.5 && worst_g < 4.5, "{worst_a} {worst_g} sigma");
-        assert!(off_a > 10.0, "{off_a}");
-    }
-
-    #[test]
-    fn outside_the_range_the_models_clamp_to_the_edge() {
-        let th = fit_chip(&points(0, 2, true), &FitOptions::default()).unwrap();
-        let m = th.models_at(80.0);
-        assert_eq!(
-            (m.asked_c, m.temp_c, m.clamped),
-            (80.0, 65.0, Some(Clamp::Above))
-        );
-        let edge = th.models_at(65.0);
-        assert_eq!(m.gyro.b, edge.gyro.b);
-        assert_eq!(m.gyro.b_tc, Vector3::zeros());
-        // Compensating at the asked temperature gives the edge's values.
-        let meas = Vector3::new(1.0, 2.0, 3.0);
-        let f = Vector3::zeros();
-        assert_eq!(
-            m.accel.compensate(&meas, &f, 80.0),
-            m.accel.compensate(&meas, &f, 65.0)
-        );
-        assert_eq!(th.models_at(-40.0).clamped, Some(Clamp::Below));
-    }
-
-    #[test]
-    fn g_is_left_out_where_no_point_estimated_it() {
-        let th = fit_chip(&points(0, 5, false), &FitOptions::default()).unwrap();
-        assert!(!th.gyro.has_g());
-        assert_eq!(th.models_at(20.0).gyro.g, Matrix3::zeros());
-        // Estimated at two points only: fitted over those two.
-        let mut pts = points(0, 5, false);
-        for p in &mut pts[2..4] {
-            p.cal.gyro = calibration(Sensor::Gyro, p.temp_c, p.temp_c, &mut SimRng::new(1), true);
-        }
-        let th = fit_chip(&pts, &FitOptions::default()).unwrap();
-        let g = th.gyro.get(Param::G { row: 0, col: 1 }).unwrap();
-        assert_eq!(g.points.len(), 2);
-        assert_eq!(g.fit.valid_c, (20.0, 35.0));
-        assert!((th.models_at(27.0).gyro.g[(0, 1)] - 0.01).abs() < 5e-3);
-    }
-
-    #[test]
-    fn bad_points_are_typed_errors_naming_the_parameter() {
-        assert_eq!(
-            fit_chip(&[], &FitOptions::default()),
-            Err(ThermalError::NoPoints)
-        );
-        let mut pts = points(1, 3, true);
-        pts[4].cal.index = 2;
-        assert_eq!(
-            fit_chip(&pts, &FitOptions::default())
-                .unwrap_err()
-                .to_string(),
-            "point 4 is chip 2's calibration, point 0 chip 1's: one chip per fit"
-        );
-        let mut pts = points(1, 3, true);
-        pts[2].cal.gyro.sigma.b[1] = 0.0;
-        pts[2].cal.gyro.sigma.b_tc[1] = 0.0;
-        assert_eq!(
-            fit_chip(&pts, &FitOptions::default())
-                .unwrap_err()
-                .to_string(),
-            "chip 1 gyro b_y: point 2: sigma = 0 must be positive"
-        );
-        let mut pts = points(1, 3, true);
-        pts[0].temp_c = f64::NAN;
-        assert!(matches!(
-            fit_chip(&pts, &FitOptions::default()),
-            Err(ThermalError::NotFinite {
-                index: 0,
-                what: "temp_c",
-                ..
-            })
-        ));
-        assert_eq!(ChipPoint::of(pts[1].cal).map(|p| p.temp_c), Some(5.0));
-    }
-}
+mod tests;

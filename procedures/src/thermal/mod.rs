@@ -16,12 +16,18 @@
 //! their sigmas say). The model is valid over the span of the points;
 //! [`ThermalFit::eval`] clamps outside it to the nearest edge and says so.
 //! Degenerate input is a typed [`ThermalError`], never NaN.
+//! [`fit_correlated`] is the same fit by generalized least squares, for
+//! points whose errors are correlated (given as their covariance).
 //!
 //! Per chip ([`chip`]): [`fit_chip`] fits every parameter of both sensors
 //! ([`Param`]: the biases, every element of K, the gyro's G where the
 //! points estimated it) from one [`ChipCalibration`](crate::solve::ChipCalibration)
 //! per temperature point ([`ChipPoint`]), about one reference temperature,
-//! into a [`ChipThermal`]; [`ChipThermal::models_at`] gives back the
+//! into a [`ChipThermal`]. [`fit_chip_in_time`] does the same for points
+//! taken back to back ([`PointTime`]: a ramp's repetitions), whose biases
+//! share the chip's bias drift: each bias fitted with that correlation
+//! between its points, so that its 1-sigma (at the ends of the range too)
+//! says what the shared drift leaves. [`ChipThermal::models_at`] gives back the
 //! chip's [`SensorModel`](crate::sensor::SensorModel)s at a temperature for
 //! compensation.
 
@@ -29,7 +35,8 @@ use nalgebra::{DMatrix, DVector};
 
 pub mod chip;
 pub use chip::{
-    ChipPoint, ChipThermal, Param, ParamThermal, SensorThermal, ThermalModels, fit_chip,
+    ChipPoint, ChipThermal, Param, ParamThermal, PointTime, SensorThermal, ThermalModels, fit_chip,
+    fit_chip_in_time,
 };
 
 /// One calibration point of one parameter.
@@ -85,6 +92,10 @@ pub enum ThermalError {
         "the fit of order {order} is singular (the points' temperatures do not separate its terms)"
     )]
     Singular { order: usize },
+    #[error("the points' covariance is unusable: {reason}")]
+    BadCovariance { reason: String },
+    #[error("{times} point times for {points} points: one time span per point")]
+    TimesMismatch { points: usize, times: usize },
     #[error("point {index} is chip {got}'s calibration, point 0 chip {want}'s: one chip per fit")]
     MixedChips {
         index: usize,
@@ -226,20 +237,55 @@ fn powers(x: f64, n: usize) -> Vec<f64> {
     v
 }
 
-/// A weighted least-squares fit of `order` over `pts` (x = T - ref, scaled
-/// by `scale` for conditioning). Returns the coefficients in the scaled
-/// variable and the inverse normal matrix.
+/// The points' error covariance, factored: the 1-sigmas on the diagonal
+/// (independent points) or the lower Cholesky factor of a full covariance.
+#[derive(Debug, Clone)]
+enum Noise {
+    Independent,
+    Correlated(DMatrix<f64>),
+}
+
+impl Noise {
+    /// For the points `keep` (indices into the fit's points) of `pts`.
+    fn of(cov: Option<&DMatrix<f64>>, keep: &[usize]) -> Option<Noise> {
+        let Some(c) = cov else {
+            return Some(Noise::Independent);
+        };
+        let sub = DMatrix::from_fn(keep.len(), keep.len(), |i, j| c[(keep[i], keep[j])]);
+        sub.cholesky().map(|l| Noise::Correlated(l.l()))
+    }
+
+    /// `m` whitened: `L^-1 m`, or each row over its point's sigma.
+    fn whiten(&self, pts: &[ThermalPoint], mut m: DMatrix<f64>) -> Option<DMatrix<f64>> {
+        match self {
+            Noise::Independent => {
+                for (i, p) in pts.iter().enumerate() {
+                    m.row_mut(i).unscale_mut(p.sigma);
+                }
+                Some(m)
+            }
+            Noise::Correlated(l) => l.solve_lower_triangular(&m),
+        }
+    }
+}
+
+/// A generalized least-squares fit of `order` over `pts` with their
+/// `noise` (x = T - ref, scaled by `scale` for conditioning). Returns the
+/// coefficients in the scaled variable and the inverse normal matrix.
 fn wls(
     pts: &[ThermalPoint],
+    noise: &Noise,
     ref_c: f64,
     scale: f64,
     order: usize,
 ) -> Option<(DVector<f64>, DMatrix<f64>)> {
     let n = order + 1;
     let a = DMatrix::from_fn(pts.len(), n, |i, j| {
-        ((pts[i].temp_c - ref_c) / scale).powi(j as i32) / pts[i].sigma
+        ((pts[i].temp_c - ref_c) / scale).powi(j as i32)
     });
-    let y = DVector::from_fn(pts.len(), |i, _| pts[i].value / pts[i].sigma);
+    let y = DMatrix::from_fn(pts.len(), 1, |i, _| pts[i].value);
+    let a = noise.whiten(pts, a)?;
+    let y = noise.whiten(pts, y)?;
     let ata = a.transpose() * &a;
     let inv = ata.clone().try_inverse()?;
     // Reject a near-singular normal matrix (distinct temperatures too few).
@@ -247,7 +293,7 @@ fn wls(
     if !cond.is_finite() || cond > 1e12 {
         return None;
     }
-    let c = &inv * a.transpose() * y;
+    let c = &inv * a.transpose() * y.column(0);
     Some((c, inv))
 }
 
@@ -258,13 +304,30 @@ fn distinct_temps(pts: &[ThermalPoint]) -> usize {
     t.len()
 }
 
-/// Fit one parameter's polynomial (see the module docs).
+/// Fit one parameter's polynomial (see the module docs), the points'
+/// errors independent.
 pub fn fit(points: &[ThermalPoint], opts: &FitOptions) -> Result<ThermalFit, ThermalError> {
+    fit_with(points, None, opts)
+}
+
+/// [`fit`] with the points' errors correlated: `covariance` (points
+/// square, the parameter's unit squared) is their error covariance, its
+/// diagonal their variances (so each point's `sigma` should be the square
+/// root of its diagonal element); the fit is then generalized least
+/// squares, and the held-out residuals and the chi-square are taken with
+/// it. A point's error shared with its neighbours (a bias drift slower than
+/// the points are apart) then averages down no faster than it really does.
+pub fn fit_correlated(
+    points: &[ThermalPoint],
+    covariance: &DMatrix<f64>,
+    opts: &FitOptions,
+) -> Result<ThermalFit, ThermalError> {
+    fit_with(points, Some(covariance), opts)
+}
+
+fn check_points(points: &[ThermalPoint], cov: Option<&DMatrix<f64>>) -> Result<(), ThermalError> {
     if points.is_empty() {
         return Err(ThermalError::NoPoints);
-    }
-    if opts.max_order > 3 {
-        return Err(ThermalError::BadOrder(opts.max_order));
     }
     for (index, p) in points.iter().enumerate() {
         for (what, value) in [("temp_c", p.temp_c), ("value", p.value), ("sigma", p.sigma)] {
@@ -279,6 +342,40 @@ pub fn fit(points: &[ThermalPoint], opts: &FitOptions) -> Result<ThermalFit, The
             });
         }
     }
+    let Some(c) = cov else {
+        return Ok(());
+    };
+    let n = points.len();
+    let bad = |reason: String| Err(ThermalError::BadCovariance { reason });
+    if c.shape() != (n, n) {
+        return bad(format!("{}x{} for {n} points", c.nrows(), c.ncols()));
+    }
+    if let Some(v) = c.iter().find(|v| !v.is_finite()) {
+        return bad(format!("an element is {v}"));
+    }
+    for i in 0..n {
+        for j in 0..i {
+            let (a, b) = (c[(i, j)], c[(j, i)]);
+            if (a - b).abs() > 1e-9 * (c[(i, i)] * c[(j, j)]).sqrt() {
+                return bad(format!("element ({i}, {j}) = {a} but ({j}, {i}) = {b}"));
+            }
+        }
+    }
+    if c.clone().cholesky().is_none() {
+        return bad("it is not positive definite".into());
+    }
+    Ok(())
+}
+
+fn fit_with(
+    points: &[ThermalPoint],
+    cov: Option<&DMatrix<f64>>,
+    opts: &FitOptions,
+) -> Result<ThermalFit, ThermalError> {
+    if opts.max_order > 3 {
+        return Err(ThermalError::BadOrder(opts.max_order));
+    }
+    check_points(points, cov)?;
     let lo = points
         .iter()
         .map(|p| p.temp_c)
@@ -290,6 +387,10 @@ pub fn fit(points: &[ThermalPoint], opts: &FitOptions) -> Result<ThermalFit, The
     let ref_c = opts.ref_c.unwrap_or(0.5 * (lo + hi));
     let scale = (0.5 * (hi - lo)).max(1.0);
     let distinct = distinct_temps(points);
+    let all: Vec<usize> = (0..points.len()).collect();
+    let noise = Noise::of(cov, &all).ok_or(ThermalError::BadCovariance {
+        reason: "it is not positive definite".into(),
+    })?;
     // An order needs order+1 distinct temperatures to be fitted at all.
     let top = opts.max_order.min(distinct - 1);
     let mut heldout = vec![None; top + 1];
@@ -298,31 +399,7 @@ pub fn fit(points: &[ThermalPoint], opts: &FitOptions) -> Result<ThermalFit, The
         if distinct < order + 2 {
             continue;
         }
-        let mut sum = 0.0;
-        let mut ok = true;
-        for k in 0..points.len() {
-            let rest: Vec<ThermalPoint> = points
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| *i != k)
-                .map(|(_, p)| *p)
-                .collect();
-            if distinct_temps(&rest) < order + 1 {
-                ok = false;
-                break;
-            }
-            let Some((c, _)) = wls(&rest, ref_c, scale, order) else {
-                ok = false;
-                break;
-            };
-            let p = points[k];
-            let row = powers((p.temp_c - ref_c) / scale, order + 1);
-            let pred: f64 = row.iter().zip(c.iter()).map(|(a, b)| a * b).sum();
-            sum += ((p.value - pred) / p.sigma).powi(2);
-        }
-        if ok {
-            *slot = Some((sum / points.len() as f64).sqrt());
-        }
+        *slot = heldout_rms(points, cov, ref_c, scale, order);
     }
     let mut order = 0;
     let mut best = heldout[0];
@@ -334,17 +411,21 @@ pub fn fit(points: &[ThermalPoint], opts: &FitOptions) -> Result<ThermalFit, The
             best = Some(*h);
         }
     }
-    let (c, inv) = wls(points, ref_c, scale, order).ok_or(ThermalError::Singular { order })?;
+    let (c, inv) =
+        wls(points, &noise, ref_c, scale, order).ok_or(ThermalError::Singular { order })?;
     let n = order + 1;
-    // Residuals and the reduced chi-square.
-    let mut chi2 = 0.0;
+    // Residuals and the (generalized) chi-square.
     let mut worst: f64 = 0.0;
-    for p in points {
+    let resid = DMatrix::from_fn(points.len(), 1, |i, _| {
+        let p = points[i];
         let row = powers((p.temp_c - ref_c) / scale, n);
         let pred: f64 = row.iter().zip(c.iter()).map(|(a, b)| a * b).sum();
-        chi2 += ((p.value - pred) / p.sigma).powi(2);
         worst = worst.max((p.value - pred).abs());
-    }
+        p.value - pred
+    });
+    let chi2 = noise
+        .whiten(points, resid)
+        .map_or(f64::INFINITY, |r| r.norm_squared());
     let dof = points.len().saturating_sub(n);
     let inflate = if dof > 0 {
         (chi2 / dof as f64).max(1.0)
@@ -371,6 +452,32 @@ pub fn fit(points: &[ThermalPoint], opts: &FitOptions) -> Result<ThermalFit, The
         worst_residual: worst,
         heldout,
     })
+}
+
+/// The leave-one-out weighted RMS residual of `order` (in sigmas), `None`
+/// where a held-out set does not determine it.
+fn heldout_rms(
+    points: &[ThermalPoint],
+    cov: Option<&DMatrix<f64>>,
+    ref_c: f64,
+    scale: f64,
+    order: usize,
+) -> Option<f64> {
+    let mut sum = 0.0;
+    for k in 0..points.len() {
+        let keep: Vec<usize> = (0..points.len()).filter(|i| *i != k).collect();
+        let rest: Vec<ThermalPoint> = keep.iter().map(|i| points[*i]).collect();
+        if distinct_temps(&rest) < order + 1 {
+            return None;
+        }
+        let noise = Noise::of(cov, &keep)?;
+        let (c, _) = wls(&rest, &noise, ref_c, scale, order)?;
+        let p = points[k];
+        let row = powers((p.temp_c - ref_c) / scale, order + 1);
+        let pred: f64 = row.iter().zip(c.iter()).map(|(a, b)| a * b).sum();
+        sum += ((p.value - pred) / p.sigma).powi(2);
+    }
+    Some((sum / points.len() as f64).sqrt())
 }
 
 #[cfg(test)]
@@ -487,6 +594,57 @@ mod tests {
         let f = fit(&pts[..1], &FitOptions::default()).unwrap();
         assert_eq!((f.order(), f.valid_c), (0, (0.0, 0.0)));
         assert_eq!(f.eval(10.0).clamped, Some(Clamp::Above));
+    }
+
+    #[test]
+    fn the_correlated_fit_is_the_weighted_one_for_a_diagonal_covariance() {
+        let pts = points(|t| 1.0 + 0.02 * t, &TEMPS, 0.05, 9);
+        let diag = DMatrix::from_fn(6, 6, |i, j| if i == j { 0.05 * 0.05 } else { 0.0 });
+        let (a, b) = (
+            fit(&pts, &FitOptions::default()).unwrap(),
+            fit_correlated(&pts, &diag, &FitOptions::default()).unwrap(),
+        );
+        assert_eq!(a.order(), b.order());
+        for (x, y) in a.coeffs.iter().zip(&b.coeffs) {
+            assert!((x - y).abs() < 1e-12 * x.abs().max(1.0), "{x} {y}");
+        }
+        // An error every point shares does not average down: the constant
+        // keeps its 1-sigma whatever the number of points.
+        let shared = DMatrix::from_fn(6, 6, |i, j| {
+            0.05f64.powi(2) + if i == j { 1e-6 } else { 0.0 }
+        });
+        let mut flat = pts.clone();
+        for p in &mut flat {
+            p.value = 1.0;
+            p.sigma = shared[(0, 0)].sqrt();
+        }
+        let c = fit_correlated(&flat, &shared, &FitOptions::default()).unwrap();
+        assert!((c.sigmas[0] - 0.05).abs() < 1e-3, "{:?}", c.sigmas);
+        let i = fit(&flat, &FitOptions::default()).unwrap();
+        assert!(i.sigmas[0] < 0.021, "{:?}", i.sigmas);
+    }
+
+    #[test]
+    fn a_bad_covariance_is_a_typed_error() {
+        let pts = points(|t| t, &TEMPS, 0.1, 1);
+        let o = FitOptions::default();
+        let err = |c: DMatrix<f64>| fit_correlated(&pts, &c, &o).unwrap_err().to_string();
+        assert_eq!(
+            err(DMatrix::identity(5, 5)),
+            "the points' covariance is unusable: 5x5 for 6 points"
+        );
+        let mut c = DMatrix::identity(6, 6) * 0.01;
+        c[(1, 0)] = 0.005;
+        assert_eq!(
+            err(c.clone()),
+            "the points' covariance is unusable: element (1, 0) = 0.005 but (0, 1) = 0"
+        );
+        c[(0, 1)] = 0.005;
+        c[(2, 2)] = -0.01;
+        assert_eq!(
+            err(c),
+            "the points' covariance is unusable: it is not positive definite"
+        );
     }
 
     #[test]
