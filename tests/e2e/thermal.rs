@@ -196,6 +196,17 @@ fn a_ramp_thermal_run_solves_each_repetition_at_its_measured_temperature() {
         temps[temps.len() - 1] - temps[0] > 12.0,
         "the repetitions span only {temps:?}"
     );
+    // The models against the simulated truth, as for the point method:
+    // the repetitions, back to back, share the chips' bias drift, and the
+    // fit's sigma says so (taken as independent, one chip's accelerometer
+    // z bias was 6.8 sigma off at its range's top).
+    let (z, what, sloped) = worst_thermal_sigma(&run);
+    assert!(z < 5.0, "{what} is {z:.2} sigma from truth");
+    assert!(
+        sloped > 0.9,
+        "only {:.0} % of the biases have a slope",
+        sloped * 100.0
+    );
 }
 
 #[test]

@@ -23,7 +23,9 @@ use anyhow::{Context, Result, anyhow, bail};
 use procedures::plan::Step;
 use procedures::plan::thermal::{PointSpan, point_spans};
 use procedures::solve;
-use procedures::thermal::{ChipPoint, ChipThermal, FitOptions, fit_chip};
+use procedures::thermal::{
+    ChipPoint, ChipThermal, FitOptions, PointTime, fit_chip, fit_chip_in_time,
+};
 use procedures::timeline::{Purpose, StepKind};
 use reports::calfile::{CalibrationFile, ThermalChip, ThermalSection};
 use reports::thermal_report::{TemperatureTrace, ThermalReport};
@@ -128,19 +130,35 @@ fn solve_chips(data: &BoardData) -> Vec<ChipCal> {
         .collect()
 }
 
+/// When each point's data were taken, from the timeline (a ramp's
+/// repetitions share the chips' bias drift).
+fn point_times(lines: &[TimelineLine], spans: &[PointSpan]) -> Vec<Option<PointTime>> {
+    let records = accepted_records(lines);
+    spans
+        .iter()
+        .map(|s| PointTime::of_span(&records, s))
+        .collect()
+}
+
 /// Every chip's thermal model from its point calibrations (one file per
-/// point, in run order): a chip needs two points or more.
-fn fit_chips(points: &[CalibrationFile]) -> Vec<std::result::Result<ThermalChip, String>> {
+/// point, in run order, taken at `times`): a chip needs two points or more.
+fn fit_chips(
+    points: &[CalibrationFile],
+    times: &[Option<PointTime>],
+) -> Vec<std::result::Result<ThermalChip, String>> {
     let per_point: Vec<Vec<ChipCal>> = points.iter().map(|f| f.chip_calibrations()).collect();
     let chips = per_point.first().map_or(0, Vec::len);
     (0..chips)
         .map(|i| {
-            let mut pts = Vec::new();
+            let (mut pts, mut when) = (Vec::new(), Vec::new());
             let mut failed = Vec::new();
             for (k, cals) in per_point.iter().enumerate() {
                 match cals.get(i) {
                     Some(Ok(c)) => match ChipPoint::of(*c) {
-                        Some(p) => pts.push(p),
+                        Some(p) => {
+                            pts.push(p);
+                            when.push(times.get(k).copied().flatten());
+                        }
                         None => failed.push(format!("point {}: no temperature in its data", k + 1)),
                     },
                     Some(Err(e)) => failed.push(format!("point {}: {e}", k + 1)),
@@ -155,7 +173,12 @@ fn fit_chips(points: &[CalibrationFile]) -> Vec<std::result::Result<ThermalChip,
                     failed.join("; ")
                 ));
             }
-            let thermal = fit_chip(&pts, &FitOptions::default()).map_err(|e| e.to_string())?;
+            let opts = FitOptions::default();
+            let thermal = match when.into_iter().collect::<Option<Vec<_>>>() {
+                Some(t) => fit_chip_in_time(&pts, &t, &solve::SolveOptions::default().drift, &opts),
+                None => fit_chip(&pts, &opts),
+            }
+            .map_err(|e| e.to_string())?;
             Ok(ThermalChip {
                 thermal,
                 points: pts,
@@ -204,7 +227,7 @@ pub fn solve_stage(
             load_board_file(&path, serial)?
         } else {
             let points = board_points(run_dir, &manifest, &lines, &spans, b, ui)?;
-            let chips = fit_chips(&points);
+            let chips = fit_chips(&points, &point_times(&lines, &spans));
             let pending = BoardVerification::pending(
                 &manifest.config.limits,
                 "the verification drive at the verification temperature applies this file next",
@@ -380,17 +403,18 @@ pub fn finish_run(
             ));
         }
         let points = board_points(run_dir, &manifest, &lines, &spans, b, ui)?;
-        let chips: Vec<std::result::Result<ThermalChip, String>> = fit_chips(&points)
-            .into_iter()
-            .zip(&thermals)
-            .map(|(fit, applied)| {
-                let applied = applied.clone()?;
-                fit.map(|c| ThermalChip {
-                    thermal: applied,
-                    points: c.points,
+        let chips: Vec<std::result::Result<ThermalChip, String>> =
+            fit_chips(&points, &point_times(&lines, &spans))
+                .into_iter()
+                .zip(&thermals)
+                .map(|(fit, applied)| {
+                    let applied = applied.clone()?;
+                    fit.map(|c| ThermalChip {
+                        thermal: applied,
+                        points: c.points,
+                    })
                 })
-            })
-            .collect();
+                .collect();
         let meta = finish::calibration_meta(&manifest, &data, &reports::utc_now());
         let file = assemble(
             &manifest,

@@ -479,3 +479,51 @@ fn bad_points_are_typed_errors_naming_the_parameter() {
     ));
     assert_eq!(ChipPoint::of(pts[1].cal).map(|p| p.temp_c), Some(5.0));
 }
+
+#[test]
+fn a_points_time_is_its_steps_marks_in_its_main_session() {
+    use crate::device::Mark;
+    use crate::plan::thermal::PointSpan;
+    use crate::timeline::{MarkLabel, Purpose, StepKind, StepRecord};
+    let record = |index: usize, session: u32, ms: [u64; 2]| StepRecord {
+        index,
+        name: format!("step {index}"),
+        purpose: Purpose::Accel,
+        kind: StepKind::Still {
+            pose: "+Z up".into(),
+            angles_deg: [0.0; 3],
+            fixture_rpy_deg: None,
+        },
+        session,
+        attempt: 1,
+        marks: vec![
+            (MarkLabel::StepStart, Mark { no: 1, t_ms: ms[0] }),
+            (MarkLabel::StepEnd, Mark { no: 2, t_ms: ms[1] }),
+        ],
+        samples: Vec::new(),
+    };
+    let span = PointSpan {
+        point: Some(1),
+        setpoint_c: 20.0,
+        chamber_step: 4,
+        steps: 5..8,
+    };
+    // Steps 5..8 in session 1, one of them again after a resume (session
+    // 2), and the neighbours' steps 4 and 8.
+    let records = vec![
+        record(4, 1, [0, 900]),
+        record(6, 1, [2_000, 2_500]),
+        record(5, 1, [1_000, 1_900]),
+        record(7, 2, [100, 400]),
+        record(8, 1, [3_000, 9_000]),
+    ];
+    assert_eq!(
+        PointTime::of_span(&records, &span),
+        Some(PointTime {
+            session: 1,
+            t0_s: 1.0,
+            t1_s: 2.5
+        })
+    );
+    assert_eq!(PointTime::of_span(&records[..1], &span), None);
+}
