@@ -201,6 +201,7 @@ fn a_ramp_thermal_run_solves_each_repetition_at_its_measured_temperature() {
     // fit's sigma says so (taken as independent, one chip's accelerometer
     // z bias was 6.8 sigma off at its range's top).
     let (z, what, sloped) = worst_thermal_sigma(&run);
+    eprintln!("the worst of the thermal models: {what}, {z:.2} sigma");
     assert!(z < 5.0, "{what} is {z:.2} sigma from truth");
     assert!(
         sloped > 0.9,
