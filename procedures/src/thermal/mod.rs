@@ -246,7 +246,7 @@ enum Noise {
 }
 
 impl Noise {
-    /// For the points `keep` (indices into the fit's points) of `pts`.
+    /// For the points `keep` (indices into the fit's points).
     fn of(cov: Option<&DMatrix<f64>>, keep: &[usize]) -> Option<Noise> {
         let Some(c) = cov else {
             return Some(Noise::Independent);
