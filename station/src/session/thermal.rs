@@ -31,7 +31,10 @@ use crate::session::rundir::{Manifest, RunDir, TimelineLine, accepted_records, w
 use anyhow::{Context, Result, anyhow, bail};
 use procedures::plan::thermal::{PointSpan, point_spans};
 use procedures::plan::{PlanLimits, Step, StepAction};
-use procedures::thermal::{ChipPoint, ChipThermal, FitOptions, fit_chip};
+use procedures::solve;
+use procedures::thermal::{
+    ChipPoint, ChipThermal, FitOptions, PointTime, fit_chip, fit_chip_in_time,
+};
 use procedures::timeline::Purpose;
 use reports::calfile::{CalibrationFile, ThermalChip, ThermalSection, WrittenCalibration};
 use reports::report::ReportPaths;
@@ -238,18 +241,27 @@ fn board_points(run: &Run, b: usize, keep: bool) -> Result<Vec<BoardPoint>> {
     Ok(out)
 }
 
-/// A point's chip calibrations, or why it has none: (1-based point, ...).
-type PointCals = (usize, std::result::Result<Vec<ChipCal>, String>);
+/// A point's chip calibrations, or why it has none: (1-based point, ...,
+/// when its data were taken: a ramp's repetitions share the chips' bias
+/// drift).
+type PointCals = (
+    usize,
+    std::result::Result<Vec<ChipCal>, String>,
+    Option<PointTime>,
+);
 
 /// One chip's thermal model from the points (in run order): it needs
 /// [`MIN_POINTS`] or more with a calibration of it.
 fn fit_one(points: &[PointCals], i: usize) -> ChipFit {
-    let mut pts = Vec::new();
+    let (mut pts, mut when) = (Vec::new(), Vec::new());
     let mut failed = Vec::new();
-    for (k, cals) in points {
+    for (k, cals, time) in points {
         match cals.as_ref().map(|c| c.get(i)) {
             Ok(Some(Ok(c))) => match ChipPoint::of(*c) {
-                Some(p) => pts.push(p),
+                Some(p) => {
+                    pts.push(p);
+                    when.push(*time);
+                }
                 None => failed.push(format!("point {k}: no temperature in its data")),
             },
             Ok(Some(Err(e))) => failed.push(format!("point {k}: {e}")),
@@ -265,7 +277,12 @@ fn fit_one(points: &[PointCals], i: usize) -> ChipFit {
             failed.join("; ")
         ));
     }
-    let thermal = fit_chip(&pts, &FitOptions::default()).map_err(|e| e.to_string())?;
+    let opts = FitOptions::default();
+    let thermal = match when.into_iter().collect::<Option<Vec<_>>>() {
+        Some(t) => fit_chip_in_time(&pts, &t, &solve::SolveOptions::default().drift, &opts),
+        None => fit_chip(&pts, &opts),
+    }
+    .map_err(|e| e.to_string())?;
     Ok(ThermalChip {
         thermal,
         points: pts,
@@ -275,14 +292,17 @@ fn fit_one(points: &[PointCals], i: usize) -> ChipFit {
 /// A chip's thermal model and its points, or why it has none.
 type ChipFit = std::result::Result<ThermalChip, String>;
 
-/// Every chip's thermal model from the board's points.
-fn fit_chips(points: &[BoardPoint], chips: usize) -> Vec<ChipFit> {
+/// Every chip's thermal model from the board's points, each taken when
+/// the run's accepted steps say.
+fn fit_chips(points: &[BoardPoint], chips: usize, lines: &[TimelineLine]) -> Vec<ChipFit> {
+    let records = accepted_records(lines);
     let cals: Vec<PointCals> = points
         .iter()
         .map(|p| {
             let k = p.span.point.expect("a calibration point") + 1;
             let cals = p.file.as_ref().map(CalibrationFile::chip_calibrations);
-            (k, cals.map_err(Clone::clone))
+            let time = PointTime::of_span(&records, &p.span);
+            (k, cals.map_err(Clone::clone), time)
         })
         .collect();
     (0..chips).map(|i| fit_one(&cals, i)).collect()
@@ -319,7 +339,7 @@ fn set_points(spans: &[PointSpan]) -> Vec<f64> {
 fn solve_board(run: &Run, b: usize) -> Result<CalibrationFile> {
     let serial = run.serial(b);
     let points = board_points(run, b, true)?;
-    let chips = fit_chips(&points, run.chips(b)?);
+    let chips = fit_chips(&points, run.chips(b)?, &run.lines);
     let pending = BoardVerification::pending(
         &run.manifest.config.limits,
         "the verification drive at the verification temperature applies this file next",
@@ -537,7 +557,7 @@ fn finish_board(
 ) -> Result<BoardResult> {
     let serial = run.serial(b);
     let points = board_points(run, b, false)?;
-    let fits = fit_chips(&points, run.chips(b)?);
+    let fits = fit_chips(&points, run.chips(b)?, &run.lines);
     let thermals = applied_thermals(run, serial, &fits)?;
     let data = finish::board_dataset(run.dir, &run.manifest, &run.lines, b)?;
     let verification = verify(run, &data, &thermals);
