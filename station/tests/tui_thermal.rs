@@ -1,13 +1,14 @@
 //! The run screen of a thermal run on ratatui's `TestBackend`: during a
 //! soak the chamber panel shows the point, the set point, the air, the
-//! chips' temperatures and how still they have been; once the point is
+//! chips' temperatures, the worst chip's spread against the soak band and
+//! how long they have been stable against the time required; once the point is
 //! soaked and its calibration runs, the panel says the chamber holds it.
 
 use procedures::exec::ExecEvent;
 use procedures::timeline::{Purpose, StepKind, StepRecord};
 use ratatui::Terminal;
 use ratatui::backend::TestBackend;
-use station::outputs::tui::{Action, App, SetupView, ui};
+use station::outputs::tui::{Action, App, SetupView, SoakCriterion, ui};
 
 fn setup() -> SetupView {
     SetupView {
@@ -50,6 +51,11 @@ fn screen(app: &App) -> String {
 
 fn soaking_app() -> App {
     let mut app = App::new(setup());
+    // `[chamber.soak]`'s defaults: every chip within 0.2 degC for 5 minutes.
+    app.soak = Some(SoakCriterion {
+        band_c: 0.2,
+        stable_s: 300.0,
+    });
     app.update(Action::Started);
     app.update(Action::Exec(ExecEvent::PlanStarted {
         steps: plan(),
@@ -75,8 +81,8 @@ fn soaking_app() -> App {
         air_c: 10.04,
         setpoint_c: 10.0,
         chips_c: Some((11.18, 12.47)),
-        spread_c: Some(0.412),
-        stable_s: 38.0,
+        spread_c: Some(0.142),
+        stable_s: 190.0,
     }));
     app
 }
@@ -90,9 +96,10 @@ fn the_run_screen_shows_the_chamber_and_the_soak() {
         "{s}"
     );
     assert!(
-        s.contains("every chip within 0.412°C over the last 38 s"),
+        s.contains("soak      worst chip within 0.142°C of the 0.20°C band"),
         "{s}"
     );
+    assert!(s.contains("stable    3:10 of 5:00"), "{s}");
     insta::assert_snapshot!("thermal_run_soak_100x30", s);
 }
 
@@ -125,4 +132,20 @@ fn after_the_soak_the_chamber_panel_says_it_holds_the_point() {
         s.contains("chamber · holding (T1/3: ramp to 10 degC and soak done)"),
         "{s}"
     );
+}
+
+#[test]
+fn before_the_set_point_the_soak_lines_say_what_is_required() {
+    let mut app = soaking_app();
+    app.update(Action::Exec(ExecEvent::Chamber {
+        index: 0,
+        air_c: 17.5,
+        setpoint_c: 12.0,
+        chips_c: None,
+        spread_c: None,
+        stable_s: 0.0,
+    }));
+    let s = screen(&app);
+    assert!(s.contains("soak      waiting for the set point"), "{s}");
+    assert!(s.contains("stable    0:00 of 5:00"), "{s}");
 }

@@ -3,7 +3,7 @@
 //! Must not: touch a device or the run directory: what it may do to the
 //! run leaves as a [`Command`].
 
-use super::model::{BoardHealth, ChamberView, FailureView, ResultsView, SetupView};
+use super::model::{BoardHealth, ChamberView, FailureView, ResultsView, SetupView, SoakCriterion};
 use crossterm::event::{KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 use procedures::exec::ExecEvent;
 use std::collections::VecDeque;
@@ -137,6 +137,8 @@ pub struct App {
     pub table: Option<TableView>,
     /// A thermal run's chamber, as the last soak report said.
     pub chamber: Option<ChamberView>,
+    /// A thermal run's soak criterion (the chamber panel judges against it).
+    pub soak: Option<SoakCriterion>,
     /// Latest health per board, indexed by board.
     pub health: Vec<Option<BoardHealth>>,
     /// The board the run and results screens show (Tab cycles).
@@ -169,6 +171,7 @@ impl App {
             step_fraction: 0.0,
             table: None,
             chamber: None,
+            soak: None,
             health: vec![None; boards],
             selected_board: 0,
             results_scroll: 0,

@@ -8,6 +8,7 @@ use crate::devices::Devices;
 use crate::outputs::tui::app::{Action, App, Command};
 use crate::outputs::tui::model::{
     BoardHealth, BoardResultView, ChipHealth, ChipResultView, FailureView, ResultsView, SetupView,
+    SoakCriterion,
 };
 use crate::session::engine::StopControl;
 use crate::session::events::{RunResults, SetupInfo, UiEvent};
@@ -97,6 +98,15 @@ pub fn setup_view(s: &SetupInfo, req: &RunRequest) -> SetupView {
         out_dir: s.run_dir.clone(),
         warnings: s.warnings.clone(),
     }
+}
+
+/// A thermal run's soak criterion, as `[chamber.soak]` gives the plan it.
+pub fn soak_criterion(req: &RunRequest) -> Option<SoakCriterion> {
+    let c = req.cfg.chamber.as_ref().filter(|_| req.cfg.thermal)?;
+    Some(SoakCriterion {
+        band_c: c.soak.band_c,
+        stable_s: c.soak.stable_s,
+    })
 }
 
 pub fn results_view(r: &RunResults) -> ResultsView {
@@ -222,6 +232,7 @@ pub async fn run_with_tui(
         Err(code) => return code,
     };
     let mut app = App::new(setup_view(&setup, &setup_req));
+    app.soak = soak_criterion(&setup_req);
     if yes {
         // No confirmation to wait for: the engine goes on at once, so the
         // first frame already is the run screen, never "nothing moves".

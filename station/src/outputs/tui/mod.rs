@@ -29,6 +29,7 @@ pub mod ui;
 pub use app::{Action, App, Command, Prompt, Screen, StepState};
 pub use model::{
     BoardHealth, BoardResultView, ChipHealth, ChipResultView, FailureView, ResultsView, SetupView,
+    SoakCriterion,
 };
 
 use crossterm::event::{Event, EventStream};

@@ -73,6 +73,14 @@ pub struct ChamberView {
     pub stable_s: f64,
 }
 
+/// When a temperature point counts as soaked (`[chamber.soak]`): every
+/// chip within `band_c` degC for `stable_s` seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SoakCriterion {
+    pub band_c: f64,
+    pub stable_s: f64,
+}
+
 /// One chip's calibration result.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ChipResultView {

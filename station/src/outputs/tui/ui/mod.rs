@@ -7,7 +7,7 @@
 
 use crate::outputs::tui::app::{App, LogLevel, Prompt, Screen, StepState};
 use crate::outputs::tui::model::{
-    BoardHealth, BoardResultView, ChamberView, ChipHealth, ChipResultView,
+    BoardHealth, BoardResultView, ChamberView, ChipHealth, ChipResultView, SoakCriterion,
 };
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};

@@ -43,7 +43,7 @@ pub(super) fn render_run(app: &App, frame: &mut Frame, header: Rect, body: Rect,
         Layout::horizontal([Constraint::Length(left_w), Constraint::Min(0)]).areas(top);
     let [steps_area, progress_area] =
         Layout::vertical([Constraint::Min(3), Constraint::Length(4)]).areas(left_area);
-    let chamber_h = if app.chamber.is_some() { 5 } else { 0 };
+    let chamber_h = if app.chamber.is_some() { 6 } else { 0 };
     let [table_area, chamber_area, boards_area] = Layout::vertical([
         Constraint::Length(5),
         Constraint::Length(chamber_h),
@@ -298,13 +298,7 @@ fn render_chamber(app: &App, c: &ChamberView, frame: &mut Frame, area: Rect) {
         Some((lo, hi)) => format!("{lo:>7.2} .. {hi:.2}°C"),
         None => "no temperatures yet".into(),
     };
-    let soak = match c.spread_c {
-        Some(s) if c.stable_s > 0.0 => Span::raw(format!(
-            "every chip within {s:.3}°C over the last {:.0} s",
-            c.stable_s
-        )),
-        _ => Span::styled("waiting for the set point", DIM),
-    };
+    let [soak, stable] = soak_lines(c, app.soak);
     let lines = vec![
         Line::from(vec![
             Span::styled("set point ", DIM),
@@ -313,9 +307,48 @@ fn render_chamber(app: &App, c: &ChamberView, frame: &mut Frame, area: Rect) {
             Span::raw(format!("{:>7.2}°C", c.air_c)),
         ]),
         Line::from(vec![Span::styled("chips     ", DIM), Span::raw(chips)]),
-        Line::from(vec![Span::styled("soak      ", DIM), soak]),
+        soak,
+        stable,
     ];
     frame.render_widget(Paragraph::new(lines), inner);
+}
+
+/// `m:ss` of a duration in seconds.
+fn min_sec(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    format!("{}:{:02}", s / 60, s % 60)
+}
+
+/// The soak lines: the worst chip's spread against the band, and how long
+/// the chips have been judged stable against the time required.
+fn soak_lines(c: &ChamberView, soak: Option<SoakCriterion>) -> [Line<'static>; 2] {
+    let line =
+        |label: &'static str, text: Span<'static>| Line::from(vec![Span::styled(label, DIM), text]);
+    let band = soak.map_or_else(String::new, |k| format!(" of the {:.2}°C band", k.band_c));
+    let required = soak.map_or_else(String::new, |k| format!(" of {}", min_sec(k.stable_s)));
+    match c.spread_c {
+        Some(s) if c.stable_s > 0.0 => {
+            let outside = soak.is_some_and(|k| s > k.band_c);
+            let spread = format!("worst chip within {s:.3}°C{band}");
+            [
+                line(
+                    "soak      ",
+                    Span::styled(spread, if outside { WARN } else { Style::new() }),
+                ),
+                line(
+                    "stable    ",
+                    Span::raw(format!("{}{required}", min_sec(c.stable_s))),
+                ),
+            ]
+        }
+        _ => [
+            line("soak      ", Span::styled("waiting for the set point", DIM)),
+            line(
+                "stable    ",
+                Span::styled(format!("{}{required}", min_sec(0.0)), DIM),
+            ),
+        ],
+    }
 }
 
 /// The letter and colour of a chip's health, worst condition first.
