@@ -40,8 +40,21 @@ pub struct ChamberConfig {
     /// Where the chamber goes on every way out of a run; none: standby.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safe_setpoint_c: Option<f64>,
+    /// The F4T's digital input its door switch is wired to (on while the
+    /// door is open); unset: the station does not see the door.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub door_input: Option<DoorInput>,
     #[serde(default)]
     pub soak: SoakCriteria,
+}
+
+/// `[chamber] door_input = { module = M, point = P }`: an F4T I/O point
+/// (module slot 1..6, point 1..6), read on while the door is open.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DoorInput {
+    pub module: u8,
+    pub point: u8,
 }
 
 fn default_chamber_baud() -> u32 {
@@ -140,6 +153,7 @@ impl ChamberConfig {
             max_c: default_chamber_max_c(),
             max_ramp_c_per_min: default_chamber_ramp(),
             safe_setpoint_c: None,
+            door_input: None,
             soak: SoakCriteria::default(),
         }
     }
@@ -170,6 +184,22 @@ impl ChamberConfig {
                  set chamber.host (\"host\", port 502 by default)"
                     .into(),
             );
+        }
+        if let Some(d) = self.door_input {
+            if self.make != ChamberMake::F4t {
+                return Err(format!(
+                    "chamber.door_input is set, but the {} reports its door switch itself (an alarm): \
+                     remove chamber.door_input (it names an F4T's digital input)",
+                    self.make.name()
+                ));
+            }
+            if !(1..=6).contains(&d.module) || !(1..=6).contains(&d.point) {
+                return Err(format!(
+                    "chamber.door_input = {{ module = {}, point = {} }}: the F4T's I/O points are \
+                     module 1..6 (its slot), point 1..6: name the input the door switch is wired to",
+                    d.module, d.point
+                ));
+            }
         }
         if ![4800, 9600, 19_200].contains(&self.baud) {
             return Err(format!(

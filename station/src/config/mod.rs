@@ -8,7 +8,7 @@
 //! | `parse` | strict TOML reading: [`parse_toml`], [`ConfigError`] naming the file, line and field |
 //! | `builtin` | [`DEFAULT_TOML`] and [`StationConfig::builtin`] |
 //! | `turntable` | `[turntable]`: [`TurntableConfig`], [`TableModel`] |
-//! | `chamber` | `[chamber]`: [`ChamberConfig`], [`ChamberMake`], [`SoakCriteria`] |
+//! | `chamber` | `[chamber]`: [`ChamberConfig`], [`ChamberMake`], [`DoorInput`], [`SoakCriteria`] |
 //! | `thermal` | the thermal plan checked against `[chamber]` ([`StationConfig::thermal_steps`]) |
 //! | `board` | `[array]`, `[[board]]`, `[simulator]`: the boards and the simulated chips |
 //! | `quality` | `[quality]`: the per-step data limits |
@@ -32,7 +32,7 @@ mod turntable;
 
 pub use board::{ArraySettings, BoardPort, SimulatorConfig};
 pub use builtin::DEFAULT_TOML;
-pub use chamber::{ChamberConfig, ChamberMake, SoakCriteria};
+pub use chamber::{ChamberConfig, ChamberMake, DoorInput, SoakCriteria};
 pub use output::{DatabaseConfig, OutputConfig};
 pub use parse::{ConfigError, parse_toml};
 pub use quality::QualityLimits;

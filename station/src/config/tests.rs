@@ -34,6 +34,19 @@ fn a_chamber_section_with_its_defaults() {
 fn a_watlow_f4t_over_modbus_tcp() {
     let cfg = with("[chamber]\nmake = \"f4t\"\nhost = \"192.168.53.30\"\n").unwrap();
     let c = cfg.chamber().unwrap();
+    assert_eq!(c.door_input, None);
+    let cfg = with(
+        "[chamber]\nmake = \"f4t\"\nhost = \"192.168.53.30\"\ndoor_input = { module = 2, point = 1 }\n",
+    )
+    .unwrap();
+    assert_eq!(
+        cfg.chamber().unwrap().door_input,
+        Some(crate::config::DoorInput {
+            module: 2,
+            point: 1
+        })
+    );
+    let c = cfg.chamber().unwrap();
     assert_eq!(c.make, ChamberMake::F4t);
     assert_eq!(c.make.default_tcp_port(), 502);
     assert_eq!("f4t".parse::<ChamberMake>(), Ok(ChamberMake::F4t));
@@ -131,6 +144,18 @@ fn bad_chamber_settings_name_the_field() {
         (
             "make = \"p300\"\nhost = \"h\"\nramp = 2.0",
             "unknown field `ramp`",
+        ),
+        (
+            "make = \"p300\"\nhost = \"h\"\ndoor_input = { module = 2, point = 1 }",
+            "remove chamber.door_input",
+        ),
+        (
+            "make = \"f4t\"\nhost = \"h\"\ndoor_input = { module = 7, point = 1 }",
+            "chamber.door_input = { module = 7, point = 1 }: the F4T's I/O points are module 1..6",
+        ),
+        (
+            "make = \"f4t\"\nhost = \"h\"\ndoor_input = { module = 2 }",
+            "missing field `point`",
         ),
     ];
     for (body, want) in cases {
