@@ -8,6 +8,7 @@ mod bad_input;
 mod calibration;
 mod chamber;
 mod db;
+mod f4t;
 mod faults;
 mod makes;
 mod offline;

@@ -28,7 +28,7 @@ pub struct SimRun {
     /// The station's table client's link counters (RTC-3 rigs).
     pub table_link: Option<drivers::turntable::client::LinkStats>,
     /// The simulated chamber (a rig with `[chamber]` configured).
-    pub chamber: Option<drivers::chamber::P300Handle>,
+    pub chamber: Option<station::devices::chamber::SimChamberHandle>,
 }
 
 impl SimRun {

@@ -223,7 +223,8 @@ fn a_chamber_alarm_at_the_second_point_is_resumed_by_soaking_that_point_again() 
     let (cfg, spec) = thermal_quick();
     // Once the chamber holds the second point (25 degC): an equipment alarm.
     let run = run_sim(cfg, spec.clone(), |rig, _| {
-        let ch = rig.chamber.clone().expect("a chamber");
+        let ch = rig.chamber.as_ref().and_then(|c| c.p300()).cloned();
+        let ch = ch.expect("a P300");
         Some(tokio::spawn(async move {
             while ch.with(|c| c.setpoint_c()) < 24.95 {
                 tokio::time::sleep(Duration::from_secs(5)).await;
@@ -279,10 +280,7 @@ impl StepSink for Accept {
 /// simulated time, not hours: the simulated chips cost their 1 kHz samples).
 fn fast_chamber() -> P300Config {
     P300Config {
-        air_tau_s: 30.0,
-        heat_c_per_min: 10.0,
-        cool_c_per_min: 8.0,
-        board_tau_s: 90.0,
+        physics: drivers::chamber::Physics::small(),
         ..P300Config::standard()
     }
 }

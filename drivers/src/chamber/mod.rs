@@ -6,6 +6,9 @@
 //! - [`p300`]: the pure codec (command lines, replies, `NA:<reason>`);
 //! - [`P300Client`] ([`client`]): implements [`Chamber`] over TCP (a
 //!   serial-to-Ethernet adapter, port 10001) or RS-232 (9600 8N1);
+//! - [`ChamberSim`] / [`ChamberHandle`] ([`served`]): the shell every
+//!   make's simulator is served in (built, spawned on a stream or a
+//!   localhost TCP port, its ground truth and knobs);
 //! - [`P300Controller`] / [`P300Sim`] / [`P300Handle`] ([`sim`]): the
 //!   simulated controller and chamber (air and board temperatures, alarms,
 //!   the door), in-process or on a localhost TCP port, with fault knobs.
@@ -18,14 +21,17 @@ pub mod client;
 pub mod f4t;
 pub mod p300;
 pub mod plant;
+pub mod served;
 pub mod sim;
 
 pub use client::{Kind, P300Client, P300Options};
 pub use f4t::{F4tClient, F4tConfig, F4tHandle, F4tOptions, F4tSim};
 pub use p300::{Controller, Mode, NaReason};
+pub use plant::Physics;
 pub use procedures::device::{
     Chamber, ChamberAlarm, ChamberFault, ChamberInfo, ChamberMode, ChamberSnapshot,
 };
+pub use served::{ChamberHandle, ChamberSim, SimController};
 pub use sim::{ChamberFaults, Knob, P300Config, P300Controller, P300Handle, P300Sim, alarm_code};
 
 /// The P300's mode word by what it means.

@@ -62,6 +62,19 @@ impl Physics {
             board_self_heat_c: 1.5,
         }
     }
+
+    /// A small chamber with a light board: the air 30 s behind the set
+    /// point, 10 degC/min heating, 8 degC/min cooling, the board 90 s
+    /// behind the air (a quick thermal run soaks in minutes).
+    pub fn small() -> Self {
+        Physics {
+            air_tau_s: 30.0,
+            heat_c_per_min: 10.0,
+            cool_c_per_min: 8.0,
+            board_tau_s: 90.0,
+            ..Physics::bench_top()
+        }
+    }
 }
 
 /// The air and the board in the chamber.

@@ -18,12 +18,11 @@
 //! `NA:CHB NOT READY`; on an alarm stops controlling and reports STANDBY.
 
 use super::p300::{self, Command, Controller, LINE_MAX, Mode, NaReason, SetMode};
-use super::plant::{self, AlarmsAt, Controlled, DoorWindows, Physics, Plant, SimCell};
-use procedures::device::DeviceError;
-use std::net::SocketAddr;
+use super::plant::{self, AlarmsAt, Controlled, DoorWindows, Physics, Plant};
+use super::served::{ChamberHandle, ChamberSim, SimController};
+use crate::sim::LinkKnobs;
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::time::Instant;
 
 /// The alarm codes this simulator raises (the public sources list the
 /// codes, not their meanings: these are assumed, see the chamber manual).
@@ -106,23 +105,8 @@ pub struct P300Config {
     /// The settable temperature range, degC (`NA:DATA OUT OF RANGE` outside).
     pub temp_min_c: f64,
     pub temp_max_c: f64,
-    /// The room around the chamber, degC.
-    pub ambient_c: f64,
-    /// Air and board at power-up, degC.
-    pub start_c: f64,
-    /// The air's first-order time constant under control, s.
-    pub air_tau_s: f64,
-    /// Heating and cooling capacity: the air's fastest rise and fall, degC/min.
-    pub heat_c_per_min: f64,
-    pub cool_c_per_min: f64,
-    /// Drift to the room without control, s.
-    pub drift_tau_s: f64,
-    /// Mixing with the room through an open door, s.
-    pub door_tau_s: f64,
-    /// The board's lag behind the air, s.
-    pub board_tau_s: f64,
-    /// How far the powered board runs above the air, degC.
-    pub board_self_heat_c: f64,
+    /// The chamber's thermal constants (the air, the board, the door).
+    pub physics: Physics,
     /// A product sensor (PTCON) on the board: `MON PTC?` answers.
     pub product_sensor: bool,
     /// The controller's think time per command, ms.
@@ -134,42 +118,20 @@ pub struct P300Config {
 }
 
 impl P300Config {
-    /// A bench-top temperature chamber on a P300: -40..+150 degC, 4 degC/min
-    /// heating, 3 degC/min cooling, the board a few minutes behind the air.
+    /// A bench-top temperature chamber on a P300: -40..+150 degC, the
+    /// physics of [`Physics::bench_top`] (4 degC/min heating, 3 degC/min
+    /// cooling, the board 7 minutes behind the air).
     pub fn standard() -> Self {
         P300Config {
             controller: Controller::P300,
             rom: "P300 V1.04 SIM".into(),
             temp_min_c: -40.0,
             temp_max_c: 150.0,
-            ambient_c: 23.0,
-            start_c: 23.0,
-            air_tau_s: 90.0,
-            heat_c_per_min: 4.0,
-            cool_c_per_min: 3.0,
-            drift_tau_s: 1800.0,
-            door_tau_s: 120.0,
-            board_tau_s: 420.0,
-            board_self_heat_c: 1.5,
+            physics: Physics::bench_top(),
             product_sensor: true,
             reply_latency_ms: 20,
             serial_baud: Some(p300::DEFAULT_BAUD),
             faults: ChamberFaults::default(),
-        }
-    }
-
-    /// The thermal constants of this chamber.
-    pub fn physics(&self) -> Physics {
-        Physics {
-            ambient_c: self.ambient_c,
-            start_c: self.start_c,
-            air_tau_s: self.air_tau_s,
-            heat_c_per_min: self.heat_c_per_min,
-            cool_c_per_min: self.cool_c_per_min,
-            drift_tau_s: self.drift_tau_s,
-            door_tau_s: self.door_tau_s,
-            board_tau_s: self.board_tau_s,
-            board_self_heat_c: self.board_self_heat_c,
         }
     }
 
@@ -231,12 +193,12 @@ impl P300Controller {
             faults: config.faults.clone(),
             now_s: 0.0,
             mode: Mode::Standby,
-            constant_sp_c: config.start_c,
+            constant_sp_c: config.physics.start_c,
             hi_limit_c: config.temp_max_c,
             lo_limit_c: config.temp_min_c,
             program: None,
             alarms: Vec::new(),
-            plant: Plant::new(config.physics()),
+            plant: Plant::new(config.physics.clone()),
             config,
         }
     }
@@ -552,78 +514,17 @@ impl Controlled for P300Controller {
 // ---------------------------------------------------------------- serving
 
 /// A handle on the running simulator: its ground truth and its knobs.
-#[derive(Clone)]
-pub struct P300Handle {
-    cell: SimCell<P300Controller>,
-}
+pub type P300Handle = ChamberHandle<P300Controller>;
+/// The simulated chamber, ready to serve (on a stream, or a localhost TCP
+/// port as a serial-to-Ethernet adapter does).
+pub type P300Sim = ChamberSim<P300Controller>;
 
 impl P300Handle {
-    fn lock(&self) -> std::sync::MutexGuard<'_, P300Controller> {
-        self.cell.lock()
-    }
-    /// Controller time now, s.
-    pub fn now_s(&self) -> f64 {
-        self.cell.now_s()
-    }
-    pub fn instant_of(&self, t_s: f64) -> Instant {
-        self.cell.instant_of(t_s)
-    }
-    /// Run `f` on the controller brought up to now.
-    pub fn with<R>(&self, f: impl FnOnce(&mut P300Controller) -> R) -> R {
-        self.cell.with(f)
-    }
-    /// True air temperature now, degC.
-    pub fn air_c(&self) -> f64 {
-        self.with(|c| c.air_c())
-    }
-    /// True board temperature now, degC (what the chips' sensors see).
-    pub fn board_c(&self) -> f64 {
-        self.with(|c| c.board_c())
-    }
-    /// True board temperature at `t` (not before the controller's now),
-    /// degC: the board simulator's temperature source
-    /// ([`crate::array::sim::ExternalTemperature`]). Wakes no one.
-    pub fn board_c_at(&self, t: Instant) -> f64 {
-        self.cell.board_c_at(t)
-    }
-    /// The board simulator's temperature source: this chamber's board.
-    pub fn board_temperature(&self) -> crate::array::sim::ExternalTemperature {
-        self.cell.board_temperature()
-    }
     pub fn mode(&self) -> Mode {
         self.with(|c| c.mode())
     }
     pub fn alarms(&self) -> Vec<u16> {
         self.with(|c| c.alarms().to_vec())
-    }
-    pub fn raise_alarm(&self, code: u16) {
-        self.with(|c| c.raise_alarm(code));
-    }
-    pub fn clear_alarms(&self) {
-        self.with(|c| c.clear_alarms());
-    }
-    pub fn open_door(&self) {
-        self.with(|c| c.set_door(true));
-    }
-    pub fn close_door(&self) {
-        self.with(|c| c.set_door(false));
-    }
-    pub fn knobs(&self, f: impl FnOnce(&mut ChamberFaults)) {
-        self.with(|c| f(c.faults_mut()));
-    }
-    /// Close the connection now.
-    pub fn hang_up(&self) {
-        let ms = (self.now_s() * 1000.0) as u64;
-        self.knobs(|f| f.hang_up_at_ms = Some(ms));
-    }
-    /// Stop answering now, without closing.
-    pub fn go_silent(&self) {
-        let ms = (self.now_s() * 1000.0) as u64;
-        self.knobs(|f| f.go_silent_at_ms = Some(ms));
-    }
-    /// Safe: not heating or cooling to anything but the room.
-    pub fn safe(&self) -> bool {
-        self.with(|c| !c.controlling())
     }
 }
 
@@ -634,41 +535,39 @@ pub enum ServeEnd {
     HungUp,
 }
 
-/// The simulated chamber, ready to serve.
-pub struct P300Sim {
-    handle: P300Handle,
-}
-
-impl P300Sim {
-    pub fn new(config: P300Config) -> Self {
-        P300Sim {
-            handle: P300Handle {
-                cell: SimCell::new(P300Controller::new(config)),
-            },
-        }
+impl SimController for P300Controller {
+    type Config = P300Config;
+    type Faults = ChamberFaults;
+    type End = ServeEnd;
+    fn build(config: P300Config) -> Self {
+        P300Controller::new(config)
     }
-
-    pub fn handle(&self) -> P300Handle {
-        self.handle.clone()
+    fn plant(&self) -> &Plant {
+        &self.plant
     }
-
-    /// Serve one stream in a task (in-process: a `tokio::io::duplex` pair).
-    pub fn spawn<S>(&self, stream: S) -> tokio::task::JoinHandle<std::io::Result<ServeEnd>>
+    fn controlling(&self) -> bool {
+        P300Controller::controlling(self)
+    }
+    fn clear_alarms(&mut self) {
+        P300Controller::clear_alarms(self);
+    }
+    fn faults_mut(&mut self) -> &mut ChamberFaults {
+        &mut self.faults
+    }
+    fn link_knobs_mut(&mut self) -> (&mut Option<u64>, &mut Option<u64>) {
+        (
+            &mut self.faults.hang_up_at_ms,
+            &mut self.faults.go_silent_at_ms,
+        )
+    }
+    fn serve<S>(
+        h: P300Handle,
+        stream: S,
+    ) -> impl std::future::Future<Output = std::io::Result<ServeEnd>> + Send
     where
         S: AsyncRead + AsyncWrite + Send + Unpin + 'static,
     {
-        let h = self.handle.clone();
-        tokio::spawn(async move { serve(h, stream).await })
-    }
-
-    /// Listen on 127.0.0.1 (`port` 0: any free port) and serve one host
-    /// connection after the other, as a serial-to-Ethernet adapter does.
-    pub async fn serve_tcp(
-        &self,
-        port: u16,
-    ) -> Result<(SocketAddr, tokio::task::JoinHandle<()>), DeviceError> {
-        let h = self.handle.clone();
-        crate::sim::serve_tcp_local(port, move |s| serve(h.clone(), s)).await
+        serve(h, stream)
     }
 }
 
@@ -690,26 +589,17 @@ where
     let mut overflow = false;
     let mut buf = vec![0u8; 1024];
     let (latency, baud) = {
-        let c = h.lock();
+        let c = h.cell.lock();
         (
             Duration::from_millis(c.config().reply_latency_ms),
             c.config().serial_baud,
         )
     };
     loop {
-        let (hang_at, silent_at) = {
-            let c = h.lock();
-            (c.faults.hang_up_at_ms, c.faults.go_silent_at_ms)
+        let (silent, next_knob) = match h.link_now() {
+            LinkKnobs::HangUp => return Ok(ServeEnd::HungUp),
+            LinkKnobs::Serve { silent, next } => (silent, next),
         };
-        let now_ms = (h.now_s() * 1000.0) as u64;
-        let (silent, next_knob) =
-            match crate::sim::LinkKnobs::at(now_ms, hang_at, silent_at, |t| h.instant_of(t)) {
-                crate::sim::LinkKnobs::HangUp => {
-                    h.lock().faults.hang_up_at_ms = None;
-                    return Ok(ServeEnd::HungUp);
-                }
-                crate::sim::LinkKnobs::Serve { silent, next } => (silent, next),
-            };
         tokio::select! {
             r = rd.read(&mut buf) => {
                 let n = r?;
@@ -731,7 +621,7 @@ where
                             (Answer::Line(NaReason::CmdErr.to_string()), 0)
                         } else {
                             let now = h.now_s();
-                            h.lock().handle_line(now, &text)
+                            h.cell.lock().handle_line(now, &text)
                         };
                         let sent = match &ans {
                             Answer::Line(l) => l.len() + 2,
@@ -773,7 +663,7 @@ async fn write_answer<W: AsyncWrite + Unpin>(
             v
         }
     };
-    if h.lock().faults.split_replies {
+    if h.cell.lock().faults.split_replies {
         for b in bytes {
             wr.write_all(&[b]).await?;
             wr.flush().await?;

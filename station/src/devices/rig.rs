@@ -30,8 +30,8 @@
 //! | `table-lead=N` | a motion command starts N servo ticks (ms) before the tick it arrives on (before a MARK's pulse sent just before it) |
 //! | `table-jitter=DPS:MS` | STATUS? reports servo jitter of DPS deg/s, decaying over MS ms, after every motion's end |
 //! | `chamber=small` / `chamber=standard` | the simulated chamber (a thermal run): a small one with a light board (the board 90 s behind the air; `--thermal --quick` uses it) or the make's bench-top one (7 min) |
-//! | `chamber-alarm@T` | the chamber raises its equipment alarm (6) at T, latched until cleared at its panel |
-//! | `chamber-door@T:S` | the chamber's door opens at T for S seconds |
+//! | `chamber-alarm@T` | the chamber raises its equipment alarm at T, latched until cleared at its panel (a P300: alarm 6; an F4T: its limit controller trips) |
+//! | `chamber-door@T:S` | the chamber's door opens at T for S seconds (an F4T: seen on `[chamber] door_input`, which the fault needs) |
 //! | `chamber-unplug@T` | the chamber's adapter closes the connection at T |
 //! | `chamber-silent@T` | the chamber's adapter stops answering at T (the link stays open) |
 //!
@@ -43,15 +43,18 @@
 //! Faults tied to a time happen once: a resumed run rebuilds the rig without
 //! them (see [`SimSpec::for_resume`]).
 //!
-//! With `[chamber]` configured the rig has a simulated chamber too
-//! (in-process, [`crate::devices::chamber::SIM_CHAMBER`]): its board
-//! temperature is what every simulated board's chips take.
+//! With `[chamber]` configured the rig has a simulated chamber of its make
+//! too (in-process, [`crate::devices::chamber::SIM_CHAMBER`]: a P300 or
+//! SCP-220 over its ASCII commands, an F4T over its Modbus registers): its
+//! board temperature is what every simulated board's chips take.
 //!
 //! Must not: run steps or keep a run's state: the session connects to
 //! what this opens.
 
 use crate::config::{BoardPort, StationConfig, TableModel};
-use crate::devices::chamber::{SIM_CHAMBER, SimChamberSize, sim_chamber_config};
+use crate::devices::chamber::{
+    SIM_CHAMBER, SimChamber, SimChamberHandle, SimChamberKnobs, SimChamberSize,
+};
 use crate::devices::{Devices, OperatorHook};
 use crate::hint::Hint;
 use anyhow::{Context, Result, anyhow, bail};
@@ -63,7 +66,6 @@ use drivers::array::client::ArrayClient;
 use drivers::array::sim::{
     ClockResync, DropBurst, RefuseCommand, SaturatingChip, SimBoard, SimBoardConfig, SimBoardHandle,
 };
-use drivers::chamber::{P300Client, P300Handle, P300Options, P300Sim, alarm_code};
 use drivers::sim::SyncLine;
 use drivers::turntable::client::{ClientOptions, Rtc3Client};
 use drivers::turntable::controller::{
@@ -105,11 +107,6 @@ pub fn sim_config_spec(cfg: &mut StationConfig, spec: &SimSpec) -> Result<()> {
         parse_fault(f)?;
     }
     if let Some(c) = cfg.chamber.as_mut() {
-        if c.make == crate::config::ChamberMake::F4t {
-            bail!(
-                "chamber.make = \"f4t\": the simulated rig's in-process chamber is an ESPEC P300 or SCP-220 (make = \"p300\" or \"scp220\"); to try the F4T driver, serve a simulated F4T with `station sim --chamber f4t` and point [chamber] host at the address it prints"
-            );
-        }
         c.host = Some(SIM_CHAMBER.into());
         c.port = None;
     }
@@ -418,7 +415,7 @@ pub struct SimRig {
     /// `None` on an ACUTROL3000 rig.
     pub table_link: Option<drivers::turntable::client::LinkStats>,
     /// The simulated chamber (a rig with `[chamber]` configured).
-    pub chamber: Option<P300Handle>,
+    pub chamber: Option<SimChamberHandle>,
     devices: Devices,
 }
 
@@ -437,7 +434,7 @@ pub struct SimParts {
     pub boards: Vec<SimBoard>,
     pub sync: SyncLine,
     /// The chamber of a rig with `[chamber]` configured.
-    pub chamber: Option<P300Sim>,
+    pub chamber: Option<SimChamber>,
 }
 
 /// Build the simulators for a spec and configuration.
@@ -497,7 +494,7 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
             sync.clone(),
         )),
     };
-    let chamber = sim_chamber(cfg, &faults);
+    let chamber = sim_chamber(cfg, &faults)?;
     let mut boards = Vec::new();
     for i in 0..spec.boards {
         let class = faults
@@ -567,10 +564,13 @@ pub fn sim_parts(spec: &SimSpec, cfg: &StationConfig) -> Result<SimParts> {
     })
 }
 
-/// The simulated chamber of a configuration with `[chamber]`, its size and
-/// its timed faults from the rig's fault specs (times from power-up).
-fn sim_chamber(cfg: &StationConfig, faults: &[Fault]) -> Option<P300Sim> {
-    let c = cfg.chamber.as_ref()?;
+/// The simulated chamber of a configuration with `[chamber]` (its make),
+/// its size and its timed faults from the rig's fault specs (times from
+/// power-up).
+fn sim_chamber(cfg: &StationConfig, faults: &[Fault]) -> Result<Option<SimChamber>> {
+    let Some(c) = cfg.chamber.as_ref() else {
+        return Ok(None);
+    };
     let size = faults
         .iter()
         .rev()
@@ -579,21 +579,20 @@ fn sim_chamber(cfg: &StationConfig, faults: &[Fault]) -> Option<P300Sim> {
             _ => None,
         })
         .unwrap_or(SimChamberSize::Standard);
-    let mut config = sim_chamber_config(c.make, size);
     let ms = |t: &f64| (t * 1000.0) as u64;
+    let mut knobs = SimChamberKnobs::default();
     for f in faults {
         match f {
-            Fault::ChamberAlarm(t) => config.faults.alarms.push((ms(t), alarm_code::EQUIPMENT)),
-            Fault::ChamberDoor { at_s, open_s } => config
-                .faults
-                .door_open
-                .push((ms(at_s), ms(&(at_s + open_s)))),
-            Fault::ChamberUnplug(t) => config.faults.hang_up_at_ms = Some(ms(t)),
-            Fault::ChamberSilent(t) => config.faults.go_silent_at_ms = Some(ms(t)),
+            Fault::ChamberAlarm(t) => knobs.alarm_at_ms.push(ms(t)),
+            Fault::ChamberDoor { at_s, open_s } => {
+                knobs.door_open.push((ms(at_s), ms(&(at_s + open_s))))
+            }
+            Fault::ChamberUnplug(t) => knobs.hang_up_at_ms = Some(ms(t)),
+            Fault::ChamberSilent(t) => knobs.go_silent_at_ms = Some(ms(t)),
             _ => {}
         }
     }
-    Some(P300Sim::new(config))
+    SimChamber::new(c, size, knobs).map(Some)
 }
 
 /// The simulated ACUTROL3000 of `n` axes with the table faults of a spec.
@@ -702,15 +701,9 @@ impl SimRig {
             )));
             handles.push(h);
         }
-        let (chamber_handle, chamber) = match parts.chamber {
-            Some(sim) => {
-                let (host, dev) = tokio::io::duplex(1 << 16);
-                sim.spawn(dev);
-                let client = P300Client::new(SIM_CHAMBER.into(), host, P300Options::default());
-                let chamber: Box<dyn procedures::device::Chamber> = Box::new(client);
-                (Some(sim.handle()), Some(chamber))
-            }
-            None => (None, None),
+        let (chamber_handle, chamber) = match (&parts.chamber, &cfg.chamber) {
+            (Some(sim), Some(c)) => (Some(sim.handle()), Some(sim.connect(c))),
+            _ => (None, None),
         };
         Ok(SimRig {
             table: table_handle,

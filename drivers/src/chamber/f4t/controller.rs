@@ -125,6 +125,10 @@ impl F4tController {
     pub fn door_is_open(&self) -> bool {
         self.plant.door_open
     }
+    /// The air and the board as they are.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
     /// Loop 1's control mode in force (auto, manual, off).
     pub fn control_mode(&self) -> u16 {
         self.control_mode

@@ -1,7 +1,8 @@
 //! The simulated Watlow F4T served over Modbus TCP: [`F4tSim`] /
-//! [`F4tHandle`], the [`F4tController`] state machine behind a Modbus TCP
-//! server on any byte stream (in-process: a `tokio::io::duplex` pair) or a
-//! TCP port on localhost, on tokio's clock (the paused, accelerated clock of
+//! [`F4tHandle`] (the shared [`crate::chamber::served`] shell over the
+//! [`F4tController`] state machine), its Modbus TCP server on any byte
+//! stream (in-process: a `tokio::io::duplex` pair) or a TCP port on
+//! localhost, on tokio's clock (the paused, accelerated clock of
 //! the tests and simulated runs, or real time under `station sim`), with
 //! fault knobs ([`F4tFaults`]).
 //!
@@ -16,12 +17,11 @@
 
 use super::config::{F4tConfig, F4tFaults};
 use super::controller::F4tController;
-use crate::chamber::plant::SimCell;
-use procedures::device::DeviceError;
-use std::net::SocketAddr;
+use crate::chamber::plant::Plant;
+use crate::chamber::served::{ChamberHandle, ChamberSim, SimController};
+use crate::sim::LinkKnobs;
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
-use tokio::time::Instant;
 
 /// How the controller answers one request PDU.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,36 +85,12 @@ impl F4tController {
 }
 
 /// A handle on the running simulator: its ground truth and its knobs.
-#[derive(Clone)]
-pub struct F4tHandle {
-    cell: SimCell<F4tController>,
-}
+pub type F4tHandle = ChamberHandle<F4tController>;
+/// The simulated chamber, ready to serve (on a stream, or a localhost TCP
+/// port as the controller's Ethernet port does).
+pub type F4tSim = ChamberSim<F4tController>;
 
 impl F4tHandle {
-    /// Controller time now, s.
-    pub fn now_s(&self) -> f64 {
-        self.cell.now_s()
-    }
-    /// Run `f` on the controller brought up to now.
-    pub fn with<R>(&self, f: impl FnOnce(&mut F4tController) -> R) -> R {
-        self.cell.with(f)
-    }
-    /// True air temperature now, degC.
-    pub fn air_c(&self) -> f64 {
-        self.with(|c| c.air_c())
-    }
-    /// True board temperature now, degC (what the chips' sensors see).
-    pub fn board_c(&self) -> f64 {
-        self.with(|c| c.board_c())
-    }
-    /// True board temperature at `t`, degC. Wakes no one.
-    pub fn board_c_at(&self, t: Instant) -> f64 {
-        self.cell.board_c_at(t)
-    }
-    /// The board simulator's temperature source: this chamber's board.
-    pub fn board_temperature(&self) -> crate::array::sim::ExternalTemperature {
-        self.cell.board_temperature()
-    }
     /// Loop 1's control mode in force ([`super::registers::enums::AUTO`], `MANUAL`, `OFF`).
     pub fn control_mode(&self) -> u16 {
         self.with(|c| c.control_mode())
@@ -122,35 +98,6 @@ impl F4tHandle {
     /// The active alarms by the station's codes.
     pub fn alarms(&self) -> Vec<u16> {
         self.with(|c| c.active_alarms())
-    }
-    pub fn raise_alarm(&self, code: u16) {
-        self.with(|c| c.raise_alarm(code));
-    }
-    pub fn clear_alarms(&self) {
-        self.with(|c| c.clear_alarms());
-    }
-    pub fn open_door(&self) {
-        self.with(|c| c.set_door(true));
-    }
-    pub fn close_door(&self) {
-        self.with(|c| c.set_door(false));
-    }
-    pub fn knobs(&self, f: impl FnOnce(&mut F4tFaults)) {
-        self.with(|c| f(&mut c.faults));
-    }
-    /// Close the connection now.
-    pub fn hang_up(&self) {
-        let ms = (self.now_s() * 1000.0) as u64;
-        self.knobs(|f| f.hang_up_at_ms = Some(ms));
-    }
-    /// Stop answering now, without closing.
-    pub fn go_silent(&self) {
-        let ms = (self.now_s() * 1000.0) as u64;
-        self.knobs(|f| f.go_silent_at_ms = Some(ms));
-    }
-    /// Safe: not heating or cooling to anything but the room.
-    pub fn safe(&self) -> bool {
-        self.with(|c| !c.controlling())
     }
 }
 
@@ -163,41 +110,39 @@ pub enum ServeEnd {
     NotModbus,
 }
 
-/// The simulated chamber, ready to serve.
-pub struct F4tSim {
-    handle: F4tHandle,
-}
-
-impl F4tSim {
-    pub fn new(config: F4tConfig) -> Self {
-        F4tSim {
-            handle: F4tHandle {
-                cell: SimCell::new(F4tController::new(config)),
-            },
-        }
+impl SimController for F4tController {
+    type Config = F4tConfig;
+    type Faults = F4tFaults;
+    type End = ServeEnd;
+    fn build(config: F4tConfig) -> Self {
+        F4tController::new(config)
     }
-
-    pub fn handle(&self) -> F4tHandle {
-        self.handle.clone()
+    fn plant(&self) -> &Plant {
+        F4tController::plant(self)
     }
-
-    /// Serve one stream in a task (in-process: a `tokio::io::duplex` pair).
-    pub fn spawn<S>(&self, stream: S) -> tokio::task::JoinHandle<std::io::Result<ServeEnd>>
+    fn controlling(&self) -> bool {
+        F4tController::controlling(self)
+    }
+    fn clear_alarms(&mut self) {
+        F4tController::clear_alarms(self);
+    }
+    fn faults_mut(&mut self) -> &mut F4tFaults {
+        &mut self.faults
+    }
+    fn link_knobs_mut(&mut self) -> (&mut Option<u64>, &mut Option<u64>) {
+        (
+            &mut self.faults.hang_up_at_ms,
+            &mut self.faults.go_silent_at_ms,
+        )
+    }
+    fn serve<S>(
+        h: F4tHandle,
+        stream: S,
+    ) -> impl std::future::Future<Output = std::io::Result<ServeEnd>> + Send
     where
         S: AsyncRead + AsyncWrite + Send + Unpin + 'static,
     {
-        let h = self.handle.clone();
-        tokio::spawn(async move { serve(h, stream).await })
-    }
-
-    /// Listen on 127.0.0.1 (`port` 0: any free port) and serve one host
-    /// connection after the other.
-    pub async fn serve_tcp(
-        &self,
-        port: u16,
-    ) -> Result<(SocketAddr, tokio::task::JoinHandle<()>), DeviceError> {
-        let h = self.handle.clone();
-        crate::sim::serve_tcp_local(port, move |s| serve(h.clone(), s)).await
+        serve(h, stream)
     }
 }
 
@@ -233,18 +178,9 @@ where
     let mut buf = vec![0u8; 1024];
     let latency = Duration::from_millis(h.cell.lock().config().reply_latency_ms);
     loop {
-        let (hang_at, silent_at) = {
-            let c = h.cell.lock();
-            (c.faults.hang_up_at_ms, c.faults.go_silent_at_ms)
-        };
-        let now_ms = (h.now_s() * 1000.0) as u64;
-        let knobs = crate::sim::LinkKnobs::at(now_ms, hang_at, silent_at, |t| h.cell.instant_of(t));
-        let (silent, next_knob) = match knobs {
-            crate::sim::LinkKnobs::HangUp => {
-                h.cell.lock().faults.hang_up_at_ms = None;
-                return Ok(ServeEnd::HungUp);
-            }
-            crate::sim::LinkKnobs::Serve { silent, next } => (silent, next),
+        let (silent, next_knob) = match h.link_now() {
+            LinkKnobs::HangUp => return Ok(ServeEnd::HungUp),
+            LinkKnobs::Serve { silent, next } => (silent, next),
         };
         tokio::select! {
             r = rd.read(&mut buf) => {
