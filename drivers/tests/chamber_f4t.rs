@@ -235,6 +235,23 @@ async fn the_door_on_an_io_point() {
     c.connect().await.unwrap();
     h.open_door();
     assert!(c.status().await.unwrap().alarms.is_empty());
+
+    // A door point the controller does not have fails the connect, naming
+    // the register.
+    let (mut c, _h) = tcp_rig(
+        F4tConfig {
+            door_io: door,
+            ..F4tConfig::standard()
+        },
+        F4tOptions {
+            door_io: Some((3, 4)),
+            ..Default::default()
+        },
+    )
+    .await;
+    let e = c.connect().await.unwrap_err().to_string();
+    assert!(e.contains("34318 (module 3 I/O point 4)"), "{e}");
+    assert!(e.contains("Modbus exception 2"), "{e}");
 }
 
 #[tokio::test(start_paused = true)]
