@@ -168,3 +168,23 @@ impl<C: SimController> ChamberSim<C> {
         crate::sim::serve_tcp_local(port, move |s| C::serve(h.clone(), s)).await
     }
 }
+
+/// Write one reply whole, or (the split-replies knob) in 1-byte segments,
+/// yielding between them so the host reads each on its own.
+pub(crate) async fn write_reply<W: AsyncWrite + Unpin>(
+    wr: &mut W,
+    bytes: &[u8],
+    split: bool,
+) -> std::io::Result<()> {
+    use tokio::io::AsyncWriteExt;
+    if split {
+        for b in bytes {
+            wr.write_all(&[*b]).await?;
+            wr.flush().await?;
+            tokio::task::yield_now().await;
+        }
+    } else {
+        wr.write_all(bytes).await?;
+    }
+    wr.flush().await
+}

@@ -22,7 +22,7 @@ use super::plant::{self, AlarmsAt, Controlled, DoorWindows, Physics, Plant};
 use super::served::{ChamberHandle, ChamberSim, SimController};
 use crate::sim::LinkKnobs;
 use std::time::Duration;
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite};
 
 /// The alarm codes this simulator raises (the public sources list the
 /// codes, not their meanings: these are assumed, see the chamber manual).
@@ -663,16 +663,8 @@ async fn write_answer<W: AsyncWrite + Unpin>(
             v
         }
     };
-    if h.cell.lock().faults.split_replies {
-        for b in bytes {
-            wr.write_all(&[b]).await?;
-            wr.flush().await?;
-            tokio::task::yield_now().await;
-        }
-    } else {
-        wr.write_all(&bytes).await?;
-    }
-    wr.flush().await
+    let split = h.cell.lock().faults.split_replies;
+    crate::chamber::served::write_reply(wr, &bytes, split).await
 }
 
 #[cfg(test)]

@@ -21,7 +21,7 @@ use crate::chamber::plant::Plant;
 use crate::chamber::served::{ChamberHandle, ChamberSim, SimController};
 use crate::sim::LinkKnobs;
 use std::time::Duration;
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite};
 
 /// How the controller answers one request PDU.
 #[derive(Debug, Clone, PartialEq)]
@@ -232,16 +232,8 @@ async fn write_answer<W: AsyncWrite + Unpin>(
             v
         }
     };
-    if h.cell.lock().faults.split_replies {
-        for b in bytes {
-            wr.write_all(&[b]).await?;
-            wr.flush().await?;
-            tokio::task::yield_now().await;
-        }
-    } else {
-        wr.write_all(&bytes).await?;
-    }
-    wr.flush().await
+    let split = h.cell.lock().faults.split_replies;
+    crate::chamber::served::write_reply(wr, &bytes, split).await
 }
 
 #[cfg(test)]
