@@ -58,10 +58,33 @@ fn dir_bytes(dir: &Path) -> u64 {
         .sum()
 }
 
-/// Wall time (s) and peak RSS (KiB) of one child, its stderr.
+/// User and system CPU time of `usage`, s.
+fn cpu_s(usage: &libc::rusage) -> (f64, f64) {
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    (s(usage.ru_utime), s(usage.ru_stime))
+}
+
+/// User + system CPU time of this process so far, s.
+fn self_cpu_s() -> f64 {
+    // SAFETY: plain FFI call with a valid out-pointer.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) };
+    let (u, s) = cpu_s(&usage);
+    u + s
+}
+
+/// One child's run: wall time (s), peak RSS (KiB), user and system CPU (s).
+struct ChildRun {
+    wall_s: f64,
+    peak_kib: u64,
+    user_s: f64,
+    sys_s: f64,
+}
+
+/// One child's run and its stderr.
 // The child is reaped by `wait4` (for its rusage), not `Child::wait`.
 #[allow(clippy::zombie_processes)]
-fn run_child(mut cmd: Command) -> (f64, u64, String) {
+fn run_child(mut cmd: Command) -> (ChildRun, String) {
     let t = Instant::now();
     let child = cmd
         .stdout(std::process::Stdio::null())
@@ -82,7 +105,20 @@ fn run_child(mut cmd: Command) -> (f64, u64, String) {
         libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
         "the station failed: {err}"
     );
-    (wall, usage.ru_maxrss as u64, err)
+    let (user_s, sys_s) = cpu_s(&usage);
+    let run = ChildRun {
+        wall_s: wall,
+        peak_kib: usage.ru_maxrss as u64,
+        user_s,
+        sys_s,
+    };
+    (run, err)
+}
+
+/// The median of `v` (sorted in place).
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }
 
 fn main() {
@@ -105,18 +141,25 @@ fn main() {
         write_recording(&dir, scale);
     }
     let bytes = dir_bytes(&dir);
-    // Warm the page cache and time one plain read of every file.
-    let t = Instant::now();
+    // Warm the page cache and time one plain read of every file, then one
+    // SHA-256 of every file (the floor of the station's one pass, which
+    // hashes what it reads), on one thread.
+    let (t, c) = (Instant::now(), self_cpu_s());
     let mut total = 0usize;
     for i in 0..i2nav::CHIPS {
         total += std::fs::read(dir.join(i2nav::file_name(i)))
             .expect("read")
             .len();
     }
-    let read_s = t.elapsed().as_secs_f64();
+    let (read_s, read_cpu) = (t.elapsed().as_secs_f64(), self_cpu_s() - c);
+    let (t, c) = (Instant::now(), self_cpu_s());
+    for i in 0..i2nav::CHIPS {
+        let bytes = std::fs::read(dir.join(i2nav::file_name(i))).expect("read");
+        std::hint::black_box(<sha2::Sha256 as sha2::Digest>::digest(&bytes));
+    }
+    let (hash_s, hash_cpu) = (t.elapsed().as_secs_f64(), self_cpu_s() - c);
     let station = env!("CARGO_BIN_EXE_station");
-    let mut walls = Vec::new();
-    let mut peaks = Vec::new();
+    let mut runs_out = Vec::new();
     let mut phases = String::new();
     for k in 0..runs {
         let out = root.join(format!("cal-{k}.toml"));
@@ -129,28 +172,49 @@ fn main() {
             .arg("--out")
             .arg(&out)
             .env("STATION_TIMINGS", "1");
-        let (wall, peak, err) = run_child(cmd);
-        walls.push(wall);
-        peaks.push(peak);
+        let (run, err) = run_child(cmd);
+        runs_out.push(run);
         phases = err;
         let _ = std::fs::remove_file(&out);
     }
-    walls.sort_by(f64::total_cmp);
+    let mut walls: Vec<f64> = runs_out.iter().map(|r| r.wall_s).collect();
+    let mut cpus: Vec<f64> = runs_out.iter().map(|r| r.user_s + r.sys_s).collect();
+    let mut users: Vec<f64> = runs_out.iter().map(|r| r.user_s).collect();
+    let mut syss: Vec<f64> = runs_out.iter().map(|r| r.sys_s).collect();
+    let mut peaks: Vec<u64> = runs_out.iter().map(|r| r.peak_kib).collect();
     peaks.sort();
+    let wall = median(&mut walls);
+    let mut load = [0.0f64; 3];
+    // SAFETY: plain FFI call with a valid out-pointer to 3 doubles.
+    unsafe { libc::getloadavg(load.as_mut_ptr(), 3) };
     println!(
-        "offline solve, 16 chips, {:.1} MB ({} samples per chip), {} runs:",
+        "offline solve, 16 chips, {:.1} MB ({} samples per chip), {} runs, load average {:.2} {:.2} {:.2}:",
         bytes as f64 / 1e6,
         bytes / (i2nav::CHIPS as u64 * i2nav::SAMPLE_BYTES as u64),
-        runs
+        runs,
+        load[0],
+        load[1],
+        load[2]
     );
-    println!("  one plain read of the files (page cache): {read_s:.3} s ({total} bytes)");
     println!(
-        "  station solve: median wall {:.3} s (min {:.3}, max {:.3}), peak RSS median {:.1} MiB (max {:.1})",
-        walls[walls.len() / 2],
+        "  one plain read of the files (page cache): {read_s:.3} s wall, {read_cpu:.3} s CPU ({total} bytes)"
+    );
+    println!(
+        "  one read and SHA-256 of the files, one thread: {hash_s:.3} s wall, {hash_cpu:.3} s CPU"
+    );
+    println!(
+        "  station solve: median wall {wall:.3} s (min {:.3}, max {:.3}), peak RSS median {:.1} MiB (max {:.1})",
         walls[0],
         walls[walls.len() - 1],
         peaks[peaks.len() / 2] as f64 / 1024.0,
         peaks[peaks.len() - 1] as f64 / 1024.0
+    );
+    println!(
+        "  station solve CPU (user + sys of the child): median {:.3} s (min {:.3}; user {:.3}, sys {:.3})",
+        median(&mut cpus),
+        cpus[0],
+        median(&mut users),
+        median(&mut syss)
     );
     for l in phases.lines().filter(|l| l.starts_with("timing")) {
         println!("  {l}");

@@ -122,7 +122,8 @@ pub enum ImportError {
     ChipCount(usize),
 }
 
-/// Wall time of each phase of [`solve_recording`], s.
+/// Wall time of each phase of [`solve_recording`], s, and the CPU time
+/// (user + system, every thread of the process) it took.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Timings {
     /// The one pass over every file: read, hash, check, board mean.
@@ -136,6 +137,33 @@ pub struct Timings {
     /// Attitude propagations made (the board's, one per iteration and the
     /// layout's first).
     pub propagations: usize,
+    /// CPU time of each phase (read, segment, build, solve), s.
+    pub cpu_s: [f64; 4],
+}
+
+/// User + system CPU time of the whole process so far (every thread,
+/// ended ones too), s.
+pub fn process_cpu_s() -> f64 {
+    // SAFETY: plain FFI call with a valid out-pointer.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
+/// The wall and CPU clocks at the start of a phase.
+struct Phase(std::time::Instant, f64);
+
+impl Phase {
+    fn start() -> Phase {
+        Phase(std::time::Instant::now(), process_cpu_s())
+    }
+    /// Wall and CPU time since the start, s.
+    fn end(self) -> (f64, f64) {
+        (self.0.elapsed().as_secs_f64(), process_cpu_s() - self.1)
+    }
 }
 
 /// An i2Nav recording solved chip by chip.
@@ -173,21 +201,21 @@ pub fn solve_recording(
     let default_plan = Plan::reference_i2nav();
     let plan = plan.unwrap_or(&default_plan);
     let (table, steps) = reference_steps(plan, heading_deg)?;
-    let t = std::time::Instant::now();
+    let t = Phase::start();
     let scan = scan_dir_hashed(dir)?;
-    let read_s = t.elapsed().as_secs_f64();
-    let t = std::time::Instant::now();
+    let (read_s, read_cpu) = t.end();
+    let t = Phase::start();
     let det = detect_mean(&scan.mean, &steps)?;
     let mut lay = layout(&scan.mean, &steps, &det, &table, site, &geometry())?;
     drop(scan.mean);
-    let segment_s = t.elapsed().as_secs_f64();
-    let t = std::time::Instant::now();
+    let (segment_s, segment_cpu) = t.end();
+    let t = Phase::start();
     let sums = chip_sums(&lay, dir)?;
-    let build_s = t.elapsed().as_secs_f64();
-    let t = std::time::Instant::now();
+    let (build_s, build_cpu) = t.end();
+    let t = Phase::start();
     let (chips, att) = lay.solve_board(&sums, opts)?;
     lay.set_attitudes(&att);
-    let solve_s = t.elapsed().as_secs_f64();
+    let (solve_s, solve_cpu) = t.end();
     let window_headings_deg = lay
         .dataset
         .still
@@ -206,6 +234,7 @@ pub fn solve_recording(
             build_s,
             solve_s,
             propagations,
+            cpu_s: [read_cpu, segment_cpu, build_cpu, solve_cpu],
         },
     })
 }

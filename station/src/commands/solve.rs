@@ -111,28 +111,31 @@ fn calibration_file(
     CalibrationFile::assemble(meta, &ds.geometry, cals, &verification).map_err(|e| anyhow!("{e}"))
 }
 
-/// The phases' times (`STATION_TIMINGS` set), on stderr.
+/// The phases' times (`STATION_TIMINGS` set), on stderr: wall, and the
+/// process's CPU time (every thread).
 fn print_timings(solved: &i2nav::RecordingSolve, chips: usize, solve_s: f64, write_s: f64) {
     let tm = &solved.timings;
+    let [read, segment, build, solve] = tm.cpu_s;
     eprintln!(
-        "timing read (one pass over the files: read, hash, check, board mean): {:.3} s",
+        "timing read (one pass over the files: read, hash, check, board mean): {:.3} s, CPU {read:.3} s",
         tm.read_s
     );
     eprintln!(
-        "timing segment (windows, first attitudes): {:.3} s",
+        "timing segment (windows, first attitudes): {:.3} s, CPU {segment:.3} s",
         tm.segment_s
     );
     eprintln!(
-        "timing build ({chips} chips' window sums over the cores): {:.3} s",
+        "timing build ({chips} chips' window sums over the cores): {:.3} s, CPU {build:.3} s",
         tm.build_s
     );
     eprintln!(
-        "timing solve ({} attitude propagations of the board, every chip solved per iteration): {:.3} s",
+        "timing solve ({} attitude propagations of the board, every chip solved per iteration): {:.3} s, CPU {solve:.3} s",
         tm.propagations, tm.solve_s
     );
     eprintln!(
-        "timing write (verify, assemble, file): {write_s:.3} s; total {:.3} s",
-        solve_s + write_s
+        "timing write (verify, assemble, file): {write_s:.3} s; total {:.3} s, CPU {:.3} s",
+        solve_s + write_s,
+        i2nav::process_cpu_s()
     );
     let it: Vec<usize> = solved.chips.iter().map(|c| c.iterations).collect();
     eprintln!("attitude iterations per chip: {it:?}");
