@@ -15,6 +15,7 @@
 //! - [`fusion`]: compensation, size effect and averaging of the array;
 //! - [`import`]: offline data (the public i2Nav IMU-Array format);
 //! - [`profile`]: the table's rest-to-rest move ([`profile::Trapezoid`]), the one copy of its arithmetic;
+//! - [`propagate`]: the attitude carried by the gyros (Earth rate taken out, tilt reset at rest);
 //! - [`sensor`]: the one sensor model ([`sensor::SensorModel`]): measure, compensate, regressor;
 //! - [`signal`]: the chips' measurement model and ground truth, for simulation;
 //! - [`thermal`]: the thermal model: per parameter a polynomial in temperature
@@ -34,6 +35,7 @@ pub mod import;
 pub mod kinematics;
 pub mod plan;
 pub mod profile;
+pub mod propagate;
 pub mod rng;
 pub mod sensor;
 pub mod signal;

@@ -8,8 +8,9 @@ use crate::device::{ArrayConfig, LinkCounters};
 use crate::earth::Site;
 use crate::kinematics::TableGeometry;
 use crate::plan::{Step, StepAction};
+use crate::propagate::{Propagation, level, up_axis};
 use crate::timeline::Purpose;
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// Data kept on each side of a motion when the gyros carry the attitude
 /// through it, s (inside the still runs' margins).
@@ -450,57 +451,39 @@ impl Layout {
     /// with the gyro samples `gyro[carry]` (deg/s) calibrated as
     /// `K^-1 (meas - b)`, the Earth's rate taken out (the NED frame
     /// turns with the Earth); at every still run the accelerometers'
-    /// up axis is made exactly vertical (the heading kept).
+    /// up axis is made exactly vertical (the heading kept). The
+    /// arithmetic is [`crate::propagate`]'s.
     pub fn propagate(
         &self,
         gyro: &[Vec<Vector3<f64>>],
         k_inv: &Matrix3<f64>,
         b_dps: &Vector3<f64>,
     ) -> Result<Attitudes, ImportError> {
-        let site = &self.dataset.site;
-        let w_ie_n = site.earth_rate_ned_radps();
-        let up_n = -Vector3::z();
+        let w_ie_n = self.dataset.site.earth_rate_ned_radps();
         let dt = self.dt_s;
+        let prop = Propagation::new(&self.dataset.site, dt, k_inv, b_dps);
         let mut rest: Vec<Option<Rotation3<f64>>> = vec![None; self.rests.len()];
         rest[self.first] = Some(self.c0);
         let mut carried = vec![None; self.carries.len()];
-        // The step of every sample is C(k+1) = E C(k) R(w_k), E the NED
-        // frame's turn with the Earth over dt (about w_ie_n, fixed), so
-        // C(k) = E^k P(k) with P(k) = C(0) R(w_1)..R(w_k); and since E
-        // turns about w_ie_n, C(k)^T w_ie_n = P(k)^T w_ie_n. One
-        // quaternion product per sample, the Earth's turn once at the end.
-        let scale = k_inv * dt.to_radians();
-        let bias = k_inv * b_dps * dt.to_radians();
         for (ci, c) in self.carries.iter().enumerate() {
             let Some(att0) = rest[c.before] else {
                 continue;
             };
-            let mut p = UnitQuaternion::from_rotation_matrix(&att0);
-            // Earth-rate integral over the motion (trapezoid), rad.
-            let mut sum = Vector3::zeros();
-            let mut e_prev = p.inverse_transform_vector(&w_ie_n);
+            let mut carry = prop.start(&att0);
             for m in &gyro[ci] {
-                let w = scale * m - bias;
-                p *= UnitQuaternion::from_scaled_axis(w);
-                let e = p.inverse_transform_vector(&w_ie_n);
-                sum += e_prev + e;
-                e_prev = e;
+                carry.push(m);
             }
-            let earth = sum * (0.5 * dt);
-            let turn = UnitQuaternion::from_scaled_axis(-w_ie_n * (dt * gyro[ci].len() as f64));
-            let att = (turn * p).to_rotation_matrix();
+            let att = carry.attitude();
             let up = self.rests[c.after].2;
-            let seen = SignedAxis::nearest(&(att.inverse() * up_n));
+            let seen = up_axis(&att);
             if seen != up {
                 return Err(ImportError::Detection(format!(
                     "the gyros carry board {seen} up through the move at samples {}..{}, the accelerometers show {up} up after it: the data cannot be followed through that move",
                     c.start, c.end
                 )));
             }
-            let tilt = Rotation3::rotation_between(&(att * up.vector()), &up_n)
-                .unwrap_or_else(Rotation3::identity);
-            rest[c.after] = Some(tilt * att);
-            carried[ci] = Some(earth);
+            rest[c.after] = Some(level(&att, up));
+            carried[ci] = Some(carry.earth_integral_rad());
         }
         let mut rotation_earth_deg = Vec::with_capacity(self.rot_spans.len());
         for &(w0, w1, ci) in &self.rot_spans {
