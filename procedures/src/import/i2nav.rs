@@ -23,15 +23,16 @@
 //! attitude is the plan's pose there resolved on a three-axis table at
 //! `heading_deg`: the only attitude assumed.
 //!
-//! [`solve_recording`] reads every file once ([`scan_dir_hashed`]: each
-//! chip's file mapped, hashed and checked in order, the board mean summed
-//! on the way, the chips split over the cores); [`detect_mean`] and
+//! [`solve_recording`] reads every file once for the board mean
+//! ([`scan_dir`]: the samples split over the cores in ranges, a block of
+//! every chip read, checked and summed at a time) while a thread of its own
+//! hashes the files ([`scan_dir_hashed`]; the hash is needed only by the
+//! calibration file, so it runs beside the rest); [`detect_mean`] and
 //! [`layout`] find and lay out the windows; each chip's windows are then
-//! summed from its mapped file (only their samples are touched again, and
-//! nothing is checked twice), and [`Layout::solve_board`] solves the chips
-//! against the attitudes the board-mean gyro carries, iterated with the
-//! chips' mean calibration until they no longer move.
-
+//! summed from its file (only their samples are read again, and nothing is
+//! checked twice), and [`Layout::solve_board`] solves the chips against the
+//! attitudes the board-mean gyro carries, iterated with the chips' mean
+//! calibration until they no longer move.
 mod attitude;
 mod detect;
 mod format;
@@ -48,7 +49,7 @@ use crate::earth::Site;
 use crate::kinematics::TableGeometry;
 use crate::plan::{Plan, PlanError, PlanLimits, Step};
 use crate::solve::{ChipCalibration, SolveError, SolveOptions};
-use format::workers;
+use format::{Hashing, files, scan_files, workers};
 use std::path::{Path, PathBuf};
 
 /// Chips of an i2Nav array.
@@ -137,8 +138,13 @@ pub struct Timings {
     /// Attitude propagations made (the board's, one per iteration and the
     /// layout's first).
     pub propagations: usize,
-    /// CPU time of each phase (read, segment, build, solve), s.
+    /// CPU time of each phase (read, segment, build, solve; every thread,
+    /// the hashing beside them included), s.
     pub cpu_s: [f64; 4],
+    /// The files' SHA-256 on its own thread, beside the phases: its wall
+    /// and CPU time, s.
+    pub hash_s: f64,
+    pub hash_cpu_s: f64,
 }
 
 /// User + system CPU time of the whole process so far (every thread,
@@ -151,6 +157,16 @@ pub fn process_cpu_s() -> f64 {
     }
     let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
     s(u.ru_utime) + s(u.ru_stime)
+}
+
+/// CPU time of the calling thread so far, s.
+pub fn thread_cpu_s() -> f64 {
+    // SAFETY: plain FFI call with a valid out-pointer.
+    let mut t: libc::timespec = unsafe { std::mem::zeroed() };
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
+        return f64::NAN;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
 }
 
 /// The wall and CPU clocks at the start of a phase.
@@ -187,10 +203,10 @@ impl RecordingSolve {
 }
 
 /// Read, recognise, check and solve an i2Nav recording: one pass over the
-/// files for the board mean, their hashes and the windows, every chip's
-/// windows reduced to sums, then the board solved (see the module's
-/// overview). Memory: the board mean, the chips' sums and the files being
-/// mapped, never the recording.
+/// files for the board mean and the windows (their hashes made beside it),
+/// every chip's windows reduced to sums, then the board solved (see the
+/// module's overview). Memory: the board mean, the chips' sums and a block
+/// of each file being read, never the recording.
 pub fn solve_recording(
     dir: &Path,
     plan: Option<&Plan>,
@@ -202,12 +218,14 @@ pub fn solve_recording(
     let plan = plan.unwrap_or(&default_plan);
     let (table, steps) = reference_steps(plan, heading_deg)?;
     let t = Phase::start();
-    let scan = scan_dir_hashed(dir)?;
+    let files = files(dir)?;
+    let hashing = Hashing::start(&files);
+    let mean = scan_files(dir, &files)?;
     let (read_s, read_cpu) = t.end();
     let t = Phase::start();
-    let det = detect_mean(&scan.mean, &steps)?;
-    let mut lay = layout(&scan.mean, &steps, &det, &table, site, &geometry())?;
-    drop(scan.mean);
+    let det = detect_mean(&mean, &steps)?;
+    let mut lay = layout(&mean, &steps, &det, &table, site, &geometry())?;
+    drop(mean);
     let (segment_s, segment_cpu) = t.end();
     let t = Phase::start();
     let sums = chip_sums(&lay, dir)?;
@@ -223,10 +241,11 @@ pub fn solve_recording(
         .map(|w| (w.name.clone(), board_heading_deg(&w.c_n_b)))
         .collect();
     let propagations = 1 + chips.first().map_or(0, |c| c.iterations);
+    let hashed = hashing.finish()?;
     Ok(RecordingSolve {
         dataset: lay.dataset,
         chips,
-        file_sha256: scan.file_sha256,
+        file_sha256: hashed.sha256,
         window_headings_deg,
         timings: Timings {
             read_s,
@@ -235,6 +254,8 @@ pub fn solve_recording(
             solve_s,
             propagations,
             cpu_s: [read_cpu, segment_cpu, build_cpu, solve_cpu],
+            hash_s: hashed.wall_s,
+            hash_cpu_s: hashed.cpu_s,
         },
     })
 }

@@ -133,6 +133,10 @@ fn print_timings(solved: &i2nav::RecordingSolve, chips: usize, solve_s: f64, wri
         tm.propagations, tm.solve_s
     );
     eprintln!(
+        "timing hash (the files' SHA-256, its own thread beside the phases above): {:.3} s, CPU {:.3} s",
+        tm.hash_s, tm.hash_cpu_s
+    );
+    eprintln!(
         "timing write (verify, assemble, file): {write_s:.3} s; total {:.3} s, CPU {:.3} s",
         solve_s + write_s,
         i2nav::process_cpu_s()

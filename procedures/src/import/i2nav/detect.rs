@@ -144,7 +144,7 @@ pub fn detect_mean(bm: &BoardMean, steps: &[Step]) -> Result<Detection, ImportEr
         median(g.iter().map(|v| v.z).collect()),
     );
     let merged = motion_runs(g, &bias, dt);
-    let mut plan = PlanWindows::of(steps);
+    let mut plan = PlanWindows::of(steps, dt);
     let mut still = Vec::new();
     let mut rotations = Vec::new();
     for (ri, r) in merged.iter().enumerate() {
@@ -220,6 +220,8 @@ struct PlanWindows<'a> {
     min_rot: f64,
     /// The shortest pose dwell, s.
     dwell: f64,
+    /// The data's sample period, s.
+    dt: f64,
     /// The up axis of every rotation step's start pose.
     rotation_ups: Vec<SignedAxis>,
     pose_done: Vec<bool>,
@@ -227,7 +229,7 @@ struct PlanWindows<'a> {
 }
 
 impl<'a> PlanWindows<'a> {
-    fn of(steps: &'a [Step]) -> PlanWindows<'a> {
+    fn of(steps: &'a [Step], dt: f64) -> PlanWindows<'a> {
         let accel_steps: Vec<&Step> = steps
             .iter()
             .filter(|s| s.purpose == Purpose::Accel)
@@ -275,6 +277,7 @@ impl<'a> PlanWindows<'a> {
             rot_steps,
             min_rot,
             dwell,
+            dt,
             rotation_ups,
         }
     }
@@ -284,7 +287,7 @@ impl<'a> PlanWindows<'a> {
     /// a pose already found); an error when it is long and no pose or
     /// rotation of the plan has that axis up.
     fn still(&mut self, bm: &BoardMean, r: &Run) -> Result<Option<DetectedStill>, ImportError> {
-        let dt = bm.period_s();
+        let dt = self.dt;
         let margin = (STILL_MARGIN_S / dt).round() as usize;
         if r.end - r.start <= 2 * margin + 1 {
             return Ok(None);
@@ -345,7 +348,7 @@ impl<'a> PlanWindows<'a> {
         ri: usize,
         bias: &Vector3<f64>,
     ) -> Result<Option<DetectedRotation>, ImportError> {
-        let dt = bm.period_s();
+        let dt = self.dt;
         let g = &bm.gyro_dps;
         let r = &merged[ri];
         let at = |i: usize| bm.t_s[i.min(bm.samples() - 1)];

@@ -1,4 +1,9 @@
 //! The files: reading, checking, writing.
+//!
+//! Owns the one pass over a recording (checked, summed to the board mean)
+//! and the hashing of its files beside it. Must not hold a chip's samples:
+//! only a block of each is read at a time (read at an offset, into a buffer
+//! reused), so memory is the board mean's, whatever the files' length.
 
 use super::detect::BoardMean;
 use super::{CHIPS, COLUMNS, GRID_PITCH_M, ImportError, SAMPLE_BYTES};
@@ -6,7 +11,10 @@ use crate::board::{AxisMap, BoardGeometry, ChipGeometry};
 use crate::device::ArrayConfig;
 use crate::synth::SynthRun;
 use nalgebra::Vector3;
+use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// One chip's samples.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -212,9 +220,17 @@ pub fn write_dir(
     Ok(())
 }
 
-/// Samples per chunk of the one pass (checked, hashed and summed while
-/// still in the cache).
-pub(super) const CHUNK_SAMPLES: usize = 16 * 1024;
+/// Samples per block: a block of every chip is read, checked and summed
+/// while its sums are in the cache (one chip's bytes, 56 KiB, and the
+/// groups' sums, 96 KiB).
+pub(super) const BLOCK_SAMPLES: usize = 1024;
+
+/// Chips whose values are added together before the groups' sums are (the
+/// board mean's order of summation, the same on any number of cores).
+const SUM_GROUP: usize = 8;
+
+/// Bytes read at a time for the hashes.
+const HASH_BLOCK_BYTES: usize = 256 * 1024;
 
 #[inline]
 pub(super) fn sample(buf: &[u8], i: usize) -> [f64; COLUMNS] {
@@ -222,8 +238,62 @@ pub(super) fn sample(buf: &[u8], i: usize) -> [f64; COLUMNS] {
     std::array::from_fn(|k| f64::from_le_bytes(s[8 * k..8 * k + 8].try_into().expect("8 bytes")))
 }
 
+/// A chip's file, read by sample ranges at their offset (by any number of
+/// threads at once: no shared position).
+pub(super) struct ChipFile {
+    path: PathBuf,
+    file: File,
+}
+
+impl ChipFile {
+    pub(super) fn open(path: &Path) -> Result<ChipFile, ImportError> {
+        let file = File::open(path).map_err(|e| ImportError::Io {
+            path: path.into(),
+            detail: e.to_string(),
+        })?;
+        Ok(ChipFile {
+            path: path.into(),
+            file,
+        })
+    }
+
+    /// Whole samples in the file.
+    pub(super) fn samples(&self) -> Result<usize, ImportError> {
+        let meta = self.file.metadata().map_err(|e| ImportError::Io {
+            path: self.path.clone(),
+            detail: e.to_string(),
+        })?;
+        Ok((meta.len() / SAMPLE_BYTES as u64) as usize)
+    }
+
+    /// Samples `start..` into `buf` (whole samples).
+    pub(super) fn read_samples(&self, start: usize, buf: &mut [u8]) -> Result<(), ImportError> {
+        use std::os::unix::fs::FileExt;
+        self.file
+            .read_exact_at(buf, (start * SAMPLE_BYTES) as u64)
+            .map_err(|e| ImportError::Io {
+                path: self.path.clone(),
+                detail: if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                    format!(
+                        "the file changed while it was read (it ends before sample {})",
+                        start + buf.len() / SAMPLE_BYTES
+                    )
+                } else {
+                    e.to_string()
+                },
+            })
+    }
+
+    /// Sample `i`.
+    fn sample(&self, i: usize) -> Result<[f64; COLUMNS], ImportError> {
+        let mut b = [0u8; SAMPLE_BYTES];
+        self.read_samples(i, &mut b)?;
+        Ok(sample(&b, 0))
+    }
+}
+
 /// Every file of a recording: (path, samples), checked for length.
-fn files(dir: &Path) -> Result<Vec<(PathBuf, usize)>, ImportError> {
+pub(super) fn files(dir: &Path) -> Result<Vec<(PathBuf, usize)>, ImportError> {
     let mut out = Vec::with_capacity(CHIPS);
     for i in 0..CHIPS {
         let path = dir.join(file_name(i));
@@ -275,217 +345,292 @@ pub struct Scan {
 /// One pass over a recording's files (every value checked: finite,
 /// time increasing and common to all chips): the board mean.
 pub fn scan_dir(dir: &Path) -> Result<BoardMean, ImportError> {
-    Ok(scan_dir_hashed(dir)?.mean)
-}
-
-/// A worker's share of the board mean: the sums over its chips, and the
-/// earliest and latest time of each sample among them (the common-time
-/// check, made once every chip is read).
-struct Partial {
-    gyro: Vec<Vector3<f64>>,
-    accel: Vec<Vector3<f64>>,
-    t_min: Vec<f64>,
-    t_max: Vec<f64>,
-}
-
-impl Partial {
-    fn new(n: usize) -> Partial {
-        Partial {
-            gyro: vec![Vector3::zeros(); n],
-            accel: vec![Vector3::zeros(); n],
-            t_min: vec![f64::INFINITY; n],
-            t_max: vec![f64::NEG_INFINITY; n],
-        }
-    }
-}
-
-/// [`scan_dir`] with each file's SHA-256: every file is read once, in
-/// order, hashed and checked as it is read; the chips are split over the
-/// cores (a fixed share each, so the sums are the same from run to run).
-/// Memory: the board mean and each worker's sums, never a chip's samples.
-pub fn scan_dir_hashed(dir: &Path) -> Result<Scan, ImportError> {
-    use sha2::{Digest, Sha256};
     let files = files(dir)?;
-    let n = files[0].1;
-    let parts = workers().clamp(1, CHIPS);
-    let per = CHIPS.div_ceil(parts);
-    // Chip 0's time column, written by the worker that reads chip 0.
-    let t_s = std::sync::Mutex::new(Vec::new());
-    let mut hashes = vec![[0u8; 32]; CHIPS];
-    let mut partials = Vec::new();
-    // (chip, sample, error): the first in file order wins.
-    let mut errors: Vec<(usize, usize, ImportError)> = Vec::new();
-    std::thread::scope(|sc| {
-        let jobs: Vec<_> = hashes
-            .chunks_mut(per)
-            .enumerate()
-            .map(|(p, hash_out)| {
-                let files = &files;
-                let t_s = &t_s;
-                sc.spawn(move || -> (Partial, Vec<(usize, usize, ImportError)>) {
-                    let mut part = Partial::new(n);
-                    let mut errs = Vec::new();
-                    for (k, out) in hash_out.iter_mut().enumerate() {
-                        let chip = p * per + k;
-                        let path = &files[chip].0;
-                        let mut h = Sha256::new();
-                        let mut t0 = if chip == 0 {
-                            Vec::with_capacity(n)
-                        } else {
-                            Vec::new()
-                        };
-                        let r = read_checked(path, n, |bytes, at| {
-                            h.update(bytes);
-                            for j in 0..bytes.len() / SAMPLE_BYTES {
-                                let v = sample(bytes, j);
-                                let i = at + j;
-                                part.gyro[i] += Vector3::new(v[1], v[2], v[3]);
-                                part.accel[i] += Vector3::new(v[4], v[5], v[6]);
-                                part.t_min[i] = part.t_min[i].min(v[0]);
-                                part.t_max[i] = part.t_max[i].max(v[0]);
-                                if chip == 0 {
-                                    t0.push(v[0]);
-                                }
-                            }
-                        });
-                        match r {
-                            Ok(()) => *out = h.finalize().into(),
-                            Err((i, e)) => errs.push((chip, i, e)),
-                        }
-                        if chip == 0 {
-                            *t_s.lock().expect("time column") = t0;
-                        }
-                    }
-                    (part, errs)
-                })
-            })
-            .collect();
-        for j in jobs {
-            let (part, errs) = j.join().expect("scan thread");
-            partials.push(part);
-            errors.extend(errs);
-        }
-    });
-    let t_s = t_s.into_inner().expect("time column");
-    if errors.is_empty() {
-        // The tolerance of the common time: half the mean period.
-        let period = if n > 1 {
-            (t_s[n - 1] - t_s[0]) / (n - 1) as f64
-        } else {
-            1.0
-        };
-        let off = (0..n).find(|&i| {
-            partials
-                .iter()
-                .any(|p| p.t_max[i] - t_s[i] > 0.5 * period || t_s[i] - p.t_min[i] > 0.5 * period)
-        });
-        if let Some(i) = off {
-            errors.push(time_mismatch(&files, i, t_s[i], period)?);
-        }
-    }
-    if let Some((_, _, e)) = errors.into_iter().min_by_key(|(c, s, _)| (*c, *s)) {
-        return Err(e);
-    }
-    let mut parts = partials.into_iter();
-    let mut mean = parts.next().expect("one worker at least");
-    for p in parts {
-        mean.gyro.iter_mut().zip(&p.gyro).for_each(|(a, b)| *a += b);
-        mean.accel
-            .iter_mut()
-            .zip(&p.accel)
-            .for_each(|(a, b)| *a += b);
-    }
-    let k = 1.0 / CHIPS as f64;
-    mean.gyro.iter_mut().for_each(|x| *x *= k);
-    mean.accel.iter_mut().for_each(|x| *x *= k);
+    scan_files(dir, &files)
+}
+
+/// [`scan_dir`] with each file's SHA-256 (hashed on a thread of its own
+/// meanwhile, see [`Hashing`]). Memory: the board mean and a block of each
+/// file, never a chip's samples.
+pub fn scan_dir_hashed(dir: &Path) -> Result<Scan, ImportError> {
+    let files = files(dir)?;
+    let hashing = Hashing::start(&files);
+    let mean = scan_files(dir, &files)?;
+    let hashed = hashing.finish()?;
     Ok(Scan {
-        mean: BoardMean {
-            dir: dir.into(),
-            t_s,
-            gyro_dps: mean.gyro,
-            accel_mps2: mean.accel,
-        },
-        file_sha256: hashes,
+        mean,
+        file_sha256: hashed.sha256,
     })
 }
 
-/// Map chip file `path` for reading.
-pub(super) fn map_chip(path: &Path) -> Result<memmap2::Mmap, ImportError> {
-    let io = |e: std::io::Error| ImportError::Io {
-        path: path.into(),
-        detail: e.to_string(),
-    };
-    let file = std::fs::File::open(path).map_err(io)?;
-    // SAFETY: the map is only read, as bytes. A recording is input that
-    // nothing writes while it is imported; were it changed meanwhile, the
-    // values read would be wrong (and checked as any others), and a file
-    // cut short under the map would stop the process with SIGBUS, the same
-    // contract as any program that maps its input.
-    // Populated at once: one call maps every page (the file is in the
-    // page cache or about to be read whole), not a fault per 64 KiB.
-    let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(io)?;
-    Ok(map)
+/// What the hashing thread made: each file's SHA-256 in chip order, and
+/// its wall and CPU time, s.
+pub(super) struct Hashed {
+    pub sha256: Vec<[u8; 32]>,
+    pub wall_s: f64,
+    pub cpu_s: f64,
 }
 
-/// The `n` samples of `path` checked in order (finite, time increasing),
-/// each chunk and the index of its first sample handed to `each`. An
-/// error carries the sample it is about.
-fn read_checked(
-    path: &Path,
-    n: usize,
-    mut each: impl FnMut(&[u8], usize),
-) -> Result<(), (usize, ImportError)> {
-    let map = map_chip(path).map_err(|e| (0, e))?;
-    if map.len() != n * SAMPLE_BYTES {
-        // Changed since its length was checked.
-        return Err((
-            0,
-            ImportError::Io {
-                path: path.into(),
-                detail: format!(
-                    "the file changed while it was read ({} bytes, was {})",
-                    map.len(),
-                    n * SAMPLE_BYTES
-                ),
-            },
-        ));
-    }
-    let mut prev: Option<f64> = None;
-    for (c, bytes) in map.chunks(CHUNK_SAMPLES * SAMPLE_BYTES).enumerate() {
-        let at = c * CHUNK_SAMPLES;
-        for j in 0..bytes.len() / SAMPLE_BYTES {
-            let v = sample(bytes, j);
-            let i = at + j;
-            if let Some(c) = v.iter().position(|x| !x.is_finite()) {
-                return Err((
-                    i,
-                    ImportError::NonFinite {
-                        path: path.into(),
-                        sample: i,
-                        column: c,
-                        name: COLUMN_NAMES[c],
-                        value: v[c],
-                    },
-                ));
-            }
-            if let Some(p) = prev
-                && v[0].partial_cmp(&p) != Some(std::cmp::Ordering::Greater)
-            {
-                return Err((
-                    i,
-                    ImportError::NonMonotonic {
-                        path: path.into(),
-                        sample: i,
-                        prev_s: p,
-                        t_s: v[0],
-                    },
-                ));
-            }
-            prev = Some(v[0]);
+/// Each file's SHA-256, on a thread of its own: the files read once more,
+/// in order, in blocks. The hashes are needed only when the calibration
+/// file is written, so they are made beside the scan and the solve (on two
+/// cores the SHA-256 is a third of the work). Dropped unfinished (an error
+/// elsewhere), it stops at its next block.
+pub(super) struct Hashing {
+    stop: Arc<AtomicBool>,
+    job: Option<std::thread::JoinHandle<Result<Hashed, ImportError>>>,
+}
+
+impl Hashing {
+    pub(super) fn start(files: &[(PathBuf, usize)]) -> Hashing {
+        let stop = Arc::new(AtomicBool::new(false));
+        let files = files.to_vec();
+        let flag = stop.clone();
+        let job = std::thread::spawn(move || hash_files(&files, &flag));
+        Hashing {
+            stop,
+            job: Some(job),
         }
-        each(bytes, at);
     }
-    Ok(())
+
+    /// The hashes (waiting for the thread).
+    pub(super) fn finish(mut self) -> Result<Hashed, ImportError> {
+        let job = self.job.take().expect("joined once");
+        job.join().expect("hash thread")
+    }
+}
+
+impl Drop for Hashing {
+    fn drop(&mut self) {
+        if let Some(job) = self.job.take() {
+            self.stop.store(true, Ordering::Relaxed);
+            let _ = job.join();
+        }
+    }
+}
+
+fn hash_files(files: &[(PathBuf, usize)], stop: &AtomicBool) -> Result<Hashed, ImportError> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let (t, c) = (std::time::Instant::now(), super::thread_cpu_s());
+    let mut buf = vec![0u8; HASH_BLOCK_BYTES];
+    let mut sha256 = Vec::with_capacity(files.len());
+    for (path, n) in files {
+        let io = |detail: String| ImportError::Io {
+            path: path.clone(),
+            detail,
+        };
+        let mut file = File::open(path).map_err(|e| io(e.to_string()))?;
+        let mut h = Sha256::new();
+        let mut total = 0usize;
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Err(io("hashing stopped".into()));
+            }
+            match file.read(&mut buf) {
+                Ok(0) => break,
+                Ok(k) => {
+                    h.update(&buf[..k]);
+                    total += k;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(io(e.to_string())),
+            }
+        }
+        if total != n * SAMPLE_BYTES {
+            return Err(io(format!(
+                "the file changed while it was read ({total} bytes, was {})",
+                n * SAMPLE_BYTES
+            )));
+        }
+        sha256.push(h.finalize().into());
+    }
+    Ok(Hashed {
+        sha256,
+        wall_s: t.elapsed().as_secs_f64(),
+        cpu_s: super::thread_cpu_s() - c,
+    })
+}
+
+/// The board mean of a recording's `files` (see [`scan_dir`]): the samples
+/// split over the cores in ranges; each block of a range is read from
+/// every chip in turn, checked and summed while it is in the cache. The
+/// error reported is the first in file order (chip, then sample); the
+/// common-time check (every chip within half chip 0's mean period of
+/// chip 0) is made only on data that passed the others.
+pub(super) fn scan_files(dir: &Path, files: &[(PathBuf, usize)]) -> Result<BoardMean, ImportError> {
+    let n = files[0].1;
+    let chips = files
+        .iter()
+        .map(|(p, _)| ChipFile::open(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    // Chip 0's mean period from its first and last time (were either bad,
+    // chip 0's own error is the one reported).
+    let period = if n > 1 {
+        (chips[0].sample(n - 1)?[0] - chips[0].sample(0)?[0]) / (n - 1) as f64
+    } else {
+        1.0
+    };
+    let mut t_s = vec![0.0; n];
+    let mut gyro = vec![Vector3::zeros(); n];
+    let mut accel = vec![Vector3::zeros(); n];
+    let per = n.div_ceil(workers().clamp(1, n)).max(1);
+    let ranges: Vec<RangeScan> = std::thread::scope(|sc| {
+        let jobs: Vec<_> = t_s
+            .chunks_mut(per)
+            .zip(gyro.chunks_mut(per))
+            .zip(accel.chunks_mut(per))
+            .enumerate()
+            .map(|(k, ((t, g), a))| {
+                let chips = &chips;
+                let out = RangeOut {
+                    at: k * per,
+                    t_s: t,
+                    gyro: g,
+                    accel: a,
+                };
+                sc.spawn(move || scan_range(chips, out, 0.5 * period))
+            })
+            .collect();
+        jobs.into_iter()
+            .map(|j| j.join().expect("scan thread"))
+            .collect()
+    });
+    // Ranges in sample order: a chip's first error is in the first range
+    // that has one, and so is the first time off.
+    let mut first: Vec<Option<ImportError>> = vec![None; chips.len()];
+    let mut off = None;
+    for r in ranges {
+        for (f, e) in first.iter_mut().zip(r.errors) {
+            if f.is_none() {
+                *f = e;
+            }
+        }
+        off = off.or(r.time_off);
+    }
+    if let Some(e) = first.into_iter().flatten().next() {
+        return Err(e);
+    }
+    if let Some(i) = off {
+        return Err(time_mismatch(files, i, t_s[i], period)?);
+    }
+    Ok(BoardMean {
+        dir: dir.into(),
+        t_s,
+        gyro_dps: gyro,
+        accel_mps2: accel,
+    })
+}
+
+/// A range of the board mean being filled: samples `at..` (chip 0's time,
+/// the mean rate and specific force).
+struct RangeOut<'a> {
+    at: usize,
+    t_s: &'a mut [f64],
+    gyro: &'a mut [Vector3<f64>],
+    accel: &'a mut [Vector3<f64>],
+}
+
+/// What one range of the scan found: each chip's first error in it, and
+/// the first sample whose time is off chip 0's.
+struct RangeScan {
+    errors: Vec<Option<ImportError>>,
+    time_off: Option<usize>,
+}
+
+/// Scan one range of every chip (see [`scan_files`]) into `out`; `tol`:
+/// the most a chip's time may differ from chip 0's, s.
+fn scan_range(chips: &[ChipFile], out: RangeOut, tol: f64) -> RangeScan {
+    let at = out.at;
+    let mut found = RangeScan {
+        errors: vec![None; chips.len()],
+        time_off: None,
+    };
+    // Each chip's time before the range (its increase is checked across
+    // the ranges' border; a bad one is the range before's error).
+    let mut prev: Vec<Option<f64>> = vec![None; chips.len()];
+    if at > 0 {
+        for (c, f) in chips.iter().enumerate() {
+            match f.sample(at - 1) {
+                Ok(v) => prev[c] = Some(v[0]),
+                Err(e) => found.errors[c] = Some(e),
+            }
+        }
+    }
+    let groups = chips.len().div_ceil(SUM_GROUP);
+    let mut buf = vec![0u8; BLOCK_SAMPLES * SAMPLE_BYTES];
+    let mut g = vec![Vector3::zeros(); groups * BLOCK_SAMPLES];
+    let mut a = vec![Vector3::zeros(); groups * BLOCK_SAMPLES];
+    let k = 1.0 / CHIPS as f64;
+    let len_all = out.t_s.len();
+    let mut b0 = 0;
+    while b0 < len_all {
+        let len = BLOCK_SAMPLES.min(len_all - b0);
+        g.fill(Vector3::zeros());
+        a.fill(Vector3::zeros());
+        for (c, f) in chips.iter().enumerate() {
+            if found.errors[c].is_some() {
+                continue;
+            }
+            let bytes = &mut buf[..len * SAMPLE_BYTES];
+            if let Err(e) = f.read_samples(at + b0, bytes) {
+                found.errors[c] = Some(e);
+                continue;
+            }
+            let base = (c / SUM_GROUP) * BLOCK_SAMPLES;
+            for j in 0..len {
+                let v = sample(bytes, j);
+                let ok = v.iter().all(|x| x.is_finite()) && prev[c].is_none_or(|p| v[0] > p);
+                if !ok {
+                    found.errors[c] = Some(bad_sample(&f.path, at + b0 + j, &v, prev[c]));
+                    break;
+                }
+                prev[c] = Some(v[0]);
+                g[base + j] += Vector3::new(v[1], v[2], v[3]);
+                a[base + j] += Vector3::new(v[4], v[5], v[6]);
+                if c == 0 {
+                    out.t_s[b0 + j] = v[0];
+                } else if (v[0] - out.t_s[b0 + j]).abs() > tol {
+                    let i = at + b0 + j;
+                    found.time_off = Some(found.time_off.map_or(i, |o| o.min(i)));
+                }
+            }
+        }
+        for j in 0..len {
+            let (mut sg, mut sa) = (g[j], a[j]);
+            for grp in 1..groups {
+                sg += g[grp * BLOCK_SAMPLES + j];
+                sa += a[grp * BLOCK_SAMPLES + j];
+            }
+            sg *= k;
+            sa *= k;
+            out.gyro[b0 + j] = sg;
+            out.accel[b0 + j] = sa;
+        }
+        b0 += len;
+    }
+    found
+}
+
+/// The error of sample `i` of `path` that failed the checks (a value not
+/// finite, or time not after `prev`).
+#[cold]
+fn bad_sample(path: &Path, i: usize, v: &[f64; COLUMNS], prev: Option<f64>) -> ImportError {
+    if let Some(c) = v.iter().position(|x| !x.is_finite()) {
+        return ImportError::NonFinite {
+            path: path.into(),
+            sample: i,
+            column: c,
+            name: COLUMN_NAMES[c],
+            value: v[c],
+        };
+    }
+    ImportError::NonMonotonic {
+        path: path.into(),
+        sample: i,
+        prev_s: prev.unwrap_or(f64::NAN),
+        t_s: v[0],
+    }
 }
 
 /// The first chip whose time at sample `i` is off chip 0's `t0` by more
@@ -495,21 +640,16 @@ fn time_mismatch(
     i: usize,
     t0: f64,
     period: f64,
-) -> Result<(usize, usize, ImportError), ImportError> {
-    for (chip, (path, _)) in files.iter().enumerate().skip(1) {
-        let map = map_chip(path)?;
-        let t = sample(&map, i)[0];
+) -> Result<ImportError, ImportError> {
+    for (path, _) in files.iter().skip(1) {
+        let t = ChipFile::open(path)?.sample(i)?[0];
         if (t - t0).abs() > 0.5 * period {
-            return Ok((
-                chip,
-                i,
-                ImportError::TimeMismatch {
-                    path: path.clone(),
-                    sample: i,
-                    t_s: t,
-                    t0_s: t0,
-                },
-            ));
+            return Ok(ImportError::TimeMismatch {
+                path: path.clone(),
+                sample: i,
+                t_s: t,
+                t0_s: t0,
+            });
         }
     }
     Err(ImportError::Io {

@@ -6,7 +6,7 @@ use super::attitude::{
     ATTITUDE_TOL_RAD, Attitudes, Layout, MAX_ATTITUDE_ITERATIONS, layout, set_truth,
 };
 use super::detect::{Detection, board_mean};
-use super::format::{ChipRecording, I2navRecording, map_chip, sample, workers};
+use super::format::{BLOCK_SAMPLES, ChipFile, ChipRecording, I2navRecording, sample, workers};
 use super::{ImportError, SAMPLE_BYTES};
 use crate::board::BoardGeometry;
 use crate::dataset::{BoardDataset, ChipSeries};
@@ -42,8 +42,8 @@ impl WindowsBuilder<'_> {
         ((t_s - self.lay.t_origin_s) * 1e6).round() as u64
     }
 
-    /// Add the samples `(t_s, gyro_dps, accel_mps2)` of one window's range
-    /// (each window has one range).
+    /// Add the samples `(t_s, gyro_dps, accel_mps2)` of a window (its
+    /// range in one call or in several, in order).
     fn push_range(
         &mut self,
         sink: Sink,
@@ -155,24 +155,32 @@ impl Layout {
     }
 
     /// A chip's window sums from its file (checked by the scan before):
-    /// the file mapped, only the windows' samples read.
+    /// only the windows' samples read, a block at a time.
     pub fn read_chip_sums(&self, chip: usize, path: &Path) -> Result<ChipSums, ImportError> {
-        let map = map_chip(path)?;
-        let n = map.len() / SAMPLE_BYTES;
+        let file = ChipFile::open(path)?;
+        let n = file.samples()?;
+        let mut buf = vec![0u8; BLOCK_SAMPLES * SAMPLE_BYTES];
         let mut w = self.builder();
         for (s, e, sink) in self.sinks() {
-            let r = s.min(n)..e.min(n);
-            w.push_range(
-                sink,
-                r.map(|i| {
-                    let v = sample(&map, i);
-                    (
-                        v[0],
-                        Vector3::new(v[1], v[2], v[3]),
-                        Vector3::new(v[4], v[5], v[6]),
-                    )
-                }),
-            );
+            let (mut at, e) = (s.min(n), e.min(n));
+            while at < e {
+                let len = BLOCK_SAMPLES.min(e - at);
+                let bytes = &mut buf[..len * SAMPLE_BYTES];
+                file.read_samples(at, bytes)?;
+                let bytes = &*bytes;
+                w.push_range(
+                    sink,
+                    (0..len).map(|j| {
+                        let v = sample(bytes, j);
+                        (
+                            v[0],
+                            Vector3::new(v[1], v[2], v[3]),
+                            Vector3::new(v[4], v[5], v[6]),
+                        )
+                    }),
+                );
+                at += len;
+            }
         }
         Ok(w.finish(chip))
     }
