@@ -6,11 +6,15 @@
 //!
 //! Writes the recording once (the reference procedure, dwell times scaled by
 //! S so the file grows linearly; kept under the target directory), reads it
-//! once to warm the page cache, then runs the station binary N times (default
-//! 5) and prints the median wall time, the peak resident memory of the child
-//! (`ru_maxrss` from `wait4`, as `/usr/bin/time -v` reports it) and the
-//! phases the solve prints with `STATION_TIMINGS=1` (read, segment,
-//! build+solve, write).
+//! once to warm the page cache (and times one plain read and one SHA-256 of
+//! the files, the floors of the station's pass), then runs the station
+//! binary N times (default 5) and prints the median wall time, the child's
+//! user and system CPU time and its peak resident memory (`ru_utime`,
+//! `ru_stime`, `ru_maxrss` from `wait4`, as `/usr/bin/time -v` reports them),
+//! the load average (the machine may be shared: the CPU time is the less
+//! noisy number then) and the phases the solve prints with
+//! `STATION_TIMINGS=1` (read, segment, build, solve, hash, write; wall and
+//! CPU).
 
 use procedures::device::ArrayConfig;
 use procedures::earth::Site;

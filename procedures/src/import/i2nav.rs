@@ -127,7 +127,8 @@ pub enum ImportError {
 /// (user + system, every thread of the process) it took.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Timings {
-    /// The one pass over every file: read, hash, check, board mean.
+    /// The one pass over every file (read, check, board mean), the plan
+    /// resolved beside it.
     pub read_s: f64,
     /// Finding the windows, laying them out, the first attitudes.
     pub segment_s: f64,
@@ -216,11 +217,19 @@ pub fn solve_recording(
 ) -> Result<RecordingSolve, ImportError> {
     let default_plan = Plan::reference_i2nav();
     let plan = plan.unwrap_or(&default_plan);
-    let (table, steps) = reference_steps(plan, heading_deg)?;
     let t = Phase::start();
-    let files = files(dir)?;
-    let hashing = Hashing::start(&files);
-    let mean = scan_files(dir, &files)?;
+    // The plan is resolved (a search of the table's angles for every pose)
+    // while the files are read and hashed; its error comes first.
+    let (resolved, read) = std::thread::scope(|sc| {
+        let plan_job = sc.spawn(|| reference_steps(plan, heading_deg));
+        let read = files(dir).and_then(|files| {
+            let hashing = Hashing::start(&files);
+            Ok((scan_files(dir, &files)?, hashing))
+        });
+        (plan_job.join().expect("plan thread"), read)
+    });
+    let (table, steps) = resolved?;
+    let (mean, hashing) = read?;
     let (read_s, read_cpu) = t.end();
     let t = Phase::start();
     let det = detect_mean(&mean, &steps)?;

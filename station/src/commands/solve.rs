@@ -117,7 +117,7 @@ fn print_timings(solved: &i2nav::RecordingSolve, chips: usize, solve_s: f64, wri
     let tm = &solved.timings;
     let [read, segment, build, solve] = tm.cpu_s;
     eprintln!(
-        "timing read (one pass over the files: read, hash, check, board mean): {:.3} s, CPU {read:.3} s",
+        "timing read (one pass over the files: read, check, board mean; the plan resolved beside): {:.3} s, CPU {read:.3} s",
         tm.read_s
     );
     eprintln!(
