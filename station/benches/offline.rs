@@ -140,27 +140,49 @@ fn main() {
         .unwrap_or_else(|| PathBuf::from("target"))
         .join("offline-bench");
     let dir = root.join(format!("rec-x{scale}"));
-    if dir_bytes(&dir) == 0 || !dir.join("plan.toml").is_file() {
+    if args.iter().any(|a| a == "--write-only") {
         std::fs::create_dir_all(&dir).expect("bench directory");
         write_recording(&dir, scale);
+        return;
+    }
+    if dir_bytes(&dir) == 0 || !dir.join("plan.toml").is_file() {
+        // In a process of its own: a child's peak RSS as `wait4` reports
+        // it counts the parent's peak at the `exec`, and the simulation's
+        // is hundreds of MiB.
+        let me = std::env::current_exe().expect("the bench's path");
+        let ok = Command::new(me)
+            .args(["--write-only", "--scale", &scale.to_string()])
+            .status()
+            .expect("start the writer");
+        assert!(ok.success(), "writing the recording failed");
     }
     let bytes = dir_bytes(&dir);
     // Warm the page cache and time one plain read of every file, then one
     // SHA-256 of every file (the floor of the station's one pass, which
-    // hashes what it reads), on one thread.
+    // hashes what it reads), on one thread, 1 MiB at a time (the bench's
+    // own peak stays small: see above).
+    let each_block = |f: &mut dyn FnMut(&[u8])| {
+        let mut buf = vec![0u8; 1 << 20];
+        for i in 0..i2nav::CHIPS {
+            let mut file = std::fs::File::open(dir.join(i2nav::file_name(i))).expect("open");
+            loop {
+                let k = std::io::Read::read(&mut file, &mut buf).expect("read");
+                if k == 0 {
+                    break;
+                }
+                f(&buf[..k]);
+            }
+        }
+    };
     let (t, c) = (Instant::now(), self_cpu_s());
     let mut total = 0usize;
-    for i in 0..i2nav::CHIPS {
-        total += std::fs::read(dir.join(i2nav::file_name(i)))
-            .expect("read")
-            .len();
-    }
+    each_block(&mut |b| total += b.len());
     let (read_s, read_cpu) = (t.elapsed().as_secs_f64(), self_cpu_s() - c);
     let (t, c) = (Instant::now(), self_cpu_s());
-    for i in 0..i2nav::CHIPS {
-        let bytes = std::fs::read(dir.join(i2nav::file_name(i))).expect("read");
-        std::hint::black_box(<sha2::Sha256 as sha2::Digest>::digest(&bytes));
-    }
+    each_block(&mut |b| {
+        // A hash per block: the same work per byte as one per file.
+        std::hint::black_box(<sha2::Sha256 as sha2::Digest>::digest(b));
+    });
     let (hash_s, hash_cpu) = (t.elapsed().as_secs_f64(), self_cpu_s() - c);
     let station = env!("CARGO_BIN_EXE_station");
     let mut runs_out = Vec::new();
