@@ -657,3 +657,55 @@ fn time_mismatch(
         detail: format!("the files changed while they were read (times at sample {i})"),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 16 chips of `n` samples at 200 Hz; `edit(chip, sample, values)`
+    /// may change any value before it is written.
+    fn recording(dir: &Path, n: usize, edit: impl Fn(usize, usize, &mut [f64; COLUMNS])) {
+        for c in 0..CHIPS {
+            let mut out = Vec::with_capacity(n * SAMPLE_BYTES);
+            for i in 0..n {
+                let mut v = [i as f64 * 0.005, 0.1, 0.0, c as f64, 0.0, 0.0, 9.79];
+                edit(c, i, &mut v);
+                for x in v {
+                    out.extend_from_slice(&x.to_le_bytes());
+                }
+            }
+            std::fs::write(dir.join(file_name(c)), out).unwrap();
+        }
+    }
+
+    #[test]
+    fn the_scan_checks_time_across_the_ranges_border() {
+        let dir = tempfile::tempdir().unwrap();
+        let n = 2 * BLOCK_SAMPLES + 77;
+        recording(dir.path(), n, |_, _, _| {});
+        let mean = scan_dir(dir.path()).unwrap();
+        assert_eq!(mean.samples(), n);
+        // Chip c's gyro z is c: the mean is 7.5, exactly.
+        assert!(
+            mean.gyro_dps
+                .iter()
+                .all(|g| g.z == 7.5 && (g.x - 0.1).abs() < 1e-15)
+        );
+        assert_eq!(mean.t_s[n - 1], (n - 1) as f64 * 0.005);
+        // Every sample in turn is the first of the second core's range on
+        // some machine: time standing still at each of a few.
+        for at in [1, n / 2, n.div_ceil(2), BLOCK_SAMPLES, n - 1] {
+            recording(dir.path(), n, |c, i, v| {
+                if c == 5 && i == at {
+                    v[0] = (at - 1) as f64 * 0.005;
+                }
+            });
+            let e = scan_dir(dir.path()).unwrap_err();
+            assert!(
+                matches!(&e, ImportError::NonMonotonic { sample, .. } if *sample == at),
+                "at {at}: {e}"
+            );
+            assert!(e.to_string().contains("ImuArray_1_6_IMU.bin"), "{e}");
+        }
+    }
+}
