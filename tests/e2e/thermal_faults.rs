@@ -31,7 +31,8 @@ fn at_point(
     after_s: u64,
     then: impl FnOnce(&P300Handle) + Send + 'static,
 ) -> Option<tokio::task::JoinHandle<()>> {
-    let ch = rig.chamber.clone().expect("a chamber");
+    let ch = rig.chamber.as_ref().and_then(|c| c.p300()).cloned();
+    let ch = ch.expect("a P300");
     Some(tokio::spawn(async move {
         while (ch.with(|c| c.setpoint_c()) - setpoint_c).abs() > 0.05 {
             tokio::time::sleep(Duration::from_secs(5)).await;
