@@ -20,13 +20,15 @@
 //! The module's parts: [`model`] (what the report carries), `doc` (the
 //! blocks and tables a report is made of, and the cell formatting),
 //! `sections` (the tables and paragraphs, in reading order), `temperature`
-//! (the temperature model's section), `plots` (the SVG plots' specs), and
+//! (the temperature model's section), `motion` (the table's moves
+//! checked by the gyros: [`MotionCheck`] and its section), `plots` (the SVG plots' specs), and
 //! the two renderers `markdown` and `html`.
 
 mod doc;
 mod html;
 mod markdown;
 pub mod model;
+mod motion;
 mod plots;
 mod sections;
 mod temperature;
@@ -38,6 +40,7 @@ pub use model::{
     ChipTrace, FAR_ABOVE_PREDICTION, ModelEffect, PredictedSigma, RunReport, Shift,
     TemperatureTrace, TraceWindow, model_effects,
 };
+pub use motion::{MotionCheck, MotionWindow, MotionWorst};
 
 use crate::{ReportError, Result, io_err};
 use std::fs;

@@ -48,6 +48,10 @@ pub struct RunReport {
     /// same data less the full solve.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub model_effect: Vec<ModelEffect>,
+    /// The table's moves checked against the gyros (absent where no
+    /// check was made: an imported recording, a report written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<super::MotionCheck>,
 }
 
 /// One group's predicted 1-sigma.

@@ -481,6 +481,9 @@ pub(super) fn blocks(r: &RunReport, with_plots: bool) -> Result<Vec<Block>> {
         b.push(Block::Heading("Verification drive".into()));
         b.push(Block::Para("No verification was run.".into()));
     }
+    if let Some(m) = &r.motion {
+        b.extend(super::motion::motion_section(m));
+    }
     if let Some(a) = &r.allan {
         b.extend(allan_section(a));
         if with_plots {

@@ -57,6 +57,7 @@ fn run_report(with_allan: bool) -> RunReport {
         .collect(),
         temperature: None,
         model_effect: Vec::new(),
+        motion: None,
     }
 }
 

@@ -102,6 +102,7 @@ fn thermal() -> &'static Thermal {
             predicted: Vec::new(),
             temperature: TemperatureTrace::of_sums(&ds, &sums),
             model_effect: model_effects(&ds, &sums, &cals, &opts),
+            motion: None,
         };
         Thermal { ds, sums, report }
     })

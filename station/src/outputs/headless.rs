@@ -83,6 +83,7 @@ pub fn event_json(ev: &UiEvent, last_progress: &mut (usize, i64)) -> Option<Valu
                 "failures": b.failures,
                 "calibration": b.calibration_file,
                 "report": b.report_files,
+                "motion": b.motion,
             })).collect::<Vec<_>>(),
         }),
         UiEvent::Solved(b) => json!({

@@ -633,6 +633,23 @@ impl BoardCaptures {
     }
 }
 
+/// Every sample frame of board `b`'s captures, session after session in
+/// file order, as `f(session, frame)`, nothing kept: the motion check
+/// integrates the gyros through the moves, which no step's span holds.
+pub fn for_each_frame(
+    run_dir: &RunDir,
+    manifest: &Manifest,
+    b: usize,
+    f: &mut dyn FnMut(u32, &SampleFrame),
+) -> Result<()> {
+    let serial = &manifest.boards[b].serial;
+    for s in &manifest.sessions {
+        let mut reader = CaptureReader::open(&run_dir.capture_path(serial, s.session))?;
+        while reader.read(None, &mut |_, fr| f(s.session, fr))? {}
+    }
+    Ok(())
+}
+
 /// The session's anchors with the frames of `span` (ordinals) put in place.
 fn with_span(
     s: &SessionIndex,

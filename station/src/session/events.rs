@@ -82,6 +82,9 @@ pub struct BoardResult {
     pub report_files: Vec<String>,
     pub chips: Vec<ChipResult>,
     pub counters: LinkCounters,
+    /// The table's moves checked by the gyros: the largest disagreement
+    /// (absent where no check was made).
+    pub motion: Option<reports::report::MotionWorst>,
 }
 
 /// The outcome of a run.

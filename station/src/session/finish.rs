@@ -10,6 +10,7 @@
 
 use crate::session::capture::{BoardCaptures, BoardInput, others};
 use crate::session::events::{BoardResult, ChipResult, RunResults, SolvedBoard, UiEvent};
+use crate::session::motion_check::check_board;
 use crate::session::rundir::{BoardEntry, Manifest, RunDir, accepted_records};
 use anyhow::{Context, Result, anyhow, bail};
 use procedures::dataset::{self, BoardDataset};
@@ -414,6 +415,14 @@ pub fn finish_run(
             None
         };
         let allan = allan_for(&data.dataset, &cals);
+        let motion = check_board(run_dir, &manifest, &lines, b, &data.dataset, &cals)?;
+        let mut notes = notes.clone();
+        notes.extend(
+            motion
+                .as_ref()
+                .filter(|m| !m.flagged().is_empty())
+                .map(|m| m.summary()),
+        );
         let report = reports::report::RunReport {
             calibration: file.clone(),
             calibration_path: written.as_ref().map(|w| w.path.display().to_string()),
@@ -423,7 +432,7 @@ pub fn finish_run(
             counters: data.dataset.counters,
             verification: Some(verification.clone()),
             allan,
-            notes: notes.clone(),
+            notes,
             predicted: crate::session::design::predicted_groups(&manifest.config)
                 .into_iter()
                 .map(|(group, sigma, unit)| reports::report::PredictedSigma { group, sigma, unit })
@@ -436,6 +445,7 @@ pub fn finish_run(
                 &cals,
                 &solve::SolveOptions::default(),
             ),
+            motion,
         };
         let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report)
             .map_err(|e| anyhow!("{e}"))?;
@@ -457,6 +467,7 @@ pub fn finish_run(
             ],
             chips,
             counters: data.dataset.counters,
+            motion: report.motion.as_ref().and_then(|m| m.worst()),
         });
     }
     Ok(RunResults {

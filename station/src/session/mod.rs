@@ -6,7 +6,7 @@
 //! Owns: the run directory ([`rundir`]), the captures ([`capture`]), the
 //! per-step data checks ([`quality`]), the step execution ([`engine`]), the
 //! solve and the reports ([`finish`]), the whole run and resume ([`run`]),
-//! the thermal run's chamber ([`chamber`]) and its per-point solves, fit
+//! the table's moves checked by the gyros ([`motion_check`]), the thermal run's chamber ([`chamber`]) and its per-point solves, fit
 //! and finish ([`thermal`]), the results database's record of a run
 //! ([`db`]), and the one event stream
 //! its outputs consume ([`events`]). Must not: print, read the command line,
@@ -24,6 +24,7 @@ pub mod design;
 pub mod engine;
 pub mod events;
 pub mod finish;
+pub mod motion_check;
 pub mod quality;
 pub mod run;
 pub mod rundir;

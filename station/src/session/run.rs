@@ -645,6 +645,7 @@ pub async fn verify_only(
         predicted: Vec::new(),
         temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
         model_effect: Vec::new(),
+        motion: None,
     };
     let paths = reports::report::write_report(&run_dir.verify_report_dir(&serial), &report)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -674,6 +675,7 @@ pub async fn verify_only(
             ],
             chips,
             counters: data.dataset.counters,
+            motion: None,
         }],
     })
 }

@@ -421,6 +421,7 @@ pub fn finish_run(
             predicted: Vec::new(),
             temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
             model_effect: Vec::new(),
+            motion: None,
         };
         let dir = run_dir.board_dir(&serial);
         let paths = reports::report::write_report(&dir, &report).map_err(|e| anyhow!("{e}"))?;
@@ -453,6 +454,7 @@ pub fn finish_run(
                 })
                 .collect(),
             counters: data.dataset.counters,
+            motion: None,
         });
     }
     Ok(RunResults {
