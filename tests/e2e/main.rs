@@ -10,6 +10,7 @@ mod chamber;
 mod db;
 mod faults;
 mod makes;
+mod motion;
 mod offline;
 mod plan_resume;
 mod pty;

@@ -8,17 +8,17 @@
 use super::doc::{Block, Table};
 use serde::{Deserialize, Serialize};
 
-/// The board's fused gyro rate carried the attitude from the first still
-/// window through every frame of the run; each later still window's
-/// carried attitude against the one the calibration assumed (the table's
-/// reported angles).
+/// The board's fused gyro rate carried the attitude through every move of
+/// the run, leg by leg (from the table's attitude at the end of one still
+/// window to the next's first frame); each still window's carried attitude
+/// against the one the calibration assumed (the table's reported angles).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MotionCheck {
     /// Chips whose calibrated gyros were fused.
     pub chips: usize,
-    /// The window each propagation started from (one per capture session,
-    /// and again after the data lost the attitude), by name.
+    /// The first window of each capture session (where the legs start), and
+    /// any after the data lost the attitude, by name.
     pub starts: Vec<String>,
     /// Every still window compared, in time order.
     pub windows: Vec<MotionWindow>,
@@ -35,7 +35,7 @@ pub struct MotionWindow {
     /// The plan step (0-based) and the window's name.
     pub step: usize,
     pub name: String,
-    /// Time since the propagation started, s.
+    /// The leg's time: from the end of the still window before, s.
     pub elapsed_s: f64,
     /// The whole disagreement angle, arcsec.
     pub angle_arcsec: f64,
@@ -61,7 +61,7 @@ impl MotionWindow {
     }
 }
 
-/// What a run's summary line says of the check.
+/// What a run's summary line says of the check (arcsec to 0.1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MotionWorst {
     /// The largest disagreement, arcsec, and where.
@@ -89,9 +89,10 @@ impl MotionCheck {
 
     pub fn worst(&self) -> Option<MotionWorst> {
         let w = self.largest()?;
+        let tenth = |x: f64| (x * 10.0).round() / 10.0;
         Some(MotionWorst {
-            angle_arcsec: w.angle_arcsec,
-            threshold_arcsec: w.threshold_arcsec,
+            angle_arcsec: tenth(w.angle_arcsec),
+            threshold_arcsec: tenth(w.threshold_arcsec),
             step: w.step,
             window: w.name.clone(),
             flagged: self.flagged().len(),
@@ -108,7 +109,7 @@ impl MotionCheck {
         let flagged = self.flagged();
         match flagged.first() {
             None => format!(
-                "the table moved as commanded: largest disagreement {:.1} arcsec at step {} ('{}'), threshold {:.1} arcsec ({} windows)",
+                "The table moved as commanded: largest disagreement {:.1} arcsec at step {} ('{}'), threshold {:.1} arcsec ({} windows)",
                 w.angle_arcsec,
                 w.step,
                 w.name,
@@ -139,7 +140,7 @@ pub(crate) fn motion_section(m: &MotionCheck) -> Vec<Block> {
     let mut blocks = vec![
         Block::Heading("The table's moves checked by the gyros".into()),
         Block::Para(format!(
-            "The fused gyro rate of {} calibrated chips carried the attitude from {} through every frame of the run (the Earth's rate taken out, the tilt reset by the accelerometers at each still window); each later still window's attitude is compared with the one the calibration assumed. {}.",
+            "The fused gyro rate of {} calibrated chips carried the attitude through every move of the run (the Earth's rate taken out), leg by leg: from the end of one still window, starting at the table's attitude there, to the first frame of the next, where it is compared with the table's (the attitude the calibration assumed). Started at {}. {}.",
             m.chips,
             if m.starts.is_empty() {
                 "the first still window".to_string()
@@ -157,7 +158,7 @@ pub(crate) fn motion_section(m: &MotionCheck) -> Vec<Block> {
         let mut t = Table::new(&[
             "Step",
             "Window",
-            "After (s)",
+            "Leg (s)",
             "Angle (arcsec)",
             "Heading (arcsec)",
             "Tilt (arcsec)",

@@ -4,6 +4,7 @@ mod allan;
 mod calfile;
 mod export;
 mod fixture;
+mod motion;
 mod report;
 mod temperature;
 // The same exact test-data generator the fusion tests use (one copy).

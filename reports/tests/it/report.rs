@@ -20,7 +20,7 @@ fn allan() -> &'static BoardAllan {
     })
 }
 
-fn run_report(with_allan: bool) -> RunReport {
+pub(crate) fn run_report(with_allan: bool) -> RunReport {
     let f = fixture();
     RunReport {
         calibration: f.file.clone(),
