@@ -36,9 +36,10 @@ fn a_quick_run_moves_as_commanded_and_a_degree_off_is_flagged() {
     assert_eq!(worst.flagged, 0);
     assert!(worst.angle_arcsec < worst.threshold_arcsec, "{worst:?}");
 
-    // The table reports (and the timeline records) accel pose 3 a degree
-    // further round its vertical axis than the board stood: the
-    // accelerometers cannot see it, the gyros must.
+    // The table reports (and the timeline records) accel pose 3 (-Z up:
+    // the inner axis 1 vertical on the two-axis table) a degree further
+    // round that axis than the board stood: the accelerometers cannot see
+    // it, the gyros must.
     let rd = RunDir::open(&run.run_dir()).expect("run dir");
     let mut lines = rd.read_timeline().expect("timeline");
     let missed = lines
@@ -48,9 +49,9 @@ fn a_quick_run_moves_as_commanded_and_a_degree_off_is_flagged() {
     let StepKind::Still { angles_deg, .. } = &mut missed.record.kind else {
         panic!("a still step");
     };
-    angles_deg[2] += 1.0;
+    angles_deg[0] += 1.0;
     for s in &mut missed.record.samples {
-        s.pos_deg[2] += 1.0;
+        s.pos_deg[0] += 1.0;
     }
     let step = missed.record.index;
     let text: String = lines
