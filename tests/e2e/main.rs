@@ -11,6 +11,7 @@ mod db;
 mod f4t;
 mod faults;
 mod makes;
+mod motion;
 mod offline;
 mod plan_resume;
 mod pty;

@@ -54,6 +54,10 @@ pub struct RunReport {
     /// thermal models of `calibration` (absent: not a thermal run).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub thermal: Option<ThermalRecord>,
+    /// The table's moves checked against the gyros (absent where no
+    /// check was made: an imported recording, a report written before it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<super::MotionCheck>,
 }
 
 /// One group's predicted 1-sigma.

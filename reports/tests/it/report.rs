@@ -20,7 +20,7 @@ fn allan() -> &'static BoardAllan {
     })
 }
 
-fn run_report(with_allan: bool) -> RunReport {
+pub(crate) fn run_report(with_allan: bool) -> RunReport {
     let f = fixture();
     RunReport {
         calibration: f.file.clone(),
@@ -58,6 +58,7 @@ fn run_report(with_allan: bool) -> RunReport {
         temperature: None,
         model_effect: Vec::new(),
         thermal: None,
+        motion: None,
     }
 }
 

@@ -103,6 +103,7 @@ fn thermal() -> &'static Thermal {
             temperature: TemperatureTrace::of_sums(&ds, &sums),
             model_effect: model_effects(&ds, &sums, &cals, &opts),
             thermal: None,
+            motion: None,
         };
         Thermal { ds, sums, report }
     })

@@ -16,6 +16,7 @@
 
 use crate::session::capture::{BoardCaptures, BoardInput, others};
 use crate::session::events::{BoardResult, ChipResult, RunResults, SolvedBoard, UiEvent};
+use crate::session::motion_check::check_board;
 use crate::session::rundir::{BoardEntry, Manifest, RunDir, TimelineLine, accepted_records};
 use anyhow::{Context, Result, anyhow, bail};
 use procedures::dataset::{self, BoardDataset};
@@ -480,6 +481,7 @@ pub fn board_result(
     paths: &reports::report::ReportPaths,
     cals: &[ChipCal],
     counters: procedures::device::LinkCounters,
+    motion: Option<reports::report::MotionWorst>,
 ) -> BoardResult {
     BoardResult {
         serial: serial.to_string(),
@@ -498,6 +500,7 @@ pub fn board_result(
             })
             .collect(),
         counters,
+        motion,
     }
 }
 
@@ -544,6 +547,14 @@ pub fn finish_run(
         } else {
             None
         };
+        let motion = check_board(run_dir, &manifest, &lines, b, &data.dataset, &cals)?;
+        let mut notes = notes.clone();
+        notes.extend(
+            motion
+                .as_ref()
+                .filter(|m| !m.flagged().is_empty())
+                .map(|m| m.summary()),
+        );
         let report = reports::report::RunReport {
             calibration: file.clone(),
             calibration_path: written.as_ref().map(|w| w.path.display().to_string()),
@@ -553,7 +564,7 @@ pub fn finish_run(
             counters: data.dataset.counters,
             verification: Some(verification.clone()),
             allan,
-            notes: notes.clone(),
+            notes,
             predicted: crate::session::design::predicted_groups(&manifest.config)
                 .into_iter()
                 .map(|(group, sigma, unit)| reports::report::PredictedSigma { group, sigma, unit })
@@ -567,6 +578,7 @@ pub fn finish_run(
                 &solve::SolveOptions::default(),
             ),
             thermal: None,
+            motion,
         };
         let paths = reports::report::write_report(&run_dir.board_dir(&serial), &report)
             .map_err(|e| anyhow!("{e}"))?;
@@ -577,6 +589,7 @@ pub fn finish_run(
             &paths,
             &cals,
             data.dataset.counters,
+            report.motion.as_ref().and_then(|m| m.worst()),
         ));
     }
     Ok(RunResults {

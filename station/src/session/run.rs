@@ -646,6 +646,7 @@ pub async fn verify_only(
         temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
         model_effect: Vec::new(),
         thermal: None,
+        motion: None,
     };
     let paths = reports::report::write_report(&run_dir.verify_report_dir(&serial), &report)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -675,6 +676,7 @@ pub async fn verify_only(
             ],
             chips,
             counters: data.dataset.counters,
+            motion: None,
         }],
     })
 }

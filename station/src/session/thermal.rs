@@ -542,6 +542,9 @@ fn write_board_report(
         temperature: reports::report::TemperatureTrace::of_sums(&data.dataset, &data.sums),
         model_effect: Vec::new(),
         thermal: Some(thermal),
+        // A leg across a chamber soak lasts hours: the moves are not
+        // checked against the gyros in a thermal run.
+        motion: None,
     };
     let dir = run.dir.board_dir(&file.board.serial);
     reports::report::write_report(&dir, &report).map_err(|e| anyhow!("{e}"))
@@ -591,6 +594,7 @@ fn finish_board(
         &paths,
         &file.chip_calibrations(),
         data.dataset.counters,
+        None,
     ))
 }
 
