@@ -165,7 +165,7 @@ fn assert_unreachable(run: &SimRun, fault: &str, remedy: &str) {
     assert!(e.contains(remedy), "{e}");
     assert!(e.contains("station resume"), "{e}");
     assert!(run.table_safe);
-    let ch = run.chamber.as_ref().unwrap();
+    let ch = run.chamber.as_ref().and_then(|c| c.p300()).unwrap();
     assert!(!ch.safe() && (ch.with(|c| c.setpoint_c()) - 10.0).abs() < 0.05);
 }
 
