@@ -411,35 +411,33 @@ impl Drop for Hashing {
 
 fn hash_files(files: &[(PathBuf, usize)], stop: &AtomicBool) -> Result<Hashed, ImportError> {
     use sha2::{Digest, Sha256};
-    use std::io::Read;
     let (t, c) = (std::time::Instant::now(), super::thread_cpu_s());
-    let mut buf = vec![0u8; HASH_BLOCK_BYTES];
     let mut sha256 = Vec::with_capacity(files.len());
     for (path, n) in files {
         let io = |detail: String| ImportError::Io {
             path: path.clone(),
             detail,
         };
-        let mut file = File::open(path).map_err(|e| io(e.to_string()))?;
+        let file = File::open(path).map_err(|e| io(e.to_string()))?;
+        // Hashed from the page cache in place (a read-only map, its pages
+        // faulted in ahead): no copy of the file, which costs as much CPU
+        // as the SHA-256 itself. A file cut short meanwhile is caught by
+        // the length check below, never read past its end.
+        // SAFETY: the map is read-only and private to this thread; the
+        // length is checked against the scan's before the hash is used.
+        let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }
+            .map_err(|e| io(e.to_string()))?;
         let mut h = Sha256::new();
-        let mut total = 0usize;
-        loop {
+        for block in map.chunks(HASH_BLOCK_BYTES) {
             if stop.load(Ordering::Relaxed) {
                 return Err(io("hashing stopped".into()));
             }
-            match file.read(&mut buf) {
-                Ok(0) => break,
-                Ok(k) => {
-                    h.update(&buf[..k]);
-                    total += k;
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(io(e.to_string())),
-            }
+            h.update(block);
         }
-        if total != n * SAMPLE_BYTES {
+        if map.len() != n * SAMPLE_BYTES {
             return Err(io(format!(
-                "the file changed while it was read ({total} bytes, was {})",
+                "the file changed while it was read ({} bytes, was {})",
+                map.len(),
                 n * SAMPLE_BYTES
             )));
         }
