@@ -229,8 +229,9 @@ pub(super) const BLOCK_SAMPLES: usize = 1024;
 /// board mean's order of summation, the same on any number of cores).
 const SUM_GROUP: usize = 8;
 
-/// Bytes read at a time for the hashes.
-const HASH_BLOCK_BYTES: usize = 256 * 1024;
+/// The window of a file mapped at a time while it is hashed, bytes (a
+/// multiple of the page size).
+const HASH_MAP_BYTES: usize = 4 << 20;
 
 #[inline]
 pub(super) fn sample(buf: &[u8], i: usize) -> [f64; COLUMNS] {
@@ -419,27 +420,36 @@ fn hash_files(files: &[(PathBuf, usize)], stop: &AtomicBool) -> Result<Hashed, I
             detail,
         };
         let file = File::open(path).map_err(|e| io(e.to_string()))?;
-        // Hashed from the page cache in place (a read-only map, its pages
-        // faulted in ahead): no copy of the file, which costs as much CPU
-        // as the SHA-256 itself. A file cut short meanwhile is caught by
-        // the length check below, never read past its end.
-        // SAFETY: the map is read-only and private to this thread; the
-        // length is checked against the scan's before the hash is used.
-        let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }
-            .map_err(|e| io(e.to_string()))?;
+        let len = file.metadata().map_err(|e| io(e.to_string()))?.len() as usize;
+        if len != n * SAMPLE_BYTES {
+            return Err(io(format!(
+                "the file changed while it was read ({len} bytes, was {})",
+                n * SAMPLE_BYTES
+            )));
+        }
+        // Hashed from the page cache in place, a window of the file mapped
+        // at a time (read-only, its pages faulted in ahead): no copy of the
+        // file, which costs as much CPU as the SHA-256 itself, and the
+        // resident pages bounded by the window, not by the file.
         let mut h = Sha256::new();
-        for block in map.chunks(HASH_BLOCK_BYTES) {
+        for off in (0..len).step_by(HASH_MAP_BYTES) {
             if stop.load(Ordering::Relaxed) {
                 return Err(io("hashing stopped".into()));
             }
-            h.update(block);
-        }
-        if map.len() != n * SAMPLE_BYTES {
-            return Err(io(format!(
-                "the file changed while it was read ({} bytes, was {})",
-                map.len(),
-                n * SAMPLE_BYTES
-            )));
+            let part = HASH_MAP_BYTES.min(len - off);
+            // SAFETY: a read-only private map inside the length just
+            // checked; a file truncated under it would fault, which the
+            // station's own recordings (written once, then only read)
+            // never are.
+            let map = unsafe {
+                memmap2::MmapOptions::new()
+                    .offset(off as u64)
+                    .len(part)
+                    .populate()
+                    .map(&file)
+            }
+            .map_err(|e| io(e.to_string()))?;
+            h.update(&map[..]);
         }
         sha256.push(h.finalize().into());
     }
