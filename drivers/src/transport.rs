@@ -375,6 +375,27 @@ fn block_on<F: Future>(f: F) -> F::Output {
     }
 }
 
+/// The first bytes from a port in hex (24 at most), for the messages
+/// that say what answered.
+pub fn hex_head(head: &[u8]) -> String {
+    head.iter()
+        .take(24)
+        .map(|b| format!("{b:02X}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// An IMU array board's frames (the A5 5A sync) among the first bytes
+/// from a port: what every client says when a board answers it.
+pub fn board_frames(head: &[u8]) -> Option<String> {
+    head.windows(2).any(|w| w == [0xA5, 0x5A]).then(|| {
+        format!(
+            "it sends binary frames starting A5 5A (first bytes {}), as an IMU array board does: this looks like a board's port",
+            hex_head(head)
+        )
+    })
+}
+
 /// What the first bytes from a port say about the device behind it, when
 /// it never answered a command as expected: `None` for a silent port, or one
 /// whose text lines are what the caller speaks (`text_protocol`: the
@@ -383,16 +404,9 @@ pub fn diagnose_other_device(head: &[u8], text_protocol: bool) -> Option<String>
     if head.is_empty() {
         return None;
     }
-    let shown: String = head
-        .iter()
-        .take(24)
-        .map(|b| format!("{b:02X}"))
-        .collect::<Vec<_>>()
-        .join(" ");
-    if head.windows(2).any(|w| w == [0xA5, 0x5A]) {
-        return Some(format!(
-            "it sends binary frames starting A5 5A, as an IMU array board does (first bytes {shown}): this looks like a board's port"
-        ));
+    let shown = hex_head(head);
+    if let Some(board) = board_frames(head) {
+        return Some(board);
     }
     let text = head
         .iter()

@@ -279,16 +279,9 @@ pub fn diagnose(head: &[u8]) -> Option<String> {
     if head.is_empty() {
         return None;
     }
-    let shown: String = head
-        .iter()
-        .take(24)
-        .map(|b| format!("{b:02X}"))
-        .collect::<Vec<_>>()
-        .join(" ");
-    if head.windows(2).any(|w| w == [0xA5, 0x5A]) {
-        return Some(format!(
-            "it sends binary frames starting A5 5A (first bytes {shown}), as an IMU array board does: this looks like a board's port"
-        ));
+    let shown = crate::transport::hex_head(head);
+    if let Some(board) = crate::transport::board_frames(head) {
+        return Some(board);
     }
     // An ACL response block: i32 code, u32 length, that much text, NUL.
     let printable = |b: &u8| b.is_ascii_graphic() || *b == b' ';

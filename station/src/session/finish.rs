@@ -276,9 +276,16 @@ fn load_solved(run_dir: &RunDir, serial: &str) -> Result<Option<CalibrationFile>
     if !path.exists() {
         return Ok(None);
     }
-    let file = reports::calfile::load(&path).map_err(|e| {
+    let what = format!("the solved calibration of board {serial}");
+    load_board_calibration(&path, serial, &what).map(Some)
+}
+
+/// A calibration file the run wrote for board `serial` (`what` names it in
+/// the errors): damaged, or another board's, it is refused with what to do.
+pub fn load_board_calibration(path: &Path, serial: &str, what: &str) -> Result<CalibrationFile> {
+    let file = reports::calfile::load(path).map_err(|e| {
         anyhow!("{e}").context(format!(
-            "the solved calibration of board {serial} is damaged; delete '{}' to solve again from the captures",
+            "{what} is damaged; delete '{}' to solve it again from the captures",
             path.display()
         ))
     })?;
@@ -289,7 +296,7 @@ fn load_solved(run_dir: &RunDir, serial: &str) -> Result<Option<CalibrationFile>
             file.board.serial
         );
     }
-    Ok(Some(file))
+    Ok(file)
 }
 
 pub fn calibration_meta(manifest: &Manifest, data: &BoardData, time_utc: &str) -> CalibrationMeta {

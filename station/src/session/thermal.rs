@@ -82,20 +82,8 @@ fn write_calibration(path: &Path, file: &CalibrationFile) -> Result<()> {
 }
 
 fn load_board_file(path: &Path, serial: &str) -> Result<CalibrationFile> {
-    let file = reports::calfile::load(path).map_err(|e| {
-        anyhow!("{e}").context(format!(
-            "a calibration of board {serial} in the run is damaged; delete '{}' to solve it again from the captures",
-            path.display()
-        ))
-    })?;
-    if file.board.serial != serial {
-        bail!(
-            "'{}' is for board {}, not {serial}; delete it to solve again",
-            path.display(),
-            file.board.serial
-        );
-    }
-    Ok(file)
+    let what = format!("a calibration of board {serial} in the run");
+    finish::load_board_calibration(path, serial, &what)
 }
 
 /// A thermal run as its directory holds it: what every part of the solve

@@ -420,16 +420,9 @@ pub fn diagnose(head: &[u8]) -> Option<String> {
     if head.len() >= 4 && head[2..4] == [0, 0] {
         return None;
     }
-    let shown: String = head
-        .iter()
-        .take(24)
-        .map(|b| format!("{b:02X}"))
-        .collect::<Vec<_>>()
-        .join(" ");
-    if head.windows(2).any(|w| w == [0xA5, 0x5A]) {
-        return Some(format!(
-            "it sends binary frames starting A5 5A (first bytes {shown}), as an IMU array board does: this looks like a board's port"
-        ));
+    let shown = crate::transport::hex_head(head);
+    if let Some(board) = crate::transport::board_frames(head) {
+        return Some(board);
     }
     let text = String::from_utf8_lossy(head);
     let first = text.lines().next().unwrap_or("").trim();
